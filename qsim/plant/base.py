@@ -1,0 +1,100 @@
+"""The plant interface shared by the analytic model and the MuJoCo plant."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from qsim.params import QuadParams
+
+__all__ = ["PlantState", "Plant", "check_reset_args", "steps_per_interval"]
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """True state of the vehicle at time ``t``.
+
+    Attributes (all float64 arrays):
+        t: simulation time [s].
+        position_W: CoG position ζ in K_E [m], (3,).
+        velocity_W: CoG velocity ζ̇ in K_E [m/s], (3,).
+        rpy: (Φ, Θ, Ψ) Z-Y-X angles [rad], (3,). Ψ is continuous (unwrapped), it may leave (−π, π].
+        rpy_rate: η̇ [rad/s], (3,).
+        omega_B: body rates ω = (p, q, r) in K_H [rad/s], (3,).
+        rotor_speeds: Ω_i ≥ 0 relative to the frame [rad/s], (4,), rotor numbering of EQUATIONS.md §2.1.
+        specific_force_S: accelerometer reading at the IMU site in K_S, noise-free [m/s²], (3,);
+            +g on the up axis at rest.
+        quat_WB: attitude quaternion (w, x, y, z), (4,).
+    """
+
+    t: float
+    position_W: np.ndarray
+    velocity_W: np.ndarray
+    rpy: np.ndarray
+    rpy_rate: np.ndarray
+    omega_B: np.ndarray
+    rotor_speeds: np.ndarray
+    specific_force_S: np.ndarray
+    quat_WB: np.ndarray
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What a scenario, a test or the simulation loop needs from a plant."""
+
+    params: QuadParams
+    dt: float  # physics step [s]
+
+    def reset(
+        self,
+        position=(0.0, 0.0, 0.0),
+        rpy=(0.0, 0.0, 0.0),
+        velocity=(0.0, 0.0, 0.0),
+        body_rates=(0.0, 0.0, 0.0),
+        rotor_speeds=None,
+    ) -> None:
+        """Set the state. ``velocity`` in K_E [m/s], ``body_rates`` in K_H [rad/s];
+        ``rotor_speeds`` default to the hover speed Ω_h."""
+
+    def step(self, u_volts, dt: float) -> None:
+        """Hold the four motor voltages [V] for ``dt`` seconds (a whole number of physics steps)."""
+
+    @property
+    def state(self) -> PlantState: ...
+
+    @property
+    def time(self) -> float: ...
+
+
+def check_reset_args(position, rpy, velocity, body_rates, rotor_speeds, hover_speed: float):
+    """Validate reset() arguments at the edge; return them as lists of floats."""
+    out = []
+    for name, value, n in (
+        ("position", position, 3),
+        ("rpy", rpy, 3),
+        ("velocity", velocity, 3),
+        ("body_rates", body_rates, 3),
+        ("rotor_speeds", [hover_speed] * 4 if rotor_speeds is None else rotor_speeds, 4),
+    ):
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (n,):
+            raise ValueError(f"reset: {name} must have shape ({n},), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"reset: {name} must be finite, got {arr.tolist()}")
+        out.append(arr.tolist())
+    if min(out[4]) < 0.0:
+        raise ValueError(f"reset: rotor_speeds must be non-negative magnitudes, got {out[4]}")
+    if abs(out[1][1]) >= math.pi / 2:
+        raise ValueError(f"reset: pitch must lie in (−π/2, π/2) (Z-Y-X singularity), got {out[1][1]}")
+    return out
+
+
+def steps_per_interval(dt: float, h: float) -> int:
+    """Number of physics steps of size ``h`` in ``dt``; ``dt`` must be a whole multiple of ``h``."""
+    n = round(dt / h)
+    if n < 1 or abs(n * h - dt) > 1e-9 * max(1.0, dt):
+        raise ValueError(f"step: dt must be a positive whole multiple of the physics step {h} s, got {dt}")
+    return n

@@ -1,0 +1,268 @@
+"""The MuJoCo plant: the MJCF quadrotor with four spinning rotor bodies (``models/quadrotor.xml``).
+
+Every physics step, from MuJoCo's own state, the plant writes:
+
+* thrust b·Ω_i² along z_B at rotor i (generalised force on the free joint);
+* the propeller's aerodynamic drag torque d·Ω_i² on rotor body i, opposing its spin (free joint + hinge);
+* the motor torque between frame and rotor, τ_i = I_r(k_u u_i − k_Ω,0 − k_Ω,1 Ω_i − k_Ω,2 Ω_i²) + d·Ω_i²,
+  through rotor i's actuator (EQUATIONS.md §0.3), so the frame's yaw reaction arises through the joint
+  and the rotor speed obeys eq. (14) for either parameter set;
+* linear body drag F_a = −K_t v_B at the CoG and T_a = −K_r ω_B.
+
+The gyroscopic effect is never added: it comes from MuJoCo's dynamics of the spinning rotor bodies.
+
+The force code is scalar Python on cached views of MuJoCo's arrays: per-call overhead, not arithmetic,
+dominates here (see PERFORMANCE-NOTES.md). Free-joint generalised forces: translational part in K_E
+at the frame origin (the CoG), rotational part in K_H.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
+from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
+from qsim.rotations import R_r_inv, quat_from_rpy, rpy_from_quat, wrap_angle
+
+__all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model", "load_model"]
+
+MODEL_DIR = Path(__file__).resolve().parents[2] / "models"
+DEFAULT_MODEL = MODEL_DIR / "quadrotor.xml"
+SCENE_MODEL = MODEL_DIR / "scene.xml"
+
+ROTOR_NAMES = ("rotor1", "rotor2", "rotor3", "rotor4")
+MOTOR_NAMES = ("motor1", "motor2", "motor3", "motor4")
+
+
+def load_model(path: str | Path | None = None) -> mujoco.MjModel:
+    """Load and check an MJCF file; errors name the file and what is missing."""
+    path = Path(path) if path is not None else DEFAULT_MODEL
+    if not path.is_file():
+        raise ValueError(f"model file: expected an existing MJCF file, got {str(path)!r}")
+    try:
+        model = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:  # MuJoCo's XML errors
+        msg = str(exc).strip().splitlines()
+        raise ValueError(f"model file {str(path)!r}: MuJoCo could not load it ({' '.join(msg)[:300]})") from None
+    for kind, names in (
+        (mujoco.mjtObj.mjOBJ_BODY, ("frame",) + ROTOR_NAMES),
+        (mujoco.mjtObj.mjOBJ_JOINT, ("root",) + ROTOR_NAMES),
+        (mujoco.mjtObj.mjOBJ_ACTUATOR, MOTOR_NAMES),
+        (mujoco.mjtObj.mjOBJ_SITE, ("imu",)),
+        (mujoco.mjtObj.mjOBJ_SENSOR, ("accelerometer", "gyro")),
+    ):
+        for name in names:
+            if mujoco.mj_name2id(model, kind, name) < 0:
+                raise ValueError(f"model file {str(path)!r}: expected a {kind.name[6:].lower()} named {name!r}")
+    if model.jnt_type[model.joint("root").id] != mujoco.mjtJoint.mjJNT_FREE:
+        raise ValueError(f"model file {str(path)!r}: joint 'root' must be a free joint")
+    return model
+
+
+def apply_params_to_model(model: mujoco.MjModel, p: QuadParams) -> None:
+    """Rewrite the vehicle's masses, inertias, arm length, IMU mount and gravity from ``p``.
+
+    The frame body takes whatever the rotors do not: m_frame = m − 4 m_r and
+    I_frame = I − Σ_i (I_rotor,i + m_r (|r_i|² E − r_i r_iᵀ)), so the composite is exactly ``p``.
+    """
+    v, r = p.vehicle, p.rotor
+    l, mr = v.l, r.mass
+    frame = model.body("frame").id
+    m_frame = v.m - 4.0 * mr
+    # rotors 2, 4 lie on the y axis (distance l from x); 1, 3 on the x axis.
+    I_frame = (
+        v.Ix - 4.0 * r.I_perp - 2.0 * mr * l * l,
+        v.Iy - 4.0 * r.I_perp - 2.0 * mr * l * l,
+        v.Iz - 4.0 * r.Ir - 4.0 * mr * l * l,
+    )
+    if min(I_frame) <= 0.0 or I_frame[0] + I_frame[1] < I_frame[2] or I_frame[0] + I_frame[2] < I_frame[1]:
+        raise ValueError(
+            f"vehicle.I: expected an inertia that leaves a physical frame after the rotors "
+            f"(4 × {mr} kg at l = {l} m) are taken out, got frame inertia {tuple(round(i, 6) for i in I_frame)}"
+        )
+    model.body_mass[frame] = m_frame
+    model.body_inertia[frame] = I_frame
+    model.body_ipos[frame] = 0.0
+    model.body_iquat[frame] = (1.0, 0.0, 0.0, 0.0)
+    for i, name in enumerate(ROTOR_NAMES):
+        b = model.body(name).id
+        model.body_pos[b] = [l * c for c in ROTOR_POSITIONS_UNIT[i]]
+        model.body_mass[b] = mr
+        model.body_inertia[b] = (r.I_perp, r.I_perp, r.Ir)
+        model.body_ipos[b] = 0.0
+        model.body_iquat[b] = (1.0, 0.0, 0.0, 0.0)
+        model.jnt_axis[model.joint(name).id] = (0.0, 0.0, float(SPIN[i]))
+    imu = model.site("imu").id
+    model.site_pos[imu] = p.imu.position_B
+    model.site_quat[imu] = quat_from_rpy(p.imu.rpy)
+    model.opt.gravity[:] = (0.0, 0.0, -v.g)
+
+
+class MujocoPlant:
+    """The MJCF quadrotor in MuJoCo behind the :class:`qsim.plant.base.Plant` interface.
+
+    Args:
+        params: vehicle parameters (default Table 2, ``paper`` set); written into the model at load.
+        dt: physics step [s] (default 1 ms).
+        model_path: MJCF file (default ``models/quadrotor.xml``; ``models/scene.xml`` adds a floor).
+
+    Voltages passed to :meth:`step` are clipped to [u_min, u_max] of the parameters (the driver's limits).
+    """
+
+    def __init__(self, params: QuadParams | None = None, dt: float = 1e-3, model_path: str | Path | None = None):
+        self.params = params if params is not None else QuadParams()
+        if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"MujocoPlant: dt must be a positive number of seconds, got {dt!r}")
+        self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODEL
+        self.model = load_model(self.model_path)
+        apply_params_to_model(self.model, self.params)
+        self.model.opt.timestep = float(dt)
+        self.dt = float(dt)
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_setConst(self.model, self.data)
+
+        m = self.model
+        self._rotor_dof = [int(m.jnt_dofadr[m.joint(n).id]) for n in ROTOR_NAMES]
+        self._rotor_qpos = [int(m.jnt_qposadr[m.joint(n).id]) for n in ROTOR_NAMES]
+        if self._rotor_dof != [6, 7, 8, 9] or m.nv != 10:
+            raise ValueError(
+                f"model file {str(self.model_path)!r}: expected the free joint then rotor1..4 as dofs 0..9, "
+                f"got rotor dofs {self._rotor_dof} of nv={m.nv}"
+            )
+        self._actuator = [m.actuator(n).id for n in MOTOR_NAMES]
+        if self._actuator != [0, 1, 2, 3]:
+            raise ValueError(f"model file {str(self.model_path)!r}: expected actuators motor1..4 first, in order")
+        acc = m.sensor("accelerometer")
+        self._acc_adr = int(m.sensor_adr[acc.id])
+        self._gyro_adr = int(m.sensor_adr[m.sensor("gyro").id])
+
+        # Cached views: MjData's arrays keep their memory for the life of the data object.
+        self._qpos = self.data.qpos
+        self._qvel = self.data.qvel
+        self._qfrc = self.data.qfrc_applied
+        self._ctrl = self.data.ctrl
+        self._sensordata = self.data.sensordata
+        v, r = self.params.vehicle, self.params.rotor
+        self._c = (
+            r.b, r.d, v.l * r.b, r.Ir, r.k_u, r.k_omega0, r.k_omega1, r.k_omega2,
+            *v.Kt, *v.Kr,
+        )
+        self._ulim = (r.u_min, r.u_max)
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------------
+    def reset(self, position=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
+              body_rates=(0.0, 0.0, 0.0), rotor_speeds=None) -> None:
+        pos, eta, vel, w, om = check_reset_args(position, rpy, velocity, body_rates, rotor_speeds, self.params.hover_speed)
+        mujoco.mj_resetData(self.model, self.data)
+        self._qpos[0:3] = pos
+        self._qpos[3:7] = quat_from_rpy(eta)
+        self._qvel[0:3] = vel
+        self._qvel[3:6] = w
+        self._qvel[6:10] = om
+        self._yaw = eta[2]
+        self._u = [self.params.hover_voltage] * 4
+        self._fresh = False
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def _apply_forces(self, u1: float, u2: float, u3: float, u4: float) -> None:
+        b, d, lb, Ir, ku, k0, k1, k2, ktx, kty, ktz, krx, kry, krz = self._c
+        vx, vy, vz, p, q, r, o1, o2, o3, o4 = self._qvel.tolist()
+        qw, qx, qy, qz = self._qpos[3:7].tolist()
+        # rotation K_H → K_E from the unit quaternion (w, x, y, z)
+        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+        r01 = 2.0 * (qx * qy - qw * qz)
+        r02 = 2.0 * (qx * qz + qw * qy)
+        r10 = 2.0 * (qx * qy + qw * qz)
+        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+        r12 = 2.0 * (qy * qz - qw * qx)
+        r20 = 2.0 * (qx * qz - qw * qy)
+        r21 = 2.0 * (qy * qz + qw * qx)
+        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+        # body drag F_a = −K_t v_B plus total thrust along z_B, then to K_E
+        fx = -ktx * (r00 * vx + r10 * vy + r20 * vz)
+        fy = -kty * (r01 * vx + r11 * vy + r21 * vz)
+        fz = b * (w1 + w2 + w3 + w4) - ktz * (r02 * vx + r12 * vy + r22 * vz)
+        dw1, dw2, dw3, dw4 = d * w1, d * w2, d * w3, d * w4
+        # motor torque frame → rotor, EQUATIONS.md §0.3; k_Ω,0 cannot spin a stopped rotor backwards
+        t1 = Ir * (ku * u1 - k0 - k1 * o1 - k2 * w1) + dw1
+        t2 = Ir * (ku * u2 - k0 - k1 * o2 - k2 * w2) + dw2
+        t3 = Ir * (ku * u3 - k0 - k1 * o3 - k2 * w3) + dw3
+        t4 = Ir * (ku * u4 - k0 - k1 * o4 - k2 * w4) + dw4
+        if o1 <= 0.0 and t1 < dw1:
+            t1 = dw1
+        if o2 <= 0.0 and t2 < dw2:
+            t2 = dw2
+        if o3 <= 0.0 and t3 < dw3:
+            t3 = dw3
+        if o4 <= 0.0 and t4 < dw4:
+            t4 = dw4
+        self._qfrc[:] = (
+            r00 * fx + r01 * fy + r02 * fz,
+            r10 * fx + r11 * fy + r12 * fz,
+            r20 * fx + r21 * fy + r22 * fz,
+            # thrust moments r_i × f_i e₃ (eq. (8) rows 1-2) and body friction, in K_H
+            lb * (w4 - w2) - krx * p,
+            lb * (w3 - w1) - kry * q,
+            # propeller drag torques −s_i d Ω_i² e₃ act on the rotor bodies: this is their free-joint part
+            dw2 + dw4 - dw1 - dw3 - krz * r,
+            -dw1, -dw2, -dw3, -dw4,  # ... and their hinge part (s_i e₃ · (−s_i d Ω_i² e₃))
+        )
+        self._ctrl[:] = (t1, t2, t3, t4)
+
+    def step(self, u_volts, dt: float) -> None:
+        n = steps_per_interval(dt, self.dt)
+        lo, hi = self._ulim
+        u1, u2, u3, u4 = (min(hi, max(lo, float(v))) for v in u_volts)
+        self._u = [u1, u2, u3, u4]
+        m, d, apply, mj_step = self.model, self.data, self._apply_forces, mujoco.mj_step
+        for _ in range(n):
+            apply(u1, u2, u3, u4)
+            mj_step(m, d)
+        self._fresh = False
+
+    def forward(self) -> None:
+        """Evaluate forces, accelerations and sensors at the current state and held voltages."""
+        if not self._fresh:
+            self._apply_forces(*self._u)
+            mujoco.mj_forward(self.model, self.data)
+            self._fresh = True
+
+    @property
+    def state(self) -> PlantState:
+        self.forward()
+        qpos, qvel = self._qpos, self._qvel
+        quat = qpos[3:7].copy()
+        phi, theta, psi = rpy_from_quat(quat.tolist())
+        yaw = self._yaw + wrap_angle(psi - self._yaw)  # continuous yaw
+        self._yaw = yaw
+        rpy = np.array((phi, theta, yaw))
+        omega = qvel[3:6].copy()
+        a = self._acc_adr
+        return PlantState(
+            t=float(self.data.time),
+            position_W=qpos[0:3].copy(),
+            velocity_W=qvel[0:3].copy(),
+            rpy=rpy,
+            rpy_rate=R_r_inv(rpy) @ omega,
+            omega_B=omega,
+            rotor_speeds=qvel[6:10].copy(),
+            specific_force_S=self._sensordata[a:a + 3].copy(),
+            quat_WB=quat,
+        )
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warnings raised since the last reset, by name (empty when there were none)."""
+        out = {}
+        for i, w in enumerate(self.data.warning):
+            if w.number:
+                out[mujoco.mjtWarning(i).name] = int(w.number)
+        return out
