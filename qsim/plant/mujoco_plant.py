@@ -236,6 +236,15 @@ class MujocoPlant:
             mujoco.mj_forward(self.model, self.data)
             self._fresh = True
 
+    def accelerations(self, u_volts) -> np.ndarray:
+        """Generalised accelerations qacc (10,) at the current state with ``u_volts`` held from now on:
+        free joint (linear in K_E, angular in K_H), then the four rotor hinges [rad/s²]."""
+        lo, hi = self._ulim
+        self._u = [min(hi, max(lo, float(v))) for v in u_volts]
+        self._fresh = False
+        self.forward()
+        return self.data.qacc.copy()
+
     @property
     def state(self) -> PlantState:
         self.forward()

@@ -1,0 +1,85 @@
+"""``qsim bench``: throughput figures measured in one run, reported as ratios.
+
+Wall-clock figures on a shared machine are noisy, so each figure is the best of several repeats and
+every comparison is a ratio of two figures taken in the same run.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import mujoco
+
+from qsim.params import QuadParams
+from qsim.plant.mujoco_plant import MujocoPlant
+
+__all__ = ["bench_physics", "run_bench", "format_bench"]
+
+
+def _best(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | None = None) -> dict:
+    """Physics only: ``MujocoPlant.step`` (forces every 1 ms step) vs a bare ``mj_step`` loop on the
+    same model. Returns µs per physics step for both and their ratio."""
+    plant = MujocoPlant(params)
+    p = plant.params
+    n_periods = int(round(seconds / 0.01))
+    u = [p.hover_voltage] * 4
+
+    def run_plant():
+        plant.reset(position=(0.0, 0.0, 1.0))
+        for _ in range(n_periods):
+            plant.step(u, 0.01)
+
+    m = plant.model
+    d = mujoco.MjData(m)
+    n_steps = n_periods * int(round(0.01 / plant.dt))
+
+    def run_bare():
+        mujoco.mj_resetData(m, d)
+        d.qvel[6:10] = p.hover_speed
+        step = mujoco.mj_step
+        for _ in range(n_steps):
+            step(m, d)
+
+    run_plant()
+    run_bare()  # warm-up
+    t_plant = _best(run_plant, repeats)
+    t_bare = _best(run_bare, repeats)
+    us_plant = t_plant / n_steps * 1e6
+    us_bare = t_bare / n_steps * 1e6
+    return {
+        "physics_step_s": plant.dt,
+        "simulated_s": seconds,
+        "bare_mj_step_us": us_bare,
+        "plant_step_us": us_plant,
+        "plant_overhead_ratio": us_plant / us_bare,
+        "plant_real_time_factor": 1e6 * plant.dt / us_plant,
+        "target_ratio_max": 3.0,
+    }
+
+
+def run_bench(seconds: float = 2.0, repeats: int = 5) -> dict:
+    return {
+        "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
+        "physics": bench_physics(seconds, repeats),
+    }
+
+
+def format_bench(res: dict) -> str:
+    ph = res["physics"]
+    lines = [
+        f"physics only (step {ph['physics_step_s'] * 1e3:g} ms, {ph['simulated_s']:g} s simulated, best of repeats)",
+        f"  bare mj_step loop       {ph['bare_mj_step_us']:8.2f} µs/step",
+        f"  MujocoPlant.step        {ph['plant_step_us']:8.2f} µs/step   ({ph['plant_real_time_factor']:.0f}× real time)",
+        f"  ratio plant / bare      {ph['plant_overhead_ratio']:8.2f}        (target ≤ {ph['target_ratio_max']:g})",
+    ]
+    return "\n".join(lines)

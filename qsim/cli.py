@@ -1,0 +1,128 @@
+"""The ``qsim`` command line.
+
+User mistakes (bad parameters, a missing or malformed file, an unknown key) print one line,
+``qsim: error: ...``, and exit with code 2; no traceback. Set ``QSIM_DEBUG=1`` to see one anyway.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse prints usage first by default)
+        self.exit(2, f"qsim: error: {message}\n")
+
+
+def _params_from_args(args):
+    from qsim.params import load_params
+
+    overrides = {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+        key = key.removeprefix("params.")
+        overrides[key] = _parse_value(value)
+    base = args.params
+    toml_file = None
+    if base not in ("paper", "coherent"):
+        toml_file, base = base, "paper"
+    return load_params(base, overrides, toml_file)
+
+
+def _parse_value(text: str):
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # left as a string; the field's validation names what it expected
+
+
+def _add_param_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", default="paper", metavar="paper|coherent|FILE.toml",
+                   help="parameter set, or a TOML file of overrides (default: paper)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one parameter, e.g. --set vehicle.m=1.5 or --set rotor.d=2.813e-7")
+
+
+def _cmd_crosscheck(args) -> int:
+    from qsim.crosscheck import CHECKS, format_table, rows_to_json, run_crosscheck
+
+    params = _params_from_args(args)
+    for name in args.only or []:
+        if name not in CHECKS:
+            raise ValueError(f"--only: expected one of {', '.join(CHECKS)}, got {name!r}")
+    if args.dt <= 0:
+        raise ValueError(f"--dt: expected a positive physics step in s, got {args.dt}")
+    rows = run_crosscheck(params, args.dt, args.only, args.model)
+    print(f"qsim crosscheck: parameter set '{params.name}', physics step {args.dt * 1e3:g} ms")
+    print(format_table(rows))
+    failed = [r for r in rows if r.passed is False]
+    print(f"\n{len(rows) - len(failed)} of {len(rows)} rows pass or are reported"
+          + (f"; {len(failed)} FAIL" if failed else ""))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"params": params.to_dict(), "dt": args.dt, "rows": rows_to_json(rows)},
+                                              indent=2, ensure_ascii=False))
+        print(f"wrote {args.json}")
+    return 1 if failed else 0
+
+
+def _cmd_bench(args) -> int:
+    from qsim.bench import format_bench, run_bench
+
+    if args.seconds <= 0:
+        raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
+    res = run_bench(args.seconds, args.repeats)
+    print(format_bench(res))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="qsim", description="Quadrotor backstepping/EKF testbed on MuJoCo")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    cc = sub.add_parser("crosscheck", help="analytic model vs MuJoCo, effect by effect")
+    _add_param_args(cc)
+    cc.add_argument("--dt", type=float, default=1e-3, help="physics step in s (default 0.001)")
+    cc.add_argument("--only", action="append", metavar="CHECK", help="run only this check (repeatable)")
+    cc.add_argument("--model", default=None, metavar="FILE.xml", help="MJCF file (default models/quadrotor.xml)")
+    cc.add_argument("--json", metavar="FILE", help="write the table as JSON")
+    cc.set_defaults(func=_cmd_crosscheck)
+
+    b = sub.add_parser("bench", help="throughput benchmark (ratios measured in one run)")
+    b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")
+    b.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported (default 5)")
+    b.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    b.set_defaults(func=_cmd_bench)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, OSError) as exc:
+        if os.environ.get("QSIM_DEBUG"):
+            raise
+        msg = " ".join(str(exc).split())
+        print(f"qsim: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("qsim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

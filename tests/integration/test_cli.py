@@ -1,0 +1,69 @@
+"""The command line: exit codes, one-line errors, JSON output."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from qsim import cli
+from qsim.crosscheck import Row
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "qsim.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["crosscheck", "--set", "vehicle.m=-1"], ["vehicle.m", "positive", "-1"]),
+        (["crosscheck", "--set", "vehicle.nope=1"], ["unknown key", "nope"]),
+        (["crosscheck", "--set", "vehicle.Ix=0"], ["vehicle.Ix", "positive"]),
+        (["crosscheck", "--params", "missing.toml"], ["expected an existing TOML file", "missing.toml"]),
+        (["crosscheck", "--model", "missing.xml"], ["expected an existing MJCF file", "missing.xml"]),
+        (["crosscheck", "--only", "warp"], ["--only", "warp"]),
+        (["frobnicate"], ["invalid choice"]),
+    ],
+)
+def test_user_errors_exit_2_with_one_line(args, words):
+    r = run(*args)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_malformed_toml_exits_2(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text("[vehicle\nm=")
+    r = run("crosscheck", "--params", str(f))
+    assert r.returncode == 2 and "malformed TOML" in r.stderr, r.stderr
+
+
+def test_crosscheck_json_and_exit_code(tmp_path):
+    out = tmp_path / "cc.json"
+    r = run("crosscheck", "--only", "hover", "--only", "gyroscopic", "--json", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "effect" in r.stdout and "PASS" in r.stdout
+    data = json.loads(out.read_text())
+    assert {row["effect"] for row in data["rows"]} == {"hover", "gyroscopic"}
+    assert all(row["passed"] for row in data["rows"])
+
+
+def test_crosscheck_exits_1_when_a_row_fails(monkeypatch, capsys):
+    bad = Row("hover", "forced failure", 0.0, 1.0, 1.0, 0.5, "m", "test")
+    monkeypatch.setattr("qsim.crosscheck.run_crosscheck", lambda *a, **k: [bad])
+    assert cli.main(["crosscheck"]) == 1
+    assert "FAIL" in capsys.readouterr().out
+
+
+def test_bench_writes_json(tmp_path):
+    out = tmp_path / "bench.json"
+    r = run("bench", "--seconds", "0.05", "--repeats", "1", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    ph = data["physics"]
+    assert ph["bare_mj_step_us"] > 0 and ph["plant_step_us"] > 0
+    assert ph["plant_overhead_ratio"] == pytest.approx(ph["plant_step_us"] / ph["bare_mj_step_us"])

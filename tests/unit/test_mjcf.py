@@ -1,0 +1,175 @@
+"""The MJCF vehicle: names, rotor numbering and spins, composite mass and inertia, force mapping,
+sensors, and a warning-free run under random voltages."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from qsim import MujocoPlant, QuadParams, load_params
+from qsim.params import ROTOR_POSITIONS_UNIT, SPIN
+from qsim.plant.mujoco_plant import DEFAULT_MODEL, SCENE_MODEL, load_model
+from qsim.rotations import R_t
+
+
+def composite(model, data):
+    """Total mass, CoM and inertia about the CoM in K_H (frame body axes), from MuJoCo's bodies."""
+    mujoco.mj_forward(model, data)
+    frame = model.body("frame").id
+    R_frame = data.xmat[frame].reshape(3, 3)
+    bodies = [b for b in range(1, model.nbody)]
+    m = sum(model.body_mass[b] for b in bodies)
+    com = sum(model.body_mass[b] * data.xipos[b] for b in bodies) / m
+    I = np.zeros((3, 3))
+    for b in bodies:
+        R = data.ximat[b].reshape(3, 3)
+        Ib = R @ np.diag(model.body_inertia[b]) @ R.T
+        r = data.xipos[b] - com
+        I += Ib + model.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
+    return m, com, R_frame.T @ I @ R_frame
+
+
+def test_every_element_is_named():
+    m = load_model(DEFAULT_MODEL)
+    for kind, count in (
+        (mujoco.mjtObj.mjOBJ_BODY, m.nbody),
+        (mujoco.mjtObj.mjOBJ_JOINT, m.njnt),
+        (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom),
+        (mujoco.mjtObj.mjOBJ_SITE, m.nsite),
+        (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu),
+        (mujoco.mjtObj.mjOBJ_SENSOR, m.nsensor),
+    ):
+        for i in range(1 if kind == mujoco.mjtObj.mjOBJ_BODY else 0, count):
+            assert mujoco.mj_id2name(m, kind, i), f"unnamed {kind.name} #{i}"
+
+
+def test_xml_as_written_matches_table2():
+    """The raw file (before MujocoPlant rewrites it) already describes the Table 2 vehicle."""
+    model = mujoco.MjModel.from_xml_path(str(DEFAULT_MODEL))
+    data = mujoco.MjData(model)
+    m, com, I = composite(model, data)
+    assert m == pytest.approx(1.4, abs=1e-12), m
+    np.testing.assert_allclose(com, 0.0, atol=1e-12)
+    np.testing.assert_allclose(I, np.diag([0.0132, 0.0132, 0.0233]), atol=1e-9, err_msg=str(I))
+    for i in range(4):
+        b = model.body(f"rotor{i + 1}").id
+        assert model.body_inertia[b][2] == pytest.approx(5.626e-5, rel=1e-12)
+        np.testing.assert_allclose(model.body_pos[b], 0.23 * np.array(ROTOR_POSITIONS_UNIT[i]), atol=1e-12)
+    p = QuadParams()
+    imu = model.site("imu").id
+    np.testing.assert_allclose(model.site_pos[imu], p.imu.position_B, atol=1e-12)
+    R_site = np.zeros(9)
+    mujoco.mju_quat2Mat(R_site, model.site_quat[imu])
+    np.testing.assert_allclose(R_site.reshape(3, 3), R_t(p.imu.rpy), atol=1e-7)
+    np.testing.assert_allclose(model.opt.gravity, (0, 0, -9.81))
+    assert model.opt.timestep == 1e-3
+
+
+def test_rotor_numbering_and_spin_directions():
+    """Rotor 1 front (+x), 2 right (−y), 3 rear, 4 left; 1 and 3 CCW seen from above (axis +z)."""
+    model = load_model(DEFAULT_MODEL)
+    expected = {1: (1, 0, 0), 2: (0, -1, 0), 3: (-1, 0, 0), 4: (0, 1, 0)}
+    for i in range(1, 5):
+        b = model.body(f"rotor{i}").id
+        np.testing.assert_allclose(model.body_pos[b] / 0.23, expected[i], atol=1e-12)
+        axis = model.jnt_axis[model.joint(f"rotor{i}").id]
+        np.testing.assert_allclose(axis, (0, 0, SPIN[i - 1]), atol=1e-12)
+    assert SPIN == (1, -1, 1, -1)
+
+
+def test_overridden_params_are_written_into_the_model():
+    p = load_params(overrides={"vehicle.m": 1.6, "vehicle.l": 0.25, "vehicle.Iz": 0.026, "rotor.Ir": 5.9e-5})
+    plant = MujocoPlant(p)
+    m, com, I = composite(plant.model, plant.data)
+    assert m == pytest.approx(1.6, abs=1e-12)
+    np.testing.assert_allclose(com, plant.data.xpos[plant.model.body("frame").id], atol=1e-12)
+    np.testing.assert_allclose(I, np.diag([0.0132, 0.0132, 0.026]), atol=1e-12)
+    assert plant.model.body_pos[plant.model.body("rotor2").id][1] == pytest.approx(-0.25)
+
+
+def test_scene_has_floor_and_the_same_vehicle():
+    plant = MujocoPlant(model_path=SCENE_MODEL)
+    assert plant.model.geom("floor").id >= 0
+    m, _, I = composite(plant.model, plant.data)
+    assert m == pytest.approx(1.4) and I[2, 2] == pytest.approx(0.0233)
+
+
+def test_generalised_forces_equal_mj_applyFT_on_the_rotor_bodies():
+    """The scalar force code (qfrc + ctrl) equals thrust and drag torque applied as Cartesian
+    wrenches on each rotor body, body drag on the frame, and the motor torque as a joint torque."""
+    p = QuadParams()
+    plant = MujocoPlant(p)
+    om = [450.0, 430.0, 445.0, 437.0]
+    plant.reset(position=(0.2, 0.1, 1.0), rpy=(0.2, -0.3, 0.9), velocity=(0.5, -0.4, 0.3),
+                body_rates=(0.3, -0.2, 0.5), rotor_speeds=om)
+    u = [17.0, 17.5, 16.8, 17.3]
+    plant._apply_forces(*u)
+    m, d = plant.model, plant.data
+    mujoco.mj_forward(m, d)
+    qfrc = np.zeros(m.nv)
+    R = d.xmat[m.body("frame").id].reshape(3, 3)
+    b, dd, Ir = p.rotor.b, p.rotor.d, p.rotor.Ir
+    for i in range(4):
+        body = m.body(f"rotor{i + 1}").id
+        axis_W = R @ np.array([0, 0, SPIN[i]])
+        F = R @ np.array([0, 0, b * om[i] ** 2])
+        T = -dd * om[i] ** 2 * axis_W
+        mujoco.mj_applyFT(m, d, F, T, d.xpos[body], body, qfrc)
+    v_B = R.T @ d.qvel[0:3]
+    w_B = d.qvel[3:6]
+    mujoco.mj_applyFT(m, d, R @ (-np.array(p.vehicle.Kt) * v_B), R @ (-np.array(p.vehicle.Kr) * w_B),
+                      d.xpos[m.body("frame").id], m.body("frame").id, qfrc)
+    np.testing.assert_allclose(d.qfrc_applied, qfrc, atol=1e-12)
+    r = p.rotor
+    tau = [Ir * (r.k_u * u[i] - r.k_omega0 - r.k_omega1 * om[i] - r.k_omega2 * om[i] ** 2) + dd * om[i] ** 2
+           for i in range(4)]
+    np.testing.assert_allclose(d.actuator_force, tau, atol=1e-12)
+    np.testing.assert_allclose(d.qfrc_actuator[6:10], tau, atol=1e-12)
+
+
+def test_sensors_frames_and_quaternion_order():
+    p = QuadParams()
+    plant = MujocoPlant(p)
+    rpy = (0.2, -0.1, 0.7)
+    plant.reset(rpy=rpy, body_rates=(0.3, -0.2, 0.1))
+    s = plant.state
+    d, m = plant.data, plant.model
+    q = d.sensordata[m.sensor_adr[m.sensor("frame_quat").id]:][:4]
+    np.testing.assert_allclose(q, s.quat_WB, atol=1e-12)  # (w, x, y, z)
+    np.testing.assert_allclose(s.rpy, rpy, atol=1e-12)
+    A_s = R_t(p.imu.rpy)
+    gyro = d.sensordata[m.sensor_adr[m.sensor("gyro").id]:][:3]
+    np.testing.assert_allclose(gyro, A_s.T @ s.omega_B, atol=1e-12)
+
+
+def test_one_second_of_random_voltages_raises_no_warnings():
+    rng = np.random.default_rng(7)
+    plant = MujocoPlant()
+    plant.reset(position=(0, 0, 1))
+    for _ in range(100):
+        plant.step(plant.params.hover_voltage + rng.uniform(-1.0, 1.0, 4), 0.01)
+    s = plant.state
+    assert plant.warnings() == {}, plant.warnings()
+    assert np.all(np.isfinite(s.position_W)) and np.all(s.rotor_speeds > 0)
+
+
+def test_bad_model_files(tmp_path):
+    with pytest.raises(ValueError, match="expected an existing MJCF file"):
+        MujocoPlant(model_path=tmp_path / "none.xml")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbod")
+    with pytest.raises(ValueError, match="could not load"):
+        MujocoPlant(model_path=bad)
+    empty = tmp_path / "empty.xml"
+    empty.write_text("<mujoco><worldbody/></mujoco>")
+    with pytest.raises(ValueError, match="body named 'frame'"):
+        MujocoPlant(model_path=empty)
+
+
+def test_step_validates_dt():
+    plant = MujocoPlant()
+    with pytest.raises(ValueError, match="whole multiple"):
+        plant.step([17.0] * 4, 0.0015)
+    with pytest.raises(ValueError, match="rotor_speeds"):
+        plant.reset(rotor_speeds=[1.0, 2.0])
