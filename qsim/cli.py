@@ -88,6 +88,24 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_run(args) -> int:
+    from qsim.runner import load_scenario, run_scenario, scenario_from_args
+
+    sc = scenario_from_args(load_scenario(args.scenario), args)
+    out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet)
+    return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0
+
+
+def _cmd_list(args) -> int:
+    from qsim.runner import list_scenarios
+
+    items = list_scenarios()
+    w = max(map(len, items), default=0)
+    for name, desc in items.items():
+        print(f"{name.ljust(w)}  {desc}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="qsim", description="Quadrotor backstepping/EKF testbed on MuJoCo")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -99,6 +117,16 @@ def build_parser() -> argparse.ArgumentParser:
     cc.add_argument("--model", default=None, metavar="FILE.xml", help="MJCF file (default models/quadrotor.xml)")
     cc.add_argument("--json", metavar="FILE", help="write the table as JSON")
     cc.set_defaults(func=_cmd_crosscheck)
+
+    from qsim.runner import add_run_args
+
+    r = sub.add_parser("run", help="run a scenario headless and print its metrics summary")
+    r.add_argument("scenario", help="built-in name (see qsim list) or a path to a scenario script")
+    add_run_args(r)
+    r.set_defaults(func=_cmd_run)
+
+    ls = sub.add_parser("list", help="list the built-in scenarios")
+    ls.set_defaults(func=_cmd_list)
 
     b = sub.add_parser("bench", help="throughput benchmark (ratios measured in one run)")
     b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")

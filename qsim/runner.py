@@ -1,0 +1,185 @@
+"""Running scenarios from the command line or a scenario script: lookup, overrides, summary.
+
+``qsim run NAME`` and ``python scenarios/NAME.py`` both end in :func:`run_scenario`, which prints a
+short table and writes the summary JSON (also when the flight crashed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from qsim.scenario import Scenario
+
+__all__ = ["SCENARIO_DIR", "list_scenarios", "load_scenario", "add_run_args", "scenario_from_args",
+           "run_scenario", "main_for", "SUMMARY_FIELDS"]
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+
+# field: (unit, description), in the order the table prints them
+SUMMARY_FIELDS = {
+    "position_rms_m": ("m", "RMS of ‖ζ − ζ_d‖ against the smoothed reference"),
+    "position_max_m": ("m", "max of ‖ζ − ζ_d‖ against the smoothed reference"),
+    "yaw_rms_rad": ("rad", "RMS of Ψ − Ψ_d against the smoothed reference"),
+    "final_position_error_m": ("m", "‖ζ − last waypoint‖ at the end"),
+    "final_yaw_error_rad": ("rad", "|Ψ − last waypoint's Ψ| at the end"),
+    "settling_time_s": ("s", "time after which ζ stays within 1 cm of the last waypoint (null: never)"),
+    "waypoints_reached": ("", "waypoints whose switching condition (62)-(63) was met"),
+    "waypoints_total": ("", "waypoints in the scenario"),
+    "max_tilt_rad": ("rad", "max angle between z_B and z_E"),
+    "saturation_fraction": ("", "fraction of control samples with a motor voltage at its limit"),
+    "crashed": ("", "the run diverged (NaN state or tilt beyond 90°)"),
+    "sim_time_s": ("s", "simulated time"),
+    "wall_time_s": ("s", "wall-clock time of the loop"),
+    "real_time_factor": ("", "sim_time_s / wall_time_s"),
+}
+
+
+def list_scenarios() -> dict[str, str]:
+    """Built-in scenario names → one-line description (read from the scripts' SCENARIO)."""
+    out = {}
+    for path in sorted(SCENARIO_DIR.glob("*.py")):
+        if path.name.startswith("_"):
+            continue
+        try:
+            out[path.stem] = _load_script(path).description
+        except Exception as exc:  # a broken script should not hide the others
+            out[path.stem] = f"(cannot load: {exc})"
+    return out
+
+
+def _load_script(path: Path) -> Scenario:
+    spec = importlib.util.spec_from_file_location(f"qsim_scenario_{path.stem}", path)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"scenario: cannot import {str(path)!r}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sc = getattr(module, "SCENARIO", None)
+    if not isinstance(sc, Scenario):
+        raise ValueError(f"scenario script {str(path)!r}: expected a module-level SCENARIO = qsim.Scenario(...)")
+    return sc
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A built-in name (``point``) or a path to a scenario script (``my/flight.py``)."""
+    p = Path(name_or_path)
+    if p.suffix == ".py":
+        if not p.is_file():
+            raise ValueError(f"scenario: expected an existing scenario script, got {name_or_path!r}")
+        return _load_script(p)
+    path = SCENARIO_DIR / f"{name_or_path}.py"
+    if not path.is_file() or name_or_path.startswith("_"):
+        names = ", ".join(sorted(list_scenarios()))
+        raise ValueError(f"scenario: unknown name {name_or_path!r}; expected one of {names} or a path to a .py script")
+    return _load_script(path)
+
+
+def add_run_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
+    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ap.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
+    ap.add_argument("--controller", choices=("full", "simplified"), help="controller variant")
+    ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key, e.g. --set filter_pole=2 --set params.vehicle.m=1.5 "
+                         "--set controller_params.rotor.d=2.813e-7 (repeatable)")
+    ap.add_argument("--summary", metavar="FILE.json", help="write the summary as JSON")
+    ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def parse_value(text: str) -> Any:
+    """A --set value: TOML syntax (numbers, true/false, [lists], "strings") or a bare word."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def scenario_from_args(sc: Scenario, args) -> Scenario:
+    ov: dict[str, Any] = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+        ov[key.strip()] = parse_value(value.strip())
+    for key in ("duration", "plant", "controller", "params"):
+        v = getattr(args, key, None)
+        if v is not None:
+            ov[key] = v
+    if args.seed is not None and args.seed < 0:
+        raise ValueError(f"--seed: expected a non-negative integer, got {args.seed}")
+    return sc.with_overrides(ov) if ov else sc
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if v == 0.0 or not math.isfinite(v):
+            return f"{v:g}"
+        return f"{v:.4g}" if 1e-3 <= abs(v) < 1e5 else f"{v:.3e}"
+    return str(v)
+
+
+def format_summary(results: dict[str, dict]) -> str:
+    labels = list(results)
+    rows = [("metric", *labels)]
+    for key, (unit, _) in SUMMARY_FIELDS.items():
+        rows.append((f"{key}" + (f" [{unit}]" if unit else ""), *(_fmt(results[l].get(key)) for l in labels)))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, quiet: bool = False) -> dict:
+    """Run the scenario (and its variants side by side); print and optionally write the summary.
+    Returns the summary dict. A crashed run is reported, not raised."""
+    from qsim.sim import simulate
+
+    runs = [(label, sc.with_overrides(dict(ov), variants=())) for label, ov in sc.variants] or [(sc.name, sc)]
+    results, events = {}, {}
+    for label, variant in runs:
+        res = simulate(variant, seed=seed)
+        results[label] = res.metrics
+        events[label] = [[t, e] for t, e in res.events]
+    out = {"scenario": sc.name, "seed": seed, "config": sc.to_dict(), "metrics": results, "events": events}
+    if summary:
+        Path(summary).write_text(json.dumps(out, indent=2, default=float))
+    if not quiet:
+        print(f"qsim run {sc.name} (seed {seed}, plant {sc.plant}, params {sc.params}): {sc.description}")
+        print(format_summary(results))
+        for label, m in results.items():
+            if m["crashed"]:
+                print(f"CRASH [{label}] at t = {m['crash_time_s']:.2f} s: {m['crash_reason']}")
+        if summary:
+            print(f"summary written to {summary}")
+    return out
+
+
+def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
+    """``main()`` of a scenario script: the options of ``qsim run`` for this one scenario."""
+    import os
+    import sys
+
+    from qsim.cli import _Parser
+
+    ap = _Parser(prog=f"python scenarios/{sc.name}.py", description=sc.description)
+    add_run_args(ap)
+    args = ap.parse_args(argv)
+    try:
+        out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet)
+    except ValueError as exc:
+        if os.environ.get("QSIM_DEBUG"):
+            raise
+        print(f"qsim: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0

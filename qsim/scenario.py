@@ -1,0 +1,171 @@
+"""Scenarios as data: what to fly, on which plant, with which controller and parameters.
+
+A :class:`Scenario` is frozen; :meth:`Scenario.with_overrides` returns a validated copy with
+``--set``-style keys changed (``duration``, ``controller``, ``params``, ``params.vehicle.m``,
+``controller_params.rotor.d``, ``waypoints`` ...). Unknown keys and bad values raise ``ValueError``
+naming the key, what was expected and what was received.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+from qsim.params import PARAMETER_SETS, QuadParams, load_params
+
+__all__ = ["Scenario", "VARIANT_KEYS"]
+
+VARIANT_KEYS = ("controller", "plant", "params")
+
+
+def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from None
+    if len(vals) != n:
+        raise ValueError(f"{name}: expected {n} numbers, got {len(vals)} ({value!r})")
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{name}: expected finite numbers, got {value!r}")
+    return vals
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One flight.
+
+    Attributes:
+        name: short identifier (``qsim run NAME``).
+        description: one line for ``qsim list``.
+        waypoints: targets (x, y, z, Ψ) [m, m, m, rad] after the start pose, at least one.
+        duration: simulated time [s].
+        initial_position, initial_rpy, initial_velocity (K_E), initial_body_rates (K_H): start state;
+            rotors start at the hover speed of the plant's parameters.
+        plant: ``"mujoco"`` or ``"analytic"``.
+        controller: ``"full"`` or ``"simplified"`` (eq. (38) vs (39)).
+        params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
+        param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
+        controller_param_overrides: overrides of the controller's nominal model on top of the plant's.
+        physics_dt, control_dt: physics step and control period [s] (1 ms and 10 ms, §0.5).
+        filter_pole: p_W of the reference filter W(s) [rad/s] (§0.5).
+        dzeta0, dpsi0: switching thresholds Δζ₀ [m²] and ΔΨ₀ [rad] of eq. (62)-(63).
+        tilt_limit_deg: limit on the roll/pitch references [deg] (§0.5).
+        variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
+            (label, overrides) pair and ``qsim run`` reports them side by side.
+    """
+
+    name: str
+    waypoints: tuple[tuple[float, float, float, float], ...]
+    duration: float
+    description: str = ""
+    initial_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_body_rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    plant: str = "mujoco"
+    controller: str = "full"
+    params: str = "paper"
+    param_overrides: Mapping[str, Any] = field(default_factory=dict)
+    controller_param_overrides: Mapping[str, Any] = field(default_factory=dict)
+    physics_dt: float = 1e-3
+    control_dt: float = 0.01
+    filter_pole: float = 1.0
+    dzeta0: float = 0.1**2
+    dpsi0: float = 0.1
+    tilt_limit_deg: float = 35.0
+    variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
+
+    def __post_init__(self) -> None:
+        wps = self.waypoints
+        if not isinstance(wps, (list, tuple)) or len(wps) == 0:
+            raise ValueError(f"waypoints: expected at least one (x, y, z, psi) waypoint, got {wps!r}")
+        object.__setattr__(self, "waypoints", tuple(_finite_tuple(f"waypoints[{i}]", w, 4) for i, w in enumerate(wps)))
+        for name in ("initial_position", "initial_rpy", "initial_velocity", "initial_body_rates"):
+            object.__setattr__(self, name, _finite_tuple(name, getattr(self, name), 3))
+        for name, lo in (("duration", 0.0), ("physics_dt", 0.0), ("control_dt", 0.0), ("filter_pole", 0.0),
+                         ("dzeta0", 0.0), ("dpsi0", 0.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > lo:
+                raise ValueError(f"{name}: expected a positive number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if not 0.0 < self.tilt_limit_deg < 90.0:
+            raise ValueError(f"tilt_limit_deg: expected a value in (0, 90), got {self.tilt_limit_deg!r}")
+        if self.plant not in ("mujoco", "analytic"):
+            raise ValueError(f"plant: expected 'mujoco' or 'analytic', got {self.plant!r}")
+        if self.controller not in ("full", "simplified"):
+            raise ValueError(f"controller: expected 'full' or 'simplified', got {self.controller!r}")
+        if self.params not in PARAMETER_SETS:
+            raise ValueError(f"params: expected one of {', '.join(PARAMETER_SETS)}, got {self.params!r}")
+        ratio = self.control_dt / self.physics_dt
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"control_dt: expected a whole multiple of physics_dt = {self.physics_dt} s, got {self.control_dt}"
+            )
+        if abs(self.duration / self.control_dt - round(self.duration / self.control_dt)) > 1e-6:
+            raise ValueError(f"duration: expected a whole number of control periods ({self.control_dt} s), "
+                             f"got {self.duration}")
+        # validate the parameter overrides now, so a bad key fails before anything runs
+        self.plant_params()
+        self.controller_params()
+        for label, ov in self.variants:
+            self.with_overrides(dict(ov), variants=())
+
+    # ----------------------------------------------------------------------------------------------
+    def plant_params(self) -> QuadParams:
+        return load_params(self.params, dict(self.param_overrides))
+
+    def controller_params(self) -> QuadParams:
+        """The controller's nominal model: the plant's parameters with ``controller_param_overrides``."""
+        return load_params(self.params, {**dict(self.param_overrides), **dict(self.controller_param_overrides)})
+
+    def with_overrides(self, overrides: Mapping[str, Any], **direct) -> "Scenario":
+        """Copy with keys replaced. Keys: any field name, ``params.GROUP.FIELD`` (plant and
+        controller), ``controller_params.GROUP.FIELD`` (controller only)."""
+        kw: dict[str, Any] = dict(direct)
+        plant_ov = dict(self.param_overrides)
+        ctrl_ov = dict(self.controller_param_overrides)
+        names = {f.name for f in fields(self)}
+        for key, value in overrides.items():
+            if key.startswith("params."):
+                plant_ov[key[len("params."):]] = value
+            elif key.startswith("controller_params."):
+                ctrl_ov[key[len("controller_params."):]] = value
+            elif key in names and key not in ("param_overrides", "controller_param_overrides"):
+                kw[key] = _coerce_field(key, value, getattr(self, key))
+            else:
+                raise ValueError(
+                    f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - {'param_overrides', 'controller_param_overrides', 'variants'}))}), "
+                    f"params.GROUP.FIELD or controller_params.GROUP.FIELD"
+                )
+        kw["param_overrides"] = plant_ov
+        kw["controller_param_overrides"] = ctrl_ov
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["param_overrides"] = dict(self.param_overrides)
+        d["controller_param_overrides"] = dict(self.controller_param_overrides)
+        d["variants"] = [[label, dict(ov)] for label, ov in self.variants]
+        return d
+
+
+def _coerce_field(key: str, value: Any, like: Any) -> Any:
+    if isinstance(like, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if isinstance(like, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(like, str):
+        if not isinstance(value, str):
+            raise ValueError(f"{key}: expected a string, got {value!r}")
+        return value
+    if isinstance(like, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{key}: expected a list, got {value!r}")
+        return tuple(value)
+    return value

@@ -1,0 +1,192 @@
+"""The closed loop: plant → (sensors → estimator) → guidance → controller → motors.
+
+:func:`simulate` runs one :class:`~qsim.scenario.Scenario` and returns a :class:`Result` with time
+series in preallocated arrays and a metrics dict. The loop follows EQUATIONS.md §2.5.7: at each
+control sample k it reads the plant, forms the controller input, lets the path tracker pick the
+target, reads the filter outputs and then advances the filter, runs the controller and holds the
+voltages for one control period. A run is fully determined by the scenario and the seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
+from qsim.guidance import PathTracker, ReferenceFilter
+from qsim.plant import make_plant
+from qsim.scenario import Scenario
+
+__all__ = ["simulate", "Result", "SERIES"]
+
+# name: number of columns
+SERIES = {
+    "t": 1,
+    "position": 3,
+    "velocity": 3,
+    "rpy": 3,
+    "omega_B": 3,
+    "rotor_speeds": 4,
+    "ref_position": 3,
+    "ref_velocity": 3,
+    "ref_acceleration": 3,
+    "ref_yaw": 1,
+    "target": 4,
+    "u_volts": 4,
+    "omega_d": 4,
+    "lift": 1,
+    "torques": 3,
+    "rpy_d": 3,
+    "saturated": 1,
+}
+
+
+@dataclass
+class Result:
+    """Time series (rows = control samples, the state *before* each sample's command) and metrics."""
+
+    scenario: Scenario
+    seed: int
+    series: dict[str, np.ndarray]
+    metrics: dict
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.series[key]
+
+
+def _alloc(n: int) -> dict[str, np.ndarray]:
+    return {k: (np.full(n, np.nan) if c == 1 else np.full((n, c), np.nan)) for k, c in SERIES.items()}
+
+
+def simulate(scenario: Scenario, *, seed: int = 0, plant=None) -> Result:
+    """Run ``scenario``; ``seed`` seeds every random source (none yet with the true-state loop).
+
+    ``plant``: optionally a ready plant (otherwise built from the scenario's kind and parameters).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    sc = scenario
+    plant_params = sc.plant_params()
+    ctrl_params = sc.controller_params()
+    if plant is None:
+        plant = make_plant(sc.plant, plant_params, sc.physics_dt)
+    Ts = sc.control_dt
+    plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
+                body_rates=sc.initial_body_rates)
+    ctrl = Backstepping(ctrl_params, ControllerConfig(variant=sc.controller, Ts=Ts,
+                                                      tilt_limit_rad=math.radians(sc.tilt_limit_deg)))
+    yaw0 = sc.initial_rpy[2]
+    tracker = PathTracker.from_start(sc.initial_position, yaw0, sc.waypoints, dzeta0=sc.dzeta0, dpsi0=sc.dpsi0)
+    filt = ReferenceFilter(p_w=sc.filter_pole, Ts=Ts, channels=4)
+    filt.reset((*sc.initial_position, yaw0))
+
+    n = int(round(sc.duration / Ts))
+    S = _alloc(n)
+    t_, pos_, vel_, rpy_, om_, rot_ = S["t"], S["position"], S["velocity"], S["rpy"], S["omega_B"], S["rotor_speeds"]
+    rp_, rv_, ra_, ry_, tg_ = S["ref_position"], S["ref_velocity"], S["ref_acceleration"], S["ref_yaw"], S["target"]
+    u_, od_, f_, T_, rd_, sat_ = S["u_volts"], S["omega_d"], S["lift"], S["torques"], S["rpy_d"], S["saturated"]
+    events: list[tuple[float, str]] = []
+    crash = None
+    wall0 = time.perf_counter()
+    k = 0
+    try:
+        for k in range(n):
+            s = plant.state
+            t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
+            # -- the seam: the controller input is the true state here; an estimator replaces it
+            x = ControlInput.from_plant_state(s)
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(x.rpy[0]) * math.cos(x.rpy[1]))))
+            if not all(math.isfinite(v) for v in x.position_W) or not all(math.isfinite(v) for v in x.rpy):
+                crash = (t, "state is not finite (NaN or inf)")
+            elif tilt > math.pi / 2:
+                crash = (t, f"tilt {math.degrees(tilt):.0f}° beyond 90°")
+            t_[k] = t
+            pos_[k] = x.position_W
+            vel_[k] = x.velocity_W
+            rpy_[k] = x.rpy
+            om_[k] = s.omega_B
+            rot_[k] = x.rotor_speeds
+            if crash is not None:
+                break
+            # -- guidance: target selection (62)-(63), then filter outputs, then advance the filter
+            target = tracker.update(x.position_W, x.rpy[2])
+            if tracker.event is not None:
+                events.append((t, f"waypoint {tracker.event} reached"))
+            ref = Reference.from_filter(filt.outputs())
+            filt.step(target)
+            # -- controller and motors
+            cmd = ctrl.step(x, ref)
+            rp_[k] = ref.pos
+            rv_[k] = ref.vel
+            ra_[k] = ref.acc
+            ry_[k] = ref.yaw
+            tg_[k] = target
+            u_[k] = cmd.u_volts
+            od_[k] = cmd.omega_d
+            f_[k] = cmd.f
+            T_[k] = cmd.T
+            rd_[k] = cmd.rpy_d
+            sat_[k] = any(cmd.saturated)
+            plant.step(cmd.u_volts, Ts)
+        else:
+            k = n
+    except KeyboardInterrupt:
+        crash = (k * Ts, "interrupted")
+    wall = time.perf_counter() - wall0
+    m = k + 1 if crash is not None and k < n else n
+    series = {key: arr[:m] for key, arr in S.items()}
+    if crash is not None:
+        events.append((crash[0], f"crash: {crash[1]}"))
+    metrics = _metrics(sc, series, tracker, ctrl, crash, wall, plant_params)
+    return Result(sc, int(seed), series, metrics, events)
+
+
+def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float, params) -> dict:
+    valid = ~np.isnan(S["ref_yaw"])
+    e = S["position"][valid] - S["ref_position"][valid]
+    en = np.linalg.norm(e, axis=1) if len(e) else np.zeros(0)
+    ey = S["rpy"][valid, 2] - S["ref_yaw"][valid]
+    final = np.array(sc.waypoints[-1])
+    last_pos = S["position"][-1]
+    # the final yaw target as the tracker made it continuous
+    final_yaw = float(tracker.waypoints[-1, 3])
+    dist_final = np.linalg.norm(S["position"] - final[:3], axis=1)
+    settle_tol = 0.01
+    outside = np.nonzero(dist_final > settle_tol)[0]
+    if len(outside) == 0:
+        settling = 0.0
+    elif outside[-1] == len(dist_final) - 1:
+        settling = None
+    else:
+        settling = float(S["t"][outside[-1] + 1])
+    tilt = np.arccos(np.clip(np.cos(S["rpy"][:, 0]) * np.cos(S["rpy"][:, 1]), -1, 1))
+    sim_time = float(S["t"][-1] + sc.control_dt) if len(S["t"]) else 0.0
+    if crash is not None:
+        sim_time = float(crash[0])
+    return {
+        "position_rms_m": float(np.sqrt(np.mean(en**2))) if len(en) else float("nan"),
+        "position_max_m": float(np.max(en)) if len(en) else float("nan"),
+        "position_max_axis_m": [float(v) for v in np.max(np.abs(e), axis=0)] if len(e) else [float("nan")] * 3,
+        "yaw_rms_rad": float(np.sqrt(np.mean(ey**2))) if len(ey) else float("nan"),
+        "final_position_error_m": float(np.linalg.norm(last_pos - final[:3])),
+        "final_yaw_error_rad": float(abs(S["rpy"][-1, 2] - final_yaw)),
+        "settling_time_s": settling,
+        "waypoints_reached": int(tracker.reached),
+        "waypoints_total": len(sc.waypoints),
+        "max_tilt_rad": float(np.max(tilt)) if len(tilt) else float("nan"),
+        "saturation_fraction": float(np.mean(S["saturated"][valid])) if valid.any() else 0.0,
+        "tilt_limited_count": int(ctrl.tilt_limited_count),
+        "lift_clamped_count": int(ctrl.lift_clamped_count),
+        "crashed": crash is not None and crash[1] != "interrupted",
+        "crash_reason": None if crash is None else crash[1],
+        "crash_time_s": None if crash is None else float(crash[0]),
+        "rotor_speed_range_radps": [float(np.nanmin(S["rotor_speeds"])), float(np.nanmax(S["rotor_speeds"]))],
+        "voltage_range_V": [float(np.nanmin(S["u_volts"])), float(np.nanmax(S["u_volts"]))] if valid.any() else [],
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+        "real_time_factor": sim_time / wall if wall > 0 else float("inf"),
+    }
