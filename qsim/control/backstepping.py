@@ -1,0 +1,374 @@
+"""Backstepping controller of Section 4.2 (eq. (15)-(43)), corrected per EQUATIONS.md §2.5.
+
+Cascade, one call per sample T_s (EQUATIONS.md §2.5.7 step 6):
+
+    position law (28) → lift f and roll/pitch references (33)-(35) → attitude law (38)
+    → allocation (42), corrected → rotor law (40), solved explicitly → motor voltages u_m [V]
+
+Frames and units (EQUATIONS.md §2.1): K_E world, z up; ζ, ζ̇ in K_E [m, m/s]; η = (Φ, Θ, Ψ) Z-Y-X
+angles [rad]; η̇ Euler-angle rates [rad/s]; T = (T₁, T₂, T₃) in K_H [N m]; f [N]; Ω [rad/s]; u [V].
+
+Variants:
+    ``full``: f_ξ = −G − (1/m) R_t K_t R_tᵀ ξ̇ (16), the full f_η of (17), g_η = (I R_r)⁻¹, ξ̈_d and
+        Ψ̈_d from the reference.
+    ``simplified`` (39): f_ξ = −G, f_η = −I⁻¹[η̇ × (I η̇ + h)], g_η = I⁻¹, and by default also the
+        paper's "further simplification" ξ̈_d = η̈_d = 0 (``ControllerConfig.acc_feedforward``).
+Both: η̇_d = η̈_d = 0 for roll and pitch (EQUATIONS.md §0.5); the yaw error Ψ_d − Ψ is **not
+wrapped**, so Ψ and Ψ_d must both be continuous (unwrapped) angles in the same branch — the path
+tracker and the plants provide that, and a wrapped error would turn the long way after a 2π jump
+of only one of them.
+
+Gyroscopic term: h = s_g I_r Σ s_i Ω_i e₃ with the measured rotor speeds, s_g = +1 for ``physical``
+(h = −I_r Ω_r e₃, EQUATIONS.md §0.2, E6) and −1 for ``paper`` (the printed (9)); the same meaning as
+the analytic plant's ``gyro`` option.
+
+The controller's :class:`~qsim.params.QuadParams` is its own nominal model; it may differ from the
+plant's. :meth:`Backstepping.compute` is pure scalar ``math`` on Python floats (numpy scalars work
+but are about 2x slower; use :meth:`ControlInput.from_plant_state`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple, Sequence
+
+from qsim.params import QuadParams
+
+__all__ = [
+    "ControllerGains",
+    "ControllerConfig",
+    "ControlInput",
+    "Reference",
+    "Command",
+    "Backstepping",
+    "GYRO_SIGNS",
+]
+
+# Same meaning as qsim.plant.analytic.GYRO_SIGNS (a unit test keeps them equal): h = sign · I_r Σ s_i Ω_i e₃.
+GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
+VARIANTS = ("full", "simplified")
+
+
+def _gain(default: tuple[float, ...], doc: str):
+    return field(default=default, metadata={"doc": doc})
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Diagonals of the gain matrices of Table 3 (E31: the table is the controller gains). All > 0.
+
+    Position: per axis s² + (a₁+a₂)s + (1+a₁a₂), eq. (32). Attitude: the same form, eq. (38).
+    Rotor: error rate κ = (1+a_m1 a_m2)/(1+a_m1+a_m2) [1/s], eq. (43) with E17.
+    """
+
+    A_xi1: tuple[float, float, float] = _gain((2.0, 1.6, 1.6), "A_ξ1, position, (x, y, z) [1/s]")
+    A_xi2: tuple[float, float, float] = _gain((1.2, 1.2, 1.2), "A_ξ2, position, (x, y, z) [1/s]")
+    A_eta1: tuple[float, float, float] = _gain((12.0, 12.0, 12.0), "A_η1, attitude, (Φ, Θ, Ψ) [1/s]")
+    A_eta2: tuple[float, float, float] = _gain((8.0, 8.0, 8.0), "A_η2, attitude, (Φ, Θ, Ψ) [1/s]")
+    A_m1: tuple[float, float, float, float] = _gain((0.04,) * 4, "A_m1, rotors 1-4 [-]")
+    A_m2: tuple[float, float, float, float] = _gain((0.016,) * 4, "A_m2, rotors 1-4 [-]")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            n = len(f.default)
+            try:
+                vals = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ValueError(f"ControllerGains.{f.name}: expected {n} positive numbers, got {value!r}") from None
+            if len(vals) != n or not all(math.isfinite(v) and v > 0 for v in vals):
+                raise ValueError(f"ControllerGains.{f.name}: expected {n} positive numbers, got {value!r}")
+            object.__setattr__(self, f.name, vals)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Controller options.
+
+    Attributes:
+        variant: ``"full"`` (eq. (16)-(17), (28), (38)) or ``"simplified"`` (eq. (39)).
+        Ts: sample time [s]; used for the backward difference Ω̇_d (EQUATIONS.md §2.5.6).
+        tilt_limit_rad: bound on |Φ_d| and |Θ_d| [rad], in (0, π/2); default 35° (§0.5).
+        gyro: ``"physical"`` (default, §0.2) or ``"paper"``; sign of h, see the module docstring.
+        gains: :class:`ControllerGains` (Table 3).
+        min_lift_fraction: f is clamped to at least this fraction of the nominal m g (> 0, < 1),
+            because (33)-(35) need f > 0.
+        acc_feedforward: use the reference accelerations ξ̈_d and Ψ̈_d. None (default) means True for
+            ``full`` and False for ``simplified`` (the "further simplification" after (39)). The
+            simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
+    """
+
+    variant: str = "full"
+    Ts: float = 0.01
+    tilt_limit_rad: float = math.radians(35.0)
+    gyro: str = "physical"
+    gains: ControllerGains = field(default_factory=ControllerGains)
+    min_lift_fraction: float = 0.05
+    acc_feedforward: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"ControllerConfig.variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        if self.gyro not in GYRO_SIGNS:
+            raise ValueError(f"ControllerConfig.gyro: expected one of {', '.join(GYRO_SIGNS)}, got {self.gyro!r}")
+        for name, lo, hi, unit in (
+            ("Ts", 0.0, math.inf, "s"),
+            ("tilt_limit_rad", 0.0, math.pi / 2, "rad"),
+            ("min_lift_fraction", 0.0, 1.0, "-"),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v < hi:
+                raise ValueError(f"ControllerConfig.{name}: expected a number in ({lo}, {hi}) [{unit}], got {v!r}")
+        if not (self.acc_feedforward is None or isinstance(self.acc_feedforward, bool)):
+            raise ValueError(
+                f"ControllerConfig.acc_feedforward: expected None, True or False, got {self.acc_feedforward!r}"
+            )
+        if not isinstance(self.gains, ControllerGains):
+            raise ValueError(f"ControllerConfig.gains: expected a ControllerGains, got {self.gains!r}")
+
+
+class ControlInput(NamedTuple):
+    """What the controller sees (truth or estimate); sequences of Python floats."""
+
+    position_W: Sequence[float]  # ζ in K_E [m], (3,)
+    velocity_W: Sequence[float]  # ζ̇ in K_E [m/s], (3,)
+    rpy: Sequence[float]  # η = (Φ, Θ, Ψ) [rad], Ψ continuous, (3,)
+    rpy_rate: Sequence[float]  # η̇ [rad/s], (3,)
+    rotor_speeds: Sequence[float]  # Ω_i ≥ 0 [rad/s], (4,)
+
+    @classmethod
+    def from_plant_state(cls, s) -> "ControlInput":
+        """From a :class:`qsim.plant.PlantState` (numpy arrays → lists of floats)."""
+        return cls(s.position_W.tolist(), s.velocity_W.tolist(), s.rpy.tolist(), s.rpy_rate.tolist(),
+                   s.rotor_speeds.tolist())
+
+
+class Reference(NamedTuple):
+    """Desired ξ_d, ξ̇_d, ξ̈_d in K_E [m, m/s, m/s²] and Ψ_d, Ψ̇_d, Ψ̈_d [rad, rad/s, rad/s²]."""
+
+    pos: Sequence[float]
+    vel: Sequence[float]
+    acc: Sequence[float]
+    yaw: float
+    yaw_rate: float
+    yaw_acc: float
+
+    @classmethod
+    def from_filter(cls, outputs) -> "Reference":
+        """From :meth:`qsim.guidance.ReferenceFilter.outputs` with channels (x, y, z, Ψ)."""
+        y, yd, ydd = outputs
+        return cls(y[:3], yd[:3], ydd[:3], y[3], yd[3], ydd[3])
+
+    @classmethod
+    def hold(cls, pos, yaw: float) -> "Reference":
+        """A constant set point (all derivatives zero)."""
+        return cls(tuple(float(v) for v in pos), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(yaw), 0.0, 0.0)
+
+
+class Command(NamedTuple):
+    """Output of one controller sample."""
+
+    u_volts: tuple[float, float, float, float]  # motor voltages after saturation [V]
+    omega_d: tuple[float, float, float, float]  # desired rotor speeds Ω_d [rad/s]
+    f: float  # lift [N] (after clamping)
+    T: tuple[float, float, float]  # body torques (T₁, T₂, T₃) in K_H [N m]
+    rpy_d: tuple[float, float, float]  # (Φ_d, Θ_d, Ψ_d) [rad]
+    tilt_limited: bool  # an asin argument in (35) was clipped to ±sin(tilt_limit)
+    lift_clamped: bool  # f from (33) was below the minimum (or undefined) and was clamped
+    saturated: tuple[bool, bool, bool, bool]  # voltage of motor i was clipped to [u_min, u_max]
+
+
+class Backstepping:
+    """The backstepping controller with its nominal model ``params``.
+
+    :meth:`compute` is side-effect free; :meth:`step` wraps it, keeps Ω_d of the previous sample for
+    the backward difference Ω̇_d and counts the flags.
+    """
+
+    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig()) -> None:
+        if not isinstance(params, QuadParams):
+            raise ValueError(f"Backstepping: params expected a QuadParams, got {type(params).__name__}")
+        if not isinstance(config, ControllerConfig):
+            raise ValueError(f"Backstepping: config expected a ControllerConfig, got {type(config).__name__}")
+        if not params.rotor.d > 0:
+            raise ValueError(f"Backstepping: params.rotor.d expected > 0 (yaw allocation (42) divides by d), "
+                             f"got {params.rotor.d!r}")
+        self.params = params
+        self.config = config
+        v, r, gn = params.vehicle, params.rotor, config.gains
+        self.kappa = tuple((1.0 + a1 * a2) / (1.0 + a1 + a2) for a1, a2 in zip(gn.A_m1, gn.A_m2))  # E17
+        kp = [1.0 + a1 * a2 for a1, a2 in zip(gn.A_xi1, gn.A_xi2)]  # I₃ + A_ξ2 A_ξ1, eq. (28)
+        kd = [a1 + a2 for a1, a2 in zip(gn.A_xi1, gn.A_xi2)]  # A_ξ1 + A_ξ2
+        ka = [1.0 + a1 * a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]  # eq. (38)
+        kb = [a1 + a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]
+        self._full = config.variant == "full"
+        self._ff = self._full if config.acc_feedforward is None else config.acc_feedforward
+        self._c = (
+            v.m, v.g, v.Ix, v.Iy, v.Iz, *v.Kt, *v.Kr,
+            GYRO_SIGNS[config.gyro] * r.Ir,
+            *kp, *kd, *ka, *kb,
+            math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g,
+            r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u, *self.kappa, 1.0 / config.Ts, r.u_min, r.u_max,
+        )
+        self._mix = (1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget Ω_d of the previous sample and zero the counters."""
+        self.omega_d_prev: tuple[float, float, float, float] | None = None
+        self.steps = 0
+        self.tilt_limited_count = 0
+        self.lift_clamped_count = 0
+        self.saturated_samples = 0  # samples with at least one motor saturated
+        self.saturated_count = [0, 0, 0, 0]  # per motor
+
+    def allocate(self, T, f: float) -> tuple[float, float, float, float]:
+        """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: corrected eq. (42), the exact
+        inverse of (8) (E15: last column (4b)⁻¹, not (4d)⁻¹). Not clipped."""
+        i2lb, i4d, i4b = self._mix
+        T1, T2, T3 = T
+        fb = f * i4b
+        return (
+            fb - T2 * i2lb - T3 * i4d,
+            fb - T1 * i2lb + T3 * i4d,
+            fb + T2 * i2lb - T3 * i4d,
+            fb + T1 * i2lb + T3 * i4d,
+        )
+
+    def compute(self, x: ControlInput, ref: Reference, omega_d_prev=None) -> Command:
+        """One sample of the control law. ``omega_d_prev``: Ω_d (4,) of the previous sample, or None at
+        the first sample (then Ω̇_d = 0)."""
+        (m, g, Ix, Iy, Iz, ktx, kty, ktz, krx, kry, krz, hIr,
+         kpx, kpy, kpz, kdx, kdy, kdz, ka1, ka2, ka3, kb1, kb2, kb3,
+         s_max, f_min, k0, k1, k2, iku, kap1, kap2, kap3, kap4, iTs, u_min, u_max) = self._c
+        px, py, pz = x.position_W
+        vx, vy, vz = x.velocity_W
+        phi, th, psi = x.rpy
+        dphi, dth, dpsi = x.rpy_rate
+        o1, o2, o3, o4 = x.rotor_speeds
+        xd, yd, zd = ref.pos
+        vxd, vyd, vzd = ref.vel
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(th), math.sin(th)
+        cp, sp = math.cos(psi), math.sin(psi)
+
+        # Position law, eq. (28): ν = ξ̈_d − f_ξ + (I₃ + A_ξ2A_ξ1) q_ξ1 + (A_ξ1 + A_ξ2) q̇_ξ1 (E10-E12)
+        nux = kpx * (xd - px) + kdx * (vxd - vx)
+        nuy = kpy * (yd - py) + kdy * (vyd - vy)
+        nuz = kpz * (zd - pz) + kdz * (vzd - vz) + g
+        if self._ff:
+            axd, ayd, azd = ref.acc
+            nux += axd
+            nuy += ayd
+            nuz += azd
+        if self._full:
+            # −f_ξ − G = (1/m) R_t K_t R_tᵀ ξ̇, eq. (16)
+            r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
+            r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
+            r20, r21, r22 = -st, sf * ct, cf * ct
+            dx = ktx * (r00 * vx + r10 * vy + r20 * vz) / m
+            dy = kty * (r01 * vx + r11 * vy + r21 * vz) / m
+            dz = ktz * (r02 * vx + r12 * vy + r22 * vz) / m
+            nux += r00 * dx + r01 * dy + r02 * dz
+            nuy += r10 * dx + r11 * dy + r12 * dz
+            nuz += r20 * dx + r21 * dy + r22 * dz
+
+        # Lift and roll/pitch references, eq. (33)-(35); C_Φd in (35) per E14, Ψ the current yaw
+        den = cf * ct
+        f = m * nuz / den if den > 1e-9 else -1.0
+        lift_clamped = not f >= f_min  # also catches NaN
+        if lift_clamped:
+            f = f_min
+        ux = m * nux / f
+        uy = m * nuy / f
+        tilt_limited = False
+        s = sp * ux - cp * uy
+        if s > s_max:
+            s, tilt_limited = s_max, True
+        elif s < -s_max:
+            s, tilt_limited = -s_max, True
+        phid = math.asin(s)
+        s = (cp * ux + sp * uy) / math.cos(phid)
+        if s > s_max:
+            s, tilt_limited = s_max, True
+        elif s < -s_max:
+            s, tilt_limited = -s_max, True
+        thd = math.asin(s)
+        psid = ref.yaw
+
+        # Attitude law, eq. (38): T = g_η⁻¹ ν_η, ν_η = e − f_η with e = η̈_d + (I₃ + A_η2A_η1) q_η1
+        # + (A_η1 + A_η2) q̇_η1; η̇_d = η̈_d = 0 for roll and pitch (§0.5); yaw error not wrapped
+        e1 = ka1 * (phid - phi) - kb1 * dphi
+        e2 = ka2 * (thd - th) - kb2 * dth
+        e3 = ka3 * (psid - psi) + kb3 * (ref.yaw_rate - dpsi)
+        if self._ff:
+            e3 += ref.yaw_acc
+        hz = hIr * (o1 - o2 + o3 - o4)  # h = ±I_r Σ s_i Ω_i e₃ (E6, E8)
+        if self._full:
+            # I R_r f_η = −I Ṙ_r η̇ − K_r R_r η̇ − (R_r η̇) × (I R_r η̇ + h), eq. (17) with E2, E8
+            wx = dphi - st * dpsi
+            wy = cf * dth + sf * ct * dpsi
+            wz = -sf * dth + cf * ct * dpsi
+            cx = -ct * dth * dpsi
+            cy = -sf * dphi * dth + (cf * ct * dphi - sf * st * dth) * dpsi
+            cz = -cf * dphi * dth + (-sf * ct * dphi - cf * st * dth) * dpsi
+            Lx, Ly, Lz = Ix * wx, Iy * wy, Iz * wz + hz
+            # T = I R_r (e − f_η) = I (R_r e + Ṙ_r η̇) + K_r ω + ω × (I ω + h),  ω = R_r η̇
+            T1 = Ix * (e1 - st * e3 + cx) + krx * wx + (wy * Lz - wz * Ly)
+            T2 = Iy * (cf * e2 + sf * ct * e3 + cy) + kry * wy + (wz * Lx - wx * Lz)
+            T3 = Iz * (-sf * e2 + cf * ct * e3 + cz) + krz * wz + (wx * Ly - wy * Lx)
+        else:
+            # eq. (39): T = I (e − f_η) = I e + η̇ × (I η̇ + h)
+            Lx, Ly, Lz = Ix * dphi, Iy * dth, Iz * dpsi + hz
+            T1 = Ix * e1 + (dth * Lz - dpsi * Ly)
+            T2 = Iy * e2 + (dpsi * Lx - dphi * Lz)
+            T3 = Iz * e3 + (dphi * Ly - dth * Lx)
+
+        # Allocation, corrected eq. (42) (E15); clip Ω² at 0 before the square root
+        w1, w2, w3, w4 = self.allocate((T1, T2, T3), f)
+        od1 = math.sqrt(w1) if w1 > 0.0 else 0.0
+        od2 = math.sqrt(w2) if w2 > 0.0 else 0.0
+        od3 = math.sqrt(w3) if w3 > 0.0 else 0.0
+        od4 = math.sqrt(w4) if w4 > 0.0 else 0.0
+
+        # Rotor law, eq. (40) solved for u_m (E17): u = [Ω̇_d − f_m(Ω) + κ (Ω_d − Ω)] / k_u
+        if omega_d_prev is None:
+            dd1 = dd2 = dd3 = dd4 = 0.0
+        else:
+            p1, p2, p3, p4 = omega_d_prev
+            dd1, dd2, dd3, dd4 = (od1 - p1) * iTs, (od2 - p2) * iTs, (od3 - p3) * iTs, (od4 - p4) * iTs
+        u1 = (dd1 + k0 + (k1 + k2 * o1) * o1 + kap1 * (od1 - o1)) * iku
+        u2 = (dd2 + k0 + (k1 + k2 * o2) * o2 + kap2 * (od2 - o2)) * iku
+        u3 = (dd3 + k0 + (k1 + k2 * o3) * o3 + kap3 * (od3 - o3)) * iku
+        u4 = (dd4 + k0 + (k1 + k2 * o4) * o4 + kap4 * (od4 - o4)) * iku
+        s1 = not u_min <= u1 <= u_max
+        s2 = not u_min <= u2 <= u_max
+        s3 = not u_min <= u3 <= u_max
+        s4 = not u_min <= u4 <= u_max
+        if s1 or s2 or s3 or s4:
+            u1 = u_min if u1 < u_min else u_max if u1 > u_max else u1
+            u2 = u_min if u2 < u_min else u_max if u2 > u_max else u2
+            u3 = u_min if u3 < u_min else u_max if u3 > u_max else u3
+            u4 = u_min if u4 < u_min else u_max if u4 > u_max else u4
+
+        return Command(
+            (u1, u2, u3, u4), (od1, od2, od3, od4), f, (T1, T2, T3), (phid, thd, psid),
+            tilt_limited, lift_clamped, (s1, s2, s3, s4),
+        )
+
+    def step(self, x: ControlInput, ref: Reference) -> Command:
+        """:meth:`compute` with the stored Ω_d of the previous sample; updates it and the counters."""
+        cmd = self.compute(x, ref, self.omega_d_prev)
+        self.omega_d_prev = cmd.omega_d
+        self.steps += 1
+        if cmd.tilt_limited:
+            self.tilt_limited_count += 1
+        if cmd.lift_clamped:
+            self.lift_clamped_count += 1
+        sat = cmd.saturated
+        if sat[0] or sat[1] or sat[2] or sat[3]:
+            self.saturated_samples += 1
+            for i in range(4):
+                self.saturated_count[i] += sat[i]
+        return cmd

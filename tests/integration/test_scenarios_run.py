@@ -1,0 +1,61 @@
+"""Every scenario script runs headless (as `python scenarios/NAME.py`) for a short duration, and bad
+scenario input gives one-line errors with exit code 2."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from qsim.runner import SCENARIO_DIR, list_scenarios
+
+SCRIPTS = sorted(p for p in SCENARIO_DIR.glob("*.py") if not p.name.startswith("_"))
+
+
+def run(*args, **kw):
+    return subprocess.run([*args], capture_output=True, text=True, timeout=300, **kw)
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=[p.stem for p in SCRIPTS])
+def test_script_runs_headless(script, tmp_path):
+    out = tmp_path / "s.json"
+    r = run(sys.executable, str(script), "--duration", "1", "--summary", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "position_rms_m" in r.stdout and out.exists()
+
+
+def test_list_names_every_script():
+    assert set(list_scenarios()) == {p.stem for p in SCRIPTS} >= {"point", "compare", "path", "spiral"}
+
+
+def test_run_accepts_a_script_path(tmp_path):
+    script = tmp_path / "hop.py"
+    script.write_text(
+        "from qsim import Scenario\nSCENARIO = Scenario(name='hop', waypoints=((0, 0, 0.2, 0),), duration=2.0)\n"
+    )
+    r = run(sys.executable, "-m", "qsim.cli", "run", str(script), "--plant", "analytic")
+    assert r.returncode == 0, r.stderr
+    assert "hop" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", "nowhere"], ["unknown name", "'nowhere'", "point"]),
+        (["run", "point", "--set", "warp=9"], ["unknown key", "'warp'"]),
+        (["run", "point", "--set", "duration=fast"], ["duration", "number", "fast"]),
+        (["run", "point", "--set", "waypoints=[]"], ["waypoints", "at least one"]),
+        (["run", "point", "--set", "waypoints=[[1, 2, nan, 0]]"], ["waypoints[0]", "finite"]),
+        (["run", "point", "--set", "params.vehicle.m=-2"], ["vehicle.m", "positive"]),
+        (["run", "point", "--set", "control_dt=0.0015"], ["control_dt", "whole multiple"]),
+        (["run", "point", "--set", "noequals"], ["KEY=VALUE"]),
+        (["run", "missing.py"], ["expected an existing scenario script"]),
+    ],
+)
+def test_bad_scenario_input_exit_2_one_line(args, words):
+    r = run(sys.executable, "-m", "qsim.cli", *args)
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
