@@ -14,7 +14,7 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["bench_physics", "run_bench", "format_bench"]
+__all__ = ["bench_physics", "bench_closed_loop", "run_bench", "format_bench"]
 
 
 def _best(fn, repeats: int) -> float:
@@ -67,10 +67,25 @@ def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | N
     }
 
 
+def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
+    """Closed loop on the true state (MuJoCo 1 kHz, controller and guidance 100 Hz), the ``point``
+    scenario: real-time factor of ``simulate`` as users run it, and (from a separate profiled run)
+    the cost per control period of each block."""
+    from qsim.runner import load_scenario
+    from qsim.sim import simulate
+
+    sc = load_scenario("point").with_overrides({"duration": float(seconds)})
+    simulate(sc)  # warm-up
+    rtf = max(simulate(sc).metrics["real_time_factor"] for _ in range(repeats))
+    prof = min((simulate(sc, profile=True).metrics["profile_us"] for _ in range(repeats)), key=lambda d: d["total"])
+    return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
+
+
 def run_bench(seconds: float = 2.0, repeats: int = 5) -> dict:
     return {
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
         "physics": bench_physics(seconds, repeats),
+        "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), max(1, repeats // 2)),
     }
 
 
@@ -82,4 +97,13 @@ def format_bench(res: dict) -> str:
         f"  MujocoPlant.step        {ph['plant_step_us']:8.2f} µs/step   ({ph['plant_real_time_factor']:.0f}× real time)",
         f"  ratio plant / bare      {ph['plant_overhead_ratio']:8.2f}        (target ≤ {ph['target_ratio_max']:g})",
     ]
+    cl = res.get("closed_loop")
+    if cl:
+        pp = cl["per_period_us"]
+        lines += [
+            f"closed loop on true state ({cl['scenario']}, {cl['simulated_s']:g} s, MuJoCo 1 kHz, control 100 Hz)",
+            f"  real-time factor        {cl['real_time_factor']:8.1f}×",
+            "  per control period (profiled run): "
+            + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
+        ]
     return "\n".join(lines)

@@ -62,10 +62,12 @@ def _alloc(n: int) -> dict[str, np.ndarray]:
     return {k: (np.full(n, np.nan) if c == 1 else np.full((n, c), np.nan)) for k, c in SERIES.items()}
 
 
-def simulate(scenario: Scenario, *, seed: int = 0, plant=None) -> Result:
+def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False) -> Result:
     """Run ``scenario``; ``seed`` seeds every random source (none yet with the true-state loop).
 
     ``plant``: optionally a ready plant (otherwise built from the scenario's kind and parameters).
+    ``profile``: time each block (plant, guidance, controller) and report µs per control period in
+    ``metrics["profile_us"]`` (adds a few perf_counter calls per period).
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
@@ -91,10 +93,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None) -> Result:
     u_, od_, f_, T_, rd_, sat_ = S["u_volts"], S["omega_d"], S["lift"], S["torques"], S["rpy_d"], S["saturated"]
     events: list[tuple[float, str]] = []
     crash = None
-    wall0 = time.perf_counter()
+    clock = time.perf_counter
+    cost = {"plant": 0.0, "guidance": 0.0, "controller": 0.0}
+    wall0 = clock()
     k = 0
     try:
         for k in range(n):
+            if profile:
+                c0 = clock()
             s = plant.state
             t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
             # -- the seam: the controller input is the true state here; an estimator replaces it
@@ -112,14 +118,23 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None) -> Result:
             rot_[k] = x.rotor_speeds
             if crash is not None:
                 break
+            if profile:
+                c1 = clock()
+                cost["plant"] += c1 - c0
             # -- guidance: target selection (62)-(63), then filter outputs, then advance the filter
             target = tracker.update(x.position_W, x.rpy[2])
             if tracker.event is not None:
                 events.append((t, f"waypoint {tracker.event} reached"))
             ref = Reference.from_filter(filt.outputs())
             filt.step(target)
+            if profile:
+                c2 = clock()
+                cost["guidance"] += c2 - c1
             # -- controller and motors
             cmd = ctrl.step(x, ref)
+            if profile:
+                c3 = clock()
+                cost["controller"] += c3 - c2
             rp_[k] = ref.pos
             rv_[k] = ref.vel
             ra_[k] = ref.acc
@@ -132,6 +147,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None) -> Result:
             rd_[k] = cmd.rpy_d
             sat_[k] = any(cmd.saturated)
             plant.step(cmd.u_volts, Ts)
+            if profile:
+                cost["plant"] += clock() - c3
         else:
             k = n
     except KeyboardInterrupt:
@@ -142,6 +159,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None) -> Result:
     if crash is not None:
         events.append((crash[0], f"crash: {crash[1]}"))
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall, plant_params)
+    if profile:
+        periods = max(1, m)
+        blocks = {key: v / periods * 1e6 for key, v in cost.items()}
+        blocks["total"] = wall / periods * 1e6
+        blocks["other"] = blocks["total"] - sum(v for key, v in blocks.items() if key != "total")
+        metrics["profile_us"] = blocks
     return Result(sc, int(seed), series, metrics, events)
 
 
