@@ -22,6 +22,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _params_from_args(args):
     from qsim.params import load_params
+    from qsim.runner import parse_value
 
     overrides = {}
     for item in args.set or []:
@@ -29,21 +30,12 @@ def _params_from_args(args):
         if not sep or not key:
             raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
         key = key.removeprefix("params.")
-        overrides[key] = _parse_value(value)
+        overrides[key] = parse_value(value)
     base = args.params
     toml_file = None
     if base not in ("paper", "coherent"):
         toml_file, base = base, "paper"
     return load_params(base, overrides, toml_file)
-
-
-def _parse_value(text: str):
-    import tomllib
-
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # left as a string; the field's validation names what it expected
 
 
 def _add_param_args(p: argparse.ArgumentParser) -> None:

@@ -48,6 +48,8 @@ class Scenario:
         params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
         param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
         controller_param_overrides: overrides of the controller's nominal model on top of the plant's.
+        model: MJCF file for the MuJoCo plant; "" = ``models/quadrotor.xml`` (free space), ``"scene"`` =
+            ``models/scene.xml`` (adds a floor at z = 0: ground contact at speed ends the run as a crash).
         physics_dt, control_dt: physics step and control period [s] (1 ms and 10 ms, §0.5).
         filter_pole: p_W of the reference filter W(s) [rad/s] (§0.5).
         dzeta0, dpsi0: switching thresholds Δζ₀ [m²] and ΔΨ₀ [rad] of eq. (62)-(63).
@@ -69,6 +71,7 @@ class Scenario:
     params: str = "paper"
     param_overrides: Mapping[str, Any] = field(default_factory=dict)
     controller_param_overrides: Mapping[str, Any] = field(default_factory=dict)
+    model: str = ""
     physics_dt: float = 1e-3
     control_dt: float = 0.01
     filter_pole: float = 1.0
@@ -106,6 +109,13 @@ class Scenario:
         if abs(self.duration / self.control_dt - round(self.duration / self.control_dt)) > 1e-6:
             raise ValueError(f"duration: expected a whole number of control periods ({self.control_dt} s), "
                              f"got {self.duration}")
+        if not isinstance(self.model, str):
+            raise ValueError(f"model: expected a path to an MJCF file, 'scene' or '', got {self.model!r}")
+        if self.model not in ("", "scene"):
+            from pathlib import Path
+
+            if not Path(self.model).is_file():
+                raise ValueError(f"model: expected an existing MJCF file, got {self.model!r}")
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
@@ -113,6 +123,11 @@ class Scenario:
             self.with_overrides(dict(ov), variants=())
 
     # ----------------------------------------------------------------------------------------------
+    def model_path(self):
+        from qsim.plant.mujoco_plant import DEFAULT_MODEL, SCENE_MODEL
+
+        return {"": DEFAULT_MODEL, "scene": SCENE_MODEL}.get(self.model, self.model)
+
     def plant_params(self) -> QuadParams:
         return load_params(self.params, dict(self.param_overrides))
 

@@ -20,7 +20,9 @@ from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
 
-__all__ = ["simulate", "Result", "SERIES"]
+__all__ = ["simulate", "Result", "SERIES", "CRASH_CONTACT_SPEED"]
+
+CRASH_CONTACT_SPEED = 0.5  # m/s: touching the floor faster than this is a crash, not a landing
 
 # name: number of columns
 SERIES = {
@@ -75,7 +77,9 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     plant_params = sc.plant_params()
     ctrl_params = sc.controller_params()
     if plant is None:
-        plant = make_plant(sc.plant, plant_params, sc.physics_dt)
+        extra = {"model_path": sc.model_path()} if sc.plant == "mujoco" else {}
+        plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
+    contact = getattr(plant, "ground_contact_speed", None)
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
                 body_rates=sc.initial_body_rates)
@@ -110,6 +114,10 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 crash = (t, "state is not finite (NaN or inf)")
             elif tilt > math.pi / 2:
                 crash = (t, f"tilt {math.degrees(tilt):.0f}° beyond 90°")
+            elif contact is not None:
+                speed = contact()
+                if speed is not None and speed > CRASH_CONTACT_SPEED:
+                    crash = (t, f"ground contact at {speed:.2f} m/s")
             t_[k] = t
             pos_[k] = x.position_W
             vel_[k] = x.velocity_W

@@ -268,6 +268,14 @@ class MujocoPlant:
             quat_WB=quat,
         )
 
+    def ground_contact_speed(self) -> float | None:
+        """Speed [m/s] of the frame while any of its geoms touches another body (a floor), else None.
+        Reads the contacts of the last evaluated state."""
+        if self.data.ncon == 0:
+            return None
+        v = self._qvel
+        return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
     def warnings(self) -> dict[str, int]:
         """MuJoCo warnings raised since the last reset, by name (empty when there were none)."""
         out = {}

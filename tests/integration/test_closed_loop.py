@@ -144,3 +144,14 @@ def test_controller_model_mismatch_is_possible():
     assert sc.controller_params().vehicle.m == 1.5 and sc.plant_params().vehicle.m == 1.4
     m = simulate(sc).metrics
     assert not m["crashed"]
+
+
+def test_ground_contact_at_speed_is_a_crash():
+    """With the scene's floor, a vehicle started 1 m up and sinking at 3 m/s, its controller told it
+    weighs 0.7 kg (half the truth), hits the floor at speed: a crash with its reason."""
+    sc = load_scenario("point").with_overrides({
+        "model": "scene", "duration": 5.0, "initial_position": [0.0, 0.0, 1.0], "initial_velocity": [0.0, 0.0, -3.0],
+        "waypoints": [[0.0, 0.0, 1.0, 0.0]], "controller_params.vehicle.m": 0.7,
+    })
+    m = simulate(sc).metrics
+    assert m["crashed"] and "ground contact" in m["crash_reason"], m

@@ -50,6 +50,7 @@ def test_run_accepts_a_script_path(tmp_path):
         (["run", "point", "--set", "control_dt=0.0015"], ["control_dt", "whole multiple"]),
         (["run", "point", "--set", "noequals"], ["KEY=VALUE"]),
         (["run", "missing.py"], ["expected an existing scenario script"]),
+        (["run", "point", "--set", "model=\"nowhere.xml\""], ["model", "expected an existing MJCF file", "nowhere.xml"]),
     ],
 )
 def test_bad_scenario_input_exit_2_one_line(args, words):
