@@ -85,6 +85,8 @@ def _cmd_run(args) -> int:
 
     sc = scenario_from_args(load_scenario(args.scenario), args)
     out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet)
+    if any(m["crash_reason"] == "interrupted" for m in out["metrics"].values()):
+        return 130
     return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0
 
 
