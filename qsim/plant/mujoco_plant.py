@@ -26,7 +26,7 @@ import numpy as np
 
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
-from qsim.rotations import R_r_inv, quat_from_rpy, rpy_from_quat, wrap_angle
+from qsim.rotations import quat_from_rpy, rpy_from_quat, wrap_angle
 
 __all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model", "load_model"]
 
@@ -248,24 +248,28 @@ class MujocoPlant:
     @property
     def state(self) -> PlantState:
         self.forward()
-        qpos, qvel = self._qpos, self._qvel
-        quat = qpos[3:7].copy()
-        phi, theta, psi = rpy_from_quat(quat.tolist())
+        qp = self._qpos[0:7].tolist()
+        qv = self._qvel.tolist()
+        quat = qp[3:7]
+        phi, theta, psi = rpy_from_quat(quat)
         yaw = self._yaw + wrap_angle(psi - self._yaw)  # continuous yaw
         self._yaw = yaw
-        rpy = np.array((phi, theta, yaw))
-        omega = qvel[3:6].copy()
+        p, q, r = qv[3:6]
+        cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
+        tt = math.tan(theta)
         a = self._acc_adr
+        arr = np.array
         return PlantState(
             t=float(self.data.time),
-            position_W=qpos[0:3].copy(),
-            velocity_W=qvel[0:3].copy(),
-            rpy=rpy,
-            rpy_rate=R_r_inv(rpy) @ omega,
-            omega_B=omega,
-            rotor_speeds=qvel[6:10].copy(),
+            position_W=arr(qp[0:3]),
+            velocity_W=arr(qv[0:3]),
+            rpy=arr((phi, theta, yaw)),
+            # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
+            rpy_rate=arr((p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct)),
+            omega_B=arr((p, q, r)),
+            rotor_speeds=arr(qv[6:10]),
             specific_force_S=self._sensordata[a:a + 3].copy(),
-            quat_WB=quat,
+            quat_WB=arr(quat),
         )
 
     def ground_contact_speed(self) -> float | None:
