@@ -16,6 +16,7 @@ import dataclasses
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from statistics import NormalDist
 from typing import Any, Callable, ClassVar, Mapping, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -33,6 +34,8 @@ __all__ = [
     "DelayLine",
     "check_measurement",
     "in_outage",
+    "dropout_threshold",
+    "finite_values",
     "NOISE_BLOCK_ROWS",
 ]
 
@@ -170,6 +173,26 @@ def in_outage(outages: tuple[tuple[float, float], ...], t: float) -> bool:
         if start <= t < end:
             return True
     return False
+
+
+def dropout_threshold(p: float) -> float:
+    """Threshold z_p with P(N(0,1) < z_p) = p: a sample is dropped when its dropout normal is below it.
+
+    Taking the dropout decision from one column of the sensor's normal block (instead of a separate
+    uniform draw) keeps the noise of the kept samples identical for every dropout probability."""
+    if p <= 0.0:
+        return -math.inf
+    if p >= 1.0:
+        return math.inf
+    return NormalDist().inv_cdf(p)
+
+
+def finite_values(vals: tuple[float, ...]) -> bool:
+    isf = math.isfinite
+    for v in vals:
+        if not isf(v):
+            return False
+    return True
 
 
 # --------------------------------------------------------------------------------------------------

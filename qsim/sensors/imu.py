@@ -1,0 +1,150 @@
+"""IMU: three-axis gyro and accelerometer in the sensor frame K_S (EQUATIONS.md §2.6, eq. (44)-(47), (54)-(55)).
+
+    ω_m = A_sᵀ ω + b_ω + n_ω                  gyro [rad/s], eq. (44)-(45)
+    a_m = a_s + b_a + n_a                      accelerometer [m/s²], a_s = PlantState.specific_force_S (eq. (55))
+    b_{k+1} = b_k + T w,  w ~ N(0, σ_b² I₃)   bias random walks, discrete form of (47) as in EKF1/EKF2 (§2.6)
+
+with T = 1/rate_hz. σ_b is the std of the bias-drift *rate* (Table 4 read as variances, §3.3), so the bias
+moves by T σ_b per sample: 5e-6 rad/s and 2e-5 m/s² per 10 ms step, the figures §3.3 quotes. (This is the
+filters' own discretisation, not the exact integral of continuous white noise, whose per-step std would be
+σ_b √T; the difference only rescales σ_b.) The reading at sample k uses b_k; the biases then step once per
+scheduled sample, whether or not the sample is dropped.
+
+Where the noise-free values come from:
+
+* accelerometer: ``state.specific_force_S`` on every plant (MuJoCo's own accelerometer at site "imu" on
+  :class:`~qsim.plant.mujoco_plant.MujocoPlant`, eq. (55) on :class:`~qsim.plant.analytic.AnalyticPlant`).
+* gyro: after :meth:`Imu.bind` to a MujocoPlant, MuJoCo's own gyro sensor at site "imu"
+  (``data.sensordata``); otherwise A_sᵀ ω_B from the state, with A_s = R_t(mount.rpy).
+
+``values`` order: (ω_x, ω_y, ω_z) [rad/s] then (a_x, a_y, a_z) [m/s²], all in K_S.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qsim.params import ImuMount
+from qsim.plant.base import PlantState
+from qsim.rotations import R_t
+from qsim.sensors.base import (
+    Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
+)
+
+__all__ = ["ImuConfig", "Imu"]
+
+# Initial biases: not in the paper. Chosen as typical MEMS turn-on biases (~0.5°/s, ~5 mg) and
+# non-zero on every axis so a test or an estimator sees each axis; EKF1's Σ₀ (0.01 rad/s)² covers them.
+DEFAULT_GYRO_BIAS0 = (0.01, -0.005, 0.008)  # rad/s
+DEFAULT_ACCEL_BIAS0 = (0.05, -0.03, 0.04)  # m/s²
+
+
+@dataclass(frozen=True)
+class ImuConfig(SensorConfig):
+    """IMU noise and bias (Table 4 read as variances, EQUATIONS.md §3.3). The mount A_s, p_s is a plant
+    property (``QuadParams.imu``), not part of this config."""
+
+    sensor = "imu"
+
+    rate_hz: float = cfg(100.0, "Hz", "positive", "IMU sample rate (EQUATIONS.md §0.7)")
+    gyro_noise_std: float = cfg(0.02, "rad/s", "nonneg", "white noise n_ω std, √σ_ω (Table 4)")
+    gyro_bias_walk_std: float = cfg(5e-4, "rad/s^2", "nonneg", "bias-drift rate std √σ_ω,b (Table 4, E32)")
+    gyro_bias0: tuple[float, float, float] = cfg(DEFAULT_GYRO_BIAS0, "rad/s", "finite", "initial gyro bias b_ω,0", n=3)
+    accel_noise_std: float = cfg(0.01, "m/s^2", "nonneg", "white noise n_a std, √σ_a (Table 4)")
+    accel_bias_walk_std: float = cfg(2e-3, "m/s^3", "nonneg", "bias-drift rate std √σ_a,b (Table 4, E32)")
+    accel_bias0: tuple[float, float, float] = cfg(DEFAULT_ACCEL_BIAS0, "m/s^2", "finite", "initial accelerometer bias b_a,0", n=3)
+
+
+@register("imu")
+class Imu:
+    """Gyro + accelerometer. ``mount`` gives A_s for the state-based gyro (default ``QuadParams().imu``);
+    :meth:`bind` replaces it with the plant's own mount."""
+
+    config_cls = ImuConfig
+    fields = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s", "acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2")
+
+    def __init__(self, config: ImuConfig | None = None, mount: ImuMount | None = None) -> None:
+        self.config = config if config is not None else ImuConfig()
+        c = self.config
+        self.rate_hz = c.rate_hz
+        self.latency_s = c.latency_s
+        self._T = 1.0 / c.rate_hz
+        self._sg, self._sa = c.gyro_noise_std, c.accel_noise_std
+        self._wg, self._wa = self._T * c.gyro_bias_walk_std, self._T * c.accel_bias_walk_std
+        self._drop_z = dropout_threshold(c.dropout_prob)
+        self._noise = NormalBlock(13)  # 3 gyro, 3 accel, 3 + 3 bias steps, 1 dropout draw
+        self._plant_data = None
+        self.set_mount(mount if mount is not None else ImuMount())
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------------
+    def set_mount(self, mount: ImuMount) -> None:
+        """Use A_s = R_t(mount.rpy) for the gyro computed from the state."""
+        self.mount = mount
+        self._AsT = tuple(R_t(mount.rpy).T.ravel().tolist())
+
+    def bind(self, plant) -> None:
+        """Take the mount from ``plant.params.imu``; on a MujocoPlant, read the gyro from MuJoCo's sensor."""
+        self.set_mount(plant.params.imu)
+        model = getattr(plant, "model", None)
+        if model is not None and hasattr(plant, "data"):
+            self._plant_data = plant.data
+            self._gyro_adr = int(model.sensor_adr[model.sensor("gyro").id])
+        else:
+            self._plant_data = None
+
+    def reset(self) -> None:
+        c = self.config
+        self._bg = list(c.gyro_bias0)
+        self._ba = list(c.accel_bias0)
+        self._noise.clear()
+
+    @property
+    def gyro_bias(self) -> tuple[float, float, float]:
+        """True gyro bias b_ω [rad/s] that the next sample will carry (ground truth for estimators)."""
+        return tuple(self._bg)
+
+    @property
+    def accel_bias(self) -> tuple[float, float, float]:
+        """True accelerometer bias b_a [m/s²] that the next sample will carry."""
+        return tuple(self._ba)
+
+    def ideal(self, state: PlantState) -> tuple[float, ...]:
+        """Noise- and bias-free (ω_S, a_S) in K_S from the plant (see module docstring)."""
+        d = self._plant_data
+        if d is not None and d.time == state.t:
+            a = self._gyro_adr
+            gx, gy, gz = d.sensordata[a:a + 3].tolist()
+        else:  # analytic plant, or a state that is not the MuJoCo plant's current one
+            m0, m1, m2, m3, m4, m5, m6, m7, m8 = self._AsT
+            wx, wy, wz = state.omega_B.tolist()
+            gx = m0 * wx + m1 * wy + m2 * wz
+            gy = m3 * wx + m4 * wy + m5 * wz
+            gz = m6 * wx + m7 * wy + m8 * wz
+        ax, ay, az = state.specific_force_S.tolist()
+        return (gx, gy, gz, ax, ay, az)
+
+    def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
+        n = self._noise.row(rng)
+        bg, ba = self._bg, self._ba
+        c = self.config
+        out = None
+        if not (n[12] < self._drop_z or (c.outages and in_outage(c.outages, t))):
+            gx, gy, gz, ax, ay, az = self.ideal(state)
+            sg, sa = self._sg, self._sa
+            vals = (
+                gx + bg[0] + sg * n[0], gy + bg[1] + sg * n[1], gz + bg[2] + sg * n[2],
+                ax + ba[0] + sa * n[3], ay + ba[1] + sa * n[4], az + ba[2] + sa * n[5],
+            )
+            out = Measurement(t, t + self.latency_s, "imu", vals, finite_values(vals))
+        wg, wa = self._wg, self._wa  # eq. (47) discrete: b_{k+1} = b_k + T w
+        bg[0] += wg * n[6]
+        bg[1] += wg * n[7]
+        bg[2] += wg * n[8]
+        ba[0] += wa * n[9]
+        ba[1] += wa * n[10]
+        ba[2] += wa * n[11]
+        return out
+

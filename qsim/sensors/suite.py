@@ -1,0 +1,132 @@
+"""SensorSuite: the sensors of one vehicle, their rate scheduling, latency buffers and random streams.
+
+Each sensor gets its own ``numpy.random.Generator`` from ``SeedSequence(seed, spawn_key=(crc32(name),))``:
+the stream depends on the suite seed and the sensor's *name* only, so adding, removing or disabling one
+sensor leaves every other sensor's measurements unchanged.
+
+:meth:`SensorSuite.poll` is called once per base period (the control sample time T_s = 10 ms by default).
+A sensor at rate r samples at the polls whose time t is a whole multiple of 1/r (within ``tol_s``), so
+1/r must be a whole multiple of the base period; this is checked at construction.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections import Counter
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from qsim.plant.base import PlantState
+from qsim.sensors.base import SENSORS, DelayLine, Measurement, Sensor, check_measurement, make_sensor
+
+__all__ = ["SensorSuite", "DEFAULT_BASE_PERIOD_S", "sensor_rng"]
+
+DEFAULT_BASE_PERIOD_S = 0.01  # T_s of EQUATIONS.md §0.5: all three loops run at 10 ms
+
+
+def sensor_rng(seed: int, name: str) -> np.random.Generator:
+    """The generator a suite with ``seed`` gives the sensor called ``name``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),)))
+
+
+class SensorSuite:
+    """Sensors polled together.
+
+    Args:
+        sensors: sensor instances (names must be unique); order is the order of :meth:`poll`'s output.
+        seed: non-negative integer seed of the whole suite.
+        base_period_s: time between calls of :meth:`poll` [s].
+        tol_s: scheduling tolerance [s] for "t is a whole multiple of 1/rate_hz".
+
+    Attributes:
+        rejected: ``Counter`` of malformed measurements (NaN/inf, wrong length) by sensor name; they are
+            not returned by :meth:`poll`.
+    """
+
+    def __init__(self, sensors: Iterable[Sensor], seed: int = 0, base_period_s: float = DEFAULT_BASE_PERIOD_S,
+                 tol_s: float = 1e-6) -> None:
+        if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
+            raise ValueError(f"sensors.seed: expected a non-negative integer, got {seed!r}")
+        if not (isinstance(base_period_s, (int, float)) and base_period_s > 0):
+            raise ValueError(f"sensors.base_period_s: expected a positive number in s, got {base_period_s!r}")
+        self.seed = int(seed)
+        self.base_period_s = float(base_period_s)
+        self.tol_s = float(tol_s)
+        self.sensors: dict[str, Sensor] = {}
+        for s in sensors:
+            if s.name in self.sensors:
+                raise ValueError(f"sensors: duplicate sensor name {s.name!r}")
+            period = 1.0 / s.rate_hz
+            n = round(period / self.base_period_s)
+            if n < 1 or abs(n * self.base_period_s - period) > 1e-9 * period:
+                raise ValueError(
+                    f"{s.name}.rate_hz: expected a rate whose period is a whole multiple of the base period "
+                    f"{self.base_period_s:g} s, got {s.rate_hz:g} Hz (period {period:.6g} s)"
+                )
+            self.sensors[s.name] = s
+        self.rejected: Counter = Counter()
+        self.reset()
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Mapping[str, Any]] | None, seed: int = 0, *, plant=None,
+                    base_period_s: float = DEFAULT_BASE_PERIOD_S) -> "SensorSuite":
+        """Build from ``{"imu": {...}, "vision": {...}, "tachometer": {...}}``. Sensors with
+        ``enabled=False`` are left out. ``plant``: bind the sensors to it (IMU mount, MuJoCo gyro)."""
+        config = dict(config or {})
+        sensors = []
+        for name, sub in config.items():
+            if name not in SENSORS:
+                raise ValueError(f"sensors: unknown sensor {name!r}, expected one of {', '.join(sorted(SENSORS))}")
+            if sub is not None and not isinstance(sub, Mapping):
+                raise ValueError(f"{name}: expected a table of settings, got {sub!r}")
+            s = make_sensor(name, sub)
+            if s.config.enabled:
+                sensors.append(s)
+        suite = cls(sensors, seed, base_period_s)
+        if plant is not None:
+            suite.bind(plant)
+        return suite
+
+    def bind(self, plant) -> None:
+        """Give every sensor that wants it the plant (e.g. the IMU's mount and MuJoCo gyro)."""
+        for s in self.sensors.values():
+            bind = getattr(s, "bind", None)
+            if bind is not None:
+                bind(plant)
+
+    def reset(self) -> None:
+        """Restart every stream from the seed, empty the latency buffers, reset the sensors."""
+        self._slots = []
+        for name, s in self.sensors.items():
+            s.reset()
+            self._slots.append([s, sensor_rng(self.seed, name), float(s.rate_hz), s.latency_s > 0.0,
+                                DelayLine(self.tol_s), None, len(s.fields)])
+        self.rejected.clear()
+
+    def poll(self, state: PlantState, t: float | None = None) -> list[Measurement]:
+        """Measurements available at time ``t`` (default ``state.t``): those sampled now with no latency,
+        then those whose ``t_available`` has been reached, per sensor in suite order, in time order."""
+        if t is None:
+            t = state.t
+        out: list[Measurement] = []
+        tol, rejected = self.tol_s, self.rejected
+        for slot in self._slots:
+            sensor, rng, rate, delayed, line, last_k, size = slot
+            x = t * rate
+            k = round(x)
+            if k != last_k and abs(x - k) <= tol * rate:
+                slot[5] = k
+                m = sensor.measure(state, t, rng)
+                if m is not None and check_measurement(m, size, rejected):
+                    if delayed:
+                        line.push(m)
+                    else:
+                        out.append(m)
+            if delayed and len(line):
+                out.extend(line.pop_ready(t))
+        return out
+
+    def pending(self) -> int:
+        """Measurements taken but not yet available."""
+        return sum(len(slot[4]) for slot in self._slots)

@@ -1,0 +1,58 @@
+"""Rotor tachometers: the four rotor speeds Ω_i relative to the frame (EQUATIONS.md §0.7, at the control rate).
+
+    Ω_m,i = Ω_i + b_i + n_i,   n_i ~ N(0, σ_Ω²)
+
+The paper gives no tachometer noise. Assumed default: σ_Ω = 1 rad/s (0.23 % of Ω_h = 441.8 rad/s, about
+what a commutation-interval speed estimate of a BLDC driver delivers), no bias, 100 Hz.
+
+``values`` order: (Ω₁, Ω₂, Ω₃, Ω₄) [rad/s], rotor numbering of EQUATIONS.md §2.1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qsim.plant.base import PlantState
+from qsim.sensors.base import (
+    Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
+)
+
+__all__ = ["TachometerConfig", "Tachometer"]
+
+
+@dataclass(frozen=True)
+class TachometerConfig(SensorConfig):
+    sensor = "tachometer"
+
+    rate_hz: float = cfg(100.0, "Hz", "positive", "sample rate = control rate (EQUATIONS.md §0.7)")
+    noise_std: float = cfg(1.0, "rad/s", "nonneg", "speed noise std σ_Ω (assumption, not in the paper)")
+    bias: tuple[float, float, float, float] = cfg((0.0, 0.0, 0.0, 0.0), "rad/s", "finite", "constant speed offsets", n=4)
+
+
+@register("tachometer")
+class Tachometer:
+    config_cls = TachometerConfig
+    fields = ("omega1_rad_s", "omega2_rad_s", "omega3_rad_s", "omega4_rad_s")
+
+    def __init__(self, config: TachometerConfig | None = None) -> None:
+        self.config = config if config is not None else TachometerConfig()
+        c = self.config
+        self.rate_hz = c.rate_hz
+        self.latency_s = c.latency_s
+        self._drop_z = dropout_threshold(c.dropout_prob)
+        self._noise = NormalBlock(5)  # 4 speeds, 1 dropout draw
+
+    def reset(self) -> None:
+        self._noise.clear()
+
+    def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
+        n = self._noise.row(rng)
+        c = self.config
+        if n[4] < self._drop_z or (c.outages and in_outage(c.outages, t)):
+            return None
+        o1, o2, o3, o4 = state.rotor_speeds.tolist()
+        s, b = c.noise_std, c.bias
+        vals = (o1 + b[0] + s * n[0], o2 + b[1] + s * n[1], o3 + b[2] + s * n[2], o4 + b[3] + s * n[3])
+        return Measurement(t, t + self.latency_s, "tachometer", vals, finite_values(vals))

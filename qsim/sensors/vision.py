@@ -1,0 +1,70 @@
+"""Vision: external camera system measuring position ζ and attitude η (EQUATIONS.md §2.6, eq. (48), (58)).
+
+    ζ_m = ζ + ζ_n,  ζ_n ~ N(0, σ_ξ² I₃)      position in K_E [m]
+    η_m = η + η_n,  η_n ~ N(0, σ_η² I₃)      (Φ, Θ, Ψ) [rad]; Ψ is continuous (not wrapped), like PlantState.rpy
+
+Defaults (EQUATIONS.md §0.7): 25 Hz (web cameras), σ_ξ = 0.02 m, σ_η = 1° = 0.017453 rad, no bias, no
+latency. With ``latency_s > 0`` a sample taken at t is released by the suite at the first poll with
+time >= t + latency_s. Samples are lost with probability ``dropout_prob`` and during ``outages``.
+
+``values`` order: (x, y, z) [m] in K_E, then (Φ, Θ, Ψ) [rad].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from qsim.plant.base import PlantState
+from qsim.sensors.base import (
+    Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
+)
+
+__all__ = ["VisionConfig", "Vision"]
+
+
+@dataclass(frozen=True)
+class VisionConfig(SensorConfig):
+    sensor = "vision"
+
+    rate_hz: float = cfg(25.0, "Hz", "positive", "camera frame rate (EQUATIONS.md §0.7)")
+    position_noise_std: float = cfg(0.02, "m", "nonneg", "σ_ξ, position noise std (§0.7, Table 4)")
+    attitude_noise_std: float = cfg(math.radians(1.0), "rad", "nonneg", "σ_η, attitude noise std (§0.7, Table 4)")
+    position_bias: tuple[float, float, float] = cfg((0.0, 0.0, 0.0), "m", "finite", "constant position offset", n=3)
+    attitude_bias: tuple[float, float, float] = cfg((0.0, 0.0, 0.0), "rad", "finite", "constant attitude offset", n=3)
+
+
+@register("vision")
+class Vision:
+    config_cls = VisionConfig
+    fields = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
+
+    def __init__(self, config: VisionConfig | None = None) -> None:
+        self.config = config if config is not None else VisionConfig()
+        c = self.config
+        self.rate_hz = c.rate_hz
+        self.latency_s = c.latency_s
+        self._s = (c.position_noise_std, c.attitude_noise_std)
+        self._b = c.position_bias + c.attitude_bias
+        self._drop_z = dropout_threshold(c.dropout_prob)
+        self._noise = NormalBlock(7)  # 3 position, 3 attitude, 1 dropout draw
+
+    def reset(self) -> None:
+        self._noise.clear()
+
+    def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
+        n = self._noise.row(rng)
+        c = self.config
+        if n[6] < self._drop_z or (c.outages and in_outage(c.outages, t)):
+            return None
+        x, y, z = state.position_W.tolist()
+        r, p, yw = state.rpy.tolist()
+        sp, sa = self._s
+        b = self._b
+        vals = (
+            x + b[0] + sp * n[0], y + b[1] + sp * n[1], z + b[2] + sp * n[2],
+            r + b[3] + sa * n[3], p + b[4] + sa * n[4], yw + b[5] + sa * n[5],
+        )
+        return Measurement(t, t + self.latency_s, "vision", vals, finite_values(vals))
