@@ -255,6 +255,12 @@ class AnalyticPlant:
     def time(self) -> float:
         return self.t
 
+    def hold(self, u_volts) -> None:
+        """Hold these voltages (clipped to the driver's limits) without stepping; :attr:`state`
+        (accelerometer) is evaluated with them."""
+        lo, hi = self.params.rotor.u_min, self.params.rotor.u_max
+        self._u = [min(hi, max(lo, float(v))) for v in u_volts]
+
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
         lo, hi = self.params.rotor.u_min, self.params.rotor.u_max

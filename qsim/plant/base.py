@@ -62,6 +62,9 @@ class Plant(Protocol):
     def step(self, u_volts, dt: float) -> None:
         """Hold the four motor voltages [V] for ``dt`` seconds (a whole number of physics steps)."""
 
+    def hold(self, u_volts) -> None:
+        """Hold the four motor voltages [V] from now on without stepping (state is evaluated with them)."""
+
     @property
     def state(self) -> PlantState: ...
 

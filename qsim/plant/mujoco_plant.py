@@ -236,12 +236,17 @@ class MujocoPlant:
             mujoco.mj_forward(self.model, self.data)
             self._fresh = True
 
-    def accelerations(self, u_volts) -> np.ndarray:
-        """Generalised accelerations qacc (10,) at the current state with ``u_volts`` held from now on:
-        free joint (linear in K_E, angular in K_H), then the four rotor hinges [rad/s²]."""
+    def hold(self, u_volts) -> None:
+        """Hold these voltages (clipped to the driver's limits) without stepping; :attr:`state`
+        (accelerometer) is evaluated with them."""
         lo, hi = self._ulim
         self._u = [min(hi, max(lo, float(v))) for v in u_volts]
         self._fresh = False
+
+    def accelerations(self, u_volts) -> np.ndarray:
+        """Generalised accelerations qacc (10,) at the current state with ``u_volts`` held from now on:
+        free joint (linear in K_E, angular in K_H), then the four rotor hinges [rad/s²]."""
+        self.hold(u_volts)
         self.forward()
         return self.data.qacc.copy()
 

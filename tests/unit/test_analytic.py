@@ -129,8 +129,11 @@ def test_specific_force_at_rest_and_in_rotation():
 def test_voltage_clipping_and_validation():
     p = QuadParams()
     plant = AnalyticPlant(p)
-    plant.step([100.0, -5.0, 17.0, 17.0], 0.01)
+    plant.hold([100.0, -5.0, 17.0, 17.0])
     assert plant._u[:2] == [24.0, 0.0]
+    full = AnalyticPlant(p)
+    full.hold([24.0, 0.0, 17.0, 17.0])
+    np.testing.assert_allclose(plant.state.specific_force_S, full.state.specific_force_S, atol=0)
     with pytest.raises(ValueError, match="model must be"):
         AnalyticPlant(p, model="fancy")
     with pytest.raises(ValueError, match="dt must be"):

@@ -99,7 +99,7 @@ def test_analytic_and_mujoco_give_same_noise_free_imu():
     for name, plant in (("mujoco", mj), ("coupled", AnalyticPlant(p, rotor_coupling=True)), ("paper10", AnalyticPlant(p))):
         if name != "mujoco":
             plant.reset(**RESET)
-            plant._u = list(volts)  # AnalyticPlant has no public "hold voltages without stepping"; state reads _u
+            plant.hold(volts)
         imu = Imu(ImuConfig(**NOISE_FREE_IMU))
         imu.bind(plant)
         st = plant.state
