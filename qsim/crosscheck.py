@@ -56,10 +56,10 @@ def _rel(a: float, b: float) -> float:
 # helpers
 
 
-def _instantaneous(p: QuadParams, rotor_speeds, body_rates=(0.0, 0.0, 0.0), volts=None, make_mj=MujocoPlant):
+def _instantaneous(p: QuadParams, rotor_speeds, body_rates=(0.0, 0.0, 0.0), make_mj=MujocoPlant):
     """Body-rate and rotor accelerations at t = 0 from MuJoCo (qacc after mj_forward) and from the
     analytic model with and without the rotor couplings. Level attitude, so ω̇ = η̈."""
-    volts = [p.equilibrium_voltage(o) for o in rotor_speeds] if volts is None else list(volts)
+    volts = [p.equilibrium_voltage(o) for o in rotor_speeds]
     mp = make_mj(p, 1e-3)
     mp.reset(position=(0.0, 0.0, 1.0), body_rates=body_rates, rotor_speeds=rotor_speeds)
     mj = mp.accelerations(volts)[3:10]
@@ -334,7 +334,7 @@ def check_free_flight(p: QuadParams, dt: float, make_mj=MujocoPlant) -> list[Row
                      "truncation, not a model difference"))
     for i, (q, unit) in enumerate((("position", "m"), ("attitude", "rad"), ("rotor speed", "rad/s"))):
         rows.append(_row("rotor coupling (not in (10))", f"free flight: max {q} deviation of eq. (10) as printed from MuJoCo",
-                         d_eff[i], d_10[i], (d_mj[i] if i else d_mj[0]) + 1e-9, unit,
+                         d_eff[i], d_10[i], d_mj[i] + 1e-9, unit,
                          "measured size (MuJoCo − (10)) must equal the modelled size ((10)+coupling − (10)) within "
                          "the Euler truncation of the row above",
                          deviation=abs(d_10[i] - d_eff[i])))

@@ -166,7 +166,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     series = {key: arr[:m] for key, arr in S.items()}
     if crash is not None:
         events.append((crash[0], f"crash: {crash[1]}"))
-    metrics = _metrics(sc, series, tracker, ctrl, crash, wall, plant_params)
+    metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
     if profile:
         periods = max(1, m)
         blocks = {key: v / periods * 1e6 for key, v in cost.items()}
@@ -176,7 +176,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     return Result(sc, int(seed), series, metrics, events)
 
 
-def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float, params) -> dict:
+def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float) -> dict:
     valid = ~np.isnan(S["ref_yaw"])
     e = S["position"][valid] - S["ref_position"][valid]
     en = np.linalg.norm(e, axis=1) if len(e) else np.zeros(0)

@@ -263,9 +263,8 @@ class AnalyticPlant:
 
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
-        lo, hi = self.params.rotor.u_min, self.params.rotor.u_max
-        u = [min(hi, max(lo, float(v))) for v in u_volts]
-        self._u = u
+        self.hold(u_volts)
+        u = self._u
         h = self.dt
         f = self._f
         x = self.x

@@ -220,9 +220,8 @@ class MujocoPlant:
 
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
-        lo, hi = self._ulim
-        u1, u2, u3, u4 = (min(hi, max(lo, float(v))) for v in u_volts)
-        self._u = [u1, u2, u3, u4]
+        self.hold(u_volts)
+        u1, u2, u3, u4 = self._u
         m, d, apply, mj_step = self.model, self.data, self._apply_forces, mujoco.mj_step
         for _ in range(n):
             apply(u1, u2, u3, u4)
