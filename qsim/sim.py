@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
 
-__all__ = ["simulate", "Result", "SERIES", "CRASH_CONTACT_SPEED"]
+__all__ = ["simulate", "Result", "Recorder", "SERIES", "CRASH_CONTACT_SPEED"]
 
 CRASH_CONTACT_SPEED = 0.5  # m/s: touching the floor faster than this is a crash, not a landing
 
@@ -43,6 +44,21 @@ SERIES = {
     "torques": 3,
     "rpy_d": 3,
     "saturated": 1,
+    # estimator (NaN when the loop runs on the true state, --estimator off)
+    "est_position": 3,        # ζ̂ [m], K_E (EKF2)
+    "est_velocity": 3,        # R_t(η̂) v̂ [m/s], K_E (EKF2)
+    "est_rpy": 3,             # η̂ [rad] (EKF1)
+    "est_gyro_bias": 3,       # ω̂_s,b [rad/s], K_S (EKF1)
+    "est_accel_bias": 3,      # â_s,b [m/s²], K_S (EKF2)
+    "gyro_bias": 3,           # true gyro bias [rad/s] (from the IMU model)
+    "accel_bias": 3,          # true accelerometer bias [m/s²]
+    "ekf1_std": 6,            # √diag Σ of EKF1: η [rad], gyro bias [rad/s]
+    "ekf2_std": 9,            # √diag Σ of EKF2: v [m/s] (K_H), accel bias [m/s²], ζ [m]
+    "ekf1_innovation": 3,     # y − η̂⁻ at a vision update [rad] (NaN otherwise)
+    "ekf2_innovation": 3,     # y − ζ̂⁻ at a vision update [m] (NaN otherwise)
+    "ekf1_nis": 1,            # νᵀS⁻¹ν of EKF1 at a vision update (NaN otherwise)
+    "ekf2_nis": 1,            # νᵀS⁻¹ν of EKF2 at a vision update (NaN otherwise)
+    "vision_fused": 1,        # 1 when a vision sample was fused at this control sample, else 0
 }
 
 
@@ -60,11 +76,30 @@ class Result:
         return self.series[key]
 
 
+class Recorder(Protocol):
+    """What :func:`simulate` needs from a recording sink (``viz.recorder.RerunRecorder`` is one).
+
+    The loop calls ``begin`` once with the preallocated series arrays (rows are filled in order),
+    ``flush(k0, k1, events)`` whenever ``chunk_rows`` new rows [k0, k1) are final, and ``end`` exactly once,
+    also after a crash, an interrupt or an exception (then ``result`` is None and the rows up to the
+    last flush are all there is), so a recording is always closed with everything computed.
+    """
+
+    chunk_rows: int
+
+    def begin(self, scenario: "Scenario", series: dict[str, np.ndarray], params) -> None: ...
+
+    def flush(self, k0: int, k1: int, events: list[tuple[float, str]]) -> None: ...
+
+    def end(self, result: "Result | None") -> None: ...
+
+
 def _alloc(n: int) -> dict[str, np.ndarray]:
     return {k: (np.full(n, np.nan) if c == 1 else np.full((n, c), np.nan)) for k, c in SERIES.items()}
 
 
-def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False) -> Result:
+def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False,
+             recorder: Recorder | None = None) -> Result:
     """Run ``scenario``; ``seed`` seeds every random source (none yet with the true-state loop).
 
     ``plant``: optionally a ready plant (otherwise built from the scenario's kind and parameters).
@@ -99,6 +134,10 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     crash = None
     clock = time.perf_counter
     cost = {"plant": 0.0, "guidance": 0.0, "controller": 0.0}
+    flushed = 0
+    if recorder is not None:
+        recorder.begin(sc, S, plant_params)
+        chunk = max(1, int(recorder.chunk_rows))
     wall0 = clock()
     k = 0
     try:
@@ -157,10 +196,17 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             plant.step(cmd.u_volts, Ts)
             if profile:
                 cost["plant"] += clock() - c3
+            if recorder is not None and k + 1 - flushed >= chunk:
+                recorder.flush(flushed, k + 1, events)
+                flushed = k + 1
         else:
             k = n
     except KeyboardInterrupt:
         crash = (k * Ts, "interrupted")
+    except BaseException:
+        if recorder is not None:
+            recorder.end(None)
+        raise
     wall = time.perf_counter() - wall0
     m = k + 1 if crash is not None and k < n else n
     series = {key: arr[:m] for key, arr in S.items()}
@@ -173,7 +219,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         blocks["total"] = wall / periods * 1e6
         blocks["other"] = blocks["total"] - sum(v for key, v in blocks.items() if key != "total")
         metrics["profile_us"] = blocks
-    return Result(sc, int(seed), series, metrics, events)
+    result = Result(sc, int(seed), series, metrics, events)
+    if recorder is not None:
+        if m > flushed:
+            recorder.flush(flushed, m, events)
+        recorder.end(result)
+    return result
 
 
 def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float) -> dict:
