@@ -18,6 +18,7 @@ from qsim.params import PARAMETER_SETS, QuadParams, load_params
 __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
+_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings"}
 
 
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
@@ -54,6 +55,13 @@ class Scenario:
         filter_pole: p_W of the reference filter W(s) [rad/s] (§0.5).
         dzeta0, dpsi0: switching thresholds Δζ₀ [m²] and ΔΨ₀ [rad] of eq. (62)-(63).
         tilt_limit_deg: limit on the roll/pitch references [deg] (§0.5).
+        estimator: False = the controller sees the true state; True = it flies on the two EKFs of
+            Section 5 fed by the sensors (``--estimator on|off``).
+        sensors: per-sensor settings over the defaults, ``{"vision": {"latency_s": 0.04}, ...}``
+            (keys ``sensors.SENSOR.FIELD``; sensors: imu, vision, tachometer; see README "Sensors").
+        noise_scale: multiplies every sensor noise and bias-walk std (0 = noise-free sensors; the
+            biases' initial values stay). The estimator's assumed noise is not scaled.
+        estimator_settings: :class:`~qsim.estimation.EstimatorConfig` fields (keys ``estimator.FIELD``).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
     """
@@ -78,6 +86,10 @@ class Scenario:
     dzeta0: float = 0.1**2
     dpsi0: float = 0.1
     tilt_limit_deg: float = 35.0
+    estimator: bool = False
+    sensors: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    noise_scale: float = 1.0
+    estimator_settings: Mapping[str, Any] = field(default_factory=dict)
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
 
     def __post_init__(self) -> None:
@@ -116,9 +128,21 @@ class Scenario:
 
             if not Path(self.model).is_file():
                 raise ValueError(f"model: expected an existing MJCF file, got {self.model!r}")
+        if not isinstance(self.estimator, bool):
+            raise ValueError(f"estimator: expected true or false (on/off), got {self.estimator!r}")
+        ns = self.noise_scale
+        if isinstance(ns, bool) or not isinstance(ns, (int, float)) or not math.isfinite(ns) or ns < 0:
+            raise ValueError(f"noise_scale: expected a non-negative number, got {ns!r}")
+        object.__setattr__(self, "noise_scale", float(ns))
+        if not isinstance(self.sensors, Mapping) or not all(isinstance(v, Mapping) for v in self.sensors.values()):
+            raise ValueError(f"sensors: expected a table of per-sensor tables, got {self.sensors!r}")
+        object.__setattr__(self, "sensors", {k: dict(v) for k, v in self.sensors.items()})
+        object.__setattr__(self, "estimator_settings", dict(self.estimator_settings))
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
+        self.sensor_configs()
+        self.estimator_config()
         for label, ov in self.variants:
             self.with_overrides(dict(ov), variants=())
 
@@ -135,6 +159,28 @@ class Scenario:
         """The controller's nominal model: the plant's parameters with ``controller_param_overrides``."""
         return load_params(self.params, {**dict(self.param_overrides), **dict(self.controller_param_overrides)})
 
+    def sensor_configs(self) -> dict:
+        """Validated sensor configs ``{name: SensorConfig}`` (imu, vision, tachometer, then any other
+        registered sensor named in ``sensors``), with ``noise_scale`` applied to their noise fields."""
+        from qsim.sensors import SENSORS
+
+        names = ["imu", "vision", "tachometer"] + [k for k in self.sensors if k not in ("imu", "vision", "tachometer")]
+        out = {}
+        for name in names:
+            if name not in SENSORS:
+                raise ValueError(f"sensors: unknown sensor {name!r}, expected one of {', '.join(sorted(SENSORS))}")
+            cls = SENSORS[name].config_cls
+            c = cls.from_mapping(self.sensors.get(name))
+            if self.noise_scale != 1.0 and c.noise_fields:
+                c = dataclasses.replace(c, **{f: getattr(c, f) * self.noise_scale for f in c.noise_fields})
+            out[name] = c
+        return out
+
+    def estimator_config(self):
+        from qsim.estimation import EstimatorConfig
+
+        return EstimatorConfig.from_mapping(self.estimator_settings)
+
     def with_overrides(self, overrides: Mapping[str, Any], **direct) -> "Scenario":
         """Copy with keys replaced. Keys: any field name, ``params.GROUP.FIELD`` (plant and
         controller), ``controller_params.GROUP.FIELD`` (controller only)."""
@@ -142,18 +188,34 @@ class Scenario:
         plant_ov = dict(self.param_overrides)
         ctrl_ov = dict(self.controller_param_overrides)
         names = {f.name for f in fields(self)}
+        sensors = {k: dict(v) for k, v in self.sensors.items()}
+        est = dict(self.estimator_settings)
         for key, value in overrides.items():
-            if key.startswith("params."):
+            if key.startswith("sensors."):
+                parts = key.split(".")
+                if len(parts) != 3 or not all(parts):
+                    raise ValueError(f"--set: expected sensors.SENSOR.FIELD, got {key!r}")
+                sensors.setdefault(parts[1], {})[parts[2]] = value
+            elif key.startswith("estimator."):
+                est[key[len("estimator."):]] = value
+            elif key == "estimator" and isinstance(value, str):
+                if value.lower() not in ("on", "off", "true", "false"):
+                    raise ValueError(f"estimator: expected on or off, got {value!r}")
+                kw["estimator"] = value.lower() in ("on", "true")
+            elif key.startswith("params."):
                 plant_ov[key[len("params."):]] = value
             elif key.startswith("controller_params."):
                 ctrl_ov[key[len("controller_params."):]] = value
-            elif key in names and key not in ("param_overrides", "controller_param_overrides"):
+            elif key in names and key not in ("param_overrides", "controller_param_overrides", "sensors",
+                                              "estimator_settings"):
                 kw[key] = _coerce_field(key, value, getattr(self, key))
             else:
                 raise ValueError(
-                    f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - {'param_overrides', 'controller_param_overrides', 'variants'}))}), "
-                    f"params.GROUP.FIELD or controller_params.GROUP.FIELD"
+                    f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
+                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, sensors.SENSOR.FIELD or estimator.FIELD"
                 )
+        kw["sensors"] = sensors
+        kw["estimator_settings"] = est
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
         return dataclasses.replace(self, **kw)
@@ -163,6 +225,8 @@ class Scenario:
         d["param_overrides"] = dict(self.param_overrides)
         d["controller_param_overrides"] = dict(self.controller_param_overrides)
         d["variants"] = [[label, dict(ov)] for label, ov in self.variants]
+        d["sensors"] = {k: dict(v) for k, v in self.sensors.items()}
+        d["estimator_settings"] = dict(self.estimator_settings)
         return d
 
 

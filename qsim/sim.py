@@ -17,6 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
+from qsim.estimation import CascadeEstimator, wrap_pi
 from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
@@ -59,6 +60,8 @@ SERIES = {
     "ekf1_nis": 1,            # νᵀS⁻¹ν of EKF1 at a vision update (NaN otherwise)
     "ekf2_nis": 1,            # νᵀS⁻¹ν of EKF2 at a vision update (NaN otherwise)
     "vision_fused": 1,        # 1 when a vision sample was fused at this control sample, else 0
+    "nees_ekf1": 1,           # eᵀΣ⁻¹e of EKF1 against the truth (expected value 6 when consistent)
+    "nees_ekf2": 1,           # eᵀΣ⁻¹e of EKF2 against the truth (expected value 9)
 }
 
 
@@ -130,10 +133,11 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     t_, pos_, vel_, rpy_, om_, rot_ = S["t"], S["position"], S["velocity"], S["rpy"], S["omega_B"], S["rotor_speeds"]
     rp_, rv_, ra_, ry_, tg_ = S["ref_position"], S["ref_velocity"], S["ref_acceleration"], S["ref_yaw"], S["target"]
     u_, od_, f_, T_, rd_, sat_ = S["u_volts"], S["omega_d"], S["lift"], S["torques"], S["rpy_d"], S["saturated"]
+    est = _Estimation(sc, seed, plant, ctrl_params, n) if sc.estimator else None
     events: list[tuple[float, str]] = []
     crash = None
     clock = time.perf_counter
-    cost = {"plant": 0.0, "guidance": 0.0, "controller": 0.0}
+    cost = {"plant": 0.0, "sensors": 0.0, "estimator": 0.0, "guidance": 0.0, "controller": 0.0}
     flushed = 0
     if recorder is not None:
         recorder.begin(sc, S, plant_params)
@@ -146,10 +150,9 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 c0 = clock()
             s = plant.state
             t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
-            # -- the seam: the controller input is the true state here; an estimator replaces it
-            x = ControlInput.from_plant_state(s)
-            tilt = math.acos(max(-1.0, min(1.0, math.cos(x.rpy[0]) * math.cos(x.rpy[1]))))
-            if not all(math.isfinite(v) for v in x.position_W) or not all(math.isfinite(v) for v in x.rpy):
+            true_pos, true_rpy = s.position_W.tolist(), s.rpy.tolist()
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(true_rpy[0]) * math.cos(true_rpy[1]))))
+            if not all(math.isfinite(v) for v in true_pos) or not all(math.isfinite(v) for v in true_rpy):
                 crash = (t, "state is not finite (NaN or inf)")
             elif tilt > math.pi / 2:
                 crash = (t, f"tilt {math.degrees(tilt):.0f}° beyond 90°")
@@ -158,16 +161,23 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 if speed is not None and speed > CRASH_CONTACT_SPEED:
                     crash = (t, f"ground contact at {speed:.2f} m/s")
             t_[k] = t
-            pos_[k] = x.position_W
-            vel_[k] = x.velocity_W
-            rpy_[k] = x.rpy
+            pos_[k] = true_pos
+            vel_[k] = s.velocity_W
+            rpy_[k] = true_rpy
             om_[k] = s.omega_B
-            rot_[k] = x.rotor_speeds
+            rot_[k] = s.rotor_speeds
             if crash is not None:
                 break
             if profile:
                 c1 = clock()
                 cost["plant"] += c1 - c0
+            # -- the seam: sensors → estimator → controller input (or the true state)
+            if est is None:
+                x = ControlInput.from_plant_state(s)
+            else:
+                x = est.step(k, s, t, S, ctrl.omega_d_prev, cost if profile else None)
+            if profile:
+                c1 = clock()
             # -- guidance: target selection (62)-(63), then filter outputs, then advance the filter
             target = tracker.update(x.position_W, x.rpy[2])
             if tracker.event is not None:
@@ -197,6 +207,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if profile:
                 cost["plant"] += clock() - c3
             if recorder is not None and k + 1 - flushed >= chunk:
+                if est is not None:
+                    est.fill(flushed, k + 1, S)
                 recorder.flush(flushed, k + 1, events)
                 flushed = k + 1
         else:
@@ -209,10 +221,13 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         raise
     wall = time.perf_counter() - wall0
     m = k + 1 if crash is not None and k < n else n
+    if est is not None:
+        est.fill(flushed, m, S)
     series = {key: arr[:m] for key, arr in S.items()}
     if crash is not None:
         events.append((crash[0], f"crash: {crash[1]}"))
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
+    metrics.update(_estimator_metrics(series, est, sc.control_dt))
     if profile:
         periods = max(1, m)
         blocks = {key: v / periods * 1e6 for key, v in cost.items()}
@@ -225,6 +240,161 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             recorder.flush(flushed, m, events)
         recorder.end(result)
     return result
+
+
+class _Estimation:
+    """The sensors and the EKF cascade at the controller seam, with the estimator's per-step series.
+
+    ``step`` samples the sensors (true biases first: the sample at t_k carries the bias b_k), feeds the
+    estimator, and returns the controller's input: η̂, R_r⁻¹(η̂) ω̂, ζ̂, R_t(η̂) v̂ and the tachometer's Ω
+    (the last sample; before any, the previous Ω_d, or the hover speed at the first step). ``fill``
+    computes the covariance diagonals and NEES of finished rows in bulk.
+    """
+
+    def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int) -> None:
+        from qsim.sensors import SensorSuite, make_sensor
+
+        cfgs = sc.sensor_configs()
+        suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
+                            base_period_s=sc.control_dt)
+        suite.bind(plant)
+        self.suite = suite
+        self.imu = suite.sensors.get("imu")
+        vis = cfgs["vision"]
+        self.vision_rate = vis.rate_hz if vis.enabled else None
+        self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
+                                    position0=sc.initial_position, velocity0_W=sc.initial_velocity,
+                                    max_latency_s=vis.latency_s if vis.enabled else 0.0)
+        self.P1 = np.full((n, 6, 6), np.nan)
+        self.P2 = np.full((n, 9, 9), np.nan)
+        self.v_H = np.full((n, 3), np.nan)
+        self.omega_meas = None
+        self.hover = (ctrl_params.hover_speed,) * 4
+        self._seen = 0
+        self._clock = time.perf_counter
+
+    def step(self, k: int, s, t: float, S: dict, omega_d_prev, cost) -> ControlInput:
+        est, imu = self.est, self.imu
+        if cost is not None:
+            c0 = self._clock()
+        if imu is not None:
+            S["gyro_bias"][k] = imu.gyro_bias
+            S["accel_bias"][k] = imu.accel_bias
+        ms = self.suite.poll(s, t)
+        if cost is not None:
+            c1 = self._clock()
+            cost["sensors"] += c1 - c0
+        for m in ms:
+            if m.name == "tachometer":
+                self.omega_meas = m.values
+            else:
+                est.feed(m)
+        o = est.outputs()
+        x1, x2 = est.ekf1.state, est.ekf2.state
+        S["est_position"][k] = o.position_W
+        S["est_velocity"][k] = o.velocity_W
+        S["est_rpy"][k] = o.rpy
+        S["est_gyro_bias"][k] = x1[3:6]
+        S["est_accel_bias"][k] = x2[3:6]
+        self.v_H[k] = x2[0:3]
+        self.P1[k] = est.ekf1.P
+        self.P2[k] = est.ekf2.P
+        if est.vision_updates != self._seen:
+            self._seen = est.vision_updates
+            u = est.last_update
+            S["ekf1_innovation"][k] = u.innovation1
+            S["ekf2_innovation"][k] = u.innovation2
+            S["ekf1_nis"][k] = u.nis1
+            S["ekf2_nis"][k] = u.nis2
+            S["vision_fused"][k] = 1.0
+        else:
+            S["vision_fused"][k] = 0.0
+        om = self.omega_meas or omega_d_prev or self.hover
+        if cost is not None:
+            cost["estimator"] += self._clock() - c1
+        return ControlInput(o.position_W, o.velocity_W, o.rpy, o.rpy_rate, om)
+
+    def fill(self, k0: int, k1: int, S: dict) -> None:
+        """Covariance diagonals and NEES of rows [k0, k1) (vectorised)."""
+        if k1 <= k0:
+            return
+        P1, P2 = self.P1[k0:k1], self.P2[k0:k1]
+        S["ekf1_std"][k0:k1] = np.sqrt(np.diagonal(P1, axis1=1, axis2=2))
+        S["ekf2_std"][k0:k1] = np.sqrt(np.diagonal(P2, axis1=1, axis2=2))
+        e_att = S["est_rpy"][k0:k1] - S["rpy"][k0:k1]
+        e_att[:, 2] = np.mod(e_att[:, 2] + np.pi, 2 * np.pi) - np.pi
+        e1 = np.concatenate([e_att, S["est_gyro_bias"][k0:k1] - S["gyro_bias"][k0:k1]], axis=1)
+        v_H = np.einsum("nji,nj->ni", _R_t_batch(S["rpy"][k0:k1]), S["velocity"][k0:k1])  # R_tᵀ ζ̇
+        e2 = np.concatenate([self.v_H[k0:k1] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
+                             S["est_position"][k0:k1] - S["position"][k0:k1]], axis=1)
+        S["nees_ekf1"][k0:k1] = _nees(P1, e1)
+        S["nees_ekf2"][k0:k1] = _nees(P2, e2)
+
+
+def _nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:
+    ok = np.all(np.isfinite(e), axis=1)
+    out = np.full(len(e), np.nan)
+    if ok.any():
+        out[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(P[ok], e[ok][..., None])[..., 0])
+    return out
+
+
+def _R_t_batch(rpy: np.ndarray) -> np.ndarray:
+    """R_t (eq. (1)) for each row of ``rpy`` (n, 3) → (n, 3, 3)."""
+    cf, sf = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    ct, st = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cp, sp = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    return np.stack([
+        np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], axis=1),
+        np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], axis=1),
+        np.stack([-st, sf * ct, cf * ct], axis=1),
+    ], axis=1)
+
+
+def _rms_norm(e: np.ndarray) -> float:
+    e = e[np.all(np.isfinite(e), axis=1)]
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) if len(e) else float("nan")
+
+
+def _finite_mean(v: np.ndarray) -> float | None:
+    v = v[np.isfinite(v)]
+    return float(np.mean(v)) if len(v) else None
+
+
+def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
+    keys = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
+            "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
+            "vision_dropout_s", "rejected_measurements", "late_vision_replayed_steps")
+    if est is None:
+        return dict.fromkeys(keys)
+    e_att = S["est_rpy"] - S["rpy"]
+    e_att[:, 2] = np.mod(e_att[:, 2] + np.pi, 2 * np.pi) - np.pi
+    m = len(S["t"])
+
+    def final_norm(a, b):
+        d = a[-1] - b[-1] if m else np.full(3, np.nan)
+        return float(np.linalg.norm(d)) if np.all(np.isfinite(d)) else None
+
+    ce = est.est
+    dropout = None
+    if est.vision_rate is not None and m:
+        scheduled = int(math.floor(m * Ts * est.vision_rate + 1e-9))
+        dropout = max(0, scheduled - ce.vision_updates) / est.vision_rate
+    out = {
+        "est_position_rms_m": _rms_norm(S["est_position"] - S["position"]),
+        "est_velocity_rms_mps": _rms_norm(S["est_velocity"] - S["velocity"]),
+        "est_attitude_rms_rad": _rms_norm(e_att),
+        "gyro_bias_error_radps": final_norm(S["est_gyro_bias"], S["gyro_bias"]),
+        "accel_bias_error_mps2": final_norm(S["est_accel_bias"], S["accel_bias"]),
+        "nees_mean_ekf1": _finite_mean(S["nees_ekf1"]),
+        "nees_mean_ekf2": _finite_mean(S["nees_ekf2"]),
+        "nis_mean_ekf1": _finite_mean(S["ekf1_nis"]),
+        "nis_mean_ekf2": _finite_mean(S["ekf2_nis"]),
+        "vision_dropout_s": dropout,
+        "rejected_measurements": int(sum(est.suite.rejected.values()) + sum(ce.rejected.values()) + ce.stale),
+        "late_vision_replayed_steps": int(ce.replayed_steps),
+    }
+    return out
 
 
 def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float) -> dict:

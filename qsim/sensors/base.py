@@ -27,6 +27,8 @@ __all__ = [
     "Measurement",
     "Sensor",
     "SensorConfig",
+    "ValidatedConfig",
+    "cfg",
     "SENSORS",
     "register",
     "make_sensor",
@@ -92,10 +94,11 @@ _CHECKS = {
 }
 
 
-def cfg(default: Any, unit: str, check: str, doc: str, n: int | None = None):
-    """Dataclass field with unit, check and doc metadata. ``n``: length when the value is a vector."""
+def cfg(default: Any, unit: str, check: str, doc: str, n: int | None = None, choices: tuple[str, ...] = ()):
+    """Dataclass field with unit, check and doc metadata. ``n``: length when the value is a vector;
+    ``choices``: the allowed strings when ``check == "choice"``."""
     kw = {"default_factory": lambda: default} if isinstance(default, (list, dict)) else {"default": default}
-    return field(metadata={"unit": unit, "check": check, "doc": doc, "n": n}, **kw)
+    return field(metadata={"unit": unit, "check": check, "doc": doc, "n": n, "choices": choices}, **kw)
 
 
 def _is_number(x: Any) -> bool:
@@ -119,6 +122,11 @@ def _validate_field(prefix: str, f: dataclasses.Field, value: Any) -> Any:
         if not isinstance(value, (bool, np.bool_)):
             raise ValueError(f"{where}: expected a boolean, got {value!r}")
         return bool(value)
+    if check == "choice":
+        choices = f.metadata["choices"]
+        if value not in choices:
+            raise ValueError(f"{where}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
     if check == "outages":
         try:
             pairs = [tuple(p) for p in value]
@@ -141,23 +149,18 @@ def _validate_field(prefix: str, f: dataclasses.Field, value: Any) -> Any:
 
 
 @dataclass(frozen=True)
-class SensorConfig:
-    """Fields every sensor has. Subclasses add their noise and bias fields and set ``sensor``."""
+class ValidatedConfig:
+    """A frozen config whose fields are made with :func:`cfg`; values are checked at construction and
+    errors name ``<sensor>.<field>``. ``sensor`` is the prefix used in messages and scenario keys."""
 
-    sensor: ClassVar[str] = "sensor"
-
-    enabled: bool = cfg(True, "", "bool", "False leaves the sensor out of the suite")
-    rate_hz: float = cfg(100.0, "Hz", "positive", "sample rate; 1/rate_hz must be a whole multiple of the suite's base period")
-    latency_s: float = cfg(0.0, "s", "nonneg", "a sample taken at t becomes available at t + latency_s")
-    dropout_prob: float = cfg(0.0, "", "prob", "probability that a scheduled sample is lost, independently per sample")
-    outages: tuple[tuple[float, float], ...] = cfg((), "s", "outages", "intervals [start_s, end_s) without measurements")
+    sensor: ClassVar[str] = "config"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             object.__setattr__(self, f.name, _validate_field(self.sensor, f, getattr(self, f.name)))
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any] | None) -> "SensorConfig":
+    def from_mapping(cls, values: Mapping[str, Any] | None):
         """Build from a plain dict; an unknown key raises ValueError naming it."""
         values = dict(values or {})
         names = [f.name for f in dataclasses.fields(cls)]
@@ -165,6 +168,20 @@ class SensorConfig:
             if k not in names:
                 raise ValueError(f"{cls.sensor}: unknown key {k!r}, expected one of {', '.join(names)}")
         return cls(**values)
+
+
+@dataclass(frozen=True)
+class SensorConfig(ValidatedConfig):
+    """Fields every sensor has. Subclasses add their noise and bias fields and set ``sensor``."""
+
+    sensor: ClassVar[str] = "sensor"
+    noise_fields: ClassVar[tuple[str, ...]] = ()  # the fields Scenario.noise_scale multiplies
+
+    enabled: bool = cfg(True, "", "bool", "False leaves the sensor out of the suite")
+    rate_hz: float = cfg(100.0, "Hz", "positive", "sample rate; 1/rate_hz must be a whole multiple of the suite's base period")
+    latency_s: float = cfg(0.0, "s", "nonneg", "a sample taken at t becomes available at t + latency_s")
+    dropout_prob: float = cfg(0.0, "", "prob", "probability that a scheduled sample is lost, independently per sample")
+    outages: tuple[tuple[float, float], ...] = cfg((), "s", "outages", "intervals [start_s, end_s) without measurements")
 
 
 def in_outage(outages: tuple[tuple[float, float], ...], t: float) -> bool:

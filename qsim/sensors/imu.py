@@ -23,6 +23,7 @@ Where the noise-free values come from:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -47,6 +48,7 @@ class ImuConfig(SensorConfig):
     property (``QuadParams.imu``), not part of this config."""
 
     sensor = "imu"
+    noise_fields: ClassVar[tuple[str, ...]] = ("gyro_noise_std", "gyro_bias_walk_std", "accel_noise_std", "accel_bias_walk_std")  # scaled by Scenario.noise_scale
 
     rate_hz: float = cfg(100.0, "Hz", "positive", "IMU sample rate (EQUATIONS.md §0.7)")
     gyro_noise_std: float = cfg(0.02, "rad/s", "nonneg", "white noise n_ω std, √σ_ω (Table 4)")

@@ -11,6 +11,7 @@ what a commutation-interval speed estimate of a BLDC driver delivers), no bias, 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -25,6 +26,7 @@ __all__ = ["TachometerConfig", "Tachometer"]
 @dataclass(frozen=True)
 class TachometerConfig(SensorConfig):
     sensor = "tachometer"
+    noise_fields: ClassVar[tuple[str, ...]] = ("noise_std",)  # scaled by Scenario.noise_scale
 
     rate_hz: float = cfg(100.0, "Hz", "positive", "sample rate = control rate (EQUATIONS.md §0.7)")
     noise_std: float = cfg(1.0, "rad/s", "nonneg", "speed noise std σ_Ω (assumption, not in the paper)")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -28,6 +29,7 @@ __all__ = ["VisionConfig", "Vision"]
 @dataclass(frozen=True)
 class VisionConfig(SensorConfig):
     sensor = "vision"
+    noise_fields: ClassVar[tuple[str, ...]] = ("position_noise_std", "attitude_noise_std")  # scaled by Scenario.noise_scale
 
     rate_hz: float = cfg(25.0, "Hz", "positive", "camera frame rate (EQUATIONS.md §0.7)")
     position_noise_std: float = cfg(0.02, "m", "nonneg", "σ_ξ, position noise std (§0.7, Table 4)")

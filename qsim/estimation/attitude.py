@@ -1,0 +1,221 @@
+"""EKF1: attitude η and gyro bias ω_s,b from the gyro, corrected by vision attitude (eq. (44)-(53),
+EQUATIONS.md §2.6 with E18: the prediction uses R_r⁻¹(η), not R_r).
+
+    x = (Φ, Θ, Ψ, b_x, b_y, b_z),   u = ω_m (gyro, K_S),   y = η_m (vision)
+    f(x, u) = [η + T R_r⁻¹(η) A_s (u − b) ;  b]                          eq. (49)
+    F = [[I + T J(η, ω̃), −T R_r⁻¹ A_s], [0, I]],   ω̃ = A_s (u − b)        eq. (50), J in §2.6
+    Q = B_w R_w B_wᵀ = blkdiag(T² σ_ω R_r⁻¹R_r⁻ᵀ, T² σ_ω,b I)            (A_s is orthonormal)
+    C = [I 0],  R_z = r I;  Joseph-form update; the yaw innovation is wrapped into (−π, π].
+
+Two implementations with one interface (``x`` list of floats, ``P`` (6, 6) array, ``predict(u, T)``,
+``update(y, r) -> (ν, S, NIS)``, ``snapshot()``/``restore()``):
+
+* :class:`AttitudeEKF`: the hot path, scalar state propagation and numpy only for the covariance;
+* :class:`FilterpyAttitudeEKF`: a ``filterpy.kalman.ExtendedKalmanFilter`` subclass, the reference the
+  fast one is tested against (equal to ~1e-12).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+__all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "wrap_pi", "block_update"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_pi(a: float) -> float:
+    """Angle in (−π, π]."""
+    a = math.fmod(a + math.pi, _TWO_PI)
+    if a <= 0.0:
+        a += _TWO_PI
+    return a - math.pi
+
+
+def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
+    """Kalman update for a measurement of the three states x[i0:i0+3] with R_z = r I₃ (C selects them).
+
+    Joseph form, (I − KC) P (I − KC)ᵀ + r K Kᵀ, evaluated as A − (A Cᵀ − r K) Kᵀ with A = (I − KC) P
+    (the same products, regrouped). Returns (x⁺ list, P⁺, S (3, 3), NIS = νᵀ S⁻¹ ν)."""
+    i1 = i0 + 3
+    S = P[i0:i1, i0:i1] + np.diag((r, r, r))
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    # S⁻¹ by cofactors (S is symmetric positive definite)
+    A_, B_, C_ = d * f - e * e, c * e - b * f, b * e - c * d
+    idet = 1.0 / (a * A_ + b * B_ + c * C_)
+    D_, E_, F_ = a * f - c * c, b * c - a * e, a * d - b * b
+    n0, n1, n2 = nu
+    nis = (A_ * n0 * n0 + D_ * n1 * n1 + F_ * n2 * n2 + 2.0 * (B_ * n0 * n1 + C_ * n0 * n2 + E_ * n1 * n2)) * idet
+    Si = np.array(((A_ * idet, B_ * idet, C_ * idet), (B_ * idet, D_ * idet, E_ * idet),
+                   (C_ * idet, E_ * idet, F_ * idet)))
+    Pc = P[:, i0:i1]
+    K = Pc @ Si
+    dx = (K @ np.array(nu)).tolist()
+    Am = P - K @ P[i0:i1, :]
+    P_new = Am - (Am[:, i0:i1] - r * K) @ K.T
+    return [u + v for u, v in zip(x, dx)], P_new, S, nis
+
+
+def _blocks(x, u, As, T, q_gyro):
+    """The prediction's pieces: new state, F's changing rows, Q's attitude block.
+    Returns (x_new (6 floats), rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (3x6 nested),
+    T² σ_ω R_r⁻¹R_r⁻ᵀ (3x3 nested))."""
+    phi, th, psi, b0, b1, b2 = x
+    d0, d1, d2 = u[0] - b0, u[1] - b1, u[2] - b2
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = As
+    p = a00 * d0 + a01 * d1 + a02 * d2  # ω̃ = A_s (u − b)
+    q = a10 * d0 + a11 * d1 + a12 * d2
+    r = a20 * d0 + a21 * d1 + a22 * d2
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(th), math.cos(th)
+    tt = st / ct
+    ict = 1.0 / ct
+    # R_r⁻¹ (eq. (4) with E1)
+    m01, m02, m21, m22 = sf * tt, cf * tt, sf * ict, cf * ict
+    A = cf * q - sf * r
+    B = sf * q + cf * r
+    x_new = (phi + T * (p + m01 * q + m02 * r), th + T * A, psi + T * B * ict, b0, b1, b2)
+    # J = ∂(R_r⁻¹ ω̃)/∂η (§2.6)
+    Fa = ((1.0 + T * A * tt, T * B * ict * ict, 0.0),
+          (-T * B, 1.0, 0.0),
+          (T * A * ict, T * B * st * ict * ict, 1.0))
+    # M = R_r⁻¹ A_s
+    M = ((a00 + m01 * a10 + m02 * a20, a01 + m01 * a11 + m02 * a21, a02 + m01 * a12 + m02 * a22),
+         (cf * a10 - sf * a20, cf * a11 - sf * a21, cf * a12 - sf * a22),
+         (m21 * a10 + m22 * a20, m21 * a11 + m22 * a21, m21 * a12 + m22 * a22))
+    mT = -T
+    # rows 0-2 of F: [I + T J | −T M]
+    Frows = ((Fa[0][0], Fa[0][1], 0.0, mT * M[0][0], mT * M[0][1], mT * M[0][2]),
+             (Fa[1][0], 1.0, 0.0, mT * M[1][0], mT * M[1][1], mT * M[1][2]),
+             (Fa[2][0], Fa[2][1], 1.0, mT * M[2][0], mT * M[2][1], mT * M[2][2]))
+    T2 = T * T * q_gyro
+    # R_r⁻¹ R_r⁻ᵀ = [[1 + tan²Θ, 0, tanΘ/cosΘ], [0, 1, 0], [tanΘ/cosΘ, 0, 1/cos²Θ]]
+    Qa = ((T2 * (1.0 + tt * tt), 0.0, T2 * tt * ict), (0.0, T2, 0.0), (T2 * tt * ict, 0.0, T2 * ict * ict))
+    return x_new, Frows, Qa
+
+
+class AttitudeEKF:
+    """EKF1, structured implementation.
+
+    Args:
+        As: A_s (3, 3) rotation K_S → K_H (``R_t(params.imu.rpy)``).
+        q_gyro, q_bias: σ_ω [rad²/s²] and σ_ω,b [rad²/s⁴] (variances, Table 4).
+        x0: initial (Φ, Θ, Ψ, b_x, b_y, b_z); P0: (6, 6) initial covariance.
+    """
+
+    dim = 6
+
+    def __init__(self, As, q_gyro: float, q_bias: float, x0, P0) -> None:
+        self._As = tuple(float(v) for v in np.asarray(As, float).ravel())
+        self.q_gyro, self.q_bias = float(q_gyro), float(q_bias)
+        self.x = [float(v) for v in x0]
+        self.P = np.array(P0, dtype=float)
+        self._F = np.eye(6)
+        self._Q = np.zeros((6, 6))
+        self._I = np.eye(6)
+        self._W = np.empty((6, 6))
+        self._T = None
+
+    @property
+    def state(self) -> list[float]:
+        """x as 6 floats (the filter's own list: do not modify)."""
+        return self.x
+
+    def predict(self, u, T: float) -> None:
+        """x_k|k−1 from x_k−1|k−1 with the gyro sample u = ω_m,k−1 (3 floats, K_S) held over T [s]."""
+        x_new, Frows, Qa = _blocks(self.x, u, self._As, T, self.q_gyro)
+        F, Q, P, W = self._F, self._Q, self.P, self._W
+        F[0:3] = Frows
+        if T != self._T:
+            Q[3:6, 3:6] = np.eye(3) * (T * T * self.q_bias)
+            self._T = T
+        Q[0:3, 0:3] = Qa
+        np.matmul(F, P, out=W)
+        np.matmul(W, F.T, out=P)
+        P += Q
+        self.x = list(x_new)
+
+    def update(self, y, r: float):
+        """Fuse a vision attitude y = (Φ, Θ, Ψ) [rad] with R_z = r I₃ [rad²]. Returns (ν, S, NIS)."""
+        x = self.x
+        nu = (y[0] - x[0], y[1] - x[1], wrap_pi(y[2] - x[2]))
+        self.x, self.P, S, nis = block_update(self.P, x, 0, nu, r)
+        return np.array(nu), S, nis
+
+    def snapshot(self):
+        return (list(self.x), self.P.copy())
+
+    def restore(self, snap) -> None:
+        self.x, self.P = list(snap[0]), snap[1].copy()
+
+
+class FilterpyAttitudeEKF(ExtendedKalmanFilter):
+    """EKF1 as a ``filterpy`` ExtendedKalmanFilter: :meth:`predict_x` is the nonlinear f of eq. (49) and
+    sets the analytic Jacobian F and Q before filterpy propagates P; :meth:`update` goes through filterpy's
+    own Joseph-form update with C = [I 0] and a yaw-wrapping residual. Same interface as AttitudeEKF."""
+
+    dim = 6
+
+    def __init__(self, As, q_gyro: float, q_bias: float, x0, P0) -> None:
+        super().__init__(dim_x=6, dim_z=3)
+        self._As_m = np.asarray(As, dtype=float)
+        self.q_gyro, self.q_bias = float(q_gyro), float(q_bias)
+        self.x = np.array(x0, dtype=float).reshape(6, 1)
+        self.P = np.array(P0, dtype=float)
+        self._C = np.hstack([np.eye(3), np.zeros((3, 3))])
+
+    # filterpy keeps x as a (6, 1) column; the cascade reads a flat list
+    @property
+    def state(self) -> list[float]:
+        return self.x.ravel().tolist()
+
+    def predict_x(self, u=0) -> None:
+        gyro, T = u
+        x = self.x.ravel()
+        eta, b = x[:3], x[3:]
+        phi, th = eta[0], eta[1]
+        Rri = np.array([[1.0, math.sin(phi) * math.tan(th), math.cos(phi) * math.tan(th)],
+                        [0.0, math.cos(phi), -math.sin(phi)],
+                        [0.0, math.sin(phi) / math.cos(th), math.cos(phi) / math.cos(th)]])
+        w = self._As_m @ (np.asarray(gyro, float) - b)
+        p, q, r = w
+        sf, cf, ct, st = math.sin(phi), math.cos(phi), math.cos(th), math.sin(th)
+        J = np.array([[(cf * q - sf * r) * math.tan(th), (sf * q + cf * r) / ct**2, 0.0],
+                      [-sf * q - cf * r, 0.0, 0.0],
+                      [(cf * q - sf * r) / ct, (sf * q + cf * r) * st / ct**2, 0.0]])
+        M = Rri @ self._As_m
+        F = np.eye(6)
+        F[:3, :3] += T * J
+        F[:3, 3:] = -T * M
+        Bw = np.zeros((6, 6))
+        Bw[:3, :3] = T * M
+        Bw[3:, 3:] = T * np.eye(3)
+        Rw = np.diag([self.q_gyro] * 3 + [self.q_bias] * 3)
+        self.F = F
+        self.Q = Bw @ Rw @ Bw.T
+        self.x = np.concatenate([eta + T * Rri @ w, b]).reshape(6, 1)
+
+    @staticmethod
+    def _residual(z, hx):
+        d = z - hx
+        d[2, 0] = wrap_pi(float(d[2, 0]))
+        return d
+
+    def update(self, y, r: float):  # type: ignore[override]
+        z = np.asarray(y, dtype=float).reshape(3, 1)
+        C = self._C
+        super().update(z, lambda x: C, lambda x: C @ x, R=np.eye(3) * r, residual=self._residual)
+        nu = self.y.ravel()
+        return nu, self.S, float(nu @ self.SI @ nu)
+
+    def predict(self, u, T: float) -> None:  # type: ignore[override]
+        super().predict(u=(u, T))
+
+    def snapshot(self):
+        return (self.x.copy(), self.P.copy())
+
+    def restore(self, snap) -> None:
+        self.x, self.P = snap[0].copy(), snap[1].copy()

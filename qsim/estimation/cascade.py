@@ -1,0 +1,240 @@
+"""The two EKFs in cascade (Fig. 2 of the paper): gyro → EKF1 → ω̂, η̂ → acceleration transform (57) →
+EKF2, with vision correcting both. Multi-rate and latency-aware:
+
+* each IMU sample predicts both filters from the previous sample's time to its own (T = the time between
+  samples, so a lost IMU sample just makes one longer step with the held input);
+* a vision sample corrects EKF1 with its attitude and EKF2 with its position at its *measurement* time:
+  when it arrives late (latency, ``t_measured`` before the newest IMU sample), the estimator goes back
+  to the state it had at ``t_measured``, fuses it there and replays the stored IMU samples (and any
+  vision samples fused since) up to the present. Samples older than ``replay_window_s`` are rejected
+  and counted (``stale``);
+* no vision (dropouts, outages): the filters just keep predicting, and their covariances grow.
+
+Order inside one IMU time t_k (EQUATIONS.md §2.6): predict k−1 → k with the inputs of sample k−1
+(ω_m,k−1 for EKF1; a_t,k−1, ω̂_k−1, R_t(η̂_k−1) for EKF2, all formed with EKF1's posterior at k−1),
+then fuse the vision samples measured at t_k. The controller's outputs at t_k use the gyro sample k
+with the posterior bias: ω̂_k = A_s (ω_m,k − b̂_k), η̇ = R_r⁻¹(η̂) ω̂ (E27), ζ̇ = R_t(η̂) v̂.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from typing import NamedTuple
+
+import numpy as np
+
+from qsim.estimation.attitude import AttitudeEKF, FilterpyAttitudeEKF
+from qsim.estimation.config import EstimatorConfig
+from qsim.estimation.position import FilterpyPositionEKF, PositionEKF, coupling_block
+from qsim.estimation.transform import accel_transform
+from qsim.params import QuadParams
+from qsim.rotations import R_t
+from qsim.sensors.base import Measurement, check_measurement
+
+__all__ = ["CascadeEstimator", "VisionUpdate", "EstimateOutputs"]
+
+
+class VisionUpdate(NamedTuple):
+    """Diagnostics of one vision fusion (the last one, when a replay fused several)."""
+
+    t_measured: float
+    innovation1: np.ndarray  # y − η̂⁻ (3,) [rad], yaw wrapped
+    S1: np.ndarray  # (3, 3) [rad²]
+    nis1: float
+    innovation2: np.ndarray  # y − ζ̂⁻ (3,) [m]
+    S2: np.ndarray  # (3, 3) [m²]
+    nis2: float
+
+
+class EstimateOutputs(NamedTuple):
+    """What the controller takes from the estimator (lists of floats)."""
+
+    position_W: list  # ζ̂ [m]
+    velocity_W: list  # R_t(η̂) v̂ [m/s]
+    rpy: list  # η̂ [rad]
+    rpy_rate: list  # R_r⁻¹(η̂) ω̂ [rad/s]
+    omega_B: list  # ω̂ = A_s (ω_m − b̂) [rad/s]
+
+
+class CascadeEstimator:
+    """EKF1 + transform (57) + EKF2, fed with :class:`~qsim.sensors.base.Measurement` s.
+
+    Args:
+        params: the estimator's model: ``params.imu`` gives A_s and p_s, ``params.vehicle.g`` gravity.
+        config: noise, Σ₀, implementation (:class:`EstimatorConfig`).
+        rpy0, position0, velocity0_W: initial estimate (biases start at 0).
+        max_latency_s: largest vision latency to expect; 0 (default) disables the replay buffer and a
+            late sample is then fused when it arrives (counted as ``late_fused``).
+    """
+
+    def __init__(self, params: QuadParams, config: EstimatorConfig | None = None, *, rpy0=(0.0, 0.0, 0.0),
+                 position0=(0.0, 0.0, 0.0), velocity0_W=(0.0, 0.0, 0.0), max_latency_s: float = 0.0) -> None:
+        c = config if config is not None else EstimatorConfig()
+        self.config = c
+        As = R_t(params.imu.rpy)
+        self._As = tuple(As.ravel().tolist())
+        self._ps = tuple(float(v) for v in params.imu.position_B)
+        self._g = float(params.vehicle.g)
+        self._r1, self._r2 = c.R_attitude, c.R_position
+        self._tau = c.attitude_error_tau_s if c.attitude_coupling else None
+        P1 = np.diag([c.attitude_std0**2] * 3 + [c.gyro_bias_std0**2] * 3)
+        P2 = np.diag([c.velocity_std0**2] * 3 + [c.accel_bias_std0**2] * 3 + [c.position_std0**2] * 3)
+        v0_H = (R_t(rpy0).T @ np.asarray(velocity0_W, float)).tolist()
+        x1 = [*map(float, rpy0), 0.0, 0.0, 0.0]
+        x2 = [*v0_H, 0.0, 0.0, 0.0, *map(float, position0)]
+        E1, E2 = (AttitudeEKF, PositionEKF) if c.impl == "fast" else (FilterpyAttitudeEKF, FilterpyPositionEKF)
+        self.ekf1 = E1(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
+        self.ekf2 = E2(As, c.accel_noise_std**2, c.accel_bias_walk_std**2, c.position_walk_std**2, x2, P2)
+        self._replay = max_latency_s > 0.0
+        # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
+        self._hist: deque = deque()
+        self._window = max(c.replay_window_s, max_latency_s)
+        self._last = None  # (t, gyro (3), accel (3)) of the newest IMU sample
+        self._w_prev = None  # ω̂ of the sample before it (for β̂)
+        self._T_prev = None
+        self.rejected: Counter = Counter()
+        self.stale = 0
+        self.late_fused = 0
+        self.replayed_steps = 0
+        self.vision_updates = 0
+        self.last_update: VisionUpdate | None = None
+
+    # ----------------------------------------------------------------------------------------------
+    @property
+    def time(self) -> float | None:
+        """Time of the newest IMU sample (None before the first)."""
+        return None if self._last is None else self._last[0]
+
+    def feed(self, m: Measurement) -> bool:
+        """Route a measurement by sensor name (``imu``, ``vision``; others are ignored). Malformed ones
+        (NaN/inf, wrong length, not a Measurement) are rejected and counted in ``rejected``, never fused.
+        Returns True when the measurement was used."""
+        name = getattr(m, "name", None)
+        if name == "imu":
+            if not check_measurement(m, 6, self.rejected):
+                return False
+            v = m.values
+            self.imu(m.t_measured, v[0:3], v[3:6])
+            return True
+        if name == "vision":
+            if not check_measurement(m, 6, self.rejected):
+                return False
+            v = m.values
+            return self.vision(m.t_measured, v[0:3], v[3:6])
+        if not isinstance(m, Measurement):
+            self.rejected["<malformed>"] += 1
+        return False
+
+    def imu(self, t: float, gyro, accel) -> None:
+        """An IMU sample taken at t: gyro ω_m [rad/s] and accelerometer a_s [m/s²], both K_S."""
+        sample = (float(t), tuple(gyro), tuple(accel))
+        if self._last is not None:
+            if not t > self._last[0]:
+                self.rejected["imu (not after the previous sample)"] += 1
+                return
+            self._propagate(sample)
+        self._last = sample
+        if self._replay:
+            h = self._hist
+            h.append([sample[0], sample, self._snapshot(), []])
+            while h[-1][0] - h[0][0] > self._window + 1e-9:
+                h.popleft()
+
+    def vision(self, t_measured: float, position, rpy) -> bool:
+        """A vision sample of ζ [m] and η [rad] taken at ``t_measured``. Returns True when fused."""
+        last = self._last
+        if last is None or t_measured >= last[0] - 1e-9 or not self._replay:
+            if last is not None and t_measured < last[0] - 1e-9:
+                self.late_fused += 1
+            self._fuse(t_measured, position, rpy)
+            if self._replay and self._hist:
+                e = self._hist[-1]
+                e[3].append((t_measured, tuple(position), tuple(rpy)))
+                e[2] = self._snapshot()
+            return True
+        h = self._hist
+        j = None
+        for i in range(len(h) - 1, -1, -1):  # newest first: the latest entry at or before t_measured
+            if h[i][0] <= t_measured + 1e-9:
+                j = i
+                break
+        if j is None:
+            self.stale += 1
+            return False
+        self._restore(h[j][2])
+        self._fuse(t_measured, position, rpy)
+        h[j][3].append((t_measured, tuple(position), tuple(rpy)))
+        h[j][2] = self._snapshot()
+        for i in range(j + 1, len(h)):
+            self._propagate(h[i][1])
+            self._last = h[i][1]
+            for (tm, pos, att) in h[i][3]:
+                self._fuse(tm, pos, att)
+            h[i][2] = self._snapshot()
+            self.replayed_steps += 1
+        return True
+
+    def outputs(self) -> EstimateOutputs:
+        """Estimates for the controller at the newest IMU time (see module docstring)."""
+        phi, th, psi, b0, b1, b2 = self.ekf1.state
+        x2 = self.ekf2.state
+        if self._last is not None:
+            g = self._last[1]
+            w = self._omega_hat(g, b0, b1, b2)
+        else:
+            w = (0.0, 0.0, 0.0)
+        p, q, r = w
+        sf, cf = math.sin(phi), math.cos(phi)
+        ct = math.cos(th)
+        tt = math.tan(th)
+        rate = [p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct]
+        v0, v1, v2 = x2[0], x2[1], x2[2]
+        st, cp, sp = math.sin(th), math.cos(psi), math.sin(psi)
+        vel = [ct * cp * v0 + (sf * st * cp - cf * sp) * v1 + (cf * st * cp + sf * sp) * v2,
+               ct * sp * v0 + (sf * st * sp + cf * cp) * v1 + (cf * st * sp - sf * cp) * v2,
+               -st * v0 + sf * ct * v1 + cf * ct * v2]
+        return EstimateOutputs([x2[6], x2[7], x2[8]], vel, [phi, th, psi], rate, list(w))
+
+    # ----------------------------------------------------------------------------------------------
+    def _omega_hat(self, g, b0, b1, b2):
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._As
+        d0, d1, d2 = g[0] - b0, g[1] - b1, g[2] - b2
+        return (a00 * d0 + a01 * d1 + a02 * d2, a10 * d0 + a11 * d1 + a12 * d2, a20 * d0 + a21 * d1 + a22 * d2)
+
+    def _propagate(self, sample) -> None:
+        """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs."""
+        t0, g, a = self._last
+        T = sample[0] - t0
+        x1 = self.ekf1.state
+        eta = (x1[0], x1[1], x1[2])
+        w = self._omega_hat(g, x1[3], x1[4], x1[5])
+        wp = self._w_prev
+        if wp is None:
+            beta = (0.0, 0.0, 0.0)
+        else:
+            iT = 1.0 / self._T_prev
+            beta = ((w[0] - wp[0]) * iT, (w[1] - wp[1]) * iT, (w[2] - wp[2]) * iT)
+        a_t, Rt = accel_transform(a, w, beta, eta, self._As, self._ps, self._g)
+        Q_extra = None
+        if self._tau is not None:
+            Q_extra = coupling_block(eta, self.ekf1.P, self._g, T, self._tau)
+        self.ekf1.predict(g, T)
+        self.ekf2.predict(a_t, w, Rt, T, Q_extra)
+        self._w_prev = w
+        self._T_prev = T
+        self._last = sample
+
+    def _fuse(self, t_measured, position, rpy) -> None:
+        nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
+        nu2, S2, nis2 = self.ekf2.update(position, self._r2)
+        self.vision_updates += 1
+        self.last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
+
+    def _snapshot(self):
+        return (self.ekf1.snapshot(), self.ekf2.snapshot(), self._last, self._w_prev, self._T_prev)
+
+    def _restore(self, snap) -> None:
+        s1, s2, self._last, self._w_prev, self._T_prev = snap
+        self.ekf1.restore(s1)
+        self.ekf2.restore(s2)

@@ -1,0 +1,197 @@
+"""EKF2: velocity v (K_H), accelerometer bias a_s,b (K_S) and position ζ (K_E) from the transformed
+acceleration a_t of eq. (57), corrected by vision position (eq. (54)-(61), EQUATIONS.md §2.6 with E20-E24).
+
+    v_{k+1} = (I − T[ω̂×]) v − T A_s a_b + T a_t          (a = v̇ + ω×v, E21; −A_s a_s,n, E22)
+    a_b,{k+1} = a_b
+    ζ_{k+1} = ζ + T R_t(η̂) v
+    y = ζ + z                                                (not T z, E24)
+    F = [[I − T[ω̂×], −T A_s, 0], [0, I, 0], [T R_t, 0, I]],  Q = blkdiag(T² σ_a I, T² σ_a,b I, T² σ_v I)
+
+Given ω̂ and R_t(η̂) from EKF1 this is a linear time-varying Kalman filter. EKF1's error does reach EKF2
+through the gravity term of (57): a_t − a ≈ −J_g δη with J_g = ∂(R_t(η)ᵀG)/∂η, an input error of about
+g·0.1° ≈ 0.02 m/s², twice the accelerometer noise, and correlated over EKF1's error time τ (0.87 s).
+With ``coupling_tau_s`` set, Q's velocity block gains κ T² J_g Σ_η J_gᵀ, κ = (1+ρ)/(1−ρ), ρ = e^(−T/τ):
+the white noise whose sum over many steps has the variance of the sum of that first-order Gauss-Markov
+error. Without it (the paper's EKF2) the filter is overconfident by orders of magnitude in NEES.
+
+:class:`PositionEKF` is the structured hot-path implementation; :class:`FilterpyPositionEKF` is the
+``filterpy.kalman.ExtendedKalmanFilter`` reference with the same interface (see attitude.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from qsim.estimation.attitude import block_update
+
+__all__ = ["PositionEKF", "FilterpyPositionEKF", "coupling_block"]
+
+
+def coupling_block(eta, P_eta, g: float, T: float, tau: float):
+    """κ T² J_g Σ_η J_gᵀ as a (3, 3) nested tuple: EKF1's attitude covariance as EKF2 velocity process
+    noise (module doc). ``eta``: η̂ (Φ, Θ, ...); ``P_eta``: EKF1's covariance, its (0:2, 0:2) block is
+    used [rad²] (yaw does not enter R_tᵀG)."""
+    rho = math.exp(-T / tau)
+    c = (1.0 + rho) / (1.0 - rho) * T * T
+    sf, cf = math.sin(eta[0]), math.cos(eta[0])
+    st, ct = math.sin(eta[1]), math.cos(eta[1])
+    # J_g = ∂(g(−sΘ, cΘ sΦ, cΘ cΦ))/∂(Φ, Θ): rows (0, −g cΘ), (g cΘ cΦ, −g sΘ sΦ), (−g cΘ sΦ, −g sΘ cΦ)
+    (p00, p01), (_, p11) = P_eta[0:2, 0:2].tolist()
+    j01 = -g * ct
+    j10, j11 = g * ct * cf, -g * st * sf
+    j20, j21 = -g * ct * sf, -g * st * cf
+    # rows of J P: (u_i0, u_i1); then (J P Jᵀ)_ik = u_i0 j_k0 + u_i1 j_k1
+    u01 = j01 * p11
+    u00 = j01 * p01
+    u10, u11 = j10 * p00 + j11 * p01, j10 * p01 + j11 * p11
+    u20, u21 = j20 * p00 + j21 * p01, j20 * p01 + j21 * p11
+    m00 = c * u01 * j01
+    m01 = c * (u00 * j10 + u01 * j11)
+    m02 = c * (u00 * j20 + u01 * j21)
+    m11 = c * (u10 * j10 + u11 * j11)
+    m12 = c * (u10 * j20 + u11 * j21)
+    m22 = c * (u20 * j20 + u21 * j21)
+    return ((m00, m01, m02), (m01, m11, m12), (m02, m12, m22))
+
+
+class PositionEKF:
+    """EKF2, structured implementation.
+
+    Args:
+        As: A_s (3, 3).  q_acc, q_bias, q_pos: σ_a [m²/s⁴], σ_a,b [m²/s⁶], σ_v [m²/s²] (Table 4 variances).
+        x0: (v (3, K_H), a_b (3), ζ (3)); P0: (9, 9).
+    """
+
+    dim = 9
+
+    def __init__(self, As, q_acc: float, q_bias: float, q_pos: float, x0, P0) -> None:
+        self._As = np.asarray(As, dtype=float)
+        self.q = (float(q_acc), float(q_bias), float(q_pos))
+        self.x = [float(v) for v in x0]
+        self.P = np.array(P0, dtype=float)
+        self._F = np.eye(9)
+        self._Q0 = np.zeros((9, 9))
+        self._Q = np.zeros((9, 9))
+        self._I = np.eye(9)
+        self._W = np.empty((9, 9))
+        self._T = None
+        self._A = tuple(self._As.ravel().tolist())
+
+    @property
+    def state(self) -> list[float]:
+        return self.x
+
+    def _set_T(self, T: float) -> None:
+        qa, qb, qp = self.q
+        T2 = T * T
+        self._Q0 = np.diag([T2 * qa] * 3 + [T2 * qb] * 3 + [T2 * qp] * 3)
+        self._Q = self._Q0.copy()
+        self._qv = T2 * qa
+        self._F[0:3, 3:6] = -T * self._As
+        self._T = T
+
+    def predict(self, a_t, w, Rt, T: float, Q_extra: np.ndarray | None = None) -> None:
+        """x_k+1|k with the inputs of sample k: a_t (3, K_H), ω̂ (3, K_H), R_t(η̂) as 9 floats (row-major)."""
+        if T != self._T:
+            self._set_T(T)
+        v0, v1, v2, b0, b1, b2, z0, z1, z2 = self.x
+        wx, wy, wz = w
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._A
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rt
+        self.x = [
+            v0 - T * (wy * v2 - wz * v1) - T * (a00 * b0 + a01 * b1 + a02 * b2) + T * a_t[0],
+            v1 - T * (wz * v0 - wx * v2) - T * (a10 * b0 + a11 * b1 + a12 * b2) + T * a_t[1],
+            v2 - T * (wx * v1 - wy * v0) - T * (a20 * b0 + a21 * b1 + a22 * b2) + T * a_t[2],
+            b0, b1, b2,
+            z0 + T * (r00 * v0 + r01 * v1 + r02 * v2),
+            z1 + T * (r10 * v0 + r11 * v1 + r12 * v2),
+            z2 + T * (r20 * v0 + r21 * v1 + r22 * v2),
+        ]
+        F, P, W = self._F, self.P, self._W
+        Tx, Ty, Tz = T * wx, T * wy, T * wz
+        # column block 0-2 of F: I − T[ω̂×] on top, 0, T R_t(η̂) at the bottom
+        F[:, 0:3] = ((1.0, Tz, -Ty), (-Tz, 1.0, Tx), (Ty, -Tx, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                     (0.0, 0.0, 0.0), (T * r00, T * r01, T * r02), (T * r10, T * r11, T * r12),
+                     (T * r20, T * r21, T * r22))
+        np.matmul(F, P, out=W)
+        np.matmul(W, F.T, out=P)
+        if Q_extra is None:
+            P += self._Q0
+        else:
+            Q = self._Q
+            q = self._qv
+            (e00, e01, e02), (_, e11, e12), (_, _, e22) = Q_extra
+            Q[0:3, 0:3] = ((q + e00, e01, e02), (e01, q + e11, e12), (e02, e12, q + e22))
+            P += Q
+
+    def update(self, y, r: float):
+        """Fuse a vision position y (3, K_E) [m] with R_z = r I₃ [m²]. Returns (ν, S, NIS)."""
+        x = self.x
+        nu = (y[0] - x[6], y[1] - x[7], y[2] - x[8])
+        self.x, self.P, S, nis = block_update(self.P, x, 6, nu, r)
+        return np.array(nu), S, nis
+
+    def snapshot(self):
+        return (list(self.x), self.P.copy())
+
+    def restore(self, snap) -> None:
+        self.x, self.P = list(snap[0]), snap[1].copy()
+
+
+class FilterpyPositionEKF(ExtendedKalmanFilter):
+    """EKF2 as a ``filterpy`` ExtendedKalmanFilter (linear time-varying: F and Q rebuilt each prediction,
+    the measurement Jacobian is C = [0 0 I]). Same interface as :class:`PositionEKF`."""
+
+    dim = 9
+
+    def __init__(self, As, q_acc: float, q_bias: float, q_pos: float, x0, P0) -> None:
+        super().__init__(dim_x=9, dim_z=3)
+        self._As_m = np.asarray(As, dtype=float)
+        self.q = (float(q_acc), float(q_bias), float(q_pos))
+        self.x = np.array(x0, dtype=float).reshape(9, 1)
+        self.P = np.array(P0, dtype=float)
+        self._C = np.hstack([np.zeros((3, 6)), np.eye(3)])
+
+    @property
+    def state(self) -> list[float]:
+        return self.x.ravel().tolist()
+
+    def predict_x(self, u=0) -> None:
+        a_t, w, Rt, T, Q_extra = u
+        wx, wy, wz = w
+        W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+        F = np.eye(9)
+        F[:3, :3] -= T * W
+        F[:3, 3:6] = -T * self._As_m
+        F[6:, :3] = T * np.asarray(Rt, float).reshape(3, 3)
+        Bw = np.zeros((9, 9))
+        Bw[:3, :3] = T * self._As_m
+        Bw[3:6, 3:6] = T * np.eye(3)
+        Bw[6:, 6:] = T * np.eye(3)
+        qa, qb, qp = self.q
+        Q = Bw @ np.diag([qa] * 3 + [qb] * 3 + [qp] * 3) @ Bw.T
+        if Q_extra is not None:
+            Q[:3, :3] += np.asarray(Q_extra)
+        self.F, self.Q = F, Q
+        Bu = np.zeros((9, 1))
+        Bu[:3, 0] = T * np.asarray(a_t, float)
+        self.x = F @ self.x + Bu
+
+    def predict(self, a_t, w, Rt, T: float, Q_extra: np.ndarray | None = None) -> None:  # type: ignore[override]
+        super().predict(u=(a_t, w, Rt, T, Q_extra))
+
+    def update(self, y, r: float):  # type: ignore[override]
+        z = np.asarray(y, dtype=float).reshape(3, 1)
+        C = self._C
+        super().update(z, lambda x: C, lambda x: C @ x, R=np.eye(3) * r)
+        nu = self.y.ravel()
+        return nu, self.S, float(nu @ self.SI @ nu)
+
+    def snapshot(self):
+        return (self.x.copy(), self.P.copy())
+
+    def restore(self, snap) -> None:
+        self.x, self.P = snap[0].copy(), snap[1].copy()
