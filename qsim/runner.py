@@ -33,6 +33,19 @@ SUMMARY_FIELDS = {
     "max_tilt_rad": ("rad", "max angle between z_B and z_E"),
     "saturation_fraction": ("", "fraction of control samples with a motor voltage at its limit"),
     "crashed": ("", "the run diverged (NaN state or tilt beyond 90°)"),
+    # estimator (— when the loop runs on the true state)
+    "est_position_rms_m": ("m", "RMS of ‖ζ̂ − ζ‖ (EKF2 position vs truth)"),
+    "est_velocity_rms_mps": ("m/s", "RMS of ‖ζ̇̂ − ζ̇‖ (R_t(η̂) v̂ vs truth, K_E)"),
+    "est_attitude_rms_rad": ("rad", "RMS of ‖η̂ − η‖ (EKF1, yaw wrapped)"),
+    "gyro_bias_error_radps": ("rad/s", "final ‖b̂_ω − b_ω‖"),
+    "accel_bias_error_mps2": ("m/s²", "final ‖b̂_a − b_a‖"),
+    "nees_mean_ekf1": ("", "time-averaged NEES of EKF1 (6 when consistent)"),
+    "nees_mean_ekf2": ("", "time-averaged NEES of EKF2 (9 when consistent)"),
+    "nis_mean_ekf1": ("", "mean NIS of EKF1's vision updates (3 when consistent)"),
+    "nis_mean_ekf2": ("", "mean NIS of EKF2's vision updates (3 when consistent)"),
+    "vision_dropout_s": ("s", "vision samples scheduled but not fused × vision period"),
+    "dropout_recovery_s": ("s", "after the last vision outage: time until ‖ζ̂ − ζ‖ ≤ 3σ (σ before the outage)"),
+    "rejected_measurements": ("", "malformed (NaN, wrong length) or too-late samples, never fused"),
     "sim_time_s": ("s", "simulated time"),
     "wall_time_s": ("s", "wall-clock time of the loop"),
     "real_time_factor": ("", "sim_time_s / wall_time_s"),
@@ -84,6 +97,8 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
     ap.add_argument("--controller", choices=("full", "simplified"), help="controller variant")
     ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
+    ap.add_argument("--estimator", choices=("on", "off"),
+                    help="on: fly on the EKFs fed by the sensors; off: on the true state (default: the scenario's)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key, e.g. --set filter_pole=2 --set params.vehicle.m=1.5 "
                          "--set controller_params.rotor.d=2.813e-7 (repeatable)")
@@ -108,7 +123,7 @@ def scenario_from_args(sc: Scenario, args) -> Scenario:
         if not sep or not key.strip():
             raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
         ov[key.strip()] = parse_value(value.strip())
-    for key in ("duration", "plant", "controller", "params"):
+    for key in ("duration", "plant", "controller", "params", "estimator"):
         v = getattr(args, key, None)
         if v is not None:
             ov[key] = v

@@ -252,7 +252,7 @@ class _Estimation:
     """
 
     def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int) -> None:
-        from qsim.sensors import SensorSuite, make_sensor
+        from qsim.sensors import SensorSuite, make_sensor, sensor_rng
 
         cfgs = sc.sensor_configs()
         suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
@@ -262,9 +262,11 @@ class _Estimation:
         self.imu = suite.sensors.get("imu")
         vis = cfgs["vision"]
         self.vision_rate = vis.rate_hz if vis.enabled else None
+        self.outages = vis.outages if vis.enabled else ()
         self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
                                     position0=sc.initial_position, velocity0_W=sc.initial_velocity,
-                                    max_latency_s=vis.latency_s if vis.enabled else 0.0)
+                                    max_latency_s=vis.latency_s if vis.enabled else 0.0,
+                                    rng=sensor_rng(seed, "estimator"))
         self.P1 = np.full((n, 6, 6), np.nan)
         self.P2 = np.full((n, 9, 9), np.nan)
         self.v_H = np.full((n, 3), np.nan)
@@ -361,10 +363,31 @@ def _finite_mean(v: np.ndarray) -> float | None:
     return float(np.mean(v)) if len(v) else None
 
 
+def _recovery(S: dict, outages) -> float | None:
+    """Seconds from the end of the last vision outage that ended within the run until ‖ζ̂ − ζ‖ first
+    falls to 3σ, with σ = ‖σ_ζ‖ of EKF2 over the 2 s before that outage (median). None without outages
+    (or when it never recovers)."""
+    t = S["t"]
+    if not len(t):
+        return None
+    done = [o for o in outages if o[1] <= t[-1]]
+    if not done:
+        return None
+    start, end = done[-1]
+    err = np.linalg.norm(S["est_position"] - S["position"], axis=1)
+    sig = np.linalg.norm(S["ekf2_std"][:, 6:9], axis=1)
+    pre = (t >= start - 2.0) & (t < start)
+    if not pre.any():
+        return None
+    sig0 = float(np.median(sig[pre]))
+    idx = np.nonzero((t >= end - 1e-9) & (err <= 3.0 * sig0))[0]
+    return float(t[idx[0]] - end) if len(idx) else None
+
+
 def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
     keys = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
             "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
-            "vision_dropout_s", "rejected_measurements", "late_vision_replayed_steps")
+            "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps")
     if est is None:
         return dict.fromkeys(keys)
     e_att = S["est_rpy"] - S["rpy"]
@@ -391,6 +414,7 @@ def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
         "nis_mean_ekf1": _finite_mean(S["ekf1_nis"]),
         "nis_mean_ekf2": _finite_mean(S["ekf2_nis"]),
         "vision_dropout_s": dropout,
+        "dropout_recovery_s": _recovery(S, est.outages),
         "rejected_measurements": int(sum(est.suite.rejected.values()) + sum(ce.rejected.values()) + ce.stale),
         "late_vision_replayed_steps": int(ce.replayed_steps),
     }

@@ -19,6 +19,7 @@ SCENARIO = Scenario(
         (0.0, 0.0, 1.0, 0.0),            # ... and to 2π
     ),
     duration=60.0,
+    estimator=True,
 )
 
 

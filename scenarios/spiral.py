@@ -22,6 +22,7 @@ SCENARIO = Scenario(
     description=f"climbing spiral, r = {RADIUS_M} m, {TURNS} turns, +{CLIMB_PER_TURN_M} m per turn, yaw on the tangent (Fig. 9)",
     waypoints=spiral_waypoints(),
     duration=150.0,
+    estimator=True,
 )
 
 

@@ -66,10 +66,12 @@ class CascadeEstimator:
         rpy0, position0, velocity0_W: initial estimate (biases start at 0).
         max_latency_s: largest vision latency to expect; 0 (default) disables the replay buffer and a
             late sample is then fused when it arrives (counted as ``late_fused``).
+        rng: generator for ``config.initial_error == "sample"`` (required then).
     """
 
     def __init__(self, params: QuadParams, config: EstimatorConfig | None = None, *, rpy0=(0.0, 0.0, 0.0),
-                 position0=(0.0, 0.0, 0.0), velocity0_W=(0.0, 0.0, 0.0), max_latency_s: float = 0.0) -> None:
+                 position0=(0.0, 0.0, 0.0), velocity0_W=(0.0, 0.0, 0.0), max_latency_s: float = 0.0,
+                 rng: np.random.Generator | None = None) -> None:
         c = config if config is not None else EstimatorConfig()
         self.config = c
         As = R_t(params.imu.rpy)
@@ -83,6 +85,11 @@ class CascadeEstimator:
         v0_H = (R_t(rpy0).T @ np.asarray(velocity0_W, float)).tolist()
         x1 = [*map(float, rpy0), 0.0, 0.0, 0.0]
         x2 = [*v0_H, 0.0, 0.0, 0.0, *map(float, position0)]
+        if c.initial_error == "sample":
+            if rng is None:
+                raise ValueError("estimator.initial_error: 'sample' needs a random generator (rng)")
+            x1 = (np.array(x1) + rng.standard_normal(6) * np.sqrt(np.diag(P1))).tolist()
+            x2 = (np.array(x2) + rng.standard_normal(9) * np.sqrt(np.diag(P2))).tolist()
         E1, E2 = (AttitudeEKF, PositionEKF) if c.impl == "fast" else (FilterpyAttitudeEKF, FilterpyPositionEKF)
         self.ekf1 = E1(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
         self.ekf2 = E2(As, c.accel_noise_std**2, c.accel_bias_walk_std**2, c.position_walk_std**2, x2, P2)

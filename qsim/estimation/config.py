@@ -48,6 +48,11 @@ class EstimatorConfig(ValidatedConfig):
                                   "R_t(η̂)ᵀG of (57) carries EKF1's error into a_t (False = the paper's EKF2)")
     attitude_error_tau_s: float = cfg(EKF1_ATTITUDE_ERROR_TAU_S, "s", "positive",
                                       "correlation time of EKF1's attitude error used for that coupling")
+    initial_error: str = cfg("none", "", "choice",
+                             "'none': the initial estimate is the scenario's start state with zero biases; "
+                             "'sample': add an error drawn from Σ₀ (the seed's 'estimator' stream), so the "
+                             "initial error matches the prior, as a consistency test needs",
+                             choices=("none", "sample"))
     replay_window_s: float = cfg(0.5, "s", "nonneg",
                                  "how far back a late vision sample is fused at its true time (IMU replay); "
                                  "older samples are rejected and counted")

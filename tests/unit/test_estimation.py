@@ -1,0 +1,213 @@
+"""EKF1, EKF2, transform (57) and the cascade: closed-form steady states, Jacobians, the filterpy reference,
+latency replay, malformed input."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qsim.estimation import (AttitudeEKF, CascadeEstimator, EstimatorConfig, FilterpyAttitudeEKF,
+                             FilterpyPositionEKF, PositionEKF, accel_transform)
+from qsim.estimation.attitude import _blocks
+from qsim.params import QuadParams, load_params
+from qsim.plant.mujoco_plant import MujocoPlant
+from qsim.rotations import R_r_inv, R_t
+from qsim.sensors import Measurement
+
+I3 = np.eye(3)
+RT_LEVEL = (1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0)
+
+
+def _steady_state(r1: float, r2: float, steps: int = 60000):
+    """Run both filters with A_s = I, level, at rest, vision every 10 ms, until Σ is stationary; return the
+    gains K = Σ⁻Cᵀ(CΣ⁻Cᵀ + R)⁻¹ of the last update and the posterior Σ."""
+    e1 = AttitudeEKF(I3, 0.02**2, 5e-4**2, [0.0] * 6, np.diag([math.radians(1) ** 2] * 3 + [1e-4] * 3))
+    e2 = PositionEKF(I3, 0.01**2, 2e-3**2, 2.5e-3**2, [0.0] * 9, np.diag([0.01] * 6 + [4e-4] * 3))
+    for _ in range(steps):
+        e1.predict((0.0, 0.0, 0.0), 0.01)
+        e2.predict((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), RT_LEVEL, 0.01)
+        P1, P2 = e1.P.copy(), e2.P.copy()
+        e1.update((0.0, 0.0, 0.0), r1)
+        e2.update((0.0, 0.0, 0.0), r2)
+    K1 = P1[:, :3] @ np.linalg.inv(P1[:3, :3] + r1 * I3)
+    K2 = P2[:, 6:] @ np.linalg.inv(P2[6:, 6:] + r2 * I3)
+    return K1, K2, e1.P, e2.P
+
+
+def test_steady_state_gains_match_equations_section4():
+    """EQUATIONS.md §4 (an independent computation): EKF1 gain (η, b) = (0.011638, −0.000285), posterior
+    std 0.1079°, 3.20e-4 rad/s; EKF2 gain (v, a_b, ζ) = (0.006947, −0.000994, 0.011814), std 1.7 mm/s,
+    5.29e-4 m/s², 2.17 mm (Table 4, R_z = σ_η I / σ_ξ I, vision at 100 Hz). Tolerance: the table's last digit."""
+    K1, K2, P1, P2 = _steady_state(math.radians(1) ** 2, 0.02**2)
+    checks = [
+        (K1[0, 0], 0.011638, 1e-6), (K1[3, 0], -0.000285, 1e-6),
+        (math.degrees(math.sqrt(P1[0, 0])), 0.1079, 1e-4), (math.sqrt(P1[3, 3]), 3.20e-4, 1e-6),
+        (K2[0, 0], 0.006947, 1e-6), (K2[3, 0], -0.000994, 1e-6), (K2[6, 0], 0.011814, 1e-6),
+        (math.sqrt(P2[0, 0]), 1.7e-3, 1e-4), (math.sqrt(P2[3, 3]), 5.29e-4, 1e-6), (math.sqrt(P2[6, 6]), 2.17e-3, 1e-5),
+    ]
+    for got, want, tol in checks:
+        assert abs(got - want) <= tol, f"steady state {got:.6g}, EQUATIONS.md §4 says {want:g} (tol {tol:g})"
+    # the axes decouple: the gain of one axis' innovation on another axis' state is zero
+    assert abs(K1[1, 0]) < 1e-12 and abs(K2[1, 0]) < 1e-12, f"cross-axis gains {K1[1, 0]:.2e}, {K2[1, 0]:.2e}"
+
+
+def test_literal_table4_reading_gains_match_equations_section4():
+    """The literal "9e-6 σ" reading of R (§3.3): EKF1 gain (0.939518, −0.023485), EKF2 (1.400642, −0.265648,
+    0.364882), EQUATIONS.md §4."""
+    cfg = EstimatorConfig(literal_table4_R=True)
+    K1, K2, _, _ = _steady_state(cfg.R_attitude, cfg.R_position)
+    for got, want in [(K1[0, 0], 0.939518), (K1[3, 0], -0.023485), (K2[0, 0], 1.400642), (K2[3, 0], -0.265648),
+                      (K2[6, 0], 0.364882)]:
+        assert abs(got - want) < 2e-6, f"literal-R steady-state gain {got:.6f}, EQUATIONS.md §4 says {want}"
+
+
+def _f1(x, u, As, T):
+    return np.array(_blocks(list(x), u, tuple(As.ravel()), T, 1.0)[0])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ekf1_jacobian_matches_finite_differences(seed):
+    """F of eq. (50) (with J of §2.6) against central differences of f, eq. (49), at random states and
+    inputs; step 1e-6 gives O(1e-12) truncation and ~1e-10 round-off."""
+    rng = np.random.default_rng(seed)
+    As = R_t(rng.normal(0, 0.1, 3))
+    x = np.concatenate([rng.normal(0, 0.4, 3), rng.normal(0, 0.05, 3)])
+    u, T = tuple(rng.normal(0, 1.0, 3)), 0.01
+    _, Frows, _ = _blocks(list(x), u, tuple(As.ravel()), T, 1.0)
+    F = np.vstack([np.array(Frows), np.hstack([np.zeros((3, 3)), I3])])
+    h = 1e-6
+    Fd = np.column_stack([(_f1(x + h * e, u, As, T) - _f1(x - h * e, u, As, T)) / (2 * h) for e in np.eye(6)])
+    err = np.max(np.abs(F - Fd))
+    assert err < 1e-8, f"analytic F vs finite differences: max err {err:.2e}\n{F}\n{Fd}"
+    # and f itself is eq. (49) with R_r⁻¹ (E18), not R_r
+    want = np.concatenate([x[:3] + T * R_r_inv(x[:3]) @ As @ (np.array(u) - x[3:]), x[3:]])
+    assert np.max(np.abs(_f1(x, u, As, T) - want)) < 1e-14
+
+
+def _feed_pair(ests, seed: int, latency_steps: int):
+    rng = np.random.default_rng(seed)
+    for k in range(300):
+        t = k * 0.01
+        g, a = rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3) + [0, 0, 9.81]
+        for e in ests:
+            e.imu(t, g, a)
+        j = k - latency_steps
+        if j >= 0 and j % 4 == 0:
+            r = np.random.default_rng((seed, j))
+            pos, rpy = r.normal(0, 0.1, 3), r.normal(0, 0.1, 3)
+            for e in ests:
+                e.vision(j * 0.01, pos, rpy)
+
+
+def test_fast_filters_equal_the_filterpy_reference():
+    """The structured EKFs against filterpy's ExtendedKalmanFilter subclasses on identical inputs (random
+    rates, accelerations, late vision with replay): equal to 1e-12 (relative to the entries' size)."""
+    p = load_params("paper")
+    kw = dict(rpy0=(0.1, -0.05, 0.3), position0=(1, 2, 3), max_latency_s=0.05)
+    fast = CascadeEstimator(p, EstimatorConfig(impl="fast"), **kw)
+    ref = CascadeEstimator(p, EstimatorConfig(impl="filterpy"), **kw)
+    assert isinstance(ref.ekf1, FilterpyAttitudeEKF) and isinstance(ref.ekf2, FilterpyPositionEKF)
+    _feed_pair([fast, ref], 1, latency_steps=3)
+    assert fast.replayed_steps > 100, "the replay path was not exercised"
+    for a, b, name in [(fast.ekf1, ref.ekf1, "EKF1"), (fast.ekf2, ref.ekf2, "EKF2")]:
+        dx = np.max(np.abs(np.array(a.state) - np.array(b.state)))
+        dP = np.max(np.abs(a.P - b.P)) / np.max(np.abs(b.P))
+        assert dx < 1e-12 and dP < 1e-12, f"{name}: fast vs filterpy state diff {dx:.2e}, covariance rel. diff {dP:.2e}"
+
+
+def test_late_vision_fused_at_its_time_equals_on_time_fusion():
+    """A vision sample that arrives 3 IMU periods late is fused at its measurement time by replaying the IMU:
+    after the replay the estimate equals that of a filter that got the same sample on time (1e-12)."""
+    p = load_params("paper")
+    on_time = CascadeEstimator(p, max_latency_s=0.0)
+    late = CascadeEstimator(p, max_latency_s=0.05)
+    rng = np.random.default_rng(4)
+    for k in range(200):
+        t = k * 0.01
+        g, a = rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3) + [0, 0, 9.81]
+        on_time.imu(t, g, a)
+        late.imu(t, g, a)
+        if k % 4 == 0:
+            pos, rpy = rng.normal(0, 0.1, 3), rng.normal(0, 0.1, 3)
+            on_time.vision(t, pos, rpy)
+            pending = (t, pos, rpy)
+        if k % 4 == 3:  # the sample taken 3 periods ago arrives now
+            late.vision(*pending)
+            for a_, b_ in [(on_time.ekf1, late.ekf1), (on_time.ekf2, late.ekf2)]:
+                d = max(np.max(np.abs(np.array(a_.state) - np.array(b_.state))), np.max(np.abs(a_.P - b_.P)))
+                assert d < 1e-12, f"t = {t:.2f} s: late (replayed) vs on-time fusion differ by {d:.2e}"
+    assert late.replayed_steps == 50 * 3, f"replayed {late.replayed_steps} steps, expected 3 per vision sample"
+
+
+def test_vision_older_than_the_replay_window_is_rejected():
+    p = load_params("paper")
+    est = CascadeEstimator(p, EstimatorConfig(replay_window_s=0.1), max_latency_s=0.05)
+    for k in range(50):
+        est.imu(k * 0.01, (0, 0, 0), (0, 0, 9.81))
+    before = (list(est.ekf1.state), est.ekf2.P.copy())
+    assert est.vision(0.2, (1, 1, 1), (0.1, 0, 0)) is False
+    assert est.stale == 1
+    assert est.ekf1.state == before[0] and np.array_equal(est.ekf2.P, before[1]), "a stale sample changed the filter"
+
+
+@pytest.mark.parametrize("bad, why", [
+    (Measurement(0.1, 0.1, "vision", (0.0, float("nan"), 0.0, 0.0, 0.0, 0.0)), "NaN"),
+    (Measurement(0.1, 0.1, "vision", (0.0, 0.0, 0.0)), "wrong length"),
+    (Measurement(0.1, 0.1, "imu", (0.0, 0.0, float("inf"), 0.0, 0.0, 9.81)), "inf"),
+    ((0.1, 0.1, "vision", (0.0,) * 6), "not a Measurement"),
+])
+def test_malformed_measurements_are_counted_and_never_fused(bad, why):
+    est = CascadeEstimator(load_params("paper"))
+    est.imu(0.0, (0, 0, 0), (0, 0, 9.81))
+    est.imu(0.1, (0, 0, 0), (0, 0, 9.81))
+    x1, P2 = list(est.ekf1.state), est.ekf2.P.copy()
+    assert est.feed(bad) is False, f"{why}: accepted"
+    assert sum(est.rejected.values()) == 1, f"{why}: rejected counter {dict(est.rejected)}"
+    assert est.ekf1.state == x1 and np.array_equal(est.ekf2.P, P2), f"{why}: the filter changed"
+    assert est.vision_updates == 0
+
+
+def test_without_vision_the_filters_coast_and_their_covariance_grows():
+    """Predict-only: the position and attitude variances grow every step; one vision sample shrinks them."""
+    est = CascadeEstimator(load_params("paper"))
+    var = []
+    for k in range(100):
+        est.imu(k * 0.01, (0, 0, 0), (0, 0, 9.81))
+        var.append((est.ekf1.P[0, 0], est.ekf2.P[6, 6]))
+    var = np.array(var)
+    assert np.all(np.diff(var[1:], axis=0) > 0), "covariance did not grow while coasting"
+    est.vision(0.99, (0, 0, 0), (0, 0, 0))
+    assert est.ekf1.P[0, 0] < var[-1, 0] and est.ekf2.P[6, 6] < var[-1, 1]
+
+
+def test_accel_transform_at_rest_and_level_is_zero():
+    """EQUATIONS.md §4: ideal accelerometer level at rest with A_s = I reads (0, 0, +9.81) and a_t = 0."""
+    a_t, Rt = accel_transform((0.0, 0.0, 9.81), (0, 0, 0), (0, 0, 0), (0, 0, 0), RT_LEVEL, (0.02, -0.01, 0.03), 9.81)
+    assert max(map(abs, a_t)) < 1e-15 and Rt == RT_LEVEL
+
+
+def test_accel_transform_inverts_mujocos_accelerometer():
+    """On the MuJoCo plant, rotating and accelerating with the default mount (A_s ≠ I, p_s ≠ 0): eq. (57) with the
+    true ω, β = ω̇ and η applied to MuJoCo's own accelerometer reading gives the CoG acceleration R_tᵀ ζ̈ of
+    MuJoCo's qacc. Only round-off separates them (same instant, no integration): 1e-9 m/s²."""
+    p = QuadParams()
+    plant = MujocoPlant(p)
+    plant.reset(position=(0, 0, 1), rpy=(0.3, -0.2, 0.5), velocity=(0.5, -0.3, 0.2), body_rates=(1.5, -2.0, 0.8))
+    u = [p.hover_voltage + d for d in (2.0, -1.0, 0.5, -1.5)]
+    qacc = plant.accelerations(u)
+    s = plant.state
+    assert np.linalg.norm(qacc[3:6]) > 1.0, "the test needs an angular acceleration"
+    a_t, _ = accel_transform(tuple(s.specific_force_S), tuple(s.omega_B), tuple(qacc[3:6]), tuple(s.rpy),
+                             tuple(R_t(p.imu.rpy).ravel()), p.imu.position_B, p.vehicle.g)
+    want = R_t(s.rpy).T @ qacc[0:3]
+    err = np.max(np.abs(np.array(a_t) - want))
+    assert err < 1e-9, f"a_t {a_t} vs R_tᵀζ̈ {want}: {err:.2e} m/s²"
+
+
+def test_sampled_initial_error_needs_a_generator_and_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="initial_error"):
+        CascadeEstimator(load_params("paper"), EstimatorConfig(initial_error="sample"))
+    with pytest.raises(ValueError, match=r"estimator\.vision_position_std: expected a positive number"):
+        EstimatorConfig(vision_position_std=0.0)
+    with pytest.raises(ValueError, match=r"estimator: unknown key 'gyro_noise'"):
+        EstimatorConfig.from_mapping({"gyro_noise": 1.0})
