@@ -98,7 +98,10 @@ def test_point_on_mujoco_meets_the_issue_numbers():
 
 @pytest.mark.parametrize("name", ["path", "spiral"])
 def test_path_and_spiral_reach_every_waypoint(name):
-    m = simulate(load_scenario(name)).metrics
+    """On the MuJoCo plant, flying on the estimator with Table 4 noise (the scenarios' default)."""
+    sc = load_scenario(name)
+    assert sc.estimator and sc.plant == "mujoco" and sc.noise_scale == 1.0
+    m = simulate(sc).metrics
     assert not m["crashed"], m["crash_reason"]
     assert m["waypoints_reached"] == m["waypoints_total"], m
 
@@ -106,7 +109,7 @@ def test_path_and_spiral_reach_every_waypoint(name):
 def test_path_switch_times_match_the_reference_simulation():
     """EQUATIONS.md §4 case F (a 2 m square with +π/2 yaw per leg): switches at 3.69, 12.82, 21.95, 31.08 s.
     Our path's legs are 2 m long with the same yaw steps, so the first four switch times agree."""
-    res = simulate(load_scenario("path"))
+    res = simulate(load_scenario("path").with_overrides({"estimator": False}))  # case F: perfect state
     times = [t for t, e in res.events if "reached" in e][:4]
     np.testing.assert_allclose(times, [3.69, 12.82, 21.95, 31.08], atol=0.02)
 

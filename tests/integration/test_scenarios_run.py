@@ -51,6 +51,13 @@ def test_run_accepts_a_script_path(tmp_path):
         (["run", "point", "--set", "noequals"], ["KEY=VALUE"]),
         (["run", "missing.py"], ["expected an existing scenario script"]),
         (["run", "point", "--set", "model=\"nowhere.xml\""], ["model", "expected an existing MJCF file", "nowhere.xml"]),
+        (["run", "path", "--set", "sensors.vision.latency_s=-0.1"], ["vision.latency_s", "non-negative", "-0.1"]),
+        (["run", "path", "--set", "sensors.sonar.rate_hz=10"], ["unknown sensor", "'sonar'"]),
+        (["run", "path", "--set", "sensors.imu.gyro_noise=1"], ["imu", "unknown key", "'gyro_noise'"]),
+        (["run", "path", "--set", "noise_scale=-1"], ["noise_scale", "non-negative"]),
+        (["run", "path", "--set", "estimator.impl=\"gpu\""], ["estimator.impl", "'fast'", "'gpu'"]),
+        (["run", "path", "--set", "sensors.vision.rate_hz=30"], ["vision.rate_hz", "whole multiple"]),
+        (["run", "path", "--estimator", "maybe"], ["--estimator", "invalid choice"]),
     ],
 )
 def test_bad_scenario_input_exit_2_one_line(args, words):
