@@ -14,7 +14,7 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["bench_physics", "bench_closed_loop", "run_bench", "format_bench"]
+__all__ = ["bench_physics", "bench_closed_loop", "bench_full_stack", "run_bench", "format_bench"]
 
 
 def _best(fn, repeats: int) -> float:
@@ -81,11 +81,28 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
 
 
+def bench_full_stack(seconds: float = 10.0, repeats: int = 3) -> dict:
+    """The full stack: MuJoCo 1 kHz, IMU 100 Hz, vision 25 Hz, tachometers, both EKFs, guidance and
+    controller at 100 Hz (the ``path`` scenario with the estimator, Table 4 noise). Real-time factor of the
+    plain run (best of ``repeats``) and µs per control period of each block from a profiled run."""
+    from qsim.runner import load_scenario
+    from qsim.sim import simulate
+
+    sc = load_scenario("path").with_overrides({"duration": float(seconds), "estimator": True})
+    simulate(sc)  # warm-up
+    rtf = max(simulate(sc).metrics["real_time_factor"] for _ in range(repeats))
+    prof = min((simulate(sc, profile=True).metrics["profile_us"] for _ in range(repeats)), key=lambda d: d["total"])
+    return {"scenario": "path", "simulated_s": seconds, "real_time_factor": rtf, "target_real_time_factor": 100.0,
+            "per_period_us": prof}
+
+
 def run_bench(seconds: float = 2.0, repeats: int = 5) -> dict:
+    loop_s, loop_rep = max(5.0, 5 * seconds), max(1, repeats // 2)
     return {
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
         "physics": bench_physics(seconds, repeats),
-        "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), max(1, repeats // 2)),
+        "closed_loop": bench_closed_loop(loop_s, loop_rep),
+        "full_stack": bench_full_stack(loop_s, loop_rep),
     }
 
 
@@ -103,6 +120,16 @@ def format_bench(res: dict) -> str:
         lines += [
             f"closed loop on true state ({cl['scenario']}, {cl['simulated_s']:g} s, MuJoCo 1 kHz, control 100 Hz)",
             f"  real-time factor        {cl['real_time_factor']:8.1f}×",
+            "  per control period (profiled run): "
+            + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
+        ]
+    fs = res.get("full_stack")
+    if fs:
+        pp = fs["per_period_us"]
+        lines += [
+            f"full stack ({fs['scenario']}, {fs['simulated_s']:g} s: MuJoCo 1 kHz, IMU 100 Hz, vision 25 Hz, "
+            "EKF1 + EKF2, control 100 Hz)",
+            f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×)",
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]

@@ -97,8 +97,27 @@ class Recorder(Protocol):
     def end(self, result: "Result | None") -> None: ...
 
 
-def _alloc(n: int) -> dict[str, np.ndarray]:
-    return {k: (np.full(n, np.nan) if c == 1 else np.full((n, c), np.nan)) for k, c in SERIES.items()}
+def _offsets() -> dict[str, tuple[int, int]]:
+    out, c = {}, 0
+    for name, width in SERIES.items():
+        out[name] = (c, c + width)
+        c += width
+    return out
+
+
+# Every series is a column view of one (n, W) block, so a control sample is written with a few row
+# assignments instead of one per series (each numpy assignment costs ~0.5 µs).
+COLUMNS = _offsets()
+_TRUTH_END = COLUMNS["rotor_speeds"][1]  # t … rotor_speeds
+_LOOP_END = COLUMNS["saturated"][1]  # … reference, command
+_EST0, _EST1 = COLUMNS["est_position"][0], COLUMNS["accel_bias"][1]  # estimates and true biases
+_UPD0, _UPD1 = COLUMNS["ekf1_innovation"][0], COLUMNS["vision_fused"][1]  # vision-update diagnostics
+assert list(SERIES)[:17][-1] == "saturated" and COLUMNS["rotor_speeds"][1] == COLUMNS["ref_position"][0]
+
+
+def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    block = np.full((n, COLUMNS["nees_ekf2"][1]), np.nan)
+    return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in COLUMNS.items()}
 
 
 def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False,
@@ -129,11 +148,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     filt.reset((*sc.initial_position, yaw0))
 
     n = int(round(sc.duration / Ts))
-    S = _alloc(n)
-    t_, pos_, vel_, rpy_, om_, rot_ = S["t"], S["position"], S["velocity"], S["rpy"], S["omega_B"], S["rotor_speeds"]
-    rp_, rv_, ra_, ry_, tg_ = S["ref_position"], S["ref_velocity"], S["ref_acceleration"], S["ref_yaw"], S["target"]
-    u_, od_, f_, T_, rd_, sat_ = S["u_volts"], S["omega_d"], S["lift"], S["torques"], S["rpy_d"], S["saturated"]
-    est = _Estimation(sc, seed, plant, ctrl_params, n) if sc.estimator else None
+    B, S = _alloc(n)
+    est = _Estimation(sc, seed, plant, ctrl_params, n, B) if sc.estimator else None
     events: list[tuple[float, str]] = []
     crash = None
     clock = time.perf_counter
@@ -160,13 +176,9 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 speed = contact()
                 if speed is not None and speed > CRASH_CONTACT_SPEED:
                     crash = (t, f"ground contact at {speed:.2f} m/s")
-            t_[k] = t
-            pos_[k] = true_pos
-            vel_[k] = s.velocity_W
-            rpy_[k] = true_rpy
-            om_[k] = s.omega_B
-            rot_[k] = s.rotor_speeds
+            truth = (t, *true_pos, *s.velocity_W.tolist(), *true_rpy, *s.omega_B.tolist(), *s.rotor_speeds.tolist())
             if crash is not None:
+                B[k, 0:_TRUTH_END] = truth
                 break
             if profile:
                 c1 = clock()
@@ -192,17 +204,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if profile:
                 c3 = clock()
                 cost["controller"] += c3 - c2
-            rp_[k] = ref.pos
-            rv_[k] = ref.vel
-            ra_[k] = ref.acc
-            ry_[k] = ref.yaw
-            tg_[k] = target
-            u_[k] = cmd.u_volts
-            od_[k] = cmd.omega_d
-            f_[k] = cmd.f
-            T_[k] = cmd.T
-            rd_[k] = cmd.rpy_d
-            sat_[k] = any(cmd.saturated)
+            B[k, 0:_LOOP_END] = (*truth, *ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *cmd.u_volts, *cmd.omega_d,
+                                 cmd.f, *cmd.T, *cmd.rpy_d, 1.0 if any(cmd.saturated) else 0.0)
             plant.step(cmd.u_volts, Ts)
             if profile:
                 cost["plant"] += clock() - c3
@@ -251,7 +254,7 @@ class _Estimation:
     computes the covariance diagonals and NEES of finished rows in bulk.
     """
 
-    def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int) -> None:
+    def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray) -> None:
         from qsim.sensors import SensorSuite, make_sensor, sensor_rng
 
         cfgs = sc.sensor_configs()
@@ -274,14 +277,15 @@ class _Estimation:
         self.hover = (ctrl_params.hover_speed,) * 4
         self._seen = 0
         self._clock = time.perf_counter
+        self.B = block
+        block[:, COLUMNS["vision_fused"][0]] = 0.0
+        self._nan3 = (math.nan,) * 3
 
     def step(self, k: int, s, t: float, S: dict, omega_d_prev, cost) -> ControlInput:
         est, imu = self.est, self.imu
         if cost is not None:
             c0 = self._clock()
-        if imu is not None:
-            S["gyro_bias"][k] = imu.gyro_bias
-            S["accel_bias"][k] = imu.accel_bias
+        bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2  # carried by sample k
         ms = self.suite.poll(s, t)
         if cost is not None:
             c1 = self._clock()
@@ -293,24 +297,15 @@ class _Estimation:
                 est.feed(m)
         o = est.outputs()
         x1, x2 = est.ekf1.state, est.ekf2.state
-        S["est_position"][k] = o.position_W
-        S["est_velocity"][k] = o.velocity_W
-        S["est_rpy"][k] = o.rpy
-        S["est_gyro_bias"][k] = x1[3:6]
-        S["est_accel_bias"][k] = x2[3:6]
+        B = self.B
+        B[k, _EST0:_EST1] = (*o.position_W, *o.velocity_W, *o.rpy, x1[3], x1[4], x1[5], x2[3], x2[4], x2[5], *bias)
         self.v_H[k] = x2[0:3]
         self.P1[k] = est.ekf1.P
         self.P2[k] = est.ekf2.P
         if est.vision_updates != self._seen:
             self._seen = est.vision_updates
             u = est.last_update
-            S["ekf1_innovation"][k] = u.innovation1
-            S["ekf2_innovation"][k] = u.innovation2
-            S["ekf1_nis"][k] = u.nis1
-            S["ekf2_nis"][k] = u.nis2
-            S["vision_fused"][k] = 1.0
-        else:
-            S["vision_fused"][k] = 0.0
+            B[k, _UPD0:_UPD1] = (*u.innovation1.tolist(), *u.innovation2.tolist(), u.nis1, u.nis2, 1.0)
         om = self.omega_meas or omega_d_prev or self.hover
         if cost is not None:
             cost["estimator"] += self._clock() - c1
