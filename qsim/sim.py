@@ -290,11 +290,14 @@ class _Estimation:
         if cost is not None:
             c1 = self._clock()
             cost["sensors"] += c1 - c0
-        for m in ms:
-            if m.name == "tachometer":
-                self.omega_meas = m.values
-            else:
-                est.feed(m)
+        for m in ms:  # the suite has validated them (check_measurement); route without re-checking
+            name, v = m.name, m.values
+            if name == "imu":
+                est.imu(m.t_measured, v[0:3], v[3:6])
+            elif name == "vision":
+                est.vision(m.t_measured, v[0:3], v[3:6])
+            elif name == "tachometer":
+                self.omega_meas = v
         o = est.outputs()
         x1, x2 = est.ekf1.state, est.ekf2.state
         B = self.B

@@ -25,6 +25,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 __all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "wrap_pi", "block_update"]
 
 _TWO_PI = 2.0 * math.pi
+_DIAG3 = (np.arange(3), np.arange(3))
 
 
 def wrap_pi(a: float) -> float:
@@ -41,7 +42,8 @@ def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
     Joseph form, (I − KC) P (I − KC)ᵀ + r K Kᵀ, evaluated as A − (A Cᵀ − r K) Kᵀ with A = (I − KC) P
     (the same products, regrouped). Returns (x⁺ list, P⁺, S (3, 3), NIS = νᵀ S⁻¹ ν)."""
     i1 = i0 + 3
-    S = P[i0:i1, i0:i1] + np.diag((r, r, r))
+    S = P[i0:i1, i0:i1].copy()
+    S[_DIAG3] += r
     (a, b, c), (_, d, e), (_, _, f) = S.tolist()
     # S⁻¹ by cofactors (S is symmetric positive definite)
     A_, B_, C_ = d * f - e * e, c * e - b * f, b * e - c * d

@@ -213,6 +213,9 @@ class CascadeEstimator:
         """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs."""
         t0, g, a = self._last
         T = sample[0] - t0
+        Tp = self._T_prev
+        if Tp is not None and abs(T - Tp) < 1e-9:
+            T = Tp  # the same period up to the round-off of k·T_s: keep the filters' cached matrices
         x1 = self.ekf1.state
         eta = (x1[0], x1[1], x1[2])
         w = self._omega_hat(g, x1[3], x1[4], x1[5])

@@ -316,7 +316,9 @@ def check_measurement(m: Any, expected_len: int, rejected: Counter | None = None
     ok = isinstance(m, Measurement) and isinstance(m.values, tuple) and len(m.values) == expected_len
     if ok:
         try:
-            ok = all(math.isfinite(v) for v in m.values) and math.isfinite(m.t_available)
+            # fast path: a finite sum means finite values; otherwise look at each (a sum can overflow)
+            ok = (math.isfinite(sum(m.values)) or all(math.isfinite(v) for v in m.values)) \
+                and math.isfinite(m.t_available)
         except TypeError:
             ok = False
     if not ok and rejected is not None:
