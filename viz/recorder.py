@@ -1,0 +1,450 @@
+"""Recording a run to rerun: a :class:`Session` owns the sinks, a :class:`RerunRecorder` per run logs it.
+
+:class:`RerunRecorder` implements ``qsim.sim.Recorder``: ``begin`` logs the static world and the
+vehicle, every ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series with one
+``send_columns`` call per entity (the time series, the vehicle transform and the trail segments),
+and ``end`` logs what is left and the outcome. Entity paths are in :mod:`viz.layout`.
+
+A :class:`Session` opens one recording stream with any of: a file (``record``), a spawned native
+viewer (``spawn``), a web viewer served on ``bind`` (``serve``), or a running viewer (``connect``), and
+sends the blueprint with it. ``Session.close()`` flushes and finalises the file (footer), also after a
+crash; use it as a context manager.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from viz import layout as L
+from viz.blueprint import build_blueprint
+from viz.geometry import quat_xyzw_from_rpy, vehicle_geoms, wxyz_to_xyzw
+from viz.options import DEFAULT_BIND, DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, ViewOptions
+
+__all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "SaturationEvents", "VisionDropoutEvents",
+           "APPLICATION_ID"]
+
+APPLICATION_ID = "qsim"
+CHUNK_ROWS = 1000  # rows per flush: 10 s of flight at 100 Hz; a call costs ~0.1 ms whatever its size up to ~2000 rows
+
+_VARIANT_COLORS = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (140, 86, 75))
+
+
+def _ns(t: np.ndarray) -> np.ndarray:
+    # rounding, not truncation: k·0.01 s · 1e9 is not always an integer in floating point
+    return np.rint(np.asarray(t, dtype=float) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+def _time(t: np.ndarray) -> rr.TimeColumn:
+    return rr.TimeColumn(L.TIMELINE, duration=_ns(t))
+
+
+# ------------------------------------------------------------------------------------------------
+# derived events (pure, fed chunk by chunk)
+
+
+class SaturationEvents:
+    """Text events from the ``saturated`` flag: one when saturation starts and one when it has been
+    off for ``hold_s`` (so a flag toggling every sample gives one episode, not hundreds)."""
+
+    def __init__(self, hold_s: float = 0.1) -> None:
+        self.hold_s = hold_s
+        self.on_since: float | None = None
+        self.last_on: float | None = None
+
+    def feed(self, t: np.ndarray, sat: np.ndarray) -> list[tuple[float, str, str]]:
+        out = []
+        for ti, s in zip(t, sat):
+            if not math.isfinite(s):
+                continue
+            if s > 0.5:
+                if self.on_since is None:
+                    self.on_since = float(ti)
+                    out.append((float(ti), "saturation: a motor voltage is at its limit", "WARN"))
+                self.last_on = float(ti)
+            elif self.on_since is not None and ti - self.last_on >= self.hold_s - 1e-9:
+                out.append((float(ti), f"saturation ended after {self.last_on - self.on_since + 0.0:.2f} s", "INFO"))
+                self.on_since = None
+        return out
+
+
+class VisionDropoutEvents:
+    """Text events from ``vision_fused``: a gap between fused samples longer than ``factor`` times the
+    shortest gap seen so far (the camera period, as the loop sees it) is a dropout."""
+
+    def __init__(self, factor: float = 2.5) -> None:
+        self.factor = factor
+        self.last: float | None = None
+        self.period: float | None = None
+
+    def feed(self, t: np.ndarray, fused: np.ndarray) -> list[tuple[float, str, str]]:
+        out = []
+        with np.errstate(invalid="ignore"):
+            idx = np.nonzero(fused > 0.5)[0]
+        for i in idx:
+            ti = float(t[i])
+            if self.last is not None:
+                gap = ti - self.last
+                if self.period is not None and gap > self.factor * self.period:
+                    missed = int(round(gap / self.period)) - 1
+                    out.append((self.last + self.period,
+                                f"vision dropout: {missed} frame(s) missed, {gap:.2f} s without a vision update", "WARN"))
+                if gap > 0 and (self.period is None or gap < self.period):
+                    self.period = gap
+            self.last = ti
+        return out
+
+
+def _level(text: str) -> str:
+    if text.startswith("crash") or text.startswith("run aborted"):
+        return "ERROR"
+    if "interrupted" in text or "dropout" in text or "saturat" in text:
+        return "WARN"
+    return "INFO"
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+class RerunRecorder:
+    """Logs one run under ``root_of(label)`` of ``stream`` (see :mod:`viz.layout`).
+
+    ``variant_index`` colours the run's tracking-error lines so variants overlaid in the ``compare``
+    tab can be told apart. ``chunk_rows``: rows per flush (the loop calls ``flush`` that often).
+    """
+
+    def __init__(self, stream: rr.RecordingStream, label: str | None = None, *, variant_index: int = 0,
+                 chunk_rows: int = CHUNK_ROWS, model_path=None) -> None:
+        if isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows < 1:
+            raise ValueError(f"chunk_rows: expected a positive integer, got {chunk_rows!r}")
+        self.stream = stream
+        self.label = label
+        self.root = L.root_of(label)
+        self.variant_index = variant_index
+        self.chunk_rows = chunk_rows
+        self.model_path = model_path
+        self.S: dict[str, np.ndarray] | None = None
+        self.flushed = 0          # rows [0, flushed) are logged
+        self.n_events = 0         # events[:n_events] are logged
+        self.samples: dict[str, int] = {}  # entity path → rows logged (for the summary and the tests)
+        self.ended = False
+        self._sat = SaturationEvents()
+        self._vision = VisionDropoutEvents()
+
+    # -- Recorder protocol -------------------------------------------------------------------------
+    def begin(self, scenario, series: dict[str, np.ndarray], params) -> None:
+        self.S = series
+        self.scenario = scenario
+        rec, p = self.stream, self.root
+        rec.log(p + L.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log(p + L.AXES, rr.Arrows3D(vectors=np.eye(3) * 0.5, colors=[L.COLORS["x"], L.COLORS["y"], L.COLORS["z"]],
+                                        labels=["x", "y", "z"], radii=0.008), static=True)
+        start = np.asarray(scenario.initial_position, dtype=float)
+        wps = np.asarray([w[:3] for w in scenario.waypoints], dtype=float)
+        pts = np.vstack([start, wps])
+        rec.log(p + L.FLOOR, rr.LineStrips3D(_grid(pts), colors=(170, 170, 170), radii=0.002), static=True)
+        labels = ["start"] + [f"{i + 1} (Ψ {w[3]:.2f} rad)" for i, w in enumerate(scenario.waypoints)]
+        rec.log(p + L.WAYPOINTS, rr.Points3D(pts, radii=0.03, colors=[(40, 40, 40)] + [(214, 39, 40)] * len(wps),
+                                             labels=labels, show_labels=len(pts) <= 12), static=True)
+        rec.log(p + L.REFERENCE_PATH, rr.LineStrips3D([pts], colors=(214, 39, 40), radii=0.004), static=True)
+        self._log_vehicle(scenario)
+        for path, series_name in L.TRAILS.items():
+            role = path.rsplit("/", 1)[1]
+            rec.log(p + path, rr.LineStrips3D.from_fields(colors=L.COLORS[role], radii=0.006), static=True)
+        rec.log(p + L.EVENTS, rr.TextLog(f"run {self.label or scenario.name}: scenario {scenario.name}, "
+                                          f"plant {scenario.plant}, controller {scenario.controller}",
+                                          level="INFO"), static=True)
+
+    def flush(self, k0: int, k1: int, events) -> None:
+        if self.S is None or k1 <= k0:
+            return
+        self._send(k0, k1)
+        self._send_events(events)
+        self.flushed = max(self.flushed, k1)
+
+    def end(self, result) -> None:
+        if self.ended:
+            return
+        self.ended = True
+        if self.S is None:
+            return
+        if result is None:
+            # aborted by an exception: log the rows filled since the last flush (rows fill in order)
+            t = self.S["t"]
+            filled = np.nonzero(np.isfinite(t[self.flushed:]))[0]
+            if len(filled):
+                k1 = self.flushed + int(filled[-1]) + 1
+                self._send(self.flushed, k1)
+                self.flushed = k1
+            t_end = float(t[self.flushed - 1]) if self.flushed else 0.0
+            self.stream.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([t_end]))],
+                                     columns=rr.TextLog.columns(text=["run aborted by an exception"], level=["ERROR"]))
+        else:
+            self._send_events(result.events)
+            m = result.metrics
+            text = (f"end: {m['sim_time_s']:.2f} s simulated, waypoints {m['waypoints_reached']}/{m['waypoints_total']}, "
+                    f"position RMS {m['position_rms_m']:.4g} m")
+            t_end = float(self.S["t"][self.flushed - 1]) if self.flushed else 0.0
+            self.stream.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([t_end]))],
+                                     columns=rr.TextLog.columns(text=[text], level=["INFO"]))
+
+    # -- logging ---------------------------------------------------------------------------------------
+    def _log_vehicle(self, scenario) -> None:
+        path = scenario.model_path() if scenario.plant == "mujoco" else None
+        geoms = vehicle_geoms(self.model_path or path)
+        rec, p = self.stream, self.root
+        frame = [g for g in geoms if not g.rotor]
+        rotors = [g for g in geoms if g.rotor]
+        boxes = [g for g in frame if g.kind == "box"]
+        if boxes:
+            rec.log(p + L.FRAME_GEOMS + "/boxes", rr.Boxes3D(
+                half_sizes=[g.size for g in boxes], centers=[g.pos_B for g in boxes],
+                quaternions=wxyz_to_xyzw([g.quat_wxyz for g in boxes]), colors=[g.rgba for g in boxes],
+                fill_mode="solid", labels=[g.name for g in boxes], show_labels=False), static=True)
+        cyl = [g for g in frame if g.kind == "cylinder"]
+        if cyl:
+            rec.log(p + L.FRAME_GEOMS + "/cylinders", rr.Cylinders3D(
+                lengths=[2 * g.size[1] for g in cyl], radii=[g.size[0] for g in cyl], centers=[g.pos_B for g in cyl],
+                quaternions=wxyz_to_xyzw([g.quat_wxyz for g in cyl]), colors=[g.rgba for g in cyl],
+                fill_mode="solid"), static=True)
+        caps = [g for g in frame if g.kind == "capsule"]
+        if caps:
+            # rerun's capsule runs from its translation along its local +z; MuJoCo's is centred on pos
+            from qsim.rotations import R_from_quat
+
+            ends = [np.asarray(g.pos_B) - R_from_quat(g.quat_wxyz)[:, 2] * g.size[1] for g in caps]
+            rec.log(p + L.FRAME_GEOMS + "/capsules", rr.Capsules3D(
+                lengths=[2 * g.size[1] for g in caps], radii=[g.size[0] for g in caps], translations=ends,
+                quaternions=wxyz_to_xyzw([g.quat_wxyz for g in caps]), colors=[g.rgba for g in caps]), static=True)
+        if rotors:
+            from qsim.params import SPIN
+
+            rec.log(p + L.ROTORS, rr.Cylinders3D(
+                lengths=[max(2 * g.size[1], 0.004) for g in rotors], radii=[g.size[0] for g in rotors],
+                centers=[g.pos_B for g in rotors], quaternions=wxyz_to_xyzw([g.quat_wxyz for g in rotors]),
+                colors=[g.rgba for g in rotors], fill_mode="solid",
+                labels=[f"{g.rotor} {'CCW' if SPIN[g.rotor - 1] > 0 else 'CW'}" for g in rotors]), static=True)
+        rec.log(p + L.QUADROTOR, rr.TransformAxes3D(0.15), static=True)
+
+    def _style(self, s: L.Scalar) -> None:
+        # logged with an entity's first samples, so entities that never get data (the estimator's
+        # series on the true-state loop) cost nothing
+        colors, names = s.colors, s.names
+        if self.label:
+            names = tuple(f"{n} ({self.label})" for n in names)
+            if s.path.startswith("timeseries/tracking_error/") and len(colors) == 1:
+                colors = (_VARIANT_COLORS[self.variant_index % len(_VARIANT_COLORS)],)
+        self.stream.log(self.root + s.path, rr.SeriesLines(names=list(names), colors=list(colors)), static=True)
+
+    def _send(self, k0: int, k1: int) -> None:
+        S, rec, p = self.S, self.stream, self.root
+        rows = slice(k0, k1)
+        t = S["t"][rows]
+        tfin = np.isfinite(t)
+        full_time = _time(t) if tfin.all() else None
+        for s in L.SCALARS:
+            v = s.values(S, rows)
+            ok = np.isfinite(v).all(axis=1) & tfin
+            n = int(ok.sum())
+            if n == 0:
+                continue
+            if s.path not in self.samples:
+                self._style(s)
+            if n == len(ok) and full_time is not None:
+                rec.send_columns(p + s.path, indexes=[full_time], columns=rr.Scalars.columns(scalars=v))
+            else:
+                rec.send_columns(p + s.path, indexes=[_time(t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
+            self.samples[s.path] = self.samples.get(s.path, 0) + n
+        # vehicle pose
+        pos, rpy = S["position"][rows], S["rpy"][rows]
+        ok = np.isfinite(pos).all(axis=1) & np.isfinite(rpy).all(axis=1) & tfin
+        if ok.any():
+            rec.send_columns(p + L.QUADROTOR, indexes=[_time(t[ok])], columns=rr.Transform3D.columns(
+                translation=pos[ok], quaternion=quat_xyzw_from_rpy(rpy[ok])))  # (x, y, z, w) for rerun
+            self.samples[L.QUADROTOR] = self.samples.get(L.QUADROTOR, 0) + int(ok.sum())
+        # trails: segment from the previous sample to this one (the first sample has none)
+        lo = max(k0 - 1, 0)
+        for path, name in L.TRAILS.items():
+            a = S[name][lo:k1]
+            ta = S["t"][lo:k1]
+            seg = np.stack([a[:-1], a[1:]], axis=1)  # (m, 2, 3)
+            tt = ta[1:]
+            ok = np.isfinite(seg).all(axis=(1, 2)) & np.isfinite(tt)
+            if ok.any():
+                rec.send_columns(p + path, indexes=[_time(tt[ok])], columns=rr.LineStrips3D.columns(strips=seg[ok]))
+                self.samples[path] = self.samples.get(path, 0) + int(ok.sum())
+        # derived events
+        ev = self._sat.feed(t, S["saturated"][rows]) + self._vision.feed(t, S["vision_fused"][rows])
+        if ev:
+            ev.sort(key=lambda e: e[0])
+            rec.send_columns(p + L.EVENTS, indexes=[_time(np.array([e[0] for e in ev]))],
+                             columns=rr.TextLog.columns(text=[e[1] for e in ev], level=[e[2] for e in ev]))
+
+    def _send_events(self, events) -> None:
+        new = list(events[self.n_events:])
+        if not new:
+            return
+        self.n_events = len(events)
+        rec = self.stream
+        rec.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([e[0] for e in new], dtype=float))],
+                         columns=rr.TextLog.columns(text=[e[1] for e in new], level=[_level(e[1]) for e in new]))
+
+
+def _grid(pts: np.ndarray, spacing: float = 0.5, margin: float = 1.0) -> list[np.ndarray]:
+    """Floor lines on z = 0 covering the points' x-y extent plus ``margin`` [m], every ``spacing`` [m]."""
+    lo = np.floor((pts[:, :2].min(axis=0) - margin) / spacing) * spacing
+    hi = np.ceil((pts[:, :2].max(axis=0) + margin) / spacing) * spacing
+    xs = np.arange(lo[0], hi[0] + 1e-9, spacing)
+    ys = np.arange(lo[1], hi[1] + 1e-9, spacing)
+    lines = [np.array([[x, lo[1], 0.0], [x, hi[1], 0.0]]) for x in xs]
+    lines += [np.array([[lo[0], y, 0.0], [hi[0], y, 0.0]]) for y in ys]
+    return lines
+
+
+# ------------------------------------------------------------------------------------------------
+# sinks
+
+
+def web_server_command(bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_PORT,
+                       web_port: int = DEFAULT_WEB_PORT) -> list[str]:
+    """The ``rerun`` command that hosts the web viewer and its gRPC server, both on ``bind``.
+
+    The SDK's own ``serve_web_viewer`` listens on every interface and has no address argument, so
+    ``--serve`` runs the CLI, which takes ``--bind``, and streams to it as a client.
+    """
+    try:
+        socket.getaddrinfo(bind, None)
+    except (socket.gaierror, UnicodeError):
+        raise ValueError(f"--bind: expected an IP address or host name to listen on, got {bind!r}") from None
+    return [_rerun_cli(), "--serve-web", "--bind", bind, "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
+
+
+def _rerun_cli() -> str:
+    here = Path(sys.executable).parent / "rerun"
+    if here.is_file():
+        return str(here)
+    found = shutil.which("rerun")
+    if found is None:
+        raise ValueError("--serve: expected the rerun command line (from rerun-sdk) on PATH, found none")
+    return found
+
+
+class WebServer:
+    """A ``rerun --serve-web`` child process (web viewer + gRPC server on ``bind``), ours to stop."""
+
+    def __init__(self, bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_PORT, web_port: int = DEFAULT_WEB_PORT,
+                 timeout_s: float = 15.0) -> None:
+        self.bind, self.grpc_port, self.web_port = bind, grpc_port, web_port
+        cmd = web_server_command(bind, grpc_port, web_port)
+        env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "0"))
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL, env=env)
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        self.host = host
+        deadline = time.monotonic() + timeout_s
+        while not _port_open(host, grpc_port):
+            if self.proc.poll() is not None:
+                raise ValueError(f"--serve: the rerun web viewer exited (code {self.proc.returncode}); "
+                                 f"expected it to listen on {bind}:{grpc_port} and {bind}:{web_port} (ports in use?)")
+            if time.monotonic() > deadline:
+                self.stop()
+                raise ValueError(f"--serve: expected the rerun web viewer to listen on {bind}:{grpc_port} within "
+                                 f"{timeout_s:g} s, it did not")
+            time.sleep(0.05)
+
+    @property
+    def grpc_url(self) -> str:
+        return f"rerun+http://{_url_host(self.host)}:{self.grpc_port}/proxy"
+
+    @property
+    def web_url(self) -> str:
+        from urllib.parse import quote
+
+        return f"http://{_url_host(self.host)}:{self.web_port}/?url={quote(self.grpc_url, safe='')}"
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _url_host(h: str) -> str:
+    return f"[{h}]" if ":" in h else h
+
+
+def _port_open(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+class Session:
+    """One rerun recording stream and its sinks; :meth:`recorder` gives a recorder per run.
+
+    ``labels``: the variants' labels (their entities go under ``/<label>/``), or None for one run.
+    """
+
+    def __init__(self, options: ViewOptions, *, name: str = "qsim", labels: list[str] | None = None) -> None:
+        self.options = options
+        self.labels = list(labels) if labels else None
+        self.blueprint = build_blueprint(self.labels)
+        self.server: WebServer | None = None
+        self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+        self.closed = False
+        sinks = []
+        o = options
+        if o.record:
+            sinks.append(rr.FileSink(str(o.record)))
+        if o.spawn:
+            if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                raise ValueError("--spawn: expected a display (DISPLAY or WAYLAND_DISPLAY is not set); "
+                                 "use --record FILE.rrd or --serve instead")
+            self.stream.spawn(connect=False, port=o.grpc_port)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{o.grpc_port}/proxy"))
+        if o.serve:
+            self.server = WebServer(o.bind, o.grpc_port, o.web_port)
+            sinks.append(rr.GrpcSink(self.server.grpc_url))
+        if o.connect:
+            sinks.append(rr.GrpcSink(o.connect))
+        self.stream.set_sinks(*sinks, default_blueprint=self.blueprint)
+        self.stream.send_recording_name(name)
+
+    def recorder(self, label: str | None = None, index: int = 0, **kw) -> RerunRecorder:
+        if self.labels and label not in self.labels:
+            raise ValueError(f"label: expected one of {', '.join(self.labels)}, got {label!r}")
+        return RerunRecorder(self.stream, label if self.labels else None, variant_index=index, **kw)
+
+    def close(self) -> None:
+        """Flush everything and finalise the file (footer); idempotent. A served web viewer keeps
+        running until :meth:`stop_server`."""
+        if self.closed:
+            return
+        self.closed = True
+        self.stream.flush()
+        self.stream.disconnect()
+
+    def stop_server(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
