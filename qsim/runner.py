@@ -16,7 +16,7 @@ from typing import Any
 from qsim.scenario import Scenario
 
 __all__ = ["SCENARIO_DIR", "list_scenarios", "load_scenario", "add_run_args", "scenario_from_args",
-           "run_scenario", "main_for", "SUMMARY_FIELDS"]
+           "view_from_args", "run_scenario", "main_for", "SUMMARY_FIELDS"]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -89,6 +89,14 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
                          "--set controller_params.rotor.d=2.813e-7 (repeatable)")
     ap.add_argument("--summary", metavar="FILE.json", help="write the summary as JSON")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    g = ap.add_argument_group("looking at the run (nothing is recorded unless asked)")
+    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: rerun FILE.rrd")
+    g.add_argument("--spawn", action="store_true", help="stream the run to a native rerun viewer (needs a display)")
+    g.add_argument("--serve", action="store_true", help="host a rerun web viewer and stream the run to it; Ctrl-C stops it")
+    g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="address --serve listens on (default 127.0.0.1: this machine only)")
+    g.add_argument("--connect", metavar="URL", help="stream the run to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--plots", metavar="DIR", help="write the report figures (PNG, cf. the paper's Fig. 3-6) into DIR")
 
 
 def parse_value(text: str) -> Any:
@@ -140,18 +148,54 @@ def format_summary(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, quiet: bool = False) -> dict:
+def view_from_args(args):
+    """The ``--record/--spawn/--serve/--connect/--plots`` options, or None when none is given."""
+    if not any(getattr(args, k, None) for k in ("record", "spawn", "serve", "connect", "plots")) \
+            and getattr(args, "bind", "127.0.0.1") == "127.0.0.1":
+        return None
+    from viz.options import ViewOptions
+
+    return ViewOptions.from_args(args)
+
+
+def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, quiet: bool = False,
+                 view=None) -> dict:
     """Run the scenario (and its variants side by side); print and optionally write the summary.
-    Returns the summary dict. A crashed run is reported, not raised."""
+    ``view``: a ``viz.ViewOptions`` (recording and/or figures), None for neither.
+    Returns the summary dict. A crashed run is reported, not raised; the recording is closed either way."""
     from qsim.sim import simulate
 
     runs = [(label, sc.with_overrides(dict(ov), variants=())) for label, ov in sc.variants] or [(sc.name, sc)]
-    results, events = {}, {}
-    for label, variant in runs:
-        res = simulate(variant, seed=seed)
-        results[label] = res.metrics
-        events[label] = [[t, e] for t, e in res.events]
+    results, events, done = {}, {}, {}
+    session = None
+    if view is not None and view.records:
+        from viz.recorder import Session
+
+        # variants go into one recording, each under /<label>/, so the viewer can overlay them
+        session = Session(view, name=f"qsim run {sc.name} (seed {seed})",
+                          labels=[label for label, _ in runs] if sc.variants else None)
+    try:
+        for i, (label, variant) in enumerate(runs):
+            rec = session.recorder(label if sc.variants else None, i) if session is not None else None
+            res = simulate(variant, seed=seed, recorder=rec)
+            results[label] = res.metrics
+            events[label] = [[t, e] for t, e in res.events]
+            done[label] = res
+    finally:
+        if session is not None:
+            session.close()
     out = {"scenario": sc.name, "seed": seed, "config": sc.to_dict(), "metrics": results, "events": events}
+    if session is not None:
+        out["recording"] = {
+            "file": str(Path(view.record).resolve()) if view.record else None,
+            "web_viewer": session.server.web_url if session.server is not None else None,
+            "connect": view.connect, "spawn": view.spawn,
+            "entity_roots": {label: f"/{label}/" for label, _ in runs} if sc.variants else {sc.name: "/"},
+        }
+    if view is not None and view.plots:
+        from viz.plots import write_figures
+
+        out["figures"] = write_figures(done, view.plots, sc.name)
     if summary:
         Path(summary).write_text(json.dumps(out, indent=2, default=float))
     if not quiet:
@@ -160,9 +204,36 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
         for label, m in results.items():
             if m["crashed"]:
                 print(f"CRASH [{label}] at t = {m['crash_time_s']:.2f} s: {m['crash_reason']}")
+        rec = out.get("recording")
+        if rec and rec["file"]:
+            print(f"recording written to {rec['file']} (open it with: rerun {rec['file']})")
+        if rec and rec["connect"]:
+            print(f"recording streamed to {rec['connect']}")
+        fig = out.get("figures")
+        if fig:
+            print(f"figures written to {fig['dir']}: {', '.join(Path(f).name for f in fig['files'])}")
+            for name, why in fig["skipped"].items():
+                print(f"  skipped {name}: {why}")
         if summary:
             print(f"summary written to {summary}")
+    if session is not None and session.server is not None:
+        _serve_until_interrupted(session, quiet)
     return out
+
+
+def _serve_until_interrupted(session, quiet: bool) -> None:
+    import time
+
+    if not quiet:
+        print(f"web viewer at {session.server.web_url} (listening on {session.server.bind}); Ctrl-C to stop",
+              flush=True)
+    try:
+        while session.server.proc.poll() is None:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.stop_server()
 
 
 def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
@@ -176,7 +247,8 @@ def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
     add_run_args(ap)
     args = ap.parse_args(argv)
     try:
-        out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet)
+        out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet,
+                           view=view_from_args(args))
     except ValueError as exc:
         if os.environ.get("QSIM_DEBUG"):
             raise
