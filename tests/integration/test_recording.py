@@ -1,0 +1,294 @@
+"""Recordings read back with rerun's own loader (``rerun.chunk.RrdReader``): entity paths, sample
+counts and values against the simulation's arrays; the blueprint in the file; ``rerun rrd verify``;
+recordings of crashed and aborted runs; figures; and that a plain run does not touch rerun."""
+
+import json
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from qsim.plant.mujoco_plant import MujocoPlant  # noqa: E402
+from qsim.rotations import R_t  # noqa: E402
+from qsim.runner import load_scenario, run_scenario  # noqa: E402
+from qsim.sim import simulate  # noqa: E402
+from viz import layout as L  # noqa: E402
+from viz.options import ViewOptions  # noqa: E402
+from viz.plots import FIG_SIZE_PX  # noqa: E402
+from viz.recorder import Session  # noqa: E402
+
+RERUN_CLI = Path(sys.executable).parent / "rerun"
+
+
+def read_rrd(path):
+    """entity path → {"static": {component: pylist}, "t_ns": int64 array, component: arrow array (time-sorted)}."""
+    out: dict[str, dict] = {}
+    for ch in rr.chunk.RrdReader(path).stream():
+        rb = ch.to_record_batch()
+        e = out.setdefault(ch.entity_path, {"static": {}, "parts": []})
+        comps = [n for n in rb.schema.names if ":" in n and not n.startswith("rerun.")]
+        if ch.is_static:
+            for c in comps:
+                e["static"][c] = rb.column(c).to_pylist()[-1]  # the batch logged last
+        elif L.TIMELINE in rb.schema.names:
+            e["parts"].append(rb)
+    for e in out.values():
+        parts = e.pop("parts")
+        if not parts:
+            continue
+        t = np.concatenate([p.column(L.TIMELINE).cast(pa.int64()).to_numpy() for p in parts])
+        order = np.argsort(t, kind="stable")
+        e["t_ns"] = t[order]
+        names = {n for p in parts for n in p.schema.names if ":" in n and not n.startswith("rerun.")}
+        for n in names:
+            cols = [p.column(n) if n in p.schema.names else pa.nulls(p.num_rows) for p in parts]
+            e[n] = pa.concat_arrays([c.cast(cols[0].type) if c.type != cols[0].type else c for c in cols]).take(
+                pa.array(order))
+    return out
+
+
+def one(e, comp) -> list:
+    """The single instance of ``comp`` in each row (components are stored as one batch per row)."""
+    rows = e[comp].to_pylist()
+    assert all(len(r) == 1 for r in rows), f"{comp}: expected one instance per row"
+    return [r[0] for r in rows]
+
+
+def scalars(e) -> np.ndarray:
+    col = e["Scalars:scalars"]
+    n = len(col)
+    return col.flatten().to_numpy(zero_copy_only=False).reshape(n, -1)
+
+
+@pytest.fixture(scope="module")
+def point_run(tmp_path_factory):
+    """A 3 s point run recorded with small chunks (several flushes), and what was read back."""
+    sc = load_scenario("point").with_overrides({"duration": 3.0})
+    path = tmp_path_factory.mktemp("rec") / "point.rrd"
+    with Session(ViewOptions(record=str(path)), name="test") as session:
+        res = simulate(sc, recorder=session.recorder(chunk_rows=70))
+    return sc, res, path, read_rrd(path)
+
+
+def test_expected_entities_exist(point_run):
+    _, _, _, data = point_run
+    expected = {"/" + p for p in (L.WORLD, L.AXES, L.FLOOR, L.WAYPOINTS, L.REFERENCE_PATH, L.QUADROTOR, L.ROTORS,
+                                  L.EVENTS, "world/trails/truth", "world/trails/reference",
+                                  "timeseries/position/x/truth", "timeseries/attitude/yaw/reference",
+                                  "timeseries/rotors/speed", "timeseries/motors/voltage", "timeseries/forces/torques")}
+    missing = expected - set(data)
+    assert not missing, f"missing entities {sorted(missing)}"
+
+
+def test_time_series_match_the_simulation(point_run):
+    """Every series entity has one sample per row with finite values, at t, equal to the arrays."""
+    _, res, _, data = point_run
+    S = res.series
+    n = len(S["t"])
+    t_ns = np.rint(S["t"] * 1e9).astype(np.int64)
+    checked = 0
+    for s in L.SCALARS:
+        expect = s.values(S, slice(0, n))
+        ok = np.isfinite(expect).all(axis=1)
+        key = "/" + s.path
+        if not ok.any():
+            assert key not in data or "Scalars:scalars" not in data[key], f"{key}: all-NaN series was logged"
+            continue
+        e = data[key]
+        got = scalars(e)
+        assert got.shape == (int(ok.sum()), len(s.cols) if s.kind != "norm" else 1), (key, got.shape, ok.sum())
+        np.testing.assert_array_equal(e["t_ns"], t_ns[ok], err_msg=key)
+        np.testing.assert_allclose(got, expect[ok], rtol=1e-6, atol=1e-7, err_msg=key)
+        checked += 1
+    assert checked >= 25, f"only {checked} series entities had data"
+    # independent spot checks against the raw arrays (not through the layout table)
+    np.testing.assert_allclose(scalars(data["/timeseries/position/z/truth"])[:, 0], S["position"][:, 2], rtol=1e-6)
+    np.testing.assert_allclose(scalars(data["/timeseries/motors/voltage"]), S["u_volts"], rtol=1e-6)
+    band = scalars(data["/timeseries/tracking_error/position_norm"])[:, 0]
+    np.testing.assert_allclose(band, np.linalg.norm(S["position"] - S["ref_position"], axis=1), rtol=1e-6, atol=1e-9)
+
+
+def test_vehicle_transform_is_position_and_attitude(point_run):
+    _, res, _, data = point_run
+    S = res.series
+    e = data["/" + L.QUADROTOR]
+    n = len(S["t"])
+    assert len(e["t_ns"]) == n, (len(e["t_ns"]), n)
+    tr = np.array(one(e, "Transform3D:translation"))
+    np.testing.assert_allclose(tr, S["position"], rtol=1e-6, atol=1e-7)
+    q = np.array(one(e, "Transform3D:quaternion"))  # rerun: (x, y, z, w)
+    for k in (0, n // 2, n - 1):
+        x, y, z, w = q[k]
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(R, R_t(S["rpy"][k]), atol=1e-6, err_msg=f"row {k}")
+
+
+def test_trail_segments_join_consecutive_samples(point_run):
+    _, res, _, data = point_run
+    P = res.series["position"]
+    e = data["/world/trails/truth"]
+    strips = one(e, "LineStrips3D:strips")
+    assert len(strips) == len(P) - 1, (len(strips), len(P))
+    seg = np.array(strips[10][0]), np.array(strips[10][1])
+    np.testing.assert_allclose(seg[0], P[10], rtol=1e-6)
+    np.testing.assert_allclose(seg[1], P[11], rtol=1e-6)
+
+
+def test_static_world_has_waypoints_and_spin_coloured_rotors(point_run):
+    sc, _, _, data = point_run
+    wp = np.array(data["/" + L.WAYPOINTS]["static"]["Points3D:positions"])
+    np.testing.assert_allclose(wp, [sc.initial_position] + [w[:3] for w in sc.waypoints])
+    rot = data["/" + L.ROTORS]["static"]
+    centers = np.array(rot["Cylinders3D:centers"])
+    np.testing.assert_allclose(centers, [[0.23, 0, 0], [0, -0.23, 0], [-0.23, 0, 0], [0, 0.23, 0]], atol=1e-9)
+    colors = rot["Cylinders3D:colors"]
+    assert colors[0] == colors[2] and colors[1] == colors[3] and colors[0] != colors[1], colors
+
+
+def test_events_on_the_timeline(tmp_path):
+    """A 1-waypoint hop that is reached: the waypoint event is logged at the time the loop reports it."""
+    sc = load_scenario("point").with_overrides({"duration": 12.0, "waypoints": [[0.0, 0.0, 0.05, 0.0]]})
+    path = tmp_path / "hop.rrd"
+    with Session(ViewOptions(record=str(path))) as session:
+        res = simulate(sc, recorder=session.recorder())
+    reached = [(t, e) for t, e in res.events if "waypoint" in e]
+    assert reached, f"the hop should reach its waypoint; events {res.events}"
+    e = read_rrd(path)["/" + L.EVENTS]
+    texts = one(e, "TextLog:text")
+    i = texts.index(reached[0][1])
+    assert e["t_ns"][i] == round(reached[0][0] * 1e9), (e["t_ns"][i], reached[0][0])
+    assert any(tx.startswith("end:") for tx in texts), texts
+
+
+def test_blueprint_is_in_the_file(point_run):
+    _, _, path, _ = point_run
+    reader = rr.chunk.RrdReader(path)
+    bps = reader.blueprints()
+    assert len(bps) == 1 and bps[0].application_id == "qsim", bps
+    origins = set()
+    for ch in reader.stream(store=bps[0]):
+        rb = ch.to_record_batch()
+        if "ViewBlueprint:space_origin" in rb.schema.names:
+            origins.update(o for row in rb.column("ViewBlueprint:space_origin").to_pylist() for o in row)
+    for o in ("/world", "/timeseries/position/x", "/timeseries/motors/voltage", "/events"):
+        assert o in origins, f"no view on {o}; views: {sorted(origins)}"
+
+
+def test_rrd_verify_accepts_the_recording(point_run):
+    _, _, path, _ = point_run
+    if not RERUN_CLI.is_file():
+        pytest.skip("no rerun CLI next to this Python")
+    help_ = subprocess.run([str(RERUN_CLI), "rrd", "--help"], capture_output=True, text=True, timeout=60)
+    if "verify" not in help_.stdout:
+        pytest.skip("this rerun CLI has no `rrd verify`")
+    r = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_crashed_run_still_yields_a_readable_recording(tmp_path):
+    """Upside down at the start: the loop stops at the first sample (tilt > 90°)."""
+    sc = load_scenario("point").with_overrides({"duration": 2.0, "initial_rpy": [2.0, 0.0, 0.0]})
+    path = tmp_path / "crash.rrd"
+    out = run_scenario(sc, quiet=True, view=ViewOptions(record=str(path)))
+    m = out["metrics"]["point"]
+    assert m["crashed"] and "tilt" in m["crash_reason"], m
+    data = read_rrd(path)
+    assert len(data["/timeseries/position/x/truth"]["t_ns"]) == 1
+    assert "/timeseries/position/x/reference" not in data or "t_ns" not in data["/timeseries/position/x/reference"]
+    texts = one(data["/" + L.EVENTS], "TextLog:text")
+    assert any(tx.startswith("crash: tilt") for tx in texts), texts
+    assert out["recording"]["file"] == str(path.resolve())
+
+
+class _FailingPlant(MujocoPlant):
+    """Raises on its 150th step, i.e. during control sample k = 149, after rows 0..149 are filled."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.calls = 0
+
+    def step(self, u, dt):
+        self.calls += 1
+        if self.calls == 150:
+            raise RuntimeError("plant failure (test)")
+        return super().step(u, dt)
+
+
+def test_aborted_run_closes_the_recording_with_the_rows_it_had(tmp_path):
+    sc = load_scenario("point").with_overrides({"duration": 5.0})
+    path = tmp_path / "abort.rrd"
+    with pytest.raises(RuntimeError, match="plant failure"):
+        with Session(ViewOptions(record=str(path))) as session:
+            simulate(sc, plant=_FailingPlant(sc.plant_params()), recorder=session.recorder(chunk_rows=100))
+    data = read_rrd(path)
+    t = data["/timeseries/position/x/truth"]["t_ns"]
+    assert len(t) == 150 and t[-1] == 149 * 10_000_000, (len(t), t[-1])
+    texts = one(data["/" + L.EVENTS], "TextLog:text")
+    assert "run aborted by an exception" in texts, texts
+    if RERUN_CLI.is_file():
+        r = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_variants_are_recorded_under_their_labels(tmp_path):
+    sc = load_scenario("compare").with_overrides({"duration": 1.0})
+    path = tmp_path / "cmp.rrd"
+    out = run_scenario(sc, quiet=True, view=ViewOptions(record=str(path)))
+    data = read_rrd(path)
+    for label in ("full", "simplified"):
+        e = data[f"/{label}/timeseries/position/x/truth"]
+        assert len(e["t_ns"]) == 100, (label, len(e["t_ns"]))
+        assert f"/{label}/world/quadrotor" in data
+    assert out["recording"]["entity_roots"] == {"full": "/full/", "simplified": "/simplified/"}
+    a = scalars(data["/full/timeseries/tracking_error/position_norm"])
+    b = scalars(data["/simplified/timeseries/tracking_error/position_norm"])
+    assert not np.allclose(a, b), "full and simplified should track differently"
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_plots_writes_the_figures(tmp_path):
+    sc = load_scenario("compare").with_overrides({"duration": 2.0})
+    out = run_scenario(sc, quiet=True, view=ViewOptions(plots=str(tmp_path / "figs")))
+    fig = out["figures"]
+    names = sorted(Path(f).name for f in fig["files"])
+    assert names == sorted(["fig3_position_attitude_full.png", "fig3_position_attitude_simplified.png",
+                            "fig4_motors_full.png", "fig4_motors_simplified.png", "fig5_tracking_errors.png",
+                            "fig6_path3d.png"]), names
+    for f in fig["files"]:
+        p = Path(f)
+        assert p.stat().st_size > 10_000, (p, p.stat().st_size)
+        assert _png_size(p) == FIG_SIZE_PX, (p, _png_size(p))
+    assert "estimate_vs_truth_full.png" in fig["skipped"] and "NaN" in fig["skipped"]["estimate_vs_truth_full.png"]
+    assert "recording" not in out
+
+
+def test_cli_record_and_summary(tmp_path):
+    rrd, js = tmp_path / "path.rrd", tmp_path / "s.json"
+    r = subprocess.run([sys.executable, "-m", "qsim.cli", "run", "path", "--duration", "2", "--record", str(rrd),
+                        "--summary", str(js)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"recording written to {rrd.resolve()}" in r.stdout, r.stdout
+    assert json.loads(js.read_text())["recording"]["file"] == str(rrd.resolve())
+    assert len(read_rrd(rrd)["/timeseries/position/y/truth"]["t_ns"]) == 200
+
+
+def test_plain_run_does_not_import_rerun():
+    code = ("import sys; from qsim.runner import load_scenario, run_scenario; "
+            "run_scenario(load_scenario('point').with_overrides({'duration': 0.5}), quiet=True); "
+            "print('rerun' in sys.modules, 'matplotlib' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "False"], r.stdout
