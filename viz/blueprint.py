@@ -24,7 +24,8 @@ def _panels(r: str) -> rrb.Tabs:
     return rrb.Tabs(
         rrb.Vertical(*(_ts(f"{ts}/position/{a}", f"{a} [m]") for a in XYZ), name="position"),
         rrb.Vertical(*(_ts(f"{ts}/attitude/{a}", f"{a} [rad]") for a in RPY), name="attitude"),
-        rrb.Vertical(*(_ts(f"{ts}/velocity/{a}", f"v_{a} [m/s]") for a in XYZ), name="velocity"),
+        rrb.Vertical(*(_ts(f"{ts}/velocity/{a}", f"v_{a} [m/s]") for a in XYZ),
+                     _ts(f"{ts}/reference_acceleration", "reference acceleration [m/s²]"), name="velocity"),
         rrb.Vertical(_ts(f"{ts}/tracking_error/position", "ζ − ζ_d [m]"),
                      _ts(f"{ts}/tracking_error/position_norm", "‖ζ − ζ_d‖ [m]"),
                      _ts(f"{ts}/tracking_error/yaw", "Ψ − Ψ_d [rad]"), name="tracking error"),

@@ -15,7 +15,15 @@ overlay them. Paths below are relative to that root.
     world/trails/{truth,reference,estimate} per step LineStrips3D: one segment per step, from the previous
                                                      sample to this one (the 3-D view shows all segments
                                                      up to the time cursor, which draws the trail)
-    timeseries/...                          per step Scalars (see SCALARS; one call per entity per chunk)
+    timeseries/...                          per step Scalars, one send_columns call per entity per chunk:
+        position/{x,y,z}/{truth,reference,target,estimate,estimate_plus_3sigma,estimate_minus_3sigma}  [m]
+        velocity/{x,y,z}/{truth,reference,estimate}  [m/s]       reference_acceleration  [m/s²]
+        attitude/{roll,pitch,yaw}/{truth,reference,estimate,estimate_±3sigma} (+ yaw/target)  [rad]
+        tracking_error/{position,position_norm,yaw}  [m, m, rad]    body_rates  [rad/s]
+        rotors/{speed,speed_desired}  [rad/s]    motors/voltage  [V]    forces/{lift,torques}  [N, N m]
+        estimator/innovation/{ekf1,ekf2}  [rad, m]    estimator/nis/{ekf1,ekf2}
+        biases/{gyro,accel}/{x,y,z}/{truth,estimate,estimate_±3sigma}  [rad/s, m/s²]
+        flags/{saturated,vision_fused}
     events                                  TextLog: waypoint reached, saturation, vision dropout, crash
 
 Time is the duration timeline ``sim_time`` (the series ``t``, in s). Samples whose values are not
@@ -156,7 +164,12 @@ def _scalars() -> tuple[Scalar, ...]:
     # attitude η vs (Φ_d, Θ_d) from the position loop and Ψ_d, vs η̂ ± 3σ (EKF1 attitude std: ekf1_std[0:3])
     s += _triplet("attitude", RPY, "rad", "rpy", (("rpy_d", 0), ("rpy_d", 1), ("ref_yaw", 0)), "est_rpy",
                   ("ekf1_std", 0))
+    # the waypoint the tracker aims at (eq. (62)-(63)): a step signal, before the reference filter
+    s += [scalar(f"timeseries/position/{a}/target", "target", (i,), ("waypoint target",), (COLORS["x"],), "m")
+          for i, a in enumerate(XYZ)]
+    s.append(scalar("timeseries/attitude/yaw/target", "target", (3,), ("waypoint target",), (COLORS["x"],), "rad"))
     s += [
+        scalar("timeseries/reference_acceleration", "ref_acceleration", (0, 1, 2), ("ẍ_d", "ÿ_d", "z̈_d"), _AX, "m/s²"),
         scalar("timeseries/tracking_error/position", "position", (0, 1, 2), ("x", "y", "z"), _AX, "m",
                kind="diff", other="ref_position", other_cols=(0, 1, 2)),
         scalar("timeseries/tracking_error/position_norm", "position", (0, 1, 2), ("‖ζ − ζ_d‖",), (COLORS["truth"],),
