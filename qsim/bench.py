@@ -14,7 +14,7 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["bench_physics", "bench_closed_loop", "run_bench", "format_bench"]
+__all__ = ["bench_physics", "bench_closed_loop", "bench_record", "run_bench", "format_bench"]
 
 
 def _best(fn, repeats: int) -> float:
@@ -81,12 +81,57 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
 
 
-def run_bench(seconds: float = 2.0, repeats: int = 5) -> dict:
+def bench_record(seconds: float = 30.0, repeats: int = 3, scenario: str = "path") -> dict:
+    """``--record`` cost: wall time of one run of ``scenario`` writing a rerun file (opening the
+    recording, the run, closing the file) vs the same run unrecorded; best of ``repeats`` each,
+    interleaved. Also the file size per simulated minute."""
+    import tempfile
+    from pathlib import Path
+
+    from qsim.runner import load_scenario
+    from qsim.sim import simulate
+    from viz.options import ViewOptions
+    from viz.recorder import Session
+
+    sc = load_scenario(scenario).with_overrides({"duration": float(seconds)})
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.rrd"
+
+        def plain():
+            simulate(sc)
+
+        def recorded():
+            with Session(ViewOptions(record=str(path))) as session:
+                simulate(sc, recorder=session.recorder())
+
+        plain()
+        recorded()  # warm-up: imports, the MJCF geometry cache
+        t_plain = t_rec = float("inf")
+        for _ in range(repeats):
+            t_plain = min(t_plain, _best(plain, 1))
+            t_rec = min(t_rec, _best(recorded, 1))
+        size = path.stat().st_size
     return {
+        "scenario": scenario,
+        "simulated_s": seconds,
+        "plain_wall_s": t_plain,
+        "recorded_wall_s": t_rec,
+        "record_overhead_ratio": t_rec / t_plain,
+        "rrd_bytes": size,
+        "rrd_MB_per_simulated_minute": size / 1e6 * 60.0 / seconds,
+        "target_ratio_max": 1.3,
+    }
+
+
+def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False) -> dict:
+    res = {
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
         "physics": bench_physics(seconds, repeats),
         "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), max(1, repeats // 2)),
     }
+    if record:
+        res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
+    return res
 
 
 def format_bench(res: dict) -> str:
@@ -105,5 +150,13 @@ def format_bench(res: dict) -> str:
             f"  real-time factor        {cl['real_time_factor']:8.1f}×",
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
+        ]
+    rc = res.get("record")
+    if rc:
+        lines += [
+            f"recording (--record, {rc['scenario']}, {rc['simulated_s']:g} s, best of repeats)",
+            f"  without / with          {rc['plain_wall_s']:8.3f} s / {rc['recorded_wall_s']:.3f} s",
+            f"  ratio recorded / plain  {rc['record_overhead_ratio']:8.2f}        (target ≤ {rc['target_ratio_max']:g})",
+            f"  .rrd size               {rc['rrd_MB_per_simulated_minute']:8.2f} MB per simulated minute",
         ]
     return "\n".join(lines)

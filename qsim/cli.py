@@ -72,7 +72,7 @@ def _cmd_bench(args) -> int:
 
     if args.seconds <= 0:
         raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
-    res = run_bench(args.seconds, args.repeats)
+    res = run_bench(args.seconds, args.repeats, record=args.record)
     print(format_bench(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
@@ -126,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")
     b.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported (default 5)")
     b.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    b.add_argument("--record", action="store_true",
+                   help="also measure what a rerun recording (--record) adds to a run's wall time, and its file size")
     b.set_defaults(func=_cmd_bench)
     return ap
 

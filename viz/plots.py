@@ -119,10 +119,13 @@ def fig_path3d(runs: dict, title: str):
     first = next(iter(runs.values()))
     sc = first.scenario
     S0 = first.series
-    ax.plot(*S0["ref_position"].T, color=_C["reference"], ls="--", lw=1.2, label="reference ζ_d")
     for j, (label, res) in enumerate(runs.items()):
-        ax.plot(*res.series["position"].T, color=_ROT[j % 4], lw=1.5, label=f"path ζ ({label})")
+        ax.plot(*res.series["position"].T, color=_ROT[j % 4], lw=1.8, label=f"path ζ ({label})")
+    ax.plot(*S0["ref_position"].T, color=_C["reference"], ls="--", lw=1.0, label="reference ζ_d")
     wps = np.array([w[:3] for w in sc.waypoints])
+    pts = np.vstack([wps, np.asarray(sc.initial_position)[None, :]] + [r.series["position"] for r in runs.values()])
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    ax.set_box_aspect(tuple(np.maximum(np.ptp(pts, axis=0), 0.2)))  # metres the same length on every axis
     ax.scatter(*wps.T, color=_C["target"], s=25, label="waypoints", depthshade=False)
     ax.scatter(*np.asarray(sc.initial_position), color="k", s=30, marker="s", label="start", depthshade=False)
     ax.set_xlabel("x [m]")
