@@ -191,6 +191,7 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
             "web_viewer": session.server.web_url if session.server is not None else None,
             "connect": view.connect, "spawn": view.spawn,
             "entity_roots": {label: f"/{label}/" for label, _ in runs} if sc.variants else {sc.name: "/"},
+            "warning": session.warning,
         }
     if view is not None and view.plots:
         from viz.plots import write_figures
@@ -209,6 +210,8 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
             print(f"recording written to {rec['file']} (open it with: rerun {rec['file']})")
         if rec and rec["connect"]:
             print(f"recording streamed to {rec['connect']}")
+        if rec and rec["warning"]:
+            print(f"recording: {rec['warning']}")
         fig = out.get("figures")
         if fig:
             print(f"figures written to {fig['dir']}: {', '.join(Path(f).name for f in fig['files'])}")

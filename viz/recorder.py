@@ -35,6 +35,7 @@ __all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "Satur
            "APPLICATION_ID"]
 
 APPLICATION_ID = "qsim"
+FLUSH_TIMEOUT_S = 30.0
 CHUNK_ROWS = 1000  # rows per flush: 10 s of flight at 100 Hz; a call costs ~0.1 ms whatever its size up to ~2000 rows
 
 _VARIANT_COLORS = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (140, 86, 75))
@@ -386,6 +387,16 @@ def _url_host(h: str) -> str:
     return f"[{h}]" if ":" in h else h
 
 
+def _check_listening(url: str) -> None:
+    from urllib.parse import urlsplit
+
+    u = urlsplit(url)
+    port = u.port or {"rerun+http": 80, "rerun+https": 443, "rerun": 443}.get(u.scheme)
+    if u.hostname and port and not _port_open(u.hostname, port):
+        raise ValueError(f"--connect: expected a rerun viewer listening at {url}, nothing answers on "
+                         f"{u.hostname}:{port} (start one with: rerun)")
+
+
 def _port_open(host: str, port: int) -> bool:
     try:
         with socket.create_connection((host, port), timeout=0.2):
@@ -407,6 +418,7 @@ class Session:
         self.server: WebServer | None = None
         self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
         self.closed = False
+        self.warning: str | None = None
         sinks = []
         o = options
         if o.record:
@@ -421,6 +433,7 @@ class Session:
             self.server = WebServer(o.bind, o.grpc_port, o.web_port)
             sinks.append(rr.GrpcSink(self.server.grpc_url))
         if o.connect:
+            _check_listening(o.connect)
             sinks.append(rr.GrpcSink(o.connect))
         self.stream.set_sinks(*sinks, default_blueprint=self.blueprint)
         self.stream.send_recording_name(name)
@@ -436,7 +449,11 @@ class Session:
         if self.closed:
             return
         self.closed = True
-        self.stream.flush()
+        try:
+            # bounded: a viewer that went away must not hang the run (the file sink is flushed anyway)
+            self.stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:
+            self.warning = " ".join(str(exc).split())
         self.stream.disconnect()
 
     def stop_server(self) -> None:

@@ -292,3 +292,17 @@ def test_plain_run_does_not_import_rerun():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["False", "False"], r.stdout
+
+
+def test_bench_record_reports_ratio_and_size():
+    """Structure only: speed is judged by running `qsim bench --record`, not by a timed test."""
+    from qsim.bench import bench_record, format_bench
+
+    res = bench_record(seconds=1.0, repeats=1, scenario="point")
+    assert res["plain_wall_s"] > 0 and res["recorded_wall_s"] > 0 and res["rrd_bytes"] > 10_000, res
+    assert res["rrd_MB_per_simulated_minute"] == pytest.approx(res["rrd_bytes"] / 1e6 * 60.0), res
+    assert "ratio recorded / plain" in format_bench({"physics": {"physics_step_s": 1e-3, "simulated_s": 1,
+                                                                  "bare_mj_step_us": 1, "plant_step_us": 1,
+                                                                  "plant_real_time_factor": 1,
+                                                                  "plant_overhead_ratio": 1,
+                                                                  "target_ratio_max": 3}, "record": res})

@@ -81,21 +81,41 @@ def _other_address() -> str | None:
     return None if ip.startswith("127.") else ip
 
 
-def test_web_server_listens_on_loopback_only():
-    from viz.recorder import WebServer, _port_open
+@pytest.fixture(scope="module")
+def web_server():
+    from viz.recorder import WebServer
 
-    grpc_port, web_port = _free_port(), _free_port()
     try:
-        server = WebServer(grpc_port=grpc_port, web_port=web_port)
+        server = WebServer(grpc_port=_free_port(), web_port=_free_port())
     except ValueError as exc:
         pytest.skip(f"rerun web viewer unavailable here: {exc}")
-    try:
-        assert _port_open("127.0.0.1", grpc_port) and _port_open("127.0.0.1", web_port)
-        other = _other_address()
-        if other is not None:
-            assert not _port_open(other, grpc_port), f"gRPC port reachable on {other}"
-            assert not _port_open(other, web_port), f"web port reachable on {other}"
-        assert server.web_url.startswith(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp"), server.web_url
-    finally:
-        server.stop()
-    assert server.proc.poll() is not None
+    yield server
+    server.stop()
+
+
+def test_web_server_listens_on_loopback_only(web_server):
+    from viz.recorder import _port_open
+
+    g, w = web_server.grpc_port, web_server.web_port
+    assert _port_open("127.0.0.1", g) and _port_open("127.0.0.1", w)
+    other = _other_address()
+    if other is not None:
+        assert not _port_open(other, g), f"gRPC port reachable on {other}"
+        assert not _port_open(other, w), f"web port reachable on {other}"
+    assert web_server.web_url.startswith(f"http://127.0.0.1:{w}/?url=rerun%2Bhttp"), web_server.web_url
+
+
+def test_connect_streams_a_run_to_a_listening_viewer(web_server):
+    from qsim.runner import load_scenario, run_scenario
+
+    sc = load_scenario("point").with_overrides({"duration": 0.5})
+    out = run_scenario(sc, quiet=True, view=ViewOptions(connect=web_server.grpc_url))
+    assert out["recording"]["connect"] == web_server.grpc_url and out["recording"]["warning"] is None, out["recording"]
+    assert web_server.proc.poll() is None, "the viewer should still be running"
+
+
+def test_connect_to_nothing_is_a_user_error():
+    from viz.recorder import Session
+
+    with pytest.raises(ValueError, match="--connect: expected a rerun viewer listening"):
+        Session(ViewOptions(connect=f"rerun+http://127.0.0.1:{_free_port()}/proxy"))
