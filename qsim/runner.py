@@ -225,17 +225,23 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
 
 
 def _serve_until_interrupted(session, quiet: bool) -> None:
+    import signal
     import time
+
+    def _stop(signum, frame):
+        raise KeyboardInterrupt
 
     if not quiet:
         print(f"web viewer at {session.server.web_url} (listening on {session.server.bind}); Ctrl-C to stop",
               flush=True)
+    previous = signal.signal(signal.SIGTERM, _stop)  # `kill` stops the server too, not only Ctrl-C
     try:
         while session.server.proc.poll() is None:
             time.sleep(0.5)
     except KeyboardInterrupt:
         pass
     finally:
+        signal.signal(signal.SIGTERM, previous)
         session.stop_server()
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -331,9 +332,16 @@ def web_server_command(bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_P
 
 
 def _rerun_cli() -> str:
-    here = Path(sys.executable).parent / "rerun"
-    if here.is_file():
-        return str(here)
+    # the binary itself, not the `rerun` console script: that wrapper runs the binary as its own child,
+    # which would outlive a terminated wrapper
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if exe.is_file():
+            return str(exe)
+    except ImportError:
+        pass
     found = shutil.which("rerun")
     if found is None:
         raise ValueError("--serve: expected the rerun command line (from rerun-sdk) on PATH, found none")
@@ -348,8 +356,10 @@ class WebServer:
         self.bind, self.grpc_port, self.web_port = bind, grpc_port, web_port
         cmd = web_server_command(bind, grpc_port, web_port)
         env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "0"))
+        # its own process group: Ctrl-C in the terminal reaches qsim, which then stops the server (and
+        # anything the server started) through the group
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL, env=env)
+                                     stderr=subprocess.DEVNULL, env=env, start_new_session=True)
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         self.host = host
         deadline = time.monotonic() + timeout_s
@@ -374,13 +384,23 @@ class WebServer:
         return f"http://{_url_host(self.host)}:{self.web_port}/?url={quote(self.grpc_url, safe='')}"
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        if self.proc.poll() is not None:
+            return
+        self._signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self._signal(signal.SIGKILL)
+            self.proc.wait()
+
+    def _signal(self, sig) -> None:
+        try:
+            if hasattr(os, "killpg"):
+                os.killpg(self.proc.pid, sig)  # the group is the one Popen made for this process
+            else:
+                self.proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
 
 
 def _url_host(h: str) -> str:

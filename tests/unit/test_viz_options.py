@@ -91,6 +91,10 @@ def web_server():
         pytest.skip(f"rerun web viewer unavailable here: {exc}")
     yield server
     server.stop()
+    assert server.proc.poll() is not None
+    from viz.recorder import _port_open
+
+    assert not _port_open("127.0.0.1", server.grpc_port), "the web viewer still listens after stop()"
 
 
 def test_web_server_listens_on_loopback_only(web_server):
