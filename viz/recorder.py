@@ -163,9 +163,10 @@ class RerunRecorder:
         for path, series_name in L.TRAILS.items():
             role = path.rsplit("/", 1)[1]
             rec.log(p + path, rr.LineStrips3D.from_fields(colors=L.COLORS[role], radii=0.006), static=True)
-        rec.log(p + L.EVENTS, rr.TextLog(f"run {self.label or scenario.name}: scenario {scenario.name}, "
-                                          f"plant {scenario.plant}, controller {scenario.controller}",
-                                          level="INFO"), static=True)
+        # on the timeline, not static: static data of a component hides all its temporal data in rerun
+        rec.send_columns(p + L.EVENTS, indexes=[_time(np.array([0.0]))], columns=rr.TextLog.columns(
+            text=[f"run {self.label or scenario.name}: scenario {scenario.name}, plant {scenario.plant}, "
+                  f"controller {scenario.controller}"], level=["INFO"]))
 
     def flush(self, k0: int, k1: int, events) -> None:
         if self.S is None or k1 <= k0:

@@ -168,6 +168,17 @@ def test_events_on_the_timeline(tmp_path):
     assert any(tx.startswith("end:") for tx in texts), texts
 
 
+def test_no_component_is_both_static_and_temporal(point_run):
+    """In rerun, static data of a component hides that component's temporal data on the same entity."""
+    _, _, path, _ = point_run
+    static, temporal = {}, {}
+    for ch in rr.chunk.RrdReader(path).stream():
+        comps = {n for n in ch.to_record_batch().schema.names if ":" in n and not n.startswith("rerun.")}
+        (static if ch.is_static else temporal).setdefault(ch.entity_path, set()).update(comps)
+    clash = {e: sorted(static[e] & temporal[e]) for e in static.keys() & temporal.keys() if static[e] & temporal[e]}
+    assert not clash, clash
+
+
 def test_blueprint_is_in_the_file(point_run):
     _, _, path, _ = point_run
     reader = rr.chunk.RrdReader(path)
