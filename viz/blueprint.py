@@ -36,7 +36,8 @@ def _panels(r: str) -> rrb.Tabs:
                      name="forces"),
         rrb.Vertical(_ts(f"{ts}/estimator/innovation/ekf1", "EKF1 innovation (attitude) [rad]"),
                      _ts(f"{ts}/estimator/innovation/ekf2", "EKF2 innovation (position) [m]"),
-                     _ts(f"{ts}/estimator/nis", "NIS"), name="estimator"),
+                     _ts(f"{ts}/estimator/nis", "NIS"), _ts(f"{ts}/estimator/nees", "NEES (vs truth)"),
+                     name="estimator"),
         rrb.Horizontal(
             rrb.Vertical(*(_ts(f"{ts}/biases/gyro/{a}", f"gyro bias {a} [rad/s]") for a in XYZ)),
             rrb.Vertical(*(_ts(f"{ts}/biases/accel/{a}", f"accel bias {a} [m/s²]") for a in XYZ)),

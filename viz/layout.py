@@ -187,6 +187,8 @@ def _scalars() -> tuple[Scalar, ...]:
         scalar("timeseries/estimator/innovation/ekf2", "ekf2_innovation", (0, 1, 2), XYZ, _AX, "m"),
         scalar("timeseries/estimator/nis/ekf1", "ekf1_nis", (0,), ("NIS EKF1",), (COLORS["x"],), ""),
         scalar("timeseries/estimator/nis/ekf2", "ekf2_nis", (0,), ("NIS EKF2",), (COLORS["z"],), ""),
+        scalar("timeseries/estimator/nees/ekf1", "nees_ekf1", (0,), ("NEES EKF1",), (COLORS["x"],), ""),
+        scalar("timeseries/estimator/nees/ekf2", "nees_ekf2", (0,), ("NEES EKF2",), (COLORS["z"],), ""),
     ]
     # biases: true (from the IMU model) vs estimated ± 3σ (EKF1 gyro bias std ekf1_std[3:6], EKF2 accel bias ekf2_std[3:6])
     s += _triplet("biases/gyro", XYZ, "rad/s", "gyro_bias", None, "est_gyro_bias", ("ekf1_std", 3))
