@@ -262,19 +262,13 @@ class MujocoPlant:
         cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
         tt = math.tan(theta)
         a = self._acc_adr
-        arr = np.array
-        return PlantState(
-            t=float(self.data.time),
-            position_W=arr(qp[0:3]),
-            velocity_W=arr(qv[0:3]),
-            rpy=arr((phi, theta, yaw)),
-            # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
-            rpy_rate=arr((p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct)),
-            omega_B=arr((p, q, r)),
-            rotor_speeds=arr(qv[6:10]),
-            specific_force_S=self._sensordata[a:a + 3].copy(),
-            quat_WB=arr(quat),
-        )
+        # one array for all fields (views into it): one allocation instead of eight
+        v = np.array((*qp[0:3], *qv[0:3], phi, theta, yaw,
+                      # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
+                      p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct,
+                      p, q, r, *qv[6:10], *self._sensordata[a:a + 3].tolist(), *quat))
+        return PlantState(float(self.data.time), v[0:3], v[3:6], v[6:9], v[9:12], v[12:15], v[15:19], v[19:22],
+                          v[22:26])
 
     def ground_contact_speed(self) -> float | None:
         """Speed [m/s] of the frame while any of its geoms touches another body (a floor), else None.
