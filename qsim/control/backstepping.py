@@ -33,6 +33,8 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple, Sequence
 
+import numpy as np
+
 from qsim.params import QuadParams
 
 __all__ = [
@@ -41,6 +43,7 @@ __all__ = [
     "ControlInput",
     "Reference",
     "Command",
+    "PositionOutput",
     "Backstepping",
     "GYRO_SIGNS",
 ]
@@ -97,6 +100,8 @@ class ControllerConfig:
         acc_feedforward: use the reference accelerations ξ̈_d and Ψ̈_d. None (default) means True for
             ``full`` and False for ``simplified`` (the "further simplification" after (39)). The
             simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
+        precision: ``"float64"`` (Python floats) or ``"float32"``: inputs, constants and every operation
+            of the law in numpy float32 (Section 8 of the paper; about 5x slower in CPython).
     """
 
     variant: str = "full"
@@ -106,6 +111,7 @@ class ControllerConfig:
     gains: ControllerGains = field(default_factory=ControllerGains)
     min_lift_fraction: float = 0.05
     acc_feedforward: bool | None = None
+    precision: str = "float64"
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -124,6 +130,8 @@ class ControllerConfig:
             raise ValueError(
                 f"ControllerConfig.acc_feedforward: expected None, True or False, got {self.acc_feedforward!r}"
             )
+        if self.precision not in ("float64", "float32"):
+            raise ValueError(f"ControllerConfig.precision: expected 'float64' or 'float32', got {self.precision!r}")
         if not isinstance(self.gains, ControllerGains):
             raise ValueError(f"ControllerConfig.gains: expected a ControllerGains, got {self.gains!r}")
 
@@ -166,6 +174,31 @@ class Reference(NamedTuple):
         return cls(tuple(float(v) for v in pos), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(yaw), 0.0, 0.0)
 
 
+class PositionOutput(NamedTuple):
+    """Output of the position loop (28), (33)-(35), held by the attitude loop when it runs faster."""
+
+    f: float  # lift [N] (after clamping)
+    phi_d: float  # Φ_d [rad]
+    theta_d: float  # Θ_d [rad]
+    psi_d: float  # Ψ_d [rad] (the reference's, continuous)
+    yaw_rate: float  # Ψ̇_d [rad/s]
+    yaw_acc: float  # Ψ̈_d [rad/s²]
+    tilt_limited: bool
+    lift_clamped: bool
+
+
+class _Math32:
+    """The ``math`` functions the control law uses, computed in float32 (``precision="float32"``)."""
+
+    cos = staticmethod(lambda v: np.cos(np.float32(v)))
+    sin = staticmethod(lambda v: np.sin(np.float32(v)))
+    asin = staticmethod(lambda v: np.arcsin(np.float32(v)))
+    sqrt = staticmethod(lambda v: np.sqrt(np.float32(v)))
+
+
+_MATH32 = _Math32()
+
+
 class Command(NamedTuple):
     """Output of one controller sample."""
 
@@ -204,14 +237,17 @@ class Backstepping:
         kb = [a1 + a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]
         self._full = config.variant == "full"
         self._ff = self._full if config.acc_feedforward is None else config.acc_feedforward
-        self._c = (
-            v.m, v.g, v.Ix, v.Iy, v.Iz, *v.Kt, *v.Kr,
-            GYRO_SIGNS[config.gyro] * r.Ir,
-            *kp, *kd, *ka, *kb,
-            math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g,
-            r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u, *self.kappa, 1.0 / config.Ts, r.u_min, r.u_max,
-        )
-        self._mix = (1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b))
+        cp = (v.m, v.g, *v.Kt, *kp, *kd, math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g)
+        ca = (v.Ix, v.Iy, v.Iz, *v.Kr, GYRO_SIGNS[config.gyro] * r.Ir, *ka, *kb)
+        cr = (r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u, *self.kappa, 1.0 / config.Ts, r.u_min, r.u_max)
+        mix = (1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b))
+        self._f32 = config.precision == "float32"
+        if self._f32:  # every constant a numpy float32 scalar; NumPy ≥ 2 keeps float32 ⊕ Python float in float32
+            cp, ca, cr, mix = (tuple(np.float32(c) for c in group) for group in (cp, ca, cr, mix))
+            self._math, self._zero = _MATH32, np.float32(0.0)
+        else:
+            self._math, self._zero = math, 0.0
+        self._cp, self._ca, self._cr, self._mix = cp, ca, cr, mix
         self.reset()
 
     def reset(self) -> None:
@@ -237,21 +273,30 @@ class Backstepping:
         )
 
     def compute(self, x: ControlInput, ref: Reference, omega_d_prev=None) -> Command:
-        """One sample of the control law. ``omega_d_prev``: Ω_d (4,) of the previous sample, or None at
-        the first sample (then Ω̇_d = 0)."""
-        (m, g, Ix, Iy, Iz, ktx, kty, ktz, krx, kry, krz, hIr,
-         kpx, kpy, kpz, kdx, kdy, kdz, ka1, ka2, ka3, kb1, kb2, kb3,
-         s_max, f_min, k0, k1, k2, iku, kap1, kap2, kap3, kap4, iTs, u_min, u_max) = self._c
+        """One sample of the control law (all three loops). ``omega_d_prev``: Ω_d (4,) of the previous
+        sample, or None at the first sample (then Ω̇_d = 0)."""
+        if self._f32:
+            x = self._cast_input(x)
+        pos = self.position_law(x, ref)
+        T = self.attitude_law(x, ref, pos)
+        return self.rotor_law(x, pos, T, omega_d_prev)
+
+    def _cast_input(self, x: ControlInput) -> ControlInput:
+        f32 = np.float32
+        return ControlInput(*(tuple(f32(v) for v in part) for part in x))
+
+    def position_law(self, x: ControlInput, ref: Reference) -> PositionOutput:
+        """Position loop: eq. (28) and the lift and roll/pitch references (33)-(35)."""
+        m, g, ktx, kty, ktz, kpx, kpy, kpz, kdx, kdy, kdz, s_max, f_min = self._cp
+        M = self._math
         px, py, pz = x.position_W
         vx, vy, vz = x.velocity_W
         phi, th, psi = x.rpy
-        dphi, dth, dpsi = x.rpy_rate
-        o1, o2, o3, o4 = x.rotor_speeds
         xd, yd, zd = ref.pos
         vxd, vyd, vzd = ref.vel
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(th), math.sin(th)
-        cp, sp = math.cos(psi), math.sin(psi)
+        cf, sf = M.cos(phi), M.sin(phi)
+        ct, st = M.cos(th), M.sin(th)
+        cp, sp = M.cos(psi), M.sin(psi)
 
         # Position law, eq. (28): ν = ξ̈_d − f_ξ + (I₃ + A_ξ2A_ξ1) q_ξ1 + (A_ξ1 + A_ξ2) q̇_ξ1 (E10-E12)
         nux = kpx * (xd - px) + kdx * (vxd - vx)
@@ -288,24 +333,35 @@ class Backstepping:
             s, tilt_limited = s_max, True
         elif s < -s_max:
             s, tilt_limited = -s_max, True
-        phid = math.asin(s)
-        s = (cp * ux + sp * uy) / math.cos(phid)
+        phid = M.asin(s)
+        s = (cp * ux + sp * uy) / M.cos(phid)
         if s > s_max:
             s, tilt_limited = s_max, True
         elif s < -s_max:
             s, tilt_limited = -s_max, True
-        thd = math.asin(s)
-        psid = ref.yaw
+        thd = M.asin(s)
+        return PositionOutput(f, phid, thd, ref.yaw, ref.yaw_rate, ref.yaw_acc, tilt_limited, lift_clamped)
 
-        # Attitude law, eq. (38): T = g_η⁻¹ ν_η, ν_η = e − f_η with e = η̈_d + (I₃ + A_η2A_η1) q_η1
-        # + (A_η1 + A_η2) q̇_η1; η̇_d = η̈_d = 0 for roll and pitch (§0.5); yaw error not wrapped
+    def attitude_law(self, x: ControlInput, ref: Reference, pos: PositionOutput) -> tuple:
+        """Attitude loop, eq. (38) (``full``) or (39) (``simplified``): torques (T₁, T₂, T₃) [N m] for the
+        references of ``pos`` (its Ψ_d, Ψ̇_d, Ψ̈_d; ``ref`` is not used, kept for symmetry)."""
+        Ix, Iy, Iz, krx, kry, krz, hIr, ka1, ka2, ka3, kb1, kb2, kb3 = self._ca
+        M = self._math
+        phi, th, psi = x.rpy
+        dphi, dth, dpsi = x.rpy_rate
+        o1, o2, o3, o4 = x.rotor_speeds
+        phid, thd, psid = pos.phi_d, pos.theta_d, pos.psi_d
+        # e = η̈_d + (I₃ + A_η2A_η1) q_η1 + (A_η1 + A_η2) q̇_η1; η̇_d = η̈_d = 0 for roll and pitch (§0.5);
+        # yaw error not wrapped
         e1 = ka1 * (phid - phi) - kb1 * dphi
         e2 = ka2 * (thd - th) - kb2 * dth
-        e3 = ka3 * (psid - psi) + kb3 * (ref.yaw_rate - dpsi)
+        e3 = ka3 * (psid - psi) + kb3 * (pos.yaw_rate - dpsi)
         if self._ff:
-            e3 += ref.yaw_acc
+            e3 += pos.yaw_acc
         hz = hIr * (o1 - o2 + o3 - o4)  # h = ±I_r Σ s_i Ω_i e₃ (E6, E8)
         if self._full:
+            cf, sf = M.cos(phi), M.sin(phi)
+            ct, st = M.cos(th), M.sin(th)
             # I R_r f_η = −I Ṙ_r η̇ − K_r R_r η̇ − (R_r η̇) × (I R_r η̇ + h), eq. (17) with E2, E8
             wx = dphi - st * dpsi
             wy = cf * dth + sf * ct * dpsi
@@ -324,17 +380,28 @@ class Backstepping:
             T1 = Ix * e1 + (dth * Lz - dpsi * Ly)
             T2 = Iy * e2 + (dpsi * Lx - dphi * Lz)
             T3 = Iz * e3 + (dphi * Ly - dth * Lx)
+        return (T1, T2, T3)
 
+    def rotor_law(self, x: ControlInput, pos: PositionOutput, T, omega_d_prev, Ts: float | None = None) -> Command:
+        """Allocation (42) corrected (E15) and the rotor loop (40) solved for u (E17). ``Ts``: the rotor
+        loop's period for Ω̇_d (default ``config.Ts``)."""
+        k0, k1, k2, iku, kap1, kap2, kap3, kap4, iTs, u_min, u_max = self._cr
+        if Ts is not None:
+            iTs = 1.0 / Ts
+        M = self._math
+        o1, o2, o3, o4 = x.rotor_speeds
+        T1, T2, T3 = T
         # Allocation, corrected eq. (42) (E15); clip Ω² at 0 before the square root
-        w1, w2, w3, w4 = self.allocate((T1, T2, T3), f)
-        od1 = math.sqrt(w1) if w1 > 0.0 else 0.0
-        od2 = math.sqrt(w2) if w2 > 0.0 else 0.0
-        od3 = math.sqrt(w3) if w3 > 0.0 else 0.0
-        od4 = math.sqrt(w4) if w4 > 0.0 else 0.0
+        w1, w2, w3, w4 = self.allocate(T, pos.f)
+        zero = self._zero
+        od1 = M.sqrt(w1) if w1 > 0.0 else zero
+        od2 = M.sqrt(w2) if w2 > 0.0 else zero
+        od3 = M.sqrt(w3) if w3 > 0.0 else zero
+        od4 = M.sqrt(w4) if w4 > 0.0 else zero
 
         # Rotor law, eq. (40) solved for u_m (E17): u = [Ω̇_d − f_m(Ω) + κ (Ω_d − Ω)] / k_u
         if omega_d_prev is None:
-            dd1 = dd2 = dd3 = dd4 = 0.0
+            dd1 = dd2 = dd3 = dd4 = zero
         else:
             p1, p2, p3, p4 = omega_d_prev
             dd1, dd2, dd3, dd4 = (od1 - p1) * iTs, (od2 - p2) * iTs, (od3 - p3) * iTs, (od4 - p4) * iTs
@@ -353,8 +420,8 @@ class Backstepping:
             u4 = u_min if u4 < u_min else u_max if u4 > u_max else u4
 
         return Command(
-            (u1, u2, u3, u4), (od1, od2, od3, od4), f, (T1, T2, T3), (phid, thd, psid),
-            tilt_limited, lift_clamped, (s1, s2, s3, s4),
+            (u1, u2, u3, u4), (od1, od2, od3, od4), pos.f, (T1, T2, T3), (pos.phi_d, pos.theta_d, pos.psi_d),
+            pos.tilt_limited, pos.lift_clamped, (s1, s2, s3, s4),
         )
 
     def step(self, x: ControlInput, ref: Reference) -> Command:
