@@ -122,6 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=_cmd_list)
 
+    from qsim.campaign.command import add_sweep_args, cmd_sweep
+
+    sw = sub.add_parser("sweep", help="Monte-Carlo runs and parameter sweeps from a TOML spec (all cores or Dask)")
+    add_sweep_args(sw)
+    sw.set_defaults(func=cmd_sweep)
+
     b = sub.add_parser("bench", help="throughput benchmark (ratios measured in one run)")
     b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")
     b.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported (default 5)")

@@ -1,0 +1,185 @@
+"""Campaigns: Monte-Carlo runs and parameter sweeps of :func:`qsim.simulate` on all cores or a Dask cluster.
+
+``qsim sweep SPEC.toml --out DIR`` (see :mod:`qsim.campaign.spec` for the spec format) validates the
+spec, runs every point × seed on a backend, appends one row per run to ``DIR/results.csv`` as runs
+finish, and ends with a per-point table (``summary.csv``) and figures. A run's row depends only on
+its scenario and seed, never on the backend, the worker count or the order of completion.
+
+Files in ``DIR``: ``campaign.json`` (the resolved spec and points), ``results.csv`` (sorted by run index
+at the end; ``results.parquet`` too when pyarrow is installed), ``summary.csv``, ``fig_METRIC.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from qsim.campaign.spec import CampaignSpec, Run, load_spec, parse_spec
+
+__all__ = ["CampaignSpec", "CampaignResult", "load_spec", "parse_spec", "run_campaign", "tasks_for",
+           "NONDETERMINISTIC_COLUMNS"]
+
+# columns that measure the machine, not the flight: excluded when comparing tables
+NONDETERMINISTIC_COLUMNS = ("wall_time_s", "real_time_factor")
+
+
+@dataclass
+class CampaignResult:
+    spec: CampaignSpec
+    rows: list[dict[str, Any]]            # one per finished run, sorted by run index
+    summary: list[dict[str, Any]]         # one per (metric, point)
+    metrics: list[str]                    # the tabulated metrics
+    out_dir: Path
+    ran: int                              # runs executed now
+    reused: int                           # runs taken from an earlier results.csv (--resume)
+    failed: int                           # rows with status "error"
+    interrupted: bool
+    wall_time_s: float
+    missing_metrics: list[str] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def exit_code(self) -> int:
+        return 130 if self.interrupted else (1 if self.failed else 0)
+
+
+def tasks_for(spec: CampaignSpec, runs: list[Run] | None = None):
+    """The tasks of ``runs`` (default: all), each carrying its scenario and, for a custom MJCF file, the file."""
+    from qsim.campaign.worker import Task, task_model
+
+    models: dict[str, Any] = {}
+    out = []
+    for run in spec.runs if runs is None else runs:
+        sc = spec.scenario_of(run)
+        if sc.model not in models:
+            models[sc.model] = task_model(sc)
+        out.append(Task(run.index, run.run_id, run.seed, sc, models[sc.model]))
+    return out
+
+
+def _row(spec: CampaignSpec, run: Run, result: dict) -> dict[str, Any]:
+    row = {"index": run.index, "point": run.point, "replicate": run.replicate, "seed": run.seed,
+           "run_id": run.run_id, "status": result["status"], "error": result.get("error"),
+           "traceback": result.get("traceback")}
+    row.update(dict(spec.points[run.point].values))
+    row.update(result.get("metrics") or {})
+    return row
+
+
+def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None = None, dask=None,
+                 resume: bool = False, force: bool = False, quiet: bool = False, figures: bool = True,
+                 pool=None) -> CampaignResult:
+    """Run ``spec`` into ``out_dir``. ``workers``: local processes (default: all cores; 1 runs in this
+    process); ``dask``: a scheduler address or a ``distributed.Client`` (then ``workers`` is unused);
+    ``resume``: keep the finished runs of an earlier ``results.csv`` (matched by run ID; failed runs are
+    retried); ``force``: start over. Ctrl-C stops with what finished written (``interrupted``)."""
+    from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
+    from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
+    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
+
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"--workers: expected a positive integer, got {workers!r}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: expected a directory, got the file {str(out)!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    done: dict[str, dict] = {}
+    if csv_path.exists():
+        if not (resume or force):
+            raise ValueError(f"--out: {str(csv_path)!r} already exists; expected --resume (keep finished runs) "
+                             f"or --force (start over)")
+        if resume:
+            try:
+                old = read_rows(csv_path)
+            except (OSError, UnicodeDecodeError, ValueError) as exc:
+                raise ValueError(f"--resume: cannot read {str(csv_path)!r} ({exc})") from None
+            ids = {r.run_id for r in spec.runs}
+            done = {r["run_id"]: r for r in old if r.get("status") == "ok" and r.get("run_id") in ids}
+            stale = [r for r in old if r.get("run_id") not in ids]
+            if stale:
+                stale_file = ResultsFile(out / "results.unmatched.csv", FIXED_COLUMNS)
+                stale_file.start(stale)
+                stale_file.close()
+    reused, todo = [], []
+    for run in spec.runs:
+        if run.run_id in done:
+            prev = done[run.run_id]
+            reused.append({**prev, **{k: v for k, v in _row(spec, run, {"status": "ok"}).items()
+                                      if k in ("index", "point", "replicate", "seed", "run_id")}})
+        else:
+            todo.append(run)
+    (out / "campaign.json").write_text(json.dumps(spec.describe(), indent=2, default=repr))
+
+    columns = [*FIXED_COLUMNS, *spec.swept_keys]
+    table = ResultsFile(csv_path, columns)
+    table.start(reused)
+    by_index = {r.index: r for r in spec.runs}
+    tasks = tasks_for(spec, todo)
+    if dask is not None:
+        stream = run_dask(tasks, dask)
+    else:
+        n = min(workers or default_workers(), max(1, len(tasks)))
+        stream = run_in_process(tasks) if n == 1 and pool is None else run_local_pool(tasks, n, pool=pool)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(spec.runs), initial=len(reused), unit="run", file=sys.stderr, dynamic_ncols=True,
+               disable=quiet or not sys.stderr.isatty(), desc=spec.name)
+    failed = sum(1 for r in reused if r.get("status") == "error")
+    ran = 0
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        for res in stream:
+            if res["status"] == "interrupted":
+                interrupted = True
+                break
+            row = _row(spec, by_index[res["index"]], res)
+            table.append(row)
+            ran += 1
+            if row["status"] == "error":
+                failed += 1
+                bar.set_postfix(failed=failed)
+            bar.update(1)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        stream.close()
+        bar.close()
+        table.finish()
+    wall = time.perf_counter() - t0
+    rows = table.rows
+    write_parquet(rows, table.columns, out / "results.parquet")
+    metrics, missing = resolve_metrics(spec.metrics, rows, exclude=spec.swept_keys)
+    summary = summarize(spec, rows, metrics)
+    write_summary_csv(summary, out / "summary.csv")
+    figs = write_figures(spec, rows, summary, metrics, out) if figures else []
+    result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
+                            missing, figs)
+    if not quiet:
+        print(format_report(result, format_table(spec, summary)))
+    return result
+
+
+def format_report(res: CampaignResult, table: str) -> str:
+    spec = res.spec
+    crashed = sum(1 for r in res.rows if r.get("crashed") is True)
+    rate = f", {res.ran / res.wall_time_s:.2f} runs/s" if res.ran and res.wall_time_s > 0 else ""
+    lines = [f"qsim sweep {spec.name}: {len(spec.points)} point(s) × {spec.seeds} seed(s) of '{spec.scenario_ref}' "
+             f"= {len(spec.runs)} runs",
+             f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}; failed {res.failed}; "
+             f"crashed flights {crashed}" + ("; INTERRUPTED" if res.interrupted else ""),
+             table]
+    if res.missing_metrics:
+        lines.append(f"note: no runs reported metric(s) {', '.join(res.missing_metrics)}")
+    if res.failed:
+        first = next(r for r in res.rows if r.get("status") == "error")
+        lines.append(f"first failure (run {first['index']}): {first['error']}")
+    lines.append(f"results in {res.out_dir}/ (results.csv, summary.csv"
+                 + (f", {len(res.figures)} figure(s)" if res.figures else "") + ")")
+    return "\n".join(lines)

@@ -1,0 +1,105 @@
+"""Where runs execute: in this process, on a local process pool, or on a Dask distributed cluster.
+
+Each backend is a generator of result rows (see :func:`qsim.campaign.worker.run_task`) in the order
+of completion; the campaign puts them back in run order, so the order never shows in the results.
+Closing the generator (Ctrl-C, an error in the caller) cancels what has not started.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from typing import Iterator, Sequence
+
+from qsim.campaign.worker import Task, init_worker, run_task
+
+__all__ = ["run_in_process", "run_local_pool", "run_dask", "default_workers", "make_pool"]
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _lost(task: Task, exc: BaseException) -> dict:
+    """A row for a run whose worker failed underneath it (a dead process, a lost Dask worker)."""
+    return {"index": task.index, "run_id": task.run_id, "seed": task.seed, "status": "error",
+            "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500] or type(exc).__name__,
+            "traceback": "worker failed outside the run", "metrics": None}
+
+
+def run_in_process(tasks: Sequence[Task]) -> Iterator[dict]:
+    for task in tasks:
+        row = run_task(task)
+        yield row
+        if row["status"] == "interrupted":
+            return
+
+
+def make_pool(workers: int):
+    from concurrent.futures import ProcessPoolExecutor
+
+    # forkserver/spawn, not fork: the parent may hold threads (tqdm, Dask) and a MuJoCo model
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
+                               initializer=init_worker)
+
+
+def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[dict]:
+    """Runs on ``workers`` processes (each keeps its plants between runs); ``pool``: an existing
+    executor to reuse (the benchmark keeps one warm)."""
+    from concurrent.futures import as_completed
+
+    own = pool is None
+    ex = make_pool(workers) if own else pool
+    futures = {}
+    try:
+        futures = {ex.submit(run_task, t): t for t in tasks}
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as exc:  # BrokenProcessPool: a worker died
+                yield _lost(futures[fut], exc)
+    finally:
+        for fut in futures:
+            fut.cancel()
+        if own:
+            ex.shutdown(wait=False, cancel_futures=True)
+
+
+def run_dask(tasks: Sequence[Task], address) -> Iterator[dict]:
+    """Runs on a Dask distributed scheduler at ``address`` (``tcp://host:8786``) or through an existing
+    ``distributed.Client``; results stream back as they complete."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ValueError("--dask: expected dask[distributed] to be installed (pip install 'qsim[dask]'), "
+                         "got an import error") from None
+    own = not isinstance(address, Client)
+    if own:
+        try:
+            client = Client(address, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(f"--dask: expected a reachable Dask scheduler, got {address!r} ({exc})") from None
+    else:
+        client = address
+    futures = []
+    try:
+        by_key = {}
+        for t in tasks:
+            fut = client.submit(run_task, t, key=f"qsim-run-{t.index}-{t.run_id}", pure=False)
+            by_key[fut.key] = t
+            futures.append(fut)
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as exc:  # KilledWorker and the like
+                yield _lost(by_key[fut.key], exc)
+    finally:
+        if futures:
+            client.cancel(futures)
+        if own:
+            client.close()

@@ -1,0 +1,47 @@
+"""``qsim sweep SPEC.toml``: the command line of a campaign (registered by :mod:`qsim.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["add_sweep_args", "cmd_sweep"]
+
+
+def add_sweep_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("spec", help="campaign spec (TOML), e.g. campaigns/noise_sweep.toml")
+    ap.add_argument("--out", metavar="DIR", help="output folder (default: results/SPEC_NAME)")
+    ap.add_argument("--workers", type=int, metavar="N",
+                    help="local worker processes (default: all cores; 1 runs in this process)")
+    ap.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS, e.g. tcp://host:8786")
+    ap.add_argument("--resume", action="store_true", help="keep the finished runs of DIR/results.csv; run the rest")
+    ap.add_argument("--force", action="store_true", help="overwrite an existing DIR/results.csv")
+    ap.add_argument("--seeds", type=int, metavar="N", help="seeds per point (overrides the spec's)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key for every run, e.g. --set duration=5 (repeatable)")
+    ap.add_argument("--no-figures", action="store_true", help="skip the figures")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+
+
+def cmd_sweep(args) -> int:
+    from pathlib import Path
+
+    from qsim.campaign import load_spec, run_campaign
+    from qsim.runner import parse_value
+
+    if args.dask and args.workers is not None:
+        raise ValueError(f"--workers: not used with --dask (the cluster has its own workers), got --workers {args.workers}")
+    if args.resume and args.force:
+        raise ValueError("--resume: expected either --resume or --force, got both")
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = parse_value(value.strip())
+    if args.seeds is not None and args.seeds < 1:
+        raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
+    spec = load_spec(args.spec, seeds=args.seeds, overrides=overrides)
+    out = Path(args.out) if args.out else Path("results") / spec.name
+    res = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, force=args.force,
+                       quiet=args.quiet, figures=not args.no_figures)
+    return res.exit_code

@@ -1,0 +1,218 @@
+"""What a campaign reports: per-point statistics of the chosen metrics, a table, and figures.
+
+Per point and metric: n (runs with a value), mean, sample standard deviation, the 95 % confidence
+interval of the mean (Student t) and the 2.5–97.5 % percentiles of the runs (where 95 % of runs lie).
+Booleans count as 0/1 (the mean of ``crashed`` is the crash rate); None and NaN are left out; lists
+are not tabulated (they stay in ``results.csv``). Failed runs are counted, not averaged.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["resolve_metrics", "point_stats", "format_table", "write_summary_csv", "write_figures"]
+
+
+def _scalar(v: Any) -> float | None:
+    if isinstance(v, bool):
+        return float(v)
+    if isinstance(v, (int, float)) and math.isfinite(v):
+        return float(v)
+    return None
+
+
+def resolve_metrics(patterns: Sequence[str], rows: Sequence[dict], exclude: Sequence[str] = ()) -> tuple[list[str], list[str]]:
+    """Expand names and fnmatch patterns against the scalar metric columns of the ``ok`` rows.
+    Returns (metrics, patterns that matched nothing)."""
+    from qsim.campaign.store import FIXED_COLUMNS
+
+    skip = set(FIXED_COLUMNS) | set(exclude)
+    available: dict[str, None] = {}
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        for k, v in r.items():
+            if k not in skip and _scalar(v) is not None:
+                available.setdefault(k, None)
+    out: dict[str, None] = {}
+    missing = []
+    for pat in patterns:
+        hits = [pat] if pat in available else sorted(k for k in available if fnmatch.fnmatchcase(k, pat))
+        if not hits:
+            missing.append(pat)
+        for h in hits:
+            out.setdefault(h, None)
+    return list(out), missing
+
+
+def point_stats(values: Sequence[Any], band=None) -> dict[str, Any]:
+    """Statistics of one metric over the runs of one point."""
+    from scipy.stats import t as student_t
+
+    x = np.array([v for v in (_scalar(v) for v in values) if v is not None], dtype=float)
+    n = len(x)
+    out: dict[str, Any] = {"n": n, "mean": None, "std": None, "ci95_lo": None, "ci95_hi": None,
+                           "p2_5": None, "p97_5": None, "min": None, "max": None}
+    if n == 0:
+        return out
+    out.update(mean=float(np.mean(x)), p2_5=float(np.percentile(x, 2.5)), p97_5=float(np.percentile(x, 97.5)),
+               min=float(np.min(x)), max=float(np.max(x)))
+    if n > 1:  # one run has no spread
+        std = float(np.std(x, ddof=1))
+        half = float(student_t.ppf(0.975, n - 1)) * std / math.sqrt(n)
+        out.update(std=std, ci95_lo=out["mean"] - half, ci95_hi=out["mean"] + half)
+    if band is not None:
+        out["in_band"] = float(np.mean((x >= band.lo) & (x <= band.hi)))
+    return out
+
+
+def _band_for(spec, metric: str):
+    for pat, band in spec.bands.items():
+        if pat == metric or fnmatch.fnmatchcase(metric, pat):
+            return band
+    return None
+
+
+def summarize(spec, rows: Sequence[dict], metrics: Sequence[str]) -> list[dict[str, Any]]:
+    """One record per (metric, point): the point's swept values, failures and the statistics."""
+    by_point: dict[int, list[dict]] = {p.index: [] for p in spec.points}
+    for r in rows:
+        if r.get("point") in by_point:
+            by_point[r["point"]].append(r)
+    out = []
+    for m in metrics:
+        band = _band_for(spec, m)
+        for p in spec.points:
+            rs = by_point[p.index]
+            ok = [r for r in rs if r.get("status") == "ok"]
+            rec = {"metric": m, "point": p.index, "label": p.label, **dict(p.values),
+                   "runs": len(rs), "failed": len(rs) - len(ok)}
+            rec.update(point_stats([r.get(m) for r in ok], band))
+            out.append(rec)
+    return out
+
+
+def _g(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    if v == 0:
+        return "0"
+    return f"{v:.4g}" if 1e-3 <= abs(v) < 1e5 else f"{v:.3e}"
+
+
+def format_table(spec, summary: Sequence[dict]) -> str:
+    """Per metric, one line per point: n, mean, std, 95 % CI of the mean, 2.5–97.5 % of runs."""
+    lines = []
+    width = max([len(p.label) for p in spec.points] + [5])
+    metrics = list(dict.fromkeys(rec["metric"] for rec in summary))
+    head = (f"  {'point'.ljust(width)}  {'n':>4}  {'failed':>6}  {'mean':>10}  {'std':>10}  "
+            f"{'95% CI of mean':>23}  {'2.5-97.5% of runs':>23}")
+    for m in metrics:
+        band = _band_for(spec, m)
+        lines.append(m + (f"   (band {band.label}: [{_g(band.lo)}, {_g(band.hi)}])" if band else ""))
+        lines.append(head + ("  in band" if band else ""))
+        for rec in summary:
+            if rec["metric"] != m:
+                continue
+            ci = f"[{_g(rec['ci95_lo'])}, {_g(rec['ci95_hi'])}]"
+            pr = f"[{_g(rec['p2_5'])}, {_g(rec['p97_5'])}]"
+            line = (f"  {rec['label'].ljust(width)}  {rec['n']:>4}  {rec['failed']:>6}  {_g(rec['mean']):>10}  "
+                    f"{_g(rec['std']):>10}  {ci:>23}  {pr:>23}")
+            if band and rec.get("in_band") is not None:
+                line += f"  {rec['in_band']:7.1%}"
+            lines.append(line)
+    return "\n".join(lines)
+
+
+def write_summary_csv(summary: Sequence[dict], path: str | Path) -> None:
+    import csv
+
+    from qsim.campaign.store import encode
+
+    cols: dict[str, None] = {}
+    for rec in summary:
+        for k in rec:
+            cols.setdefault(k, None)
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(cols))
+        for rec in summary:
+            w.writerow([encode(rec.get(c)) for c in cols])
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: Sequence[str],
+                  out_dir: str | Path) -> list[Path]:
+    """One PNG per metric: metric vs the first swept key (one series per combination of the others;
+    runs as dots, mean ± std, 2.5–97.5 % band), or a histogram when nothing is swept."""
+    from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
+
+    out_dir = Path(out_dir)
+    paths = []
+    ok = [r for r in rows if r.get("status") == "ok"]
+    for m in metrics:
+        band = _band_for(spec, m)
+        fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+        ax = fig.add_subplot()
+        if not spec.dimensions:
+            x = np.array([v for v in (_scalar(r.get(m)) for r in ok) if v is not None])
+            if len(x) == 0:
+                continue
+            ax.hist(x, bins=max(5, min(40, int(math.sqrt(len(x))) * 2)), color="tab:blue", alpha=0.75)
+            lo, hi = np.percentile(x, [2.5, 97.5])
+            ax.axvline(float(np.mean(x)), color="k", lw=1.5, label=f"mean {_g(float(np.mean(x)))}")
+            ax.axvspan(lo, hi, color="tab:blue", alpha=0.12, label="2.5–97.5 % of runs")
+            if band:
+                ax.axvspan(band.lo, band.hi, fill=False, hatch="//", edgecolor="tab:green", label=band.label)
+            ax.set_xlabel(m)
+            ax.set_ylabel("runs")
+            ax.set_title(f"{spec.name}: {m} over {len(x)} runs")
+            ax.legend(fontsize=8)
+        else:
+            d0 = spec.dimensions[0]
+            xs_all = [v for v in dict.fromkeys(d0.values)]
+            numeric = all(_is_number(v) for v in xs_all)
+            pos = (lambda v: float(v)) if numeric else (lambda v, _i={repr(v): i for i, v in enumerate(xs_all)}: _i[repr(v)])
+            groups: dict[tuple, list] = {}
+            for p in spec.points:
+                groups.setdefault(tuple(p.values[1:]), []).append(p)
+            recs = {rec["point"]: rec for rec in summary if rec["metric"] == m}
+            for gi, (gkey, pts) in enumerate(groups.items()):
+                color = f"C{gi % 10}"
+                label = ", ".join(f"{k}={v}" for k, v in gkey) or None
+                px = [pos(p.values[0][1]) for p in pts]
+                for p, x0 in zip(pts, px):
+                    ys = [v for v in (_scalar(r.get(m)) for r in ok if r.get("point") == p.index) if v is not None]
+                    ax.scatter([x0] * len(ys), ys, s=8, color=color, alpha=0.35, lw=0)
+                order = np.argsort(px)
+                xs = np.array(px)[order]
+                rs = [recs[pts[i].index] for i in order]
+                mean = np.array([np.nan if r["mean"] is None else r["mean"] for r in rs])
+                std = np.array([np.nan if r["std"] is None else r["std"] for r in rs])
+                ax.errorbar(xs, mean, yerr=std, color=color, marker="o", ms=4, capsize=3, label=label)
+                lo = np.array([np.nan if r["p2_5"] is None else r["p2_5"] for r in rs])
+                hi = np.array([np.nan if r["p97_5"] is None else r["p97_5"] for r in rs])
+                if numeric and len(xs) > 1:
+                    ax.fill_between(xs, lo, hi, color=color, alpha=0.12, lw=0)
+            if band:
+                ax.axhspan(band.lo, band.hi, fill=False, hatch="//", edgecolor="tab:green", label=band.label)
+            if not numeric:
+                ax.set_xticks(range(len(xs_all)), [str(v) for v in xs_all])
+            ax.set_xlabel(d0.key)
+            ax.set_ylabel(m)
+            ax.set_title(f"{spec.name}: {m} (mean ± std, band 2.5–97.5 %, dots: runs)", fontsize=9)
+            if any(label for label in ax.get_legend_handles_labels()[1]):
+                ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        path = out_dir / f"fig_{m}.png"
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+    return paths
