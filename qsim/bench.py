@@ -14,7 +14,7 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["bench_physics", "bench_closed_loop", "run_bench", "format_bench"]
+__all__ = ["bench_physics", "bench_closed_loop", "bench_campaign", "run_bench", "format_bench", "format_campaign"]
 
 
 def _best(fn, repeats: int) -> float:
@@ -81,12 +81,15 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
 
 
-def run_bench(seconds: float = 2.0, repeats: int = 5) -> dict:
-    return {
+def run_bench(seconds: float = 2.0, repeats: int = 5, campaign: bool = False) -> dict:
+    res = {
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
         "physics": bench_physics(seconds, repeats),
         "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), max(1, repeats // 2)),
     }
+    if campaign:
+        res["campaign"] = bench_campaign(max(2.0, seconds))
+    return res
 
 
 def format_bench(res: dict) -> str:
@@ -106,4 +109,72 @@ def format_bench(res: dict) -> str:
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
+    if res.get("campaign"):
+        lines.append(format_campaign(res["campaign"]))
     return "\n".join(lines)
+
+
+def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2) -> dict:
+    """Campaign throughput: runs per second of the ``point`` scenario (``seconds`` simulated per run) in
+    this process, on a warm pool of 1 worker and of 2 workers, and their ratio (target ≥ 1.8 on 2 cores).
+
+    Overheads: ``per_run_overhead_ms`` is what a run costs a 1-worker pool beyond its simulation
+    (pickling, IPC, plant lookup, the results row); ``pool_start_s`` is spawning 2 workers until each has
+    imported qsim and MuJoCo and loaded the model once (``model_load_ms``, paid once per worker).
+    """
+    import tempfile
+
+    from qsim.campaign import parse_spec, run_campaign
+    from qsim.campaign.backends import default_workers, make_pool
+    from qsim.campaign.worker import worker_info
+
+    spec = parse_spec({"name": "bench", "scenario": "point", "seeds": int(runs),
+                       "overrides": {"duration": float(seconds)}, "metrics": ["position_rms_m"]})
+
+    def rate(workers: int | None, pool=None) -> tuple[float, float]:
+        best, sim = 0.0, 0.0
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory() as out:
+                res = run_campaign(spec, out, workers=workers or 1, pool=pool, quiet=True, figures=False)
+            if res.ran / res.wall_time_s > best:
+                best = res.ran / res.wall_time_s
+                sim = sum(r["wall_time_s"] for r in res.rows) / len(res.rows)
+        return best, sim
+
+    in_process, sim_s = rate(1)
+    t0 = time.perf_counter()
+    pool2 = make_pool(2)
+    infos = [f.result() for f in [pool2.submit(worker_info) for _ in range(2)]]
+    pool_start = time.perf_counter() - t0
+    with make_pool(1) as pool1:
+        pool1.submit(worker_info).result()
+        one, sim_1 = rate(None, pool1)
+    with pool2:
+        two, sim_2 = rate(None, pool2)
+    return {
+        "scenario": "point", "simulated_s": seconds, "runs": runs, "cores": default_workers(),
+        "in_process_runs_per_s": in_process, "one_worker_runs_per_s": one, "two_workers_runs_per_s": two,
+        "speedup_2_vs_1": two / one, "target_speedup_min": 1.8,
+        "simulation_ms_per_run": sim_1 * 1e3,
+        # with 2 workers: above the 1-worker figure when the cores are shared with something else
+        "simulation_ms_per_run_2_workers": sim_2 * 1e3,
+        "per_run_overhead_ms": (1.0 / one - sim_1) * 1e3,
+        "pool_start_s": pool_start,
+        "model_load_ms": max(i["model_load_s"] for i in infos) * 1e3,
+    }
+
+
+def format_campaign(c: dict) -> str:
+    return "\n".join([
+        f"campaign ({c['scenario']}, {c['simulated_s']:g} s simulated per run, {c['runs']} runs, warm pools, "
+        f"{c['cores']} cores here)",
+        f"  in this process         {c['in_process_runs_per_s']:8.1f} runs/s",
+        f"  1 worker                {c['one_worker_runs_per_s']:8.1f} runs/s",
+        f"  2 workers               {c['two_workers_runs_per_s']:8.1f} runs/s   speed-up "
+        f"{c['speedup_2_vs_1']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores; simulation "
+        f"{c['simulation_ms_per_run_2_workers']:.1f} ms/run vs {c['simulation_ms_per_run']:.1f} with 1)",
+        f"  per-run overhead        {c['per_run_overhead_ms']:8.2f} ms       (1 worker, beyond "
+        f"{c['simulation_ms_per_run']:.1f} ms of simulation)",
+        f"  pool start, 2 workers   {c['pool_start_s']:8.2f} s        (spawn, import, model load "
+        f"{c['model_load_ms']:.1f} ms; once per campaign)",
+    ])

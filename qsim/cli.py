@@ -72,7 +72,7 @@ def _cmd_bench(args) -> int:
 
     if args.seconds <= 0:
         raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
-    res = run_bench(args.seconds, args.repeats)
+    res = run_bench(args.seconds, args.repeats, campaign=args.campaign)
     print(format_bench(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
@@ -132,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")
     b.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported (default 5)")
     b.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    b.add_argument("--campaign", action="store_true",
+                   help="add campaign throughput: runs/s with 1 and 2 workers, speed-up, per-run overhead")
     b.set_defaults(func=_cmd_bench)
     return ap
 

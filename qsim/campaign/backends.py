@@ -39,13 +39,40 @@ def run_in_process(tasks: Sequence[Task]) -> Iterator[dict]:
             return
 
 
+# One BLAS thread per worker: OpenBLAS's idle threads spin after each threaded call (the reference
+# filter's expm at every run start is one), which took half of each core from the other worker.
+_WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
 def make_pool(workers: int):
+    """A process pool with its ``workers`` processes started (spawn/forkserver, one BLAS thread each)."""
     from concurrent.futures import ProcessPoolExecutor
 
     # forkserver/spawn, not fork: the parent may hold threads (tqdm, Dask) and a MuJoCo model
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
-                               initializer=init_worker)
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
+                             initializer=init_worker)
+    # the environment reaches a child only when it starts: start them all now, then restore ours
+    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+    for k, v in _WORKER_ENV.items():
+        os.environ.setdefault(k, v)
+    try:
+        for f in [ex.submit(_ready) for _ in range(workers)]:
+            f.result()
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return ex
 
 
 def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[dict]:

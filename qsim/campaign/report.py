@@ -197,7 +197,8 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
                 rs = [recs[pts[i].index] for i in order]
                 mean = np.array([np.nan if r["mean"] is None else r["mean"] for r in rs])
                 std = np.array([np.nan if r["std"] is None else r["std"] for r in rs])
-                ax.errorbar(xs, mean, yerr=std, color=color, marker="o", ms=4, capsize=3, label=label)
+                ax.errorbar(xs, mean, yerr=std, color=color, marker="o", ms=4, capsize=3, label=label,
+                            linestyle="-" if numeric else "none")  # no line between categories
                 lo = np.array([np.nan if r["p2_5"] is None else r["p2_5"] for r in rs])
                 hi = np.array([np.nan if r["p97_5"] is None else r["p97_5"] for r in rs])
                 if numeric and len(xs) > 1:
