@@ -106,12 +106,17 @@ def _g(v) -> str:
 
 
 def format_table(spec, summary: Sequence[dict]) -> str:
-    """Per metric, one line per point: n, mean, std, 95 % CI of the mean, 2.5–97.5 % of runs."""
+    """Per metric, one line per point: n, mean, std, 95 % CI of the mean, 2.5–97.5 % of runs (just the
+    value when every point has one run)."""
     lines = []
     width = max([len(p.label) for p in spec.points] + [5])
     metrics = list(dict.fromkeys(rec["metric"] for rec in summary))
-    head = (f"  {'point'.ljust(width)}  {'n':>4}  {'failed':>6}  {'mean':>10}  {'std':>10}  "
-            f"{'95% CI of mean':>23}  {'2.5-97.5% of runs':>23}")
+    single = all(rec["n"] <= 1 for rec in summary)
+    if single:
+        head = f"  {'point'.ljust(width)}  {'failed':>6}  {'value':>10}"
+    else:
+        head = (f"  {'point'.ljust(width)}  {'n':>4}  {'failed':>6}  {'mean':>10}  {'std':>10}  "
+                f"{'95% CI of mean':>23}  {'2.5-97.5% of runs':>23}")
     for m in metrics:
         band = _band_for(spec, m)
         lines.append(m + (f"   (band {band.label}: [{_g(band.lo)}, {_g(band.hi)}])" if band else ""))
@@ -119,10 +124,13 @@ def format_table(spec, summary: Sequence[dict]) -> str:
         for rec in summary:
             if rec["metric"] != m:
                 continue
-            ci = f"[{_g(rec['ci95_lo'])}, {_g(rec['ci95_hi'])}]"
-            pr = f"[{_g(rec['p2_5'])}, {_g(rec['p97_5'])}]"
-            line = (f"  {rec['label'].ljust(width)}  {rec['n']:>4}  {rec['failed']:>6}  {_g(rec['mean']):>10}  "
-                    f"{_g(rec['std']):>10}  {ci:>23}  {pr:>23}")
+            if single:
+                line = f"  {rec['label'].ljust(width)}  {rec['failed']:>6}  {_g(rec['mean']):>10}"
+            else:
+                ci = f"[{_g(rec['ci95_lo'])}, {_g(rec['ci95_hi'])}]"
+                pr = f"[{_g(rec['p2_5'])}, {_g(rec['p97_5'])}]"
+                line = (f"  {rec['label'].ljust(width)}  {rec['n']:>4}  {rec['failed']:>6}  {_g(rec['mean']):>10}  "
+                        f"{_g(rec['std']):>10}  {ci:>23}  {pr:>23}")
             if band and rec.get("in_band") is not None:
                 line += f"  {rec['in_band']:7.1%}"
             lines.append(line)

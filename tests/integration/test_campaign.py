@@ -210,7 +210,7 @@ def test_ctrl_c_keeps_what_finished_and_resume_completes(tmp_path, workers):
 @pytest.mark.parametrize("path", sorted(CAMPAIGNS.glob("*.toml")), ids=lambda p: p.stem)
 def test_shipped_specs_validate(path):
     expected_runs = {"montecarlo_path": 100, "noise_sweep": 30, "latency_sweep": 40, "full_vs_simplified": 2,
-                     "paper_vs_coherent": 2}
+                     "paper_vs_coherent": 2, "filter_pole_sweep": 12}
     try:
         spec = load_spec(path)
     except ValueError as exc:
