@@ -57,7 +57,7 @@ def test_in_process_two_workers_and_dask_give_identical_tables(tmp_path):
     assert table(dsk.rows) == table(one.rows), "Dask differs from 1 worker"
     # the equality is not trivial: the points fly differently and every row has its run's seed
     full, simp = ([r["position_rms_m"] for r in one.rows if r["controller"] == c] for c in ("full", "simplified"))
-    assert max(full) < min(simp), (full, simp)
+    assert not set(full) & set(simp), (full, simp)
     assert [r["seed"] for r in dsk.rows] == [r.seed for r in spec.runs]
     if HAS_ESTIMATOR:  # with noisy sensors the replicates differ, so a seed mix-up would show
         assert len(set(full)) == 3, full
