@@ -179,7 +179,8 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
             ax.axvline(float(np.mean(x)), color="k", lw=1.5, label=f"mean {_g(float(np.mean(x)))}")
             ax.axvspan(lo, hi, color="tab:blue", alpha=0.12, label="2.5–97.5 % of runs")
             if band:
-                ax.axvspan(band.lo, band.hi, fill=False, hatch="//", edgecolor="tab:green", label=band.label)
+                ax.axvline(band.lo, color="tab:green", ls="--", lw=1.5, label=band.label)
+                ax.axvline(band.hi, color="tab:green", ls="--", lw=1.5)
             ax.set_xlabel(m)
             ax.set_ylabel("runs")
             ax.set_title(f"{spec.name}: {m} over {len(x)} runs")
@@ -212,7 +213,8 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
                 if numeric and len(xs) > 1:
                     ax.fill_between(xs, lo, hi, color=color, alpha=0.12, lw=0)
             if band:
-                ax.axhspan(band.lo, band.hi, fill=False, hatch="//", edgecolor="tab:green", label=band.label)
+                ax.axhline(band.lo, color="tab:green", ls="--", lw=1.5, label=band.label)
+                ax.axhline(band.hi, color="tab:green", ls="--", lw=1.5)
             if not numeric:
                 ax.set_xticks(range(len(xs_all)), [str(v) for v in xs_all])
             ax.set_xlabel(d0.key)
