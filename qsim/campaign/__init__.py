@@ -77,13 +77,25 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
     process); ``dask``: a scheduler address or a ``distributed.Client`` (then ``workers`` is unused);
     ``resume``: keep the finished runs of an earlier ``results.csv`` (matched by run ID; failed runs are
     retried); ``force``: start over. Ctrl-C stops with what finished written (``interrupted``)."""
-    from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
-    from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
-    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
+    from qsim.campaign.backends import connect_dask
 
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"--workers: expected a positive integer, got {workers!r}")
     out = Path(out_dir)
+    # connect first: an unreachable scheduler is a user error before any file is written
+    client, own_client = connect_dask(dask) if dask is not None else (None, False)
+    try:
+        return _run(spec, out, workers, client, resume, force, quiet, figures, pool)
+    finally:
+        if own_client:
+            client.close()
+
+
+def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> CampaignResult:
+    from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
+    from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
+    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
+
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: expected a directory, got the file {str(out)!r}")
     out.mkdir(parents=True, exist_ok=True)
@@ -120,8 +132,8 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
     table.start(reused)
     by_index = {r.index: r for r in spec.runs}
     tasks = tasks_for(spec, todo)
-    if dask is not None:
-        stream = run_dask(tasks, dask)
+    if client is not None:
+        stream = run_dask(tasks, client)
     else:
         n = min(workers or default_workers(), max(1, len(tasks)))
         stream = run_in_process(tasks) if n == 1 and pool is None else run_local_pool(tasks, n, pool=pool)

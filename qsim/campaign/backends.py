@@ -13,7 +13,7 @@ from typing import Iterator, Sequence
 
 from qsim.campaign.worker import Task, init_worker, run_task
 
-__all__ = ["run_in_process", "run_local_pool", "run_dask", "default_workers", "make_pool"]
+__all__ = ["run_in_process", "run_local_pool", "run_dask", "connect_dask", "default_workers", "make_pool"]
 
 
 def default_workers() -> int:
@@ -97,22 +97,28 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
             ex.shutdown(wait=False, cancel_futures=True)
 
 
-def run_dask(tasks: Sequence[Task], address) -> Iterator[dict]:
-    """Runs on a Dask distributed scheduler at ``address`` (``tcp://host:8786``) or through an existing
-    ``distributed.Client``; results stream back as they complete."""
+def connect_dask(address):
+    """A ``distributed.Client`` for ``address`` (``tcp://host:8786``), or ``address`` itself when it is one.
+    Returns (client, whether we own it and must close it)."""
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
         raise ValueError("--dask: expected dask[distributed] to be installed (pip install 'qsim[dask]'), "
                          "got an import error") from None
-    own = not isinstance(address, Client)
-    if own:
-        try:
-            client = Client(address, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise ValueError(f"--dask: expected a reachable Dask scheduler, got {address!r} ({exc})") from None
-    else:
-        client = address
+    if isinstance(address, Client):
+        return address, False
+    try:
+        return Client(address, timeout="20s"), True
+    except (OSError, TimeoutError, ValueError) as exc:
+        msg = " ".join(str(exc).split())
+        raise ValueError(f"--dask: expected a reachable Dask scheduler, got {address!r} ({msg})") from None
+
+
+def run_dask(tasks: Sequence[Task], client) -> Iterator[dict]:
+    """Runs on the Dask cluster behind ``client`` (a ``distributed.Client``); results stream back as they
+    complete. Closing the generator cancels what has not run."""
+    from distributed import as_completed
+
     futures = []
     try:
         by_key = {}
@@ -128,5 +134,3 @@ def run_dask(tasks: Sequence[Task], address) -> Iterator[dict]:
     finally:
         if futures:
             client.cancel(futures)
-        if own:
-            client.close()

@@ -51,7 +51,8 @@ def test_in_process_two_workers_and_dask_give_identical_tables(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         infos = client.run(worker_info)
-        dsk = run_campaign(spec, tmp_path / "dask", dask=client, quiet=True, figures=False)
+        # by address, as `qsim sweep --dask tcp://...` does: the campaign opens and closes its own client
+        dsk = run_campaign(spec, tmp_path / "dask", dask=cluster.scheduler_address, quiet=True, figures=False)
     assert len(one.rows) == 6 and all(r["status"] == "ok" for r in one.rows), one.rows
     assert table(two.rows) == table(one.rows), "2 workers differ from 1"
     assert table(dsk.rows) == table(one.rows), "Dask differs from 1 worker"
