@@ -72,7 +72,7 @@ def _cmd_bench(args) -> int:
 
     if args.seconds <= 0:
         raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
-    res = run_bench(args.seconds, args.repeats, record=args.record)
+    res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign)
     print(format_bench(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
@@ -122,12 +122,20 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=_cmd_list)
 
+    from qsim.campaign.command import add_sweep_args, cmd_sweep
+
+    sw = sub.add_parser("sweep", help="Monte-Carlo runs and parameter sweeps from a TOML spec (all cores or Dask)")
+    add_sweep_args(sw)
+    sw.set_defaults(func=cmd_sweep)
+
     b = sub.add_parser("bench", help="throughput benchmark (ratios measured in one run)")
     b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")
     b.add_argument("--repeats", type=int, default=5, help="repeats; the best is reported (default 5)")
     b.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     b.add_argument("--record", action="store_true",
                    help="also measure what a rerun recording (--record) adds to a run's wall time, and its file size")
+    b.add_argument("--campaign", action="store_true",
+                   help="add campaign throughput: runs/s with 1 and 2 workers, speed-up, per-run overhead")
     b.set_defaults(func=_cmd_bench)
     return ap
 
