@@ -62,6 +62,8 @@ class Scenario:
         noise_scale: multiplies every sensor noise and bias-walk std (0 = noise-free sensors; the
             biases' initial values stay). The estimator's assumed noise is not scaled.
         estimator_settings: :class:`~qsim.estimation.EstimatorConfig` fields (keys ``estimator.FIELD``).
+        precision: ``"float64"`` or ``"float32"``: the controller and both EKFs compute in this precision
+            end to end (the plant stays float64: it is the physics, not the embedded target).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
     """
@@ -90,6 +92,7 @@ class Scenario:
     sensors: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     noise_scale: float = 1.0
     estimator_settings: Mapping[str, Any] = field(default_factory=dict)
+    precision: str = "float64"
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
 
     def __post_init__(self) -> None:
@@ -128,6 +131,8 @@ class Scenario:
 
             if not Path(self.model).is_file():
                 raise ValueError(f"model: expected an existing MJCF file, got {self.model!r}")
+        if self.precision not in ("float64", "float32"):
+            raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
         if not isinstance(self.estimator, bool):
             raise ValueError(f"estimator: expected true or false (on/off), got {self.estimator!r}")
         ns = self.noise_scale

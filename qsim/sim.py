@@ -141,7 +141,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
                 body_rates=sc.initial_body_rates)
     ctrl = Backstepping(ctrl_params, ControllerConfig(variant=sc.controller, Ts=Ts,
-                                                      tilt_limit_rad=math.radians(sc.tilt_limit_deg)))
+                                                      tilt_limit_rad=math.radians(sc.tilt_limit_deg),
+                                                      precision=sc.precision))
     yaw0 = sc.initial_rpy[2]
     tracker = PathTracker.from_start(sc.initial_position, yaw0, sc.waypoints, dzeta0=sc.dzeta0, dpsi0=sc.dpsi0)
     filt = ReferenceFilter(p_w=sc.filter_pole, Ts=Ts, channels=4)
@@ -269,7 +270,7 @@ class _Estimation:
         self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
                                     position0=sc.initial_position, velocity0_W=sc.initial_velocity,
                                     max_latency_s=vis.latency_s if vis.enabled else 0.0,
-                                    rng=sensor_rng(seed, "estimator"))
+                                    rng=sensor_rng(seed, "estimator"), precision=sc.precision)
         self.P1 = np.full((n, 6, 6), np.nan)
         self.P2 = np.full((n, 9, 9), np.nan)
         self.v_H = np.full((n, 3), np.nan)

@@ -276,14 +276,20 @@ class Backstepping:
         """One sample of the control law (all three loops). ``omega_d_prev``: Ω_d (4,) of the previous
         sample, or None at the first sample (then Ω̇_d = 0)."""
         if self._f32:
-            x = self._cast_input(x)
+            x, ref = self._cast(x, ref)
         pos = self.position_law(x, ref)
         T = self.attitude_law(x, ref, pos)
         return self.rotor_law(x, pos, T, omega_d_prev)
 
-    def _cast_input(self, x: ControlInput) -> ControlInput:
+    @staticmethod
+    def _cast(x: ControlInput, ref: Reference) -> tuple[ControlInput, Reference]:
+        """Inputs as numpy float32 (precision float32): measurements and references enter the law
+        rounded to single precision, as on the embedded target."""
         f32 = np.float32
-        return ControlInput(*(tuple(f32(v) for v in part) for part in x))
+        x = ControlInput(*(tuple(f32(v) for v in part) for part in x))
+        ref = Reference(tuple(f32(v) for v in ref.pos), tuple(f32(v) for v in ref.vel), tuple(f32(v) for v in ref.acc),
+                        f32(ref.yaw), f32(ref.yaw_rate), f32(ref.yaw_acc))
+        return x, ref
 
     def position_law(self, x: ControlInput, ref: Reference) -> PositionOutput:
         """Position loop: eq. (28) and the lift and roll/pitch references (33)-(35)."""

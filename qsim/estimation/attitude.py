@@ -18,11 +18,12 @@ Two implementations with one interface (``x`` list of floats, ``P`` (6, 6) array
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-__all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "wrap_pi", "block_update"]
+__all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "wrap_pi", "block_update", "scalars", "MATH32", "MATH64"]
 
 _TWO_PI = 2.0 * math.pi
 _DIAG3 = (np.arange(3), np.arange(3))
@@ -36,6 +37,32 @@ def wrap_pi(a: float) -> float:
     return a - math.pi
 
 
+class _Math32:
+    """The ``math`` functions the filters use, in numpy float32 (``precision="float32"``, paper Section 8)."""
+
+    _pi, _two_pi = np.float32(math.pi), np.float32(2.0 * math.pi)
+    sin = staticmethod(lambda v: np.sin(np.float32(v)))
+    cos = staticmethod(lambda v: np.cos(np.float32(v)))
+    tan = staticmethod(lambda v: np.tan(np.float32(v)))
+    exp = staticmethod(lambda v: np.exp(np.float32(v)))
+
+    def wrap_pi(self, a):
+        a = np.fmod(np.float32(a) + self._pi, self._two_pi)
+        if a <= 0:
+            a += self._two_pi
+        return a - self._pi
+
+
+MATH32 = _Math32()
+MATH64 = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, exp=math.exp, wrap_pi=wrap_pi)
+
+
+def scalars(a: np.ndarray) -> list:
+    """The entries of ``a`` (flattened) as Python floats for float64 arrays (fast scalar math) and as
+    numpy float32 scalars for float32 arrays, so that float32 mode stays in float32."""
+    return a.ravel().tolist() if a.dtype == np.float64 else list(a.ravel())
+
+
 def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
     """Kalman update for a measurement of the three states x[i0:i0+3] with R_z = r I₃ (C selects them).
 
@@ -44,7 +71,7 @@ def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
     i1 = i0 + 3
     S = P[i0:i1, i0:i1].copy()
     S[_DIAG3] += r
-    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    a, b, c, _, d, e, _, _, f = scalars(S)
     # S⁻¹ by cofactors (S is symmetric positive definite)
     A_, B_, C_ = d * f - e * e, c * e - b * f, b * e - c * d
     idet = 1.0 / (a * A_ + b * B_ + c * C_)
@@ -52,16 +79,16 @@ def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
     n0, n1, n2 = nu
     nis = (A_ * n0 * n0 + D_ * n1 * n1 + F_ * n2 * n2 + 2.0 * (B_ * n0 * n1 + C_ * n0 * n2 + E_ * n1 * n2)) * idet
     Si = np.array(((A_ * idet, B_ * idet, C_ * idet), (B_ * idet, D_ * idet, E_ * idet),
-                   (C_ * idet, E_ * idet, F_ * idet)))
+                   (C_ * idet, E_ * idet, F_ * idet)), dtype=P.dtype)
     Pc = P[:, i0:i1]
     K = Pc @ Si
-    dx = (K @ np.array(nu)).tolist()
+    dx = scalars(K @ np.array(nu, dtype=P.dtype))
     Am = P - K @ P[i0:i1, :]
     P_new = Am - (Am[:, i0:i1] - r * K) @ K.T
     return [u + v for u, v in zip(x, dx)], P_new, S, nis
 
 
-def _blocks(x, u, As, T, q_gyro):
+def _blocks(x, u, As, T, q_gyro, M=MATH64):
     """The prediction's pieces: new state, F's changing rows, Q's attitude block.
     Returns (x_new (6 floats), rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (3x6 nested),
     T² σ_ω R_r⁻¹R_r⁻ᵀ (3x3 nested))."""
@@ -71,8 +98,8 @@ def _blocks(x, u, As, T, q_gyro):
     p = a00 * d0 + a01 * d1 + a02 * d2  # ω̃ = A_s (u − b)
     q = a10 * d0 + a11 * d1 + a12 * d2
     r = a20 * d0 + a21 * d1 + a22 * d2
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(th), math.cos(th)
+    sf, cf = M.sin(phi), M.cos(phi)
+    st, ct = M.sin(th), M.cos(th)
     tt = st / ct
     ict = 1.0 / ct
     # R_r⁻¹ (eq. (4) with E1)
@@ -110,15 +137,17 @@ class AttitudeEKF:
 
     dim = 6
 
-    def __init__(self, As, q_gyro: float, q_bias: float, x0, P0) -> None:
-        self._As = tuple(float(v) for v in np.asarray(As, float).ravel())
-        self.q_gyro, self.q_bias = float(q_gyro), float(q_bias)
-        self.x = [float(v) for v in x0]
-        self.P = np.array(P0, dtype=float)
-        self._F = np.eye(6)
-        self._Q = np.zeros((6, 6))
-        self._I = np.eye(6)
-        self._W = np.empty((6, 6))
+    def __init__(self, As, q_gyro: float, q_bias: float, x0, P0, dtype=np.float64) -> None:
+        dt = np.dtype(dtype)
+        self._dt = dt
+        self._M = MATH64 if dt == np.float64 else MATH32
+        self._As = tuple(scalars(np.asarray(As, dtype=dt)))
+        self.q_gyro, self.q_bias = dt.type(q_gyro), dt.type(q_bias)
+        self.x = scalars(np.asarray(x0, dtype=dt))
+        self.P = np.array(P0, dtype=dt)
+        self._F = np.eye(6, dtype=dt)
+        self._Q = np.zeros((6, 6), dtype=dt)
+        self._W = np.empty((6, 6), dtype=dt)
         self._T = None
 
     @property
@@ -128,11 +157,14 @@ class AttitudeEKF:
 
     def predict(self, u, T: float) -> None:
         """x_k|k−1 from x_k−1|k−1 with the gyro sample u = ω_m,k−1 (3 floats, K_S) held over T [s]."""
-        x_new, Frows, Qa = _blocks(self.x, u, self._As, T, self.q_gyro)
+        if self._M is MATH32:
+            T = self._dt.type(T)
+            u = tuple(self._dt.type(v) for v in u)
+        x_new, Frows, Qa = _blocks(self.x, u, self._As, T, self.q_gyro, self._M)
         F, Q, P, W = self._F, self._Q, self.P, self._W
         F[0:3] = Frows
         if T != self._T:
-            Q[3:6, 3:6] = np.eye(3) * (T * T * self.q_bias)
+            Q[3:6, 3:6] = np.eye(3, dtype=self._dt) * (T * T * self.q_bias)
             self._T = T
         Q[0:3, 0:3] = Qa
         np.matmul(F, P, out=W)
@@ -143,7 +175,9 @@ class AttitudeEKF:
     def update(self, y, r: float):
         """Fuse a vision attitude y = (Φ, Θ, Ψ) [rad] with R_z = r I₃ [rad²]. Returns (ν, S, NIS)."""
         x = self.x
-        nu = (y[0] - x[0], y[1] - x[1], wrap_pi(y[2] - x[2]))
+        if self._M is MATH32:
+            y, r = tuple(self._dt.type(v) for v in y), self._dt.type(r)
+        nu = (y[0] - x[0], y[1] - x[1], self._M.wrap_pi(y[2] - x[2]))
         self.x, self.P, S, nis = block_update(self.P, x, 0, nu, r)
         return np.array(nu), S, nis
 

@@ -18,13 +18,12 @@ with the posterior bias: ω̂_k = A_s (ω_m,k − b̂_k), η̇ = R_r⁻¹(η̂) 
 
 from __future__ import annotations
 
-import math
 from collections import Counter, deque
 from typing import NamedTuple
 
 import numpy as np
 
-from qsim.estimation.attitude import AttitudeEKF, FilterpyAttitudeEKF
+from qsim.estimation.attitude import MATH32, MATH64, AttitudeEKF, FilterpyAttitudeEKF, scalars
 from qsim.estimation.config import EstimatorConfig
 from qsim.estimation.position import FilterpyPositionEKF, PositionEKF, coupling_block
 from qsim.estimation.transform import accel_transform
@@ -67,18 +66,28 @@ class CascadeEstimator:
         max_latency_s: largest vision latency to expect; 0 (default) disables the replay buffer and a
             late sample is then fused when it arrives (counted as ``late_fused``).
         rng: generator for ``config.initial_error == "sample"`` (required then).
+        precision: ``"float64"`` or ``"float32"``: states, covariances, inputs and every operation of
+            both filters and the transform in numpy float32 (paper Section 8); outputs are float32 then.
     """
 
     def __init__(self, params: QuadParams, config: EstimatorConfig | None = None, *, rpy0=(0.0, 0.0, 0.0),
                  position0=(0.0, 0.0, 0.0), velocity0_W=(0.0, 0.0, 0.0), max_latency_s: float = 0.0,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None, precision: str = "float64") -> None:
+        if precision not in ("float64", "float32"):
+            raise ValueError(f"precision: expected 'float64' or 'float32', got {precision!r}")
         c = config if config is not None else EstimatorConfig()
         self.config = c
+        dt = np.dtype(np.float32 if precision == "float32" else np.float64)
+        self._f32 = precision == "float32"
+        self._dt = dt
+        self._M = MATH32 if self._f32 else MATH64
         As = R_t(params.imu.rpy)
-        self._As = tuple(As.ravel().tolist())
-        self._ps = tuple(float(v) for v in params.imu.position_B)
-        self._g = float(params.vehicle.g)
+        self._As = tuple(scalars(As.astype(dt)))
+        self._ps = tuple(scalars(np.asarray(params.imu.position_B, dtype=dt)))
+        self._g = dt.type(params.vehicle.g) if self._f32 else float(params.vehicle.g)
         self._r1, self._r2 = c.R_attitude, c.R_position
+        if self._f32:
+            self._r1, self._r2 = dt.type(self._r1), dt.type(self._r2)
         self._tau = c.attitude_error_tau_s if c.attitude_coupling else None
         P1 = np.diag([c.attitude_std0**2] * 3 + [c.gyro_bias_std0**2] * 3)
         P2 = np.diag([c.velocity_std0**2] * 3 + [c.accel_bias_std0**2] * 3 + [c.position_std0**2] * 3)
@@ -90,9 +99,16 @@ class CascadeEstimator:
                 raise ValueError("estimator.initial_error: 'sample' needs a random generator (rng)")
             x1 = (np.array(x1) + rng.standard_normal(6) * np.sqrt(np.diag(P1))).tolist()
             x2 = (np.array(x2) + rng.standard_normal(9) * np.sqrt(np.diag(P2))).tolist()
-        E1, E2 = (AttitudeEKF, PositionEKF) if c.impl == "fast" else (FilterpyAttitudeEKF, FilterpyPositionEKF)
-        self.ekf1 = E1(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
-        self.ekf2 = E2(As, c.accel_noise_std**2, c.accel_bias_walk_std**2, c.position_walk_std**2, x2, P2)
+        if c.impl == "fast":
+            self.ekf1 = AttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1, dtype=dt)
+            self.ekf2 = PositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2, c.position_walk_std**2, x2,
+                                    P2, dtype=dt)
+        elif self._f32:
+            raise ValueError("estimator.impl: 'filterpy' runs in float64 only; use 'fast' with precision float32")
+        else:
+            self.ekf1 = FilterpyAttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
+            self.ekf2 = FilterpyPositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2,
+                                            c.position_walk_std**2, x2, P2)
         self._replay = max_latency_s > 0.0
         # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
         self._hist: deque = deque()
@@ -135,7 +151,11 @@ class CascadeEstimator:
 
     def imu(self, t: float, gyro, accel) -> None:
         """An IMU sample taken at t: gyro ω_m [rad/s] and accelerometer a_s [m/s²], both K_S."""
-        sample = (float(t), tuple(gyro), tuple(accel))
+        if self._f32:
+            f = self._dt.type
+            sample = (float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
+        else:
+            sample = (float(t), tuple(gyro), tuple(accel))
         if self._last is not None:
             if not t > self._last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
@@ -190,14 +210,15 @@ class CascadeEstimator:
             g = self._last[1]
             w = self._omega_hat(g, b0, b1, b2)
         else:
-            w = (0.0, 0.0, 0.0)
+            w = (b0 * 0.0, b0 * 0.0, b0 * 0.0)
         p, q, r = w
-        sf, cf = math.sin(phi), math.cos(phi)
-        ct = math.cos(th)
-        tt = math.tan(th)
+        M = self._M
+        sf, cf = M.sin(phi), M.cos(phi)
+        ct = M.cos(th)
+        tt = M.tan(th)
         rate = [p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct]
         v0, v1, v2 = x2[0], x2[1], x2[2]
-        st, cp, sp = math.sin(th), math.cos(psi), math.sin(psi)
+        st, cp, sp = M.sin(th), M.cos(psi), M.sin(psi)
         vel = [ct * cp * v0 + (sf * st * cp - cf * sp) * v1 + (cf * st * cp + sf * sp) * v2,
                ct * sp * v0 + (sf * st * sp + cf * cp) * v1 + (cf * st * sp - sf * cp) * v2,
                -st * v0 + sf * ct * v1 + cf * ct * v2]
@@ -216,19 +237,22 @@ class CascadeEstimator:
         Tp = self._T_prev
         if Tp is not None and abs(T - Tp) < 1e-9:
             T = Tp  # the same period up to the round-off of k·T_s: keep the filters' cached matrices
+        elif self._f32:
+            T = self._dt.type(T)
         x1 = self.ekf1.state
         eta = (x1[0], x1[1], x1[2])
         w = self._omega_hat(g, x1[3], x1[4], x1[5])
         wp = self._w_prev
         if wp is None:
-            beta = (0.0, 0.0, 0.0)
+            beta = (w[0] * 0.0, w[0] * 0.0, w[0] * 0.0)
         else:
             iT = 1.0 / self._T_prev
             beta = ((w[0] - wp[0]) * iT, (w[1] - wp[1]) * iT, (w[2] - wp[2]) * iT)
-        a_t, Rt = accel_transform(a, w, beta, eta, self._As, self._ps, self._g)
+        M = self._M
+        a_t, Rt = accel_transform(a, w, beta, eta, self._As, self._ps, self._g, M)
         Q_extra = None
         if self._tau is not None:
-            Q_extra = coupling_block(eta, self.ekf1.P, self._g, T, self._tau)
+            Q_extra = coupling_block(eta, self.ekf1.P, self._g, T, self._tau, M)
         self.ekf1.predict(g, T)
         self.ekf2.predict(a_t, w, Rt, T, Q_extra)
         self._w_prev = w

@@ -20,26 +20,24 @@ error. Without it (the paper's EKF2) the filter is overconfident by orders of ma
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from qsim.estimation.attitude import block_update
+from qsim.estimation.attitude import MATH32, MATH64, block_update, scalars
 
 __all__ = ["PositionEKF", "FilterpyPositionEKF", "coupling_block"]
 
 
-def coupling_block(eta, P_eta, g: float, T: float, tau: float):
+def coupling_block(eta, P_eta, g: float, T: float, tau: float, M=MATH64):
     """κ T² J_g Σ_η J_gᵀ as a (3, 3) nested tuple: EKF1's attitude covariance as EKF2 velocity process
     noise (module doc). ``eta``: η̂ (Φ, Θ, ...); ``P_eta``: EKF1's covariance, its (0:2, 0:2) block is
     used [rad²] (yaw does not enter R_tᵀG)."""
-    rho = math.exp(-T / tau)
+    rho = M.exp(-T / tau)
     c = (1.0 + rho) / (1.0 - rho) * T * T
-    sf, cf = math.sin(eta[0]), math.cos(eta[0])
-    st, ct = math.sin(eta[1]), math.cos(eta[1])
+    sf, cf = M.sin(eta[0]), M.cos(eta[0])
+    st, ct = M.sin(eta[1]), M.cos(eta[1])
     # J_g = ∂(g(−sΘ, cΘ sΦ, cΘ cΦ))/∂(Φ, Θ): rows (0, −g cΘ), (g cΘ cΦ, −g sΘ sΦ), (−g cΘ sΦ, −g sΘ cΦ)
-    (p00, p01), (_, p11) = P_eta[0:2, 0:2].tolist()
+    p00, p01, _, p11 = scalars(P_eta[0:2, 0:2])
     j01 = -g * ct
     j10, j11 = g * ct * cf, -g * st * sf
     j20, j21 = -g * ct * sf, -g * st * cf
@@ -67,18 +65,20 @@ class PositionEKF:
 
     dim = 9
 
-    def __init__(self, As, q_acc: float, q_bias: float, q_pos: float, x0, P0) -> None:
-        self._As = np.asarray(As, dtype=float)
-        self.q = (float(q_acc), float(q_bias), float(q_pos))
-        self.x = [float(v) for v in x0]
-        self.P = np.array(P0, dtype=float)
-        self._F = np.eye(9)
-        self._Q0 = np.zeros((9, 9))
-        self._Q = np.zeros((9, 9))
-        self._I = np.eye(9)
-        self._W = np.empty((9, 9))
+    def __init__(self, As, q_acc: float, q_bias: float, q_pos: float, x0, P0, dtype=np.float64) -> None:
+        dt = np.dtype(dtype)
+        self._dt = dt
+        self._f32 = dt != np.float64
+        self._As = np.asarray(As, dtype=dt)
+        self.q = tuple(dt.type(v) for v in (q_acc, q_bias, q_pos))
+        self.x = scalars(np.asarray(x0, dtype=dt))
+        self.P = np.array(P0, dtype=dt)
+        self._F = np.eye(9, dtype=dt)
+        self._Q0 = np.zeros((9, 9), dtype=dt)
+        self._Q = np.zeros((9, 9), dtype=dt)
+        self._W = np.empty((9, 9), dtype=dt)
         self._T = None
-        self._A = tuple(self._As.ravel().tolist())
+        self._A = tuple(scalars(self._As))
 
     @property
     def state(self) -> list[float]:
@@ -87,7 +87,7 @@ class PositionEKF:
     def _set_T(self, T: float) -> None:
         qa, qb, qp = self.q
         T2 = T * T
-        self._Q0 = np.diag([T2 * qa] * 3 + [T2 * qb] * 3 + [T2 * qp] * 3)
+        self._Q0 = np.diag(np.array([T2 * qa] * 3 + [T2 * qb] * 3 + [T2 * qp] * 3, dtype=self._dt))
         self._Q = self._Q0.copy()
         self._qv = T2 * qa
         self._F[0:3, 3:6] = -T * self._As
@@ -95,6 +95,8 @@ class PositionEKF:
 
     def predict(self, a_t, w, Rt, T: float, Q_extra: np.ndarray | None = None) -> None:
         """x_k+1|k with the inputs of sample k: a_t (3, K_H), ω̂ (3, K_H), R_t(η̂) as 9 floats (row-major)."""
+        if self._f32:
+            T = self._dt.type(T)
         if T != self._T:
             self._set_T(T)
         v0, v1, v2, b0, b1, b2, z0, z1, z2 = self.x
@@ -130,6 +132,8 @@ class PositionEKF:
     def update(self, y, r: float):
         """Fuse a vision position y (3, K_E) [m] with R_z = r I₃ [m²]. Returns (ν, S, NIS)."""
         x = self.x
+        if self._f32:
+            y, r = tuple(self._dt.type(v) for v in y), self._dt.type(r)
         nu = (y[0] - x[6], y[1] - x[7], y[2] - x[8])
         self.x, self.P, S, nis = block_update(self.P, x, 6, nu, r)
         return np.array(nu), S, nis

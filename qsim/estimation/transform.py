@@ -9,14 +9,15 @@ carries the (rotated) accelerometer bias and noise, which EKF2 models. β̂ = ω
 
 from __future__ import annotations
 
-import math
+from qsim.estimation.attitude import MATH64
 
 __all__ = ["accel_transform"]
 
 
-def accel_transform(a_s, w, beta, eta, As, p_s, g: float):
+def accel_transform(a_s, w, beta, eta, As, p_s, g: float, M=MATH64):
     """a_t (3 floats, K_H) and R_t(η̂) (9 floats, row-major) from the accelerometer sample a_s (K_S) [m/s²],
-    ω̂ and β̂ (K_H) [rad/s, rad/s²], η̂ [rad], A_s (9 floats, row-major), p_s (K_H) [m], g [m/s²]."""
+    ω̂ and β̂ (K_H) [rad/s, rad/s²], η̂ [rad], A_s (9 floats, row-major), p_s (K_H) [m], g [m/s²].
+    ``M``: the math namespace (MATH32 keeps float32 inputs in float32)."""
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = As
     ax, ay, az = a_s
     wx, wy, wz = w
@@ -27,9 +28,9 @@ def accel_transform(a_s, w, beta, eta, As, p_s, g: float):
     ccx, ccy, ccz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
     bpx, bpy, bpz = by * pz - bz * py, bz * px - bx * pz, bx * py - by * px
     phi, th, psi = eta
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(th), math.cos(th)
-    sp, cp = math.sin(psi), math.cos(psi)
+    sf, cf = M.sin(phi), M.cos(phi)
+    st, ct = M.sin(th), M.cos(th)
+    sp, cp = M.sin(psi), M.cos(psi)
     # R_t (eq. (1)); its last row times g is R_tᵀ G
     r20, r21, r22 = -st, sf * ct, cf * ct
     a_t = (a00 * ax + a01 * ay + a02 * az - bpx - ccx - g * r20,
