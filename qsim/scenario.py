@@ -18,7 +18,7 @@ from qsim.params import PARAMETER_SETS, QuadParams, load_params
 __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
-_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings"}
+_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links"}
 
 
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
@@ -64,6 +64,13 @@ class Scenario:
         estimator_settings: :class:`~qsim.estimation.EstimatorConfig` fields (keys ``estimator.FIELD``).
         precision: ``"float64"`` or ``"float32"``: the controller and both EKFs compute in this precision
             end to end (the plant stays float64: it is the physics, not the embedded target).
+        position_dt, attitude_dt: periods of the position and attitude loops [s], whole multiples of
+            ``control_dt`` (the rotor loop's period, the fastest loop); None = ``control_dt``.
+        control_delay_s: the control step runs this long after the sensors sample, each period [s]
+            (an acquisition window; a whole multiple of ``physics_dt``, below ``control_dt``).
+        links: per-path links (``imu``, ``vision``, ``tachometer``, ``motors``): a preset name
+            (``ideal``, ``serial``, ``can``) or a table of :class:`~qsim.links.LinkConfig` fields, see
+            README "Implementation realism". Keys ``links.PATH`` and ``links.PATH.FIELD``.
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
     """
@@ -93,6 +100,10 @@ class Scenario:
     noise_scale: float = 1.0
     estimator_settings: Mapping[str, Any] = field(default_factory=dict)
     precision: str = "float64"
+    position_dt: float | None = None
+    attitude_dt: float | None = None
+    control_delay_s: float = 0.0
+    links: Mapping[str, Any] = field(default_factory=dict)
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
 
     def __post_init__(self) -> None:
@@ -131,6 +142,27 @@ class Scenario:
 
             if not Path(self.model).is_file():
                 raise ValueError(f"model: expected an existing MJCF file, got {self.model!r}")
+        for name in ("position_dt", "attitude_dt"):
+            v = getattr(self, name)
+            if v is None:  # follows control_dt (see loop_periods)
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: expected a positive number of s, got {v!r}")
+            r = v / self.control_dt
+            if abs(r - round(r)) > 1e-9 or round(r) < 1:
+                raise ValueError(f"{name}: expected a whole multiple of control_dt = {self.control_dt} s "
+                                 f"(the rotor loop's period, the fastest loop), got {v}")
+            object.__setattr__(self, name, float(v))
+        cd = self.control_delay_s
+        if isinstance(cd, bool) or not isinstance(cd, (int, float)) or not 0.0 <= cd < self.control_dt:
+            raise ValueError(f"control_delay_s: expected a number in [0, control_dt = {self.control_dt}) s, got {cd!r}")
+        r = cd / self.physics_dt
+        if abs(r - round(r)) > 1e-9:
+            raise ValueError(f"control_delay_s: expected a whole multiple of physics_dt = {self.physics_dt} s, got {cd}")
+        object.__setattr__(self, "control_delay_s", float(cd))
+        if not isinstance(self.links, Mapping):
+            raise ValueError(f"links: expected a table of per-path links, got {self.links!r}")
+        object.__setattr__(self, "links", {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()})
         if self.precision not in ("float64", "float32"):
             raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
         if not isinstance(self.estimator, bool):
@@ -148,6 +180,7 @@ class Scenario:
         self.controller_params()
         self.sensor_configs()
         self.estimator_config()
+        self.link_configs()
         for label, ov in self.variants:
             self.with_overrides(dict(ov), variants=())
 
@@ -181,6 +214,23 @@ class Scenario:
             out[name] = c
         return out
 
+    def loop_periods(self) -> tuple[int, int]:
+        """Position and attitude loop periods in rotor-loop (control_dt) samples."""
+        return tuple(int(round((getattr(self, n) or self.control_dt) / self.control_dt))
+                     for n in ("position_dt", "attitude_dt"))
+
+    def link_configs(self) -> dict:
+        """Validated ``{path: LinkConfig}`` for the configured paths."""
+        from qsim.links import Link, link_config
+        from qsim.sensors.suite import sensor_rng
+
+        out = {}
+        for path, spec in self.links.items():
+            c = link_config(path, spec)
+            Link(path, c, sensor_rng(0, path), self.physics_dt)  # checks the CAN acquisition period
+            out[path] = c
+        return out
+
     def estimator_config(self):
         from qsim.estimation import EstimatorConfig
 
@@ -195,12 +245,24 @@ class Scenario:
         names = {f.name for f in fields(self)}
         sensors = {k: dict(v) for k, v in self.sensors.items()}
         est = dict(self.estimator_settings)
+        links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
         for key, value in overrides.items():
             if key.startswith("sensors."):
                 parts = key.split(".")
                 if len(parts) != 3 or not all(parts):
                     raise ValueError(f"--set: expected sensors.SENSOR.FIELD, got {key!r}")
                 sensors.setdefault(parts[1], {})[parts[2]] = value
+            elif key.startswith("links."):
+                parts = key.split(".")
+                if len(parts) == 2 and parts[1]:
+                    links[parts[1]] = value
+                elif len(parts) == 3 and all(parts):
+                    cur = links.get(parts[1], {})
+                    cur = {"preset": cur} if isinstance(cur, str) else dict(cur)
+                    cur[parts[2]] = value
+                    links[parts[1]] = cur
+                else:
+                    raise ValueError(f"--set: expected links.PATH or links.PATH.FIELD, got {key!r}")
             elif key.startswith("estimator."):
                 est[key[len("estimator."):]] = value
             elif key == "estimator" and isinstance(value, str):
@@ -211,16 +273,16 @@ class Scenario:
                 plant_ov[key[len("params."):]] = value
             elif key.startswith("controller_params."):
                 ctrl_ov[key[len("controller_params."):]] = value
-            elif key in names and key not in ("param_overrides", "controller_param_overrides", "sensors",
-                                              "estimator_settings"):
+            elif key in names and key not in _NOT_SETTABLE - {"variants"}:
                 kw[key] = _coerce_field(key, value, getattr(self, key))
             else:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
-                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, sensors.SENSOR.FIELD or estimator.FIELD"
+                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, sensors.SENSOR.FIELD, estimator.FIELD or links.PATH[.FIELD]"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
+        kw["links"] = links
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
         return dataclasses.replace(self, **kw)
@@ -232,6 +294,7 @@ class Scenario:
         d["variants"] = [[label, dict(ov)] for label, ov in self.variants]
         d["sensors"] = {k: dict(v) for k, v in self.sensors.items()}
         d["estimator_settings"] = dict(self.estimator_settings)
+        d["links"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
         return d
 
 

@@ -17,8 +17,10 @@ from typing import Protocol
 import numpy as np
 
 from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
-from qsim.estimation import CascadeEstimator, wrap_pi
+from qsim.estimation import CascadeEstimator
+from qsim.sensors.base import check_measurement
 from qsim.guidance import PathTracker, ReferenceFilter
+from qsim.links import Link, make_links, measurement_of
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
 
@@ -150,7 +152,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
 
     n = int(round(sc.duration / Ts))
     B, S = _alloc(n)
-    est = _Estimation(sc, seed, plant, ctrl_params, n, B) if sc.estimator else None
+    links = make_links(sc.links, seed, sc.physics_dt)
+    motor_link = links.pop("motors", None)
+    if links and not sc.estimator:
+        raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
+    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links) if sc.estimator else None
+    n_pos, n_att = sc.loop_periods()
+    cd = sc.control_delay_s
+    u_held = (plant_params.hover_voltage,) * 4  # what the plants hold after reset
     events: list[tuple[float, str]] = []
     crash = None
     clock = time.perf_counter
@@ -184,11 +193,21 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if profile:
                 c1 = clock()
                 cost["plant"] += c1 - c0
-            # -- the seam: sensors → estimator → controller input (or the true state)
+            # -- the sensors sample at t; with an acquisition window the plant runs on to the control
+            # instant t + control_delay_s with the voltages it holds (paper Section 8)
+            if est is not None:
+                est.sample(k, s, t, cost if profile else None)
+            if cd:
+                if profile:
+                    c1 = clock()
+                u_held = _advance(plant, cd, motor_link, u_held, t)
+                if profile:
+                    cost["plant"] += clock() - c1
+            # -- the seam: estimator → controller input (or the true state at the control instant)
             if est is None:
-                x = ControlInput.from_plant_state(s)
+                x = ControlInput.from_plant_state(s if not cd else plant.state)
             else:
-                x = est.step(k, s, t, S, ctrl.omega_d_prev, cost if profile else None)
+                x = est.consume(k, t + cd, ctrl.omega_d_prev, cost if profile else None)
             if profile:
                 c1 = clock()
             # -- guidance: target selection (62)-(63), then filter outputs, then advance the filter
@@ -200,14 +219,20 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if profile:
                 c2 = clock()
                 cost["guidance"] += c2 - c1
-            # -- controller and motors
-            cmd = ctrl.step(x, ref)
+            # -- controller (position and attitude loops at their own periods, rotor loop every sample)
+            cmd = ctrl.step(x, ref, k % n_pos == 0, k % n_att == 0)
             if profile:
                 c3 = clock()
                 cost["controller"] += c3 - c2
             B[k, 0:_LOOP_END] = (*truth, *ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *cmd.u_volts, *cmd.omega_d,
                                  cmd.f, *cmd.T, *cmd.rpy_d, 1.0 if any(cmd.saturated) else 0.0)
-            plant.step(cmd.u_volts, Ts)
+            # -- motors: directly, or through the controller → motor-driver link
+            if motor_link is None:
+                u_held = cmd.u_volts
+                plant.step(u_held, Ts - cd)
+            else:
+                motor_link.send(t + cd, cmd.u_volts)
+                u_held = _advance(plant, Ts - cd, motor_link, u_held, t + cd)
             if profile:
                 cost["plant"] += clock() - c3
             if recorder is not None and k + 1 - flushed >= chunk:
@@ -232,6 +257,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         events.append((crash[0], f"crash: {crash[1]}"))
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
     metrics.update(_estimator_metrics(series, est, sc.control_dt))
+    metrics.update(_link_metrics(est, motor_link))
     if profile:
         periods = max(1, m)
         blocks = {key: v / periods * 1e6 for key, v in cost.items()}
@@ -246,6 +272,45 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     return result
 
 
+def _advance(plant, dt: float, link: Link | None, u_held, t0: float):
+    """Step the plant by ``dt`` from ``t0``, switching to each motor command the link delivers on the way
+    (at its arrival, a physics-step instant). Returns the voltages held at the end."""
+    t, t1 = t0, t0 + dt
+    if link is not None:
+        while True:
+            a = link.next_arrival()
+            if a is None or a > t1 + 1e-9:
+                break
+            if a > t + 1e-9:
+                plant.step(u_held, a - t)
+                t = a
+            for item in link.receive(a):
+                if item[2] is not None:
+                    u_held = item[2]
+    if t1 - t > 1e-9:
+        plant.step(u_held, t1 - t)
+    return u_held
+
+
+def _link_metrics(est: "_Estimation | None", motor_link: Link | None) -> dict:
+    links = dict(est.links) if est is not None else {}
+    if motor_link is not None:
+        links["motors"] = motor_link
+    per = {name: link.counters() for name, link in links.items()}
+    if est is not None:
+        for name, held in est.held.items():
+            per.setdefault(name, {})["held"] = held
+    total = lambda key: sum(c.get(key, 0) for c in per.values())  # noqa: E731
+    return {
+        "links": per,
+        "link_frames_lost": total("lost"),
+        "link_overflow": total("overflow"),
+        "link_stale_sets": total("stale"),
+        "link_mixed_sets": total("mixed"),
+        "imu_held_steps": per.get("imu", {}).get("held", 0),
+    }
+
+
 class _Estimation:
     """The sensors and the EKF cascade at the controller seam, with the estimator's per-step series.
 
@@ -255,7 +320,8 @@ class _Estimation:
     computes the covariance diagonals and NEES of finished rows in bulk.
     """
 
-    def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray) -> None:
+    def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray,
+                 links: dict | None = None) -> None:
         from qsim.sensors import SensorSuite, make_sensor, sensor_rng
 
         cfgs = sc.sensor_configs()
@@ -280,18 +346,51 @@ class _Estimation:
         self._clock = time.perf_counter
         self.B = block
         block[:, COLUMNS["vision_fused"][0]] = 0.0
+        self.links = dict(links or {})
+        self.held = {name: 0 for name in self.links}
+        self._direct: list = []
         self._nan3 = (math.nan,) * 3
+        self._bias = self._nan3 * 2
 
-    def step(self, k: int, s, t: float, S: dict, omega_d_prev, cost) -> ControlInput:
-        est, imu = self.est, self.imu
+    def sample(self, k: int, s, t: float, cost) -> None:
+        """The sensors due at t sample the state; their measurements go into their links (or straight on)."""
         if cost is not None:
             c0 = self._clock()
-        bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2  # carried by sample k
+        imu = self.imu
+        self._bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2  # carried by sample k
         ms = self.suite.poll(s, t)
+        links = self.links
+        if links:
+            direct = []
+            for m in ms:
+                link = links.get(m.name)
+                if link is None:
+                    direct.append(m)
+                else:
+                    link.send(m.t_available, m.values, m.t_measured, m.name)
+            self._direct = direct
+        else:
+            self._direct = ms
+        if cost is not None:
+            cost["sensors"] += self._clock() - c0
+
+    def consume(self, k: int, tc: float, omega_d_prev, cost) -> ControlInput:
+        """At the control instant ``tc``: what has arrived goes to the estimator; returns the controller input."""
         if cost is not None:
             c1 = self._clock()
-            cost["sensors"] += c1 - c0
-        for m in ms:  # the suite has validated them (check_measurement); route without re-checking
+        est = self.est
+        ms = self._direct
+        if self.links:
+            ms = list(ms)
+            for name, link in self.links.items():
+                got = [m for m in (measurement_of(it, name) for it in link.receive(tc)) if m is not None]
+                if not got:
+                    self.held[name] += 1
+                for m in got:
+                    if check_measurement(m, len(m.values), self.suite.rejected):
+                        ms.append(m)
+            ms.sort(key=_ROUTE_ORDER)
+        for m in ms:  # validated (suite or above); route without re-checking
             name, v = m.name, m.values
             if name == "imu":
                 est.imu(m.t_measured, v[0:3], v[3:6])
@@ -302,7 +401,8 @@ class _Estimation:
         o = est.outputs()
         x1, x2 = est.ekf1.state, est.ekf2.state
         B = self.B
-        B[k, _EST0:_EST1] = (*o.position_W, *o.velocity_W, *o.rpy, x1[3], x1[4], x1[5], x2[3], x2[4], x2[5], *bias)
+        B[k, _EST0:_EST1] = (*o.position_W, *o.velocity_W, *o.rpy, x1[3], x1[4], x1[5], x2[3], x2[4], x2[5],
+                             *self._bias)
         self.v_H[k] = x2[0:3]
         self.P1[k] = est.ekf1.P
         self.P2[k] = est.ekf2.P
@@ -330,6 +430,14 @@ class _Estimation:
                              S["est_position"][k0:k1] - S["position"][k0:k1]], axis=1)
         S["nees_ekf1"][k0:k1] = _nees(P1, e1)
         S["nees_ekf2"][k0:k1] = _nees(P2, e2)
+
+
+_ORDER = {"imu": 0, "vision": 1}
+
+
+def _ROUTE_ORDER(m) -> tuple:
+    """IMU samples first (in time order), then vision, then the rest: the estimator predicts before it corrects."""
+    return (_ORDER.get(m.name, 2), m.t_measured)
 
 
 def _nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -258,6 +258,8 @@ class Backstepping:
         self.lift_clamped_count = 0
         self.saturated_samples = 0  # samples with at least one motor saturated
         self.saturated_count = [0, 0, 0, 0]  # per motor
+        self._pos: PositionOutput | None = None  # held position-loop outputs (multi-rate)
+        self._T: tuple | None = None  # held attitude-loop torques
 
     def allocate(self, T, f: float) -> tuple[float, float, float, float]:
         """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: corrected eq. (42), the exact
@@ -430,15 +432,25 @@ class Backstepping:
             pos.tilt_limited, pos.lift_clamped, (s1, s2, s3, s4),
         )
 
-    def step(self, x: ControlInput, ref: Reference) -> Command:
-        """:meth:`compute` with the stored Ω_d of the previous sample; updates it and the counters."""
-        cmd = self.compute(x, ref, self.omega_d_prev)
+    def step(self, x: ControlInput, ref: Reference, run_position: bool = True, run_attitude: bool = True) -> Command:
+        """One rotor-loop sample with the stored Ω_d of the previous sample; updates it and the counters.
+
+        Multi-rate (paper Section 8): ``run_position`` / ``run_attitude`` False hold the position loop's
+        outputs (f, Φ_d, Θ_d) and the attitude loop's torques from their last run; the rotor loop (40) runs
+        every call. With both True (default) this is :meth:`compute`."""
+        if self._f32:
+            x, ref = self._cast(x, ref)
+        if run_position or self._pos is None:
+            self._pos = pos = self.position_law(x, ref)
+            if pos.tilt_limited:
+                self.tilt_limited_count += 1
+            if pos.lift_clamped:
+                self.lift_clamped_count += 1
+        if run_attitude or self._T is None:
+            self._T = self.attitude_law(x, ref, self._pos)
+        cmd = self.rotor_law(x, self._pos, self._T, self.omega_d_prev)
         self.omega_d_prev = cmd.omega_d
         self.steps += 1
-        if cmd.tilt_limited:
-            self.tilt_limited_count += 1
-        if cmd.lift_clamped:
-            self.lift_clamped_count += 1
         sat = cmd.saturated
         if sat[0] or sat[1] or sat[2] or sat[3]:
             self.saturated_samples += 1

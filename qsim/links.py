@@ -1,0 +1,323 @@
+"""Links between the blocks (paper Section 8): sensors → controller and controller → motor drivers.
+
+The paper's embedded target lost its time on the wires: serial links adding 20–30 ms, a CAN bus with
+8-byte frames and 16 receive buffers, a control step that started before all measurements had arrived.
+A :class:`Link` reproduces each effect for one path (``imu``, ``vision``, ``tachometer``: sensor →
+controller; ``motors``: controller → motor drivers):
+
+* **latency and jitter**: a message sent at t arrives at t + ``latency_s`` + U(0, ``jitter_s``). An
+  unframed (serial) link is a FIFO: a message never overtakes the previous one.
+* **CAN framing** (``framing = "can"``): the values are packed as **float32 pairs, one pair per 8-byte
+  frame** (little-endian IEEE 754 single precision; an odd count pads the last frame), so they arrive
+  rounded to float32 (relative error ≤ 2⁻²⁴). Each frame has its own jitter, is lost with
+  ``frame_loss_prob`` and held back by ``reorder_delay_s`` with ``reorder_prob`` (so it arrives after
+  frames sent after it).
+* **receive buffers**: the receiver's acquisition task empties the CAN controller's ``rx_buffers``
+  mailboxes every ``acquisition_period_s``; frames that arrive between two polls beyond the number of
+  mailboxes are lost (counted as ``overflow``).
+* **integrity gate** (``integrity_gate``, default on): the receiver hands over a measurement set only when
+  all its frames have arrived; a newer complete set discards older incomplete ones. Without the gate each
+  frame overwrites its slot as it arrives and the receiver hands over whatever the slots hold, which can
+  mix frames of different sets (counted as ``mixed``): the failure the paper's gate prevents.
+
+Presets (``--set links.imu=serial``): ``ideal`` (no delay), ``serial`` (20 ms + U(0, 10 ms)), ``can``
+(0.2 ms + U(0, 0.1 ms), CAN framing, 16 buffers, gate on). Randomness comes from the generator given to
+the link (one per path, from the run's seed).
+"""
+
+from __future__ import annotations
+
+import bisect
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from qsim.sensors.base import Measurement, ValidatedConfig, cfg
+
+__all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "pack_frames", "unpack_frames", "make_links"]
+
+PATHS = ("imu", "vision", "tachometer", "motors")
+PRESETS: dict[str, dict[str, Any]] = {
+    "ideal": {},
+    "serial": {"latency_s": 0.02, "jitter_s": 0.01},
+    "can": {"latency_s": 2e-4, "jitter_s": 1e-4, "framing": "can"},
+}
+_FRAME = struct.Struct("<2f")  # one CAN frame: two float32, 8 bytes
+
+
+def pack_frames(values) -> list[bytes]:
+    """CAN payloads (8 bytes each) for ``values``: float32 pairs, the last padded with 0.0 when odd."""
+    vals = list(values)
+    if len(vals) % 2:
+        vals.append(0.0)
+    return [_FRAME.pack(vals[i], vals[i + 1]) for i in range(0, len(vals), 2)]
+
+
+def unpack_frames(frames, n: int) -> tuple[float, ...]:
+    """Inverse of :func:`pack_frames`: the first ``n`` values (float32-rounded, as Python floats)."""
+    out: list[float] = []
+    for fr in frames:
+        out.extend(_FRAME.unpack(fr))
+    return tuple(out[:n])
+
+
+@dataclass(frozen=True)
+class LinkConfig(ValidatedConfig):
+    """One path's link. ``--set links.PATH.FIELD=VALUE`` (PATH: imu, vision, tachometer, motors)."""
+
+    sensor = "link"
+
+    latency_s: float = cfg(0.0, "s", "nonneg", "fixed transport delay")
+    jitter_s: float = cfg(0.0, "s", "nonneg", "extra delay, uniform in [0, jitter_s], per message (per frame on CAN)")
+    loss_prob: float = cfg(0.0, "", "prob", "unframed link: probability that a message is lost")
+    framing: str = cfg("none", "", "choice", "'none' (serial: whole messages, FIFO) or 'can' (8-byte frames)",
+                       choices=("none", "can"))
+    frame_loss_prob: float = cfg(0.0, "", "prob", "CAN: probability that a frame is lost")
+    reorder_prob: float = cfg(0.0, "", "prob", "CAN: probability that a frame is held back by reorder_delay_s")
+    reorder_delay_s: float = cfg(1e-3, "s", "nonneg", "CAN: how long a reordered frame is held back")
+    rx_buffers: float = cfg(16.0, "", "positive", "CAN: receive mailboxes emptied at each acquisition poll")
+    acquisition_period_s: float = cfg(1e-3, "s", "positive", "CAN: the receiver polls its mailboxes this often")
+    integrity_gate: bool = cfg(True, "", "bool", "CAN: hand over a set only when all its frames have arrived")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.rx_buffers != int(self.rx_buffers):
+            raise ValueError(f"link.rx_buffers: expected a whole number of mailboxes, got {self.rx_buffers!r}")
+
+    @property
+    def ideal(self) -> bool:
+        return (self.latency_s == 0.0 and self.jitter_s == 0.0 and self.loss_prob == 0.0
+                and self.framing == "none")
+
+
+def link_config(path: str, spec: Any) -> LinkConfig:
+    """A path's config from a preset name or a table (which may name a ``preset`` to start from).
+    Errors name ``links.PATH.FIELD``."""
+    if path not in PATHS:
+        raise ValueError(f"links: unknown path {path!r}, expected one of {', '.join(PATHS)}")
+    if isinstance(spec, str):
+        spec = {"preset": spec}
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"links.{path}: expected a preset name ({', '.join(PRESETS)}) or a table, got {spec!r}")
+    spec = dict(spec)
+    preset = spec.pop("preset", "ideal")
+    if preset not in PRESETS:
+        raise ValueError(f"links.{path}.preset: expected one of {', '.join(PRESETS)}, got {preset!r}")
+    try:
+        return LinkConfig.from_mapping({**PRESETS[preset], **spec})
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("link.", f"links.{path}.", 1).replace("link:", f"links.{path}:", 1)) from None
+
+
+class Link:
+    """One path: ``send`` at the sender, ``receive(t)`` at the receiver (see the module docstring).
+
+    Args:
+        name: the path (for counters and messages).
+        config: :class:`LinkConfig`.
+        rng: this link's generator.
+        physics_dt: arrival times are rounded up to this grid (the receiver cannot act between physics
+            steps); the CAN acquisition period must be a whole multiple of it.
+
+    Counters: ``sent``, ``delivered``, ``lost`` (messages or frames), ``overflow`` (frames beyond the
+    mailboxes), ``stale`` (incomplete sets discarded by a newer complete one), ``mixed`` (ungated sets
+    that mixed frames of different messages).
+    """
+
+    def __init__(self, name: str, config: LinkConfig, rng: np.random.Generator, physics_dt: float = 1e-3) -> None:
+        self.name = name
+        self.config = c = config
+        self.rng = rng
+        self._dt = physics_dt
+        self._can = c.framing == "can"
+        if self._can:
+            ratio = c.acquisition_period_s / physics_dt
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ValueError(f"links.{name}.acquisition_period_s: expected a whole multiple of the physics step "
+                                 f"{physics_dt:g} s, got {c.acquisition_period_s:g}")
+            self._acq = c.acquisition_period_s
+        self._inflight: list = []  # sorted by arrival: (arrival, seq, msg_id, index, payload, message)
+        self._seq = 0
+        self._msg = 0
+        self._last_arrival = -math.inf
+        self._u: list[float] = []
+        self._ui = 0
+        # CAN receiver state
+        self._parts: dict[int, dict[int, bytes]] = {}  # gated: message id → frames received
+        self._meta: dict[int, tuple] = {}  # message id → (t_measured, n values, name, t_sent)
+        self._last_complete = -1
+        self._slots: dict[int, tuple[int, bytes]] = {}  # ungated: frame index → (message id, payload)
+        self._dirty = False
+        self.sent = self.delivered = self.lost = self.overflow = self.stale = self.mixed = 0
+
+    def _uniform(self) -> float:
+        i = self._ui
+        if i >= len(self._u):
+            self._u = self.rng.random(512).tolist()
+            i = 0
+        self._ui = i + 1
+        return self._u[i]
+
+    def _ceil(self, t: float) -> float:
+        dt = self._dt
+        return math.ceil(t / dt - 1e-9) * dt
+
+    # ----------------------------------------------------------------------------------------------
+    def send(self, t: float, values, t_measured: float | None = None, sensor: str = "") -> None:
+        """Send ``values`` at time ``t`` [s]; ``t_measured`` travels with them (default t)."""
+        c = self.config
+        self.sent += 1
+        tm = t if t_measured is None else t_measured
+        if not self._can:
+            if c.loss_prob and self._uniform() < c.loss_prob:
+                self.lost += 1
+                return
+            arr = t + c.latency_s + (c.jitter_s * self._uniform() if c.jitter_s else 0.0)
+            arr = max(self._ceil(arr), self._last_arrival)  # FIFO
+            self._last_arrival = arr
+            self._push(arr, -1, -1, None, (tm, tuple(values), sensor))
+            return
+        mid = self._msg
+        self._msg += 1
+        frames = pack_frames(values)
+        self._meta[mid] = (tm, len(values), sensor)
+        for i, fr in enumerate(frames):
+            if c.frame_loss_prob and self._uniform() < c.frame_loss_prob:
+                self.lost += 1
+                continue
+            arr = t + c.latency_s + (c.jitter_s * self._uniform() if c.jitter_s else 0.0)
+            if c.reorder_prob and self._uniform() < c.reorder_prob:
+                arr += c.reorder_delay_s
+            # the acquisition task sees a frame at the first poll at or after its arrival
+            arr = math.ceil(arr / self._acq - 1e-9) * self._acq
+            self._push(arr, mid, i, fr, None)
+
+    def _push(self, arr, mid, idx, payload, message) -> None:
+        self._seq += 1
+        item = (arr, self._seq, mid, idx, payload, message)
+        fl = self._inflight
+        if not fl or fl[-1][0] <= arr:
+            fl.append(item)
+        else:
+            bisect.insort(fl, item)
+
+    def pending(self) -> int:
+        return len(self._inflight)
+
+    def next_arrival(self) -> float | None:
+        """Arrival time of the earliest message or frame in flight (None when nothing is)."""
+        return self._inflight[0][0] if self._inflight else None
+
+    # ----------------------------------------------------------------------------------------------
+    def receive(self, t: float) -> list[tuple[float, float, tuple, str]]:
+        """Messages the receiver has at time ``t``: (t_available, t_measured, values, sensor) in order.
+        ``t_available`` is when the receiver got them (the arrival, or the poll that completed the set)."""
+        fl = self._inflight
+        limit = t + 1e-9
+        if not fl or fl[0][0] > limit:
+            return []
+        n = 0
+        while n < len(fl) and fl[n][0] <= limit:
+            n += 1
+        ready, self._inflight = fl[:n], fl[n:]
+        if not self._can:
+            self.delivered += len(ready)
+            return [(it[0], it[5][0], it[5][1], it[5][2]) for it in ready]
+        return self._receive_frames(ready)
+
+    def _receive_frames(self, ready) -> list:
+        c = self.config
+        cap = int(c.rx_buffers)
+        out = []
+        i = 0
+        while i < len(ready):  # one acquisition poll at a time: frames that share an arrival (poll) instant
+            poll = ready[i][0]
+            j = i
+            while j < len(ready) and ready[j][0] == poll:
+                j += 1
+            batch = ready[i:j]
+            if len(batch) > cap:
+                self.overflow += len(batch) - cap
+                batch = batch[:cap]
+            for (_, _, mid, idx, payload, _) in batch:
+                if c.integrity_gate:
+                    if mid <= self._last_complete:
+                        continue  # a late frame of a set already superseded
+                    self._parts.setdefault(mid, {})[idx] = payload
+                else:
+                    self._slots[idx] = (mid, payload)
+                    self._dirty = True
+            if c.integrity_gate:
+                out.extend(self._complete(poll))
+            elif self._dirty:
+                out.append(self._compose(poll))
+            i = j
+        self.delivered += len(out)
+        return out
+
+    def _complete(self, poll: float) -> list:
+        out = []
+        for mid in sorted(self._parts):
+            tm, n, sensor = self._meta[mid]
+            parts = self._parts[mid]
+            if len(parts) == (n + 1) // 2:
+                for old in [k for k in self._parts if k < mid]:  # older incomplete sets: superseded
+                    del self._parts[old]
+                    self._meta.pop(old, None)
+                    self.stale += 1
+                del self._parts[mid]
+                self._meta.pop(mid, None)
+                self._last_complete = mid
+                out.append((poll, tm, unpack_frames([parts[k] for k in sorted(parts)], n), sensor))
+        # forget the metadata of sets that were lost entirely and are now older than the last complete one
+        for old in [k for k in self._meta if k < self._last_complete and k not in self._parts]:
+            del self._meta[old]
+        return out
+
+    def _compose(self, poll: float):
+        """Ungated: the slots as they are now (possibly from different sets)."""
+        self._dirty = False
+        slots = self._slots
+        ids = {mid for mid, _ in slots.values()}
+        newest = max(ids)
+        tm, n, sensor = self._meta.get(newest, (poll, 2 * len(slots), ""))
+        nfr = (n + 1) // 2
+        if len(slots) < nfr:  # the very first set is not complete yet: nothing meaningful to hand over
+            self._dirty = True
+            return (poll, tm, None, sensor)
+        if len(ids) > 1:
+            self.mixed += 1
+        for old in [k for k in self._meta if k < min(ids)]:
+            del self._meta[old]
+        return (poll, tm, unpack_frames([slots[k][1] for k in range(nfr)], n), sensor)
+
+    def counters(self) -> dict[str, int]:
+        return {"sent": self.sent, "delivered": self.delivered, "lost": self.lost, "overflow": self.overflow,
+                "stale": self.stale, "mixed": self.mixed}
+
+
+def make_links(spec: Mapping[str, Any] | None, seed: int, physics_dt: float) -> dict[str, Link]:
+    """Links for the configured paths (paths not named, or ideal, get none: a direct connection)."""
+    from qsim.sensors.suite import sensor_rng
+
+    out = {}
+    for path, sub in dict(spec or {}).items():
+        c = link_config(path, sub)
+        if not c.ideal:
+            out[path] = Link(path, c, sensor_rng(seed, f"link:{path}"), physics_dt)
+    return out
+
+
+def measurement_of(item, name: str) -> Measurement | None:
+    """A received (t_available, t_measured, values, sensor) as a Measurement (None for an empty slot set)."""
+    t_av, tm, values, _ = item
+    if values is None:
+        return None
+    return Measurement(tm, t_av, name, tuple(values), all(math.isfinite(v) for v in values))
+
+
+
