@@ -84,7 +84,8 @@ def _cmd_run(args) -> int:
     from qsim.runner import load_scenario, run_scenario, scenario_from_args, view_from_args
 
     sc = scenario_from_args(load_scenario(args.scenario), args)
-    out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet, view=view_from_args(args))
+    out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet, view=view_from_args(args),
+                       profile=args.profile)
     if any(m["crash_reason"] == "interrupted" for m in out["metrics"].values()):
         return 130
     return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0

@@ -33,6 +33,7 @@ SUMMARY_FIELDS = {
     "max_tilt_rad": ("rad", "max angle between z_B and z_E"),
     "saturation_fraction": ("", "fraction of control samples with a motor voltage at its limit"),
     "crashed": ("", "the run diverged (NaN state or tilt beyond 90°)"),
+    "tracking_failed": ("", "crashed, or the max tracking error exceeded the scenario's tracking_fail_m (0.5 m)"),
     # estimator (— when the loop runs on the true state)
     "est_position_rms_m": ("m", "RMS of ‖ζ̂ − ζ‖ (EKF2 position vs truth)"),
     "est_velocity_rms_mps": ("m/s", "RMS of ‖ζ̇̂ − ζ̇‖ (R_t(η̂) v̂ vs truth, K_E)"),
@@ -46,6 +47,14 @@ SUMMARY_FIELDS = {
     "vision_dropout_s": ("s", "vision samples scheduled but not fused × vision period"),
     "dropout_recovery_s": ("s", "after the last vision outage: time until ‖ζ̂ − ζ‖ ≤ 3σ (σ before the outage)"),
     "rejected_measurements": ("", "malformed (NaN, wrong length) or too-late samples, never fused"),
+    # links and precision (paper Section 8)
+    "link_frames_lost": ("", "messages or CAN frames lost on the links"),
+    "link_mixed_sets": ("", "ungated CAN sets that mixed frames of different measurement sets"),
+    "link_stale_sets": ("", "incomplete CAN sets discarded by the integrity gate"),
+    "imu_held_steps": ("", "control steps without a new IMU sample through its link (the last one held)"),
+    "float64_diff_position_max_m": ("m", "float32 run: max ‖ζ − ζ(float64)‖ on the same seed"),
+    "float64_diff_est_position_max_m": ("m", "float32 run: max ‖ζ̂ − ζ̂(float64)‖"),
+    "float64_diff_u_max_V": ("V", "float32 run: max |u − u(float64)|"),
     "sim_time_s": ("s", "simulated time"),
     "wall_time_s": ("s", "wall-clock time of the loop"),
     "real_time_factor": ("", "sim_time_s / wall_time_s"),
@@ -103,6 +112,10 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
                     help="override a scenario key, e.g. --set filter_pole=2 --set params.vehicle.m=1.5 "
                          "--set controller_params.rotor.d=2.813e-7 (repeatable)")
     ap.add_argument("--summary", metavar="FILE.json", help="write the summary as JSON")
+    ap.add_argument("--profile", action="store_true",
+                    help="time each block (plant, sensors, estimator, guidance, controller) per control period")
+    ap.add_argument("--precision", choices=("float64", "float32"),
+                    help="controller and EKFs in this precision (float32: the summary adds the difference to float64)")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g = ap.add_argument_group("looking at the run (nothing is recorded unless asked)")
     g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: rerun FILE.rrd")
@@ -131,7 +144,7 @@ def scenario_from_args(sc: Scenario, args) -> Scenario:
         if not sep or not key.strip():
             raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
         ov[key.strip()] = parse_value(value.strip())
-    for key in ("duration", "plant", "controller", "params", "estimator"):
+    for key in ("duration", "plant", "controller", "params", "estimator", "precision"):
         v = getattr(args, key, None)
         if v is not None:
             ov[key] = v
@@ -152,10 +165,12 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def format_summary(results: dict[str, dict]) -> str:
+def format_summary(results: dict[str, dict], keys=()) -> str:
+    """The metrics table, one column per run; ``keys``: only these metrics (default: SUMMARY_FIELDS)."""
     labels = list(results)
     rows = [("metric", *labels)]
-    for key, (unit, _) in SUMMARY_FIELDS.items():
+    fields = {k: SUMMARY_FIELDS.get(k, ("", "")) for k in keys} if keys else SUMMARY_FIELDS
+    for key, (unit, _) in fields.items():
         rows.append((f"{key}" + (f" [{unit}]" if unit else ""), *(_fmt(results[l].get(key)) for l in labels)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
@@ -174,7 +189,7 @@ def view_from_args(args):
 
 
 def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, quiet: bool = False,
-                 view=None) -> dict:
+                 view=None, profile: bool = False) -> dict:
     """Run the scenario (and its variants side by side); print and optionally write the summary.
     ``view``: a ``viz.ViewOptions`` (recording and/or figures), None for neither.
     Returns the summary dict. A crashed run is reported, not raised; the recording is closed either way."""
@@ -182,6 +197,7 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
 
     runs = [(label, sc.with_overrides(dict(ov), variants=())) for label, ov in sc.variants] or [(sc.name, sc)]
     results, events, done = {}, {}, {}
+    runs_by_config: dict[str, Any] = {}
     session = None
     if view is not None and view.records:
         from viz.recorder import Session
@@ -192,7 +208,10 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     try:
         for i, (label, variant) in enumerate(runs):
             rec = session.recorder(label if sc.variants else None, i) if session is not None else None
-            res = simulate(variant, seed=seed, recorder=rec)
+            res = simulate(variant, seed=seed, recorder=rec, profile=profile)
+            runs_by_config[_config_key(variant)] = res
+            if variant.precision == "float32":
+                res.metrics.update(_float64_diff(res, variant, seed, runs_by_config))
             results[label] = res.metrics
             events[label] = [[t, e] for t, e in res.events]
             done[label] = res
@@ -216,10 +235,17 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
         Path(summary).write_text(json.dumps(out, indent=2, default=float))
     if not quiet:
         print(f"qsim run {sc.name} (seed {seed}, plant {sc.plant}, params {sc.params}): {sc.description}")
-        print(format_summary(results))
+        print(format_summary(results, sc.summary_metrics))
         for label, m in results.items():
             if m["crashed"]:
                 print(f"CRASH [{label}] at t = {m['crash_time_s']:.2f} s: {m['crash_reason']}")
+        failed = [label for label, m in results.items() if m.get("tracking_failed")]
+        if sc.variants and failed:
+            print(f"first variant whose tracking failed (crash or max error > {sc.tracking_fail_m:g} m): {failed[0]}")
+        if profile:
+            for label, m in results.items():
+                pp = m.get("profile_us", {})
+                print(f"per control period [{label}]: " + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()))
         rec = out.get("recording")
         if rec and rec["file"]:
             print(f"recording written to {rec['file']} (open it with: rerun {rec['file']})")
@@ -237,6 +263,35 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     if session is not None and session.server is not None:
         _serve_until_interrupted(session, quiet)
     return out
+
+
+def _config_key(sc: Scenario) -> str:
+    return json.dumps(sc.to_dict(), sort_keys=True, default=str)
+
+
+def _float64_diff(res, sc: Scenario, seed: int, runs_by_config: dict) -> dict:
+    """The same run in float64 (reused when a variant already flew it): how far float32 took it."""
+    import numpy as np
+
+    from qsim.sim import simulate
+
+    ref_sc = sc.with_overrides({"precision": "float64"})
+    key = _config_key(ref_sc)
+    ref = runs_by_config.get(key)
+    if ref is None:
+        ref = runs_by_config[key] = simulate(ref_sc, seed=seed)
+    m = min(len(res["t"]), len(ref["t"]))
+
+    def maxdiff(name, norm=True):
+        d = res[name][:m] - ref[name][:m]
+        d = np.linalg.norm(d, axis=1) if norm else np.abs(d)
+        d = d[np.isfinite(d)]
+        return float(np.max(d)) if d.size else None
+
+    return {"float64_diff_position_max_m": maxdiff("position"),
+            "float64_diff_est_position_max_m": maxdiff("est_position"),
+            "float64_diff_u_max_V": maxdiff("u_volts", norm=False),
+            "float64_diff_position_rms_m": res.metrics["position_rms_m"] - ref.metrics["position_rms_m"]}
 
 
 def _serve_until_interrupted(session, quiet: bool) -> None:
@@ -272,7 +327,7 @@ def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet,
-                           view=view_from_args(args))
+                           view=view_from_args(args), profile=args.profile)
     except ValueError as exc:
         if os.environ.get("QSIM_DEBUG"):
             raise

@@ -71,6 +71,9 @@ class Scenario:
         links: per-path links (``imu``, ``vision``, ``tachometer``, ``motors``): a preset name
             (``ideal``, ``serial``, ``can``) or a table of :class:`~qsim.links.LinkConfig` fields, see
             README "Implementation realism". Keys ``links.PATH`` and ``links.PATH.FIELD``.
+        tracking_fail_m: a run whose max tracking error exceeds this [m] (or that crashed) is reported as
+            ``tracking_failed``.
+        summary_metrics: the metrics ``qsim run`` prints (all when empty; the JSON summary has all).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
     """
@@ -104,6 +107,8 @@ class Scenario:
     attitude_dt: float | None = None
     control_delay_s: float = 0.0
     links: Mapping[str, Any] = field(default_factory=dict)
+    tracking_fail_m: float = 0.5
+    summary_metrics: tuple[str, ...] = ()
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
 
     def __post_init__(self) -> None:
@@ -163,6 +168,10 @@ class Scenario:
         if not isinstance(self.links, Mapping):
             raise ValueError(f"links: expected a table of per-path links, got {self.links!r}")
         object.__setattr__(self, "links", {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()})
+        tf = self.tracking_fail_m
+        if isinstance(tf, bool) or not isinstance(tf, (int, float)) or not tf > 0:
+            raise ValueError(f"tracking_fail_m: expected a positive number of m, got {tf!r}")
+        object.__setattr__(self, "summary_metrics", tuple(self.summary_metrics))
         if self.precision not in ("float64", "float32"):
             raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
         if not isinstance(self.estimator, bool):

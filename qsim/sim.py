@@ -565,6 +565,8 @@ def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, cr
         "tilt_limited_count": int(ctrl.tilt_limited_count),
         "lift_clamped_count": int(ctrl.lift_clamped_count),
         "crashed": crash is not None and crash[1] != "interrupted",
+        "tracking_failed": (crash is not None and crash[1] != "interrupted")
+        or bool(len(en) and float(np.max(en)) > sc.tracking_fail_m),
         "crash_reason": None if crash is None else crash[1],
         "crash_time_s": None if crash is None else float(crash[0]),
         "rotor_speed_range_radps": [float(np.nanmin(S["rotor_speeds"])), float(np.nanmax(S["rotor_speeds"]))],
