@@ -88,6 +88,14 @@ class LinkConfig(ValidatedConfig):
         if self.rx_buffers != int(self.rx_buffers):
             raise ValueError(f"link.rx_buffers: expected a whole number of mailboxes, got {self.rx_buffers!r}")
 
+    def max_delay(self, physics_dt: float) -> float:
+        """The longest a message can take [s] (latency, jitter, reordering, rounding up to the receiver's
+        poll or physics step)."""
+        d = self.latency_s + self.jitter_s
+        if self.framing == "can":
+            return d + (self.reorder_delay_s if self.reorder_prob > 0 else 0.0) + self.acquisition_period_s
+        return d + physics_dt
+
     @property
     def ideal(self) -> bool:
         return (self.latency_s == 0.0 and self.jitter_s == 0.0 and self.loss_prob == 0.0

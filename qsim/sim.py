@@ -335,7 +335,9 @@ class _Estimation:
         self.outages = vis.outages if vis.enabled else ()
         self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
                                     position0=sc.initial_position, velocity0_W=sc.initial_velocity,
-                                    max_latency_s=vis.latency_s if vis.enabled else 0.0,
+                                    max_latency_s=(vis.latency_s + (links["vision"].config.max_delay(sc.physics_dt)
+                                                                    if links and "vision" in links else 0.0))
+                                    if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)
         self.P1 = np.full((n, 6, 6), np.nan)
         self.P2 = np.full((n, 9, 9), np.nan)

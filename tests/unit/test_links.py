@@ -1,0 +1,118 @@
+"""Links (paper Section 8): latency, FIFO, CAN packing, mailboxes, the integrity gate."""
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from qsim.links import Link, LinkConfig, link_config, pack_frames, unpack_frames
+
+
+def _link(**kw) -> Link:
+    return Link("imu", LinkConfig(**kw), np.random.default_rng(0), physics_dt=1e-3)
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 7])
+def test_latency_of_k_periods_delays_by_exactly_k_samples(k):
+    """Sent every 10 ms, received at the same 10 ms instants: a latency of k·10 ms hands over, at sample j,
+    exactly the message sent at sample j − k (and nothing before sample k)."""
+    link = _link(latency_s=k * 0.01)
+    got = []
+    for j in range(30):
+        link.send(j * 0.01, (float(j),))
+        got.append([v[0] for _, _, v, _ in link.receive(j * 0.01)])
+    for j, vals in enumerate(got):
+        assert vals == ([float(j - k)] if j >= k else []), f"sample {j}: got {vals}, latency {k} periods"
+
+
+def test_serial_link_is_fifo_under_jitter():
+    link = _link(latency_s=0.02, jitter_s=0.015)
+    for j in range(200):
+        link.send(j * 0.005, (float(j),))
+    out = link.receive(10.0)
+    order = [v[0] for _, _, v, _ in out]
+    assert order == sorted(order) and len(order) == 200
+    arrivals = [a for a, _, _, _ in out]
+    assert all(a2 >= a1 for a1, a2 in zip(arrivals, arrivals[1:]))
+    lat = [a - v[0] * 0.005 for a, _, v, _ in out]
+    assert min(lat) >= 0.02 - 1e-9 and max(lat) <= 0.02 + 0.015 + 1e-3 + 1e-9  # + one physics step of rounding
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(min_value=-3e38, max_value=3e38, allow_nan=False), min_size=1, max_size=9))
+def test_can_pack_unpack_round_trips_to_float32(values):
+    """float32 pairs in 8-byte frames: the round trip is exactly float32 rounding (relative error ≤ 2⁻²⁴
+    for normal numbers; absolute ≤ 2⁻¹⁵⁰ below the normal range)."""
+    frames = pack_frames(values)
+    assert len(frames) == (len(values) + 1) // 2 and all(len(f) == 8 for f in frames)
+    back = unpack_frames(frames, len(values))
+    assert back == tuple(float(np.float32(v)) for v in values)
+    for v, b in zip(values, back):
+        assert abs(b - v) <= abs(v) * 2.0**-24 + 2.0**-149, (v, b)
+
+
+def test_can_frame_layout_is_little_endian_float32_pairs():
+    assert pack_frames([1.0, -2.5, 3.0]) == [struct.pack("<ff", 1.0, -2.5), struct.pack("<ff", 3.0, 0.0)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.0, 0.5), st.floats(0.0, 0.5), st.booleans())
+def test_integrity_gate_never_hands_over_a_mixed_set(seed, loss, reorder, jitter):
+    """With the gate every set handed over equals one sent set exactly (after float32 rounding), in order,
+    whatever the frame loss, reordering and jitter."""
+    link = Link("imu", LinkConfig(framing="can", latency_s=2e-4, jitter_s=3e-3 if jitter else 0.0,
+                                  frame_loss_prob=loss, reorder_prob=reorder, reorder_delay_s=4e-3),
+                np.random.default_rng(seed), physics_dt=1e-3)
+    sent = {}
+    received = []
+    for j in range(60):
+        vals = tuple(float(np.float32(j * 10 + i + 0.25)) for i in range(6))
+        sent[vals] = j
+        link.send(j * 0.01, vals, t_measured=j * 0.01)
+        received += link.receive(j * 0.01 + 0.002)
+    received += link.receive(1.0)
+    idx = []
+    for _, tm, vals, _ in received:
+        assert vals in sent, f"handed over a set that was never sent: {vals}"
+        assert math.isclose(tm, sent[vals] * 0.01), "t_measured does not belong to the values"
+        idx.append(sent[vals])
+    assert idx == sorted(idx) and len(set(idx)) == len(idx), f"out of order or repeated: {idx}"
+    assert link.mixed == 0
+
+
+def test_without_the_gate_lost_frames_mix_sets():
+    link = Link("imu", LinkConfig(framing="can", latency_s=2e-4, frame_loss_prob=0.3, integrity_gate=False),
+                np.random.default_rng(1), physics_dt=1e-3)
+    sent = set()
+    mixed_seen = 0
+    for j in range(100):
+        vals = tuple(float(j * 10 + i) for i in range(6))
+        sent.add(vals)
+        link.send(j * 0.01, vals)
+        for _, _, v, _ in link.receive(j * 0.01 + 0.002):
+            if v is not None and v not in sent:
+                mixed_seen += 1
+    assert mixed_seen > 0 and link.mixed == mixed_seen, (mixed_seen, link.mixed)
+
+
+def test_mailboxes_overflow_when_polls_are_too_slow():
+    """20 frames arriving before one poll, 16 mailboxes: 4 are lost (10 two-frame sets sent at once)."""
+    link = Link("imu", LinkConfig(framing="can", acquisition_period_s=0.01), np.random.default_rng(0), 1e-3)
+    for j in range(10):
+        link.send(0.0005, (float(j),) * 4)
+    out = link.receive(0.01)
+    assert link.overflow == 4 and len(out) == 8, (link.overflow, len(out))
+
+
+def test_link_config_presets_and_errors():
+    assert link_config("imu", "serial").latency_s == 0.02
+    assert link_config("motors", {"preset": "can", "frame_loss_prob": 0.1}).framing == "can"
+    with pytest.raises(ValueError, match=r"links\.imu\.jitter_s: expected a non-negative number in s, got -1"):
+        link_config("imu", {"jitter_s": -1})
+    with pytest.raises(ValueError, match=r"links\.vision\.rx_buffers: expected a whole number"):
+        link_config("vision", {"rx_buffers": 2.5})
+    with pytest.raises(ValueError, match="acquisition_period_s: expected a whole multiple of the physics step"):
+        Link("imu", LinkConfig(framing="can", acquisition_period_s=1.5e-3), np.random.default_rng(0), 1e-3)
