@@ -82,19 +82,24 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
 
 
-def bench_full_stack(seconds: float = 10.0, repeats: int = 3) -> dict:
+def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None = None) -> dict:
     """The full stack: MuJoCo 1 kHz, IMU 100 Hz, vision 25 Hz, tachometers, both EKFs, guidance and
     controller at 100 Hz (the ``path`` scenario with the estimator, Table 4 noise). Real-time factor of the
-    plain run (best of ``repeats``) and µs per control period of each block from a profiled run."""
+    plain run (best of ``repeats``) and µs per control period of each block from a profiled run.
+    ``links="can"``: every path over a CAN link (framing, gate) with the control step 2 ms after sampling."""
     from qsim.runner import load_scenario
     from qsim.sim import simulate
 
-    sc = load_scenario("path").with_overrides({"duration": float(seconds), "estimator": True})
+    ov = {"duration": float(seconds), "estimator": True}
+    if links:
+        ov.update({f"links.{p}": links for p in ("imu", "vision", "tachometer", "motors")})
+        ov["control_delay_s"] = 0.002
+    sc = load_scenario("path").with_overrides(ov)
     simulate(sc)  # warm-up
     rtf = max(simulate(sc).metrics["real_time_factor"] for _ in range(repeats))
     prof = min((simulate(sc, profile=True).metrics["profile_us"] for _ in range(repeats)), key=lambda d: d["total"])
-    return {"scenario": "path", "simulated_s": seconds, "real_time_factor": rtf, "target_real_time_factor": 100.0,
-            "per_period_us": prof}
+    return {"scenario": "path", "links": links or "direct", "simulated_s": seconds, "real_time_factor": rtf,
+            "target_real_time_factor": 100.0, "per_period_us": prof}
 
 
 def bench_record(seconds: float = 30.0, repeats: int = 3, scenario: str = "path") -> dict:
@@ -146,6 +151,7 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
         "physics": bench_physics(seconds, repeats),
         "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), max(1, repeats // 2)),
         "full_stack": bench_full_stack(max(5.0, 5 * seconds), max(1, repeats // 2)),
+        "full_stack_can": bench_full_stack(max(5.0, 5 * seconds), max(1, repeats // 2), links="can"),
     }
     if record:
         res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
@@ -171,12 +177,14 @@ def format_bench(res: dict) -> str:
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
-    fs = res.get("full_stack")
-    if fs:
+    for key in ("full_stack", "full_stack_can"):
+        fs = res.get(key)
+        if not fs:
+            continue
         pp = fs["per_period_us"]
         lines += [
-            f"full stack ({fs['scenario']}, {fs['simulated_s']:g} s: MuJoCo 1 kHz, IMU 100 Hz, vision 25 Hz, "
-            "EKF1 + EKF2, control 100 Hz)",
+            f"full stack, {fs.get('links', 'direct')} links ({fs['scenario']}, {fs['simulated_s']:g} s: MuJoCo 1 kHz, "
+            "IMU 100 Hz, vision 25 Hz, EKF1 + EKF2, control 100 Hz)",
             f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×)",
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),

@@ -127,7 +127,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     """Run ``scenario``; ``seed`` seeds every random source (none yet with the true-state loop).
 
     ``plant``: optionally a ready plant (otherwise built from the scenario's kind and parameters).
-    ``profile``: time each block (plant, guidance, controller) and report µs per control period in
+    ``profile``: time each block (plant, sensors (with the sending side of links), estimator (with the
+    receiving side), guidance, controller, recorder) and report µs per control period in
     ``metrics["profile_us"]`` (adds a few perf_counter calls per period).
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -163,7 +164,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     events: list[tuple[float, str]] = []
     crash = None
     clock = time.perf_counter
-    cost = {"plant": 0.0, "sensors": 0.0, "estimator": 0.0, "guidance": 0.0, "controller": 0.0}
+    cost = {"plant": 0.0, "sensors": 0.0, "estimator": 0.0, "guidance": 0.0, "controller": 0.0, "recorder": 0.0}
     flushed = 0
     if recorder is not None:
         recorder.begin(sc, S, plant_params)
@@ -236,10 +237,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if profile:
                 cost["plant"] += clock() - c3
             if recorder is not None and k + 1 - flushed >= chunk:
+                c4 = clock()
                 if est is not None:
                     est.fill(flushed, k + 1, S)
                 recorder.flush(flushed, k + 1, events)
                 flushed = k + 1
+                cost["recorder"] += clock() - c4
         else:
             k = n
     except KeyboardInterrupt:
