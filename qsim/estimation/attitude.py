@@ -26,7 +26,9 @@ from filterpy.kalman import ExtendedKalmanFilter
 __all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "wrap_pi", "block_update", "scalars", "MATH32", "MATH64"]
 
 _TWO_PI = 2.0 * math.pi
-_DIAG3 = (np.arange(3), np.arange(3))
+# flat indices of the entries a prediction rewrites: rows 0-2 of F (EKF1), the attitude block of Q
+_F1_IDX = np.array([r * 6 + c for r in range(3) for c in range(6)])
+_Q1_IDX = np.array([r * 6 + c for r in range(3) for c in range(3)])
 
 
 def wrap_pi(a: float) -> float:
@@ -69,9 +71,9 @@ def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
     Joseph form, (I − KC) P (I − KC)ᵀ + r K Kᵀ, evaluated as A − (A Cᵀ − r K) Kᵀ with A = (I − KC) P
     (the same products, regrouped). Returns (x⁺ list, P⁺, S (3, 3), NIS = νᵀ S⁻¹ ν)."""
     i1 = i0 + 3
-    S = P[i0:i1, i0:i1].copy()
-    S[_DIAG3] += r
-    a, b, c, _, d, e, _, _, f = scalars(S)
+    a, b, c, _, d, e, _, _, f = scalars(P[i0:i1, i0:i1])
+    a, d, f = a + r, d + r, f + r
+    S = np.array(((a, b, c), (b, d, e), (c, e, f)), dtype=P.dtype)
     # S⁻¹ by cofactors (S is symmetric positive definite)
     A_, B_, C_ = d * f - e * e, c * e - b * f, b * e - c * d
     idet = 1.0 / (a * A_ + b * B_ + c * C_)
@@ -90,8 +92,8 @@ def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
 
 def _blocks(x, u, As, T, q_gyro, M=MATH64):
     """The prediction's pieces: new state, F's changing rows, Q's attitude block.
-    Returns (x_new (6 floats), rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (3x6 nested),
-    T² σ_ω R_r⁻¹R_r⁻ᵀ (3x3 nested))."""
+    Returns (x_new (6 floats), rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (18 floats, row-major),
+    T² σ_ω R_r⁻¹R_r⁻ᵀ (9 floats, row-major))."""
     phi, th, psi, b0, b1, b2 = x
     d0, d1, d2 = u[0] - b0, u[1] - b1, u[2] - b2
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = As
@@ -116,13 +118,14 @@ def _blocks(x, u, As, T, q_gyro, M=MATH64):
          (cf * a10 - sf * a20, cf * a11 - sf * a21, cf * a12 - sf * a22),
          (m21 * a10 + m22 * a20, m21 * a11 + m22 * a21, m21 * a12 + m22 * a22))
     mT = -T
-    # rows 0-2 of F: [I + T J | −T M]
-    Frows = ((Fa[0][0], Fa[0][1], 0.0, mT * M[0][0], mT * M[0][1], mT * M[0][2]),
-             (Fa[1][0], 1.0, 0.0, mT * M[1][0], mT * M[1][1], mT * M[1][2]),
-             (Fa[2][0], Fa[2][1], 1.0, mT * M[2][0], mT * M[2][1], mT * M[2][2]))
+    # rows 0-2 of F, row-major: [I + T J | −T M]
+    Frows = (Fa[0][0], Fa[0][1], 0.0, mT * M[0][0], mT * M[0][1], mT * M[0][2],
+             Fa[1][0], 1.0, 0.0, mT * M[1][0], mT * M[1][1], mT * M[1][2],
+             Fa[2][0], Fa[2][1], 1.0, mT * M[2][0], mT * M[2][1], mT * M[2][2])
     T2 = T * T * q_gyro
-    # R_r⁻¹ R_r⁻ᵀ = [[1 + tan²Θ, 0, tanΘ/cosΘ], [0, 1, 0], [tanΘ/cosΘ, 0, 1/cos²Θ]]
-    Qa = ((T2 * (1.0 + tt * tt), 0.0, T2 * tt * ict), (0.0, T2, 0.0), (T2 * tt * ict, 0.0, T2 * ict * ict))
+    # R_r⁻¹ R_r⁻ᵀ = [[1 + tan²Θ, 0, tanΘ/cosΘ], [0, 1, 0], [tanΘ/cosΘ, 0, 1/cos²Θ]], row-major
+    q02 = T2 * tt * ict
+    Qa = (T2 * (1.0 + tt * tt), 0.0, q02, 0.0, T2, 0.0, q02, 0.0, T2 * ict * ict)
     return x_new, Frows, Qa
 
 
@@ -162,11 +165,11 @@ class AttitudeEKF:
             u = tuple(self._dt.type(v) for v in u)
         x_new, Frows, Qa = _blocks(self.x, u, self._As, T, self.q_gyro, self._M)
         F, Q, P, W = self._F, self._Q, self.P, self._W
-        F[0:3] = Frows
+        F.reshape(-1).put(_F1_IDX, Frows)  # a view: F is C-contiguous
         if T != self._T:
             Q[3:6, 3:6] = np.eye(3, dtype=self._dt) * (T * T * self.q_bias)
             self._T = T
-        Q[0:3, 0:3] = Qa
+        Q.reshape(-1).put(_Q1_IDX, Qa)
         np.matmul(F, P, out=W)
         np.matmul(W, F.T, out=P)
         P += Q

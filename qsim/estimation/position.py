@@ -55,6 +55,11 @@ def coupling_block(eta, P_eta, g: float, T: float, tau: float, M=MATH64):
     return ((m00, m01, m02), (m01, m11, m12), (m02, m12, m22))
 
 
+# flat indices (9x9, row-major) of the entries a prediction rewrites
+_F2_IDX = np.array([r * 9 + c for r in (0, 1, 2, 6, 7, 8) for c in range(3)])
+_Q2_IDX = np.array([r * 9 + c for r in range(3) for c in range(3)])
+
+
 class PositionEKF:
     """EKF2, structured implementation.
 
@@ -114,19 +119,18 @@ class PositionEKF:
         ]
         F, P, W = self._F, self.P, self._W
         Tx, Ty, Tz = T * wx, T * wy, T * wz
-        # column block 0-2 of F: I − T[ω̂×] on top, 0, T R_t(η̂) at the bottom
-        F[:, 0:3] = ((1.0, Tz, -Ty), (-Tz, 1.0, Tx), (Ty, -Tx, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                     (0.0, 0.0, 0.0), (T * r00, T * r01, T * r02), (T * r10, T * r11, T * r12),
-                     (T * r20, T * r21, T * r22))
+        # column block 0-2 of F: I − T[ω̂×] in rows 0-2, T R_t(η̂) in rows 6-8 (rows 3-5 stay 0)
+        F.reshape(-1).put(_F2_IDX, (1.0, Tz, -Ty, -Tz, 1.0, Tx, Ty, -Tx, 1.0, T * r00, T * r01, T * r02,
+                                    T * r10, T * r11, T * r12, T * r20, T * r21, T * r22))
         np.matmul(F, P, out=W)
         np.matmul(W, F.T, out=P)
         if Q_extra is None:
             P += self._Q0
         else:
-            Q = self._Q
             q = self._qv
             (e00, e01, e02), (_, e11, e12), (_, _, e22) = Q_extra
-            Q[0:3, 0:3] = ((q + e00, e01, e02), (e01, q + e11, e12), (e02, e12, q + e22))
+            Q = self._Q
+            Q.reshape(-1).put(_Q2_IDX, (q + e00, e01, e02, e01, q + e11, e12, e02, e12, q + e22))
             P += Q
 
     def update(self, y, r: float):

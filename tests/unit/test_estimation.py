@@ -74,7 +74,7 @@ def test_ekf1_jacobian_matches_finite_differences(seed):
     x = np.concatenate([rng.normal(0, 0.4, 3), rng.normal(0, 0.05, 3)])
     u, T = tuple(rng.normal(0, 1.0, 3)), 0.01
     _, Frows, _ = _blocks(list(x), u, tuple(As.ravel()), T, 1.0)
-    F = np.vstack([np.array(Frows), np.hstack([np.zeros((3, 3)), I3])])
+    F = np.vstack([np.array(Frows).reshape(3, 6), np.hstack([np.zeros((3, 3)), I3])])
     h = 1e-6
     Fd = np.column_stack([(_f1(x + h * e, u, As, T) - _f1(x - h * e, u, As, T)) / (2 * h) for e in np.eye(6)])
     err = np.max(np.abs(F - Fd))
