@@ -158,3 +158,19 @@ def test_ground_contact_at_speed_is_a_crash():
     })
     m = simulate(sc).metrics
     assert m["crashed"] and "ground contact" in m["crash_reason"], m
+
+
+def test_coherent_set_fails_once_the_rotor_reaction_torque_is_modelled():
+    """Physics finding (README "Parameters"): with d = I_r k_Ω,2 the yaw drag authority 2 d Ω_h (2.5e-4 N m per
+    rad/s) is smaller than the frame's reaction to rotor acceleration (≈ 4.2e-4 N m per rad/s at the motor's
+    0.13 s time constant), which eq. (10) and the controller ignore. The analytic plant without that reaction
+    flies `point` (EQUATIONS.md §4 case E: Ω ∈ [427.3, 456.8] rad/s); with it (as on MuJoCo) the motors
+    saturate. If the plant or the controller gained the reaction term, this test would tell."""
+    from qsim.plant.analytic import AnalyticPlant
+
+    sc = load_scenario("point").with_overrides({"params": "coherent", "plant": "analytic", "duration": 5.0})
+    ok = simulate(sc).metrics
+    bad = simulate(sc, plant=AnalyticPlant(sc.plant_params(), sc.physics_dt, rotor_coupling=True)).metrics
+    lo, hi = ok["rotor_speed_range_radps"]
+    assert ok["saturation_fraction"] == 0 and 425 < lo and hi < 458, ok["rotor_speed_range_radps"]
+    assert bad["saturation_fraction"] > 0.5, bad["saturation_fraction"]
