@@ -90,6 +90,28 @@ def _cmd_run(args) -> int:
     return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0
 
 
+def _cmd_view(args) -> int:
+    from viz import view
+
+    if args.screenshot is None:
+        for flag, given in (("--wait", args.wait is not None), ("--size", args.size is not None),
+                            ("--json", args.json is not None)):
+            if given:
+                raise ValueError(f"{flag}: only used with --screenshot, got {flag} without it")
+        if view.has_display():
+            return view.open_native(args.file)
+        view.serve(args.file, print_url=lambda line: print(line, flush=True))
+        return 0
+    shown = view.screenshot(args.file, args.screenshot, wait_s=120.0 if args.wait is None else args.wait,
+                            size=view.parse_size(args.size or "x".join(map(str, view.DEFAULT_SIZE))))
+    print(shown.summary())
+    print(f"screenshot written to {args.screenshot} ({shown.size[0]}x{shown.size[1]})")
+    if args.json:
+        Path(args.json).write_text(shown.to_json())
+        print(f"wrote {args.json}")
+    return 0 if shown.loaded else 1
+
+
 def _cmd_list(args) -> int:
     from qsim.runner import list_scenarios
 
@@ -121,6 +143,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=_cmd_list)
+
+    v = sub.add_parser("view", help="open a recording in the rerun viewer, or screenshot it headless",
+                       description="Open FILE.rrd in the native rerun viewer (with a display), or serve it to a "
+                                   "web viewer and print the URL (without one); with --screenshot, open it in "
+                                   "headless chromium, wait until the viewer shows all of it, and save the page.")
+    v.add_argument("file", metavar="FILE.rrd", help="a recording, e.g. from qsim run ... --record FILE.rrd")
+    v.add_argument("--screenshot", metavar="OUT.png", help="save the web viewer's page as a PNG (needs chromium and playwright)")
+    v.add_argument("--wait", type=float, metavar="S", help="give up waiting for the viewer after S s (default 120)")
+    v.add_argument("--size", metavar="WxH", help="browser viewport in px (default 1600x1000)")
+    v.add_argument("--json", metavar="FILE", help="write what the viewer showed (recording, timelines, views, entities) as JSON")
+    v.set_defaults(func=_cmd_view)
 
     b = sub.add_parser("bench", help="throughput benchmark (ratios measured in one run)")
     b.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat (default 2)")

@@ -32,7 +32,7 @@ from viz.blueprint import build_blueprint
 from viz.geometry import quat_xyzw_from_rpy, vehicle_geoms, wxyz_to_xyzw
 from viz.options import DEFAULT_BIND, DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, ViewOptions
 
-__all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "SaturationEvents", "VisionDropoutEvents",
+__all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "rerun_cli", "SaturationEvents", "VisionDropoutEvents",
            "APPLICATION_ID"]
 
 APPLICATION_ID = "qsim"
@@ -319,8 +319,9 @@ def _grid(pts: np.ndarray, spacing: float = 0.5, margin: float = 1.0) -> list[np
 
 
 def web_server_command(bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_PORT,
-                       web_port: int = DEFAULT_WEB_PORT) -> list[str]:
-    """The ``rerun`` command that hosts the web viewer and its gRPC server, both on ``bind``.
+                       web_port: int = DEFAULT_WEB_PORT, sources: tuple[str, ...] = ()) -> list[str]:
+    """The ``rerun`` command that hosts the web viewer and its gRPC server, both on ``bind``, serving
+    ``sources`` (.rrd files) to every viewer that connects, then whatever SDKs stream to it.
 
     The SDK's own ``serve_web_viewer`` listens on every interface and has no address argument, so
     ``--serve`` runs the CLI, which takes ``--bind``, and streams to it as a client.
@@ -329,23 +330,26 @@ def web_server_command(bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_P
         socket.getaddrinfo(bind, None)
     except (socket.gaierror, UnicodeError):
         raise ValueError(f"--bind: expected an IP address or host name to listen on, got {bind!r}") from None
-    return [_rerun_cli(), "--serve-web", "--bind", bind, "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
+    return [rerun_cli(), *map(str, sources), "--serve-web", "--bind", bind, "--port", str(grpc_port),
+            "--web-viewer-port", str(web_port)]
 
 
-def _rerun_cli() -> str:
+def rerun_cli() -> str:
+    """The rerun binary that came with rerun-sdk (else ``rerun`` on PATH); ValueError when there is none."""
     # the binary itself, not the `rerun` console script: that wrapper runs the binary as its own child,
     # which would outlive a terminated wrapper
     try:
-        import rerun_cli
+        import rerun_cli as package
 
-        exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        exe = Path(package.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
         if exe.is_file():
             return str(exe)
     except ImportError:
         pass
-    found = shutil.which("rerun")
+    beside = Path(sys.executable).parent / "rerun"  # this environment's console script before PATH's
+    found = str(beside) if beside.is_file() else shutil.which("rerun")
     if found is None:
-        raise ValueError("--serve: expected the rerun command line (from rerun-sdk) on PATH, found none")
+        raise ValueError("rerun: expected the rerun command line (from rerun-sdk) on PATH, found none")
     return found
 
 
@@ -353,10 +357,13 @@ class WebServer:
     """A ``rerun --serve-web`` child process (web viewer + gRPC server on ``bind``), ours to stop."""
 
     def __init__(self, bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_PORT, web_port: int = DEFAULT_WEB_PORT,
-                 timeout_s: float = 15.0) -> None:
+                 timeout_s: float = 15.0, *, sources: tuple[str, ...] = (), flag: str = "--serve",
+                 env: dict[str, str] | None = None) -> None:
+        """``sources``: .rrd files to serve; ``flag``: the option named in errors; ``env``: extra
+        environment variables for the server process."""
         self.bind, self.grpc_port, self.web_port = bind, grpc_port, web_port
-        cmd = web_server_command(bind, grpc_port, web_port)
-        env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "0"))
+        cmd = web_server_command(bind, grpc_port, web_port, sources)
+        env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "0"), **(env or {}))
         # its own process group: Ctrl-C in the terminal reaches qsim, which then stops the server (and
         # anything the server started) through the group
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -364,14 +371,14 @@ class WebServer:
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         self.host = host
         deadline = time.monotonic() + timeout_s
-        while not _port_open(host, grpc_port):
+        while not (_port_open(host, grpc_port) and _port_open(host, web_port)):
             if self.proc.poll() is not None:
-                raise ValueError(f"--serve: the rerun web viewer exited (code {self.proc.returncode}); "
+                raise ValueError(f"{flag}: the rerun web viewer exited (code {self.proc.returncode}); "
                                  f"expected it to listen on {bind}:{grpc_port} and {bind}:{web_port} (ports in use?)")
             if time.monotonic() > deadline:
                 self.stop()
-                raise ValueError(f"--serve: expected the rerun web viewer to listen on {bind}:{grpc_port} within "
-                                 f"{timeout_s:g} s, it did not")
+                raise ValueError(f"{flag}: expected the rerun web viewer to listen on {bind}:{grpc_port} and "
+                                 f"{bind}:{web_port} within {timeout_s:g} s, it did not")
             time.sleep(0.05)
 
     @property
