@@ -213,6 +213,20 @@ def listening(port: int) -> bool:
         return False
 
 
+def viewer_connected(watch: ProcessWatch) -> bool:
+    """A browser holds a connection to the gRPC port of the rerun server the watch has seen."""
+    import re
+
+    ports = {int(m.group(1)) for c in list(watch.seen.values()) if "--serve-web" in c
+             for m in [re.search(r"--port (\d+)", c)] if m}
+    try:
+        rows = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    except OSError:
+        return False
+    # local address HEX_IP:HEX_PORT, state 01 = ESTABLISHED
+    return any(r.split()[3] == "01" and int(r.split()[1].split(":")[1], 16) in ports for r in rows)
+
+
 def ports_of(url: str) -> tuple[int, int]:
     web = urlsplit(url).port
     grpc = urlsplit(unquote(parse_qs(urlsplit(url).query)["url"][0])).port
@@ -309,7 +323,7 @@ def test_the_check_fails_without_the_blueprint_or_without_data(recordings, tmp_p
 
 
 @pytest.mark.parametrize("how, when", [
-    pytest.param("SIGINT to the group (Ctrl-C)", "--type=renderer", marks=needs_browser),  # the page is loading
+    pytest.param("SIGINT to the group (Ctrl-C)", "connected", marks=needs_browser),  # the page is loading the file
     pytest.param("SIGTERM to qsim", "chromium", marks=needs_browser),  # the browser is starting
 ])
 def test_an_interrupted_view_leaves_nothing_running(recordings, tmp_path, how, when):
@@ -318,7 +332,7 @@ def test_an_interrupted_view_leaves_nothing_running(recordings, tmp_path, how, w
                            start_new_session=True)  # its own group, as a shell's foreground job is
     try:
         deadline = time.monotonic() + 60
-        while not watch.has(when):
+        while not (viewer_connected(watch) if when == "connected" else watch.has(when)):
             assert p.poll() is None, p.communicate()
             assert time.monotonic() < deadline, f"no process with {when!r} within 60 s"
             time.sleep(0.1)
