@@ -1,5 +1,6 @@
 """Looking at a run: rerun recordings with a default blueprint (:mod:`viz.recorder`, layout in
-:mod:`viz.layout`, :mod:`viz.blueprint`) and report figures (:mod:`viz.plots`).
+:mod:`viz.layout`, :mod:`viz.blueprint`), report figures (:mod:`viz.plots`), and ``qsim view``
+(:mod:`viz.view`: a recording in the native or web viewer, or screenshotted in headless chromium).
 
 A plain ``qsim run`` imports none of this; the runner imports it when a recording or figures are
 asked for. Importing :mod:`viz` itself is cheap: rerun and matplotlib load with the submodules.

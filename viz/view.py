@@ -392,7 +392,7 @@ class Shown:
     viewer_version: str | None
     screenshot: str
     size: tuple[int, int]
-    console_errors: list[str] = field(default_factory=list)
+    page_errors: list[str] = field(default_factory=list)  # uncaught exceptions in the page
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, ensure_ascii=False)
@@ -454,7 +454,8 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
                     errors: list[str] = []
                     page.on("pageerror", lambda e: errors.append(" ".join(str(e).split())[:300]))
                     page.goto(url, timeout=max(1.0, deadline - time.monotonic()) * 1e3)
-                    state, entities, todo, seconds = _poll(page, info, deadline, PlaywrightError)
+                    state, entities, todo = _poll(page, info, deadline, PlaywrightError)
+                    seconds = time.monotonic() - t0  # from starting the server to the viewer showing the file
                     png = _settled_png(page, deadline) if not todo else page.screenshot()
                     Path(out).write_bytes(png)
                 finally:
@@ -464,28 +465,28 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
             server.stop()
         _stop_marked(token)
     return Shown(
-        file=str(path), url=url, loaded=not todo, seconds=seconds if not todo else time.monotonic() - t0,
+        file=str(path), url=url, loaded=not todo, seconds=seconds,
         pending=todo, application_id=(state.active_store_id or "::").split(":")[1] if state else None,
         active_recording=state.active_store_id if state else None,
         timelines={t.name: [t.start, t.end] for r in (state.recordings if state else ())
                    if r.store_id == state.active_store_id for t in r.timelines},
         views=[asdict(v) for v in (state.views if state else ())], entities=sorted(entities or []),
         viewer_version=state.viewer_version if state else None, screenshot=str(out), size=tuple(size),
-        console_errors=errors)
+        page_errors=errors)
 
 
 def _poll(page, info: RecordingInfo, deadline: float, error_type):
-    """Poll the viewer's state until it shows all of ``info`` or ``deadline`` passes."""
-    t0 = time.monotonic()
+    """Poll the viewer's state until it shows all of ``info`` or ``deadline`` passes: (state, entities,
+    what is still missing)."""
     state, entities, todo = None, None, ["the viewer did not start"]
     try:
         page.wait_for_function(_READY_JS, timeout=max(1.0, deadline - time.monotonic()) * 1e3, polling=250)
     except error_type:
-        return state, entities, todo, time.monotonic() - t0
+        return state, entities, todo
     while True:
         panic = page.evaluate(_PANIC_JS)
         if panic:
-            return state, entities, [f"the viewer crashed: {' '.join(str(panic).split())[:300]}"], time.monotonic() - t0
+            return state, entities, [f"the viewer crashed: {' '.join(str(panic).split())[:300]}"]
         state = decode_state(bytes(page.evaluate(_STATE_JS)))
         todo = pending(state, info)
         if not todo:
@@ -495,7 +496,7 @@ def _poll(page, info: RecordingInfo, deadline: float, error_type):
                 entities = []
             todo = pending(state, info, entities)
         if not todo or time.monotonic() > deadline:
-            return state, entities, todo, time.monotonic() - t0
+            return state, entities, todo
         time.sleep(POLL_S)
 
 

@@ -36,7 +36,7 @@ from viz.view import find_chromium  # noqa: E402
 try:
     import playwright.sync_api  # noqa: F401
 
-    _NO_BROWSER = None if find_chromium() else "no chromium on PATH (Debian: apt-get install chromium)"
+    _NO_BROWSER = None if find_chromium() else "no chromium on PATH or in $QSIM_CHROMIUM (Debian: apt-get install chromium)"
 except ImportError:
     _NO_BROWSER = "playwright is not installed (pip install 'playwright>=1.40')"
 
@@ -273,6 +273,38 @@ def test_view_user_errors_exit_2_with_one_line(recordings, tmp_path, make, extra
     for w in words:
         assert w in lines[0], (w, lines[0])
     assert not (tmp_path / "out.png").exists()
+
+
+def test_view_without_a_display_serves_the_file_until_ctrl_c(recordings):
+    from urllib.request import urlopen
+
+    path, _ = recordings["full"]
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    token = uuid.uuid4().hex
+    p = subprocess.Popen([sys.executable, "-m", "qsim.cli", "view", str(path)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=dict(env, **{TOKEN_VAR: token}), start_new_session=True)
+    watch = ProcessWatch(p.pid, token)
+    try:
+        line = p.stdout.readline()
+        assert "web viewer for" in line and "Ctrl-C to stop" in line, (line, p.poll())
+        url = next(w for w in line.split() if w.startswith("http://"))
+        web, grpc = ports_of(url)
+        assert urlsplit(url).hostname == "127.0.0.1" and listening(grpc), url
+        with urlopen(f"http://127.0.0.1:{web}/", timeout=10) as r:
+            assert b"re_viewer" in r.read(), "the web viewer's page does not load its wasm app"
+        deadline = time.monotonic() + 10
+        while not watch.has("--serve-web") and time.monotonic() < deadline:  # the watch has sampled it
+            time.sleep(0.05)
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        watch.stop()
+    assert p.returncode == 0 and "Traceback" not in err, (p.returncode, err)
+    assert watch.has("--serve-web") and watch.left() == [], watch.seen
+    assert not listening(web) and not listening(grpc)
 
 
 # ------------------------------------------------------------------------------------------------
