@@ -270,9 +270,10 @@ def pending(state: ViewerState, info: RecordingInfo, entities: list[str] | None 
                 out.append(f"timeline {name}: {t.start}..{t.end} of {start}..{end}")
     if state.active_store_id not in info.store_ids:
         out.append(f"active recording is {state.active_store_id}, expected one of {', '.join(info.store_ids)}")
-    missing_views = Counter(info.blueprint_views) - Counter(v.name for v in state.views)
+    missing_views = sorted(Counter(info.blueprint_views) - Counter(v.name for v in state.views))
     if missing_views:
-        out.append(f"views not shown: {', '.join(sorted(missing_views))}")
+        more = f" and {len(missing_views) - 3} more" if len(missing_views) > 3 else ""
+        out.append(f"views not shown: {', '.join(missing_views[:3])}{more}")
     if entities is not None:
         gone = info.entities - set(entities)
         if gone:
@@ -447,14 +448,22 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
                                env=marked)
             url = f"{server.web_url}&renderer=webgl&persist=0"
             with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=chromium, args=list(CHROMIUM_ARGS), headless=True,
-                                             env=dict(os.environ, **marked))
+                try:
+                    browser = pw.chromium.launch(executable_path=chromium, args=list(CHROMIUM_ARGS), headless=True,
+                                                 env=dict(os.environ, **marked))
+                except PlaywrightError as exc:
+                    first = next((ln for ln in str(exc).splitlines() if ln.strip()), "")
+                    raise ValueError(f"--screenshot: expected {chromium} to start headless, it did not: {first}") from None
                 try:
                     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
                     errors: list[str] = []
                     page.on("pageerror", lambda e: errors.append(" ".join(str(e).split())[:300]))
-                    page.goto(url, timeout=max(1.0, deadline - time.monotonic()) * 1e3)
-                    state, entities, todo = _poll(page, info, deadline, PlaywrightError)
+                    try:
+                        page.goto(url, timeout=max(1.0, deadline - time.monotonic()) * 1e3)
+                        state, entities, todo = _poll(page, info, deadline, PlaywrightError)
+                    except PlaywrightError as exc:  # the page did not load at all
+                        state, entities = None, None
+                        todo = [f"the page did not load: {next(iter(str(exc).splitlines()), '')}"]
                     seconds = time.monotonic() - t0  # from starting the server to the viewer showing the file
                     png = _settled_png(page, deadline) if not todo else page.screenshot()
                     Path(out).write_bytes(png)
@@ -466,7 +475,7 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
         _stop_marked(token)
     return Shown(
         file=str(path), url=url, loaded=not todo, seconds=seconds,
-        pending=todo, application_id=(state.active_store_id or "::").split(":")[1] if state else None,
+        pending=todo, application_id=state.active_store_id.split(":")[1] if state and state.active_store_id else None,
         active_recording=state.active_store_id if state else None,
         timelines={t.name: [t.start, t.end] for r in (state.recordings if state else ())
                    if r.store_id == state.active_store_id for t in r.timelines},

@@ -247,6 +247,9 @@ def ports_of(url: str) -> tuple[int, int]:
     ("full", ["--screenshot", "OUT.jpg"], ["--screenshot", ".png", "out.jpg"]),
     ("full", ["--screenshot", "OUT.png", "--chromium-missing"], ["expected a chromium browser", "found none"]),
     ("full", ["--screenshot", "OUT.png", "--playwright-missing"], ["expected the playwright package"]),
+    pytest.param("full", ["--screenshot", "OUT.png", "--chromium-broken"], ["expected /bin/false to start headless"],
+                 marks=pytest.mark.skipif(_NO_BROWSER is not None and "playwright" in _NO_BROWSER,
+                                          reason="needs playwright")),
 ])
 def test_view_user_errors_exit_2_with_one_line(recordings, tmp_path, make, extra, words):
     files = {None: tmp_path / "missing.rrd", "text": tmp_path / "notes.txt", "garbage": tmp_path / "garbage.rrd",
@@ -257,9 +260,11 @@ def test_view_user_errors_exit_2_with_one_line(recordings, tmp_path, make, extra
     if make == "garbage":
         f.write_bytes(b"RRF2 but nothing after it")
     env = dict(os.environ)
-    args = [a.replace("OUT", str(tmp_path / "out")) for a in extra if not a.endswith("-missing")]
+    args = [a.replace("OUT", str(tmp_path / "out")) for a in extra if not a.startswith(("--chromium-", "--playwright-"))]
     if "--chromium-missing" in extra:
         env["QSIM_CHROMIUM"] = str(tmp_path / "no-such-chromium")
+    if "--chromium-broken" in extra:
+        env["QSIM_CHROMIUM"] = "/bin/false"  # exits at once: playwright's launch fails
     if "--playwright-missing" in extra:
         code = ("import sys; sys.modules['playwright'] = None; sys.modules['playwright.sync_api'] = None; "
                 "from qsim.cli import main; sys.exit(main(sys.argv[1:]))")
