@@ -149,10 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "web viewer and print the URL (without one); with --screenshot, open it in "
                                    "headless chromium, wait until the viewer shows all of it, and save the page.")
     v.add_argument("file", metavar="FILE.rrd", help="a recording, e.g. from qsim run ... --record FILE.rrd")
-    v.add_argument("--screenshot", metavar="OUT.png", help="save the web viewer's page as a PNG (needs chromium and playwright)")
+    v.add_argument("--screenshot", metavar="OUT.png",
+                   help="save the web viewer's page as a PNG (needs chromium and playwright)")
     v.add_argument("--wait", type=float, metavar="S", help="give up waiting for the viewer after S s (default 120)")
     v.add_argument("--size", metavar="WxH", help="browser viewport in px (default 1600x1000)")
-    v.add_argument("--json", metavar="FILE", help="write what the viewer showed (recording, timelines, views, entities) as JSON")
+    v.add_argument("--json", metavar="FILE",
+                   help="with --screenshot: write what the viewer showed (timelines, views, entities) as JSON")
     v.set_defaults(func=_cmd_view)
 
     b = sub.add_parser("bench", help="throughput benchmark (ratios measured in one run)")

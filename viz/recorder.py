@@ -32,7 +32,8 @@ from viz.blueprint import build_blueprint
 from viz.geometry import quat_xyzw_from_rpy, vehicle_geoms, wxyz_to_xyzw
 from viz.options import DEFAULT_BIND, DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, ViewOptions
 
-__all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "rerun_cli", "SaturationEvents", "VisionDropoutEvents",
+__all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "rerun_cli", "SaturationEvents",
+           "VisionDropoutEvents",
            "APPLICATION_ID"]
 
 APPLICATION_ID = "qsim"
@@ -335,7 +336,8 @@ def web_server_command(bind: str = DEFAULT_BIND, grpc_port: int = DEFAULT_GRPC_P
 
 
 def rerun_cli() -> str:
-    """The rerun binary that came with rerun-sdk (else ``rerun`` on PATH); ValueError when there is none."""
+    """The rerun binary that came with rerun-sdk, else the ``rerun`` beside this Python, else on PATH;
+    ValueError when there is none."""
     # the binary itself, not the `rerun` console script: that wrapper runs the binary as its own child,
     # which would outlive a terminated wrapper
     try:
@@ -349,7 +351,7 @@ def rerun_cli() -> str:
     beside = Path(sys.executable).parent / "rerun"  # this environment's console script before PATH's
     found = str(beside) if beside.is_file() else shutil.which("rerun")
     if found is None:
-        raise ValueError("rerun: expected the rerun command line (from rerun-sdk) on PATH, found none")
+        raise ValueError("expected the rerun command line (from rerun-sdk) beside this Python or on PATH, found none")
     return found
 
 

@@ -82,7 +82,8 @@ def read_recording(path: str | os.PathLike) -> RecordingInfo:
         reader = rr.chunk.RrdReader(p)
         recordings, blueprints = reader.recordings(), reader.blueprints()
         if not recordings:
-            raise ValueError(f"FILE: expected a rerun recording with at least one recording in it, got none in {str(path)!r}")
+            raise ValueError(f"FILE: expected a rerun recording with at least one recording in it, "
+                             f"got none in {str(path)!r}")
         timelines: dict[str, tuple[int, int]] = {}
         entities: set[str] = set()
         for store in recordings:
@@ -417,7 +418,8 @@ def _fmt_range(name: str, r) -> str:
 _STATE_JS = "() => Array.from(window._handle.viewer_state())"
 _CONTROL_JS = "async (req) => Array.from(await window._handle.viewer_control(new Uint8Array(req)))"
 _READY_JS = "() => window._handle !== undefined && typeof window._handle.viewer_state === 'function'"
-_PANIC_JS = "() => window._handle !== undefined && window._handle.has_panicked() ? window._handle.panic_message() : null"
+_PANIC_JS = ("() => window._handle !== undefined && window._handle.has_panicked() "
+             "? window._handle.panic_message() : null")
 
 
 def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float = 120.0,
@@ -429,7 +431,8 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
     if Path(out).suffix.lower() != ".png":
         raise ValueError(f"--screenshot: expected a file name ending in .png, got {str(out)!r}")
     if not Path(out).resolve().parent.is_dir():
-        raise ValueError(f"--screenshot: expected an existing folder for the file, got {str(Path(out).resolve().parent)!r}")
+        raise ValueError(f"--screenshot: expected an existing folder for the file, "
+                         f"got {str(Path(out).resolve().parent)!r}")
     info = read_recording(path)
     chromium = _require_browser()
     from playwright.sync_api import Error as PlaywrightError
@@ -453,7 +456,8 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
                                                  env=dict(os.environ, **marked))
                 except PlaywrightError as exc:
                     first = next((ln for ln in str(exc).splitlines() if ln.strip()), "")
-                    raise ValueError(f"--screenshot: expected {chromium} to start headless, it did not: {first}") from None
+                    raise ValueError(f"--screenshot: expected {chromium} to start headless, "
+                                     f"it did not: {first}") from None
                 try:
                     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
                     errors: list[str] = []

@@ -36,7 +36,8 @@ from viz.view import find_chromium  # noqa: E402
 try:
     import playwright.sync_api  # noqa: F401
 
-    _NO_BROWSER = None if find_chromium() else "no chromium on PATH or in $QSIM_CHROMIUM (Debian: apt-get install chromium)"
+    _NO_BROWSER = (None if find_chromium()
+                   else "no chromium on PATH or in $QSIM_CHROMIUM (Debian: apt-get install chromium)")
 except ImportError:
     _NO_BROWSER = "playwright is not installed (pip install 'playwright>=1.40')"
 
@@ -260,7 +261,8 @@ def test_view_user_errors_exit_2_with_one_line(recordings, tmp_path, make, extra
     if make == "garbage":
         f.write_bytes(b"RRF2 but nothing after it")
     env = dict(os.environ)
-    args = [a.replace("OUT", str(tmp_path / "out")) for a in extra if not a.startswith(("--chromium-", "--playwright-"))]
+    args = [a.replace("OUT", str(tmp_path / "out")) for a in extra
+            if not a.startswith(("--chromium-", "--playwright-"))]
     if "--chromium-missing" in extra:
         env["QSIM_CHROMIUM"] = str(tmp_path / "no-such-chromium")
     if "--chromium-broken" in extra:
@@ -335,7 +337,8 @@ def test_view_shows_the_run_in_the_default_blueprint_and_leaves_nothing_running(
     assert what_is_wrong(shown, t_end) == [], stdout
     assert watch.has("chromium") and watch.has("--type=renderer") and watch.has("--serve-web"), watch.seen
     left = watch.left()
-    assert left == [], f"qsim view returned after {took:.0f} s; of {len(watch.seen)} processes, {len(left)} are left: {left}"
+    assert left == [], (f"qsim view returned after {took:.0f} s; of {len(watch.seen)} processes, "
+                        f"{len(left)} are left: {left}")
     web, grpc = ports_of(shown["url"])
     assert not listening(web) and not listening(grpc), f"ports {web}/{grpc} still listening"
     assert "loaded in" in stdout and str(out) in stdout, stdout

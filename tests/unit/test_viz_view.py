@@ -43,7 +43,8 @@ def state_bytes(end_ns: int, views=(("3D", "3-D", "/world"), ("TimeSeries", "x [
     timeline = msg((1, msg((1, "sim_time"))), (2, 2), (3, msg((1, start_ns), (2, end_ns))))
     recording = msg((1, SID), (2, timeline), (4, "about:recording"))
     v = [msg((1, f"id{i}"), (2, c), (3, n), (4, o), (5, 1),
-             *([(6, msg((1, "error"), (2, report)))] if report and i == 0 else [])) for i, (c, n, o) in enumerate(views)]
+             *([(6, msg((1, "error"), (2, report)))] if report and i == 0 else []))
+         for i, (c, n, o) in enumerate(views)]
     return msg((1, "about:recording"), (2, SID), (3, recording), (4, "rerun+http://127.0.0.1:0"), *((5, x) for x in v),
                (6, "0.41.0"), *((7, msg((1, src), (2, f"Loading {src}…"))) for src in loading))
 
@@ -57,7 +58,8 @@ def test_decode_state_reads_recording_timeline_views_and_loading():
     s = decode_state(state_bytes(2_990_000_000, loading=("run.rrd",), start_ns=-5, report="no data"))
     assert s.active_store_id == SID and s.viewer_version == "0.41.0"
     (rec,) = s.recordings
-    assert rec.store_id == SID and [(t.name, t.start, t.end) for t in rec.timelines] == [("sim_time", -5, 2_990_000_000)]
+    assert rec.store_id == SID
+    assert [(t.name, t.start, t.end) for t in rec.timelines] == [("sim_time", -5, 2_990_000_000)]
     assert [(v.view_class, v.name, v.origin, v.visible) for v in s.views] == [
         ("3D", "3-D", "/world", True), ("TimeSeries", "x [m]", "/timeseries/position/x", True)]
     assert s.views[0].reports == ("error: no data",) and s.views[1].reports == ()
@@ -86,7 +88,8 @@ def test_loaded_only_when_the_whole_file_is_shown():
 def test_schema_request_and_response():
     req = bytes(_schema_request(100_000))
     assert req == msg((7, msg((3, 100_000)))), req.hex()
-    resp = msg((7, msg((1, SID), (2, msg((1, "/world"), (3, "rerun.archetypes.Transform3D"))), (2, msg((1, "/events"))))))
+    world = msg((1, "/world"), (3, "rerun.archetypes.Transform3D"))
+    resp = msg((7, msg((1, SID), (2, world), (2, msg((1, "/events"))))))
     assert decode_entities(resp) == ["/world", "/events"]
 
 
