@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from qsim.estimation import _kernels
 from qsim.estimation.attitude import MATH32, MATH64, AttitudeEKF, FilterpyAttitudeEKF, scalars
 from qsim.estimation.config import EstimatorConfig
 from qsim.estimation.position import FilterpyPositionEKF, PositionEKF, coupling_block
@@ -99,7 +100,7 @@ class CascadeEstimator:
                 raise ValueError("estimator.initial_error: 'sample' needs a random generator (rng)")
             x1 = (np.array(x1) + rng.standard_normal(6) * np.sqrt(np.diag(P1))).tolist()
             x2 = (np.array(x2) + rng.standard_normal(9) * np.sqrt(np.diag(P2))).tolist()
-        if c.impl == "fast":
+        if c.impl in ("fast", "python"):
             self.ekf1 = AttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1, dtype=dt)
             self.ekf2 = PositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2, c.position_walk_std**2, x2,
                                     P2, dtype=dt)
@@ -109,6 +110,17 @@ class CascadeEstimator:
             self.ekf1 = FilterpyAttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
             self.ekf2 = FilterpyPositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2,
                                             c.position_walk_std**2, x2, P2)
+        # the compiled hot path (same equations, see _kernels.py)
+        self._nb = c.impl == "fast" and not self._f32 and _kernels.AVAILABLE
+        if self._nb:
+            self._As_m = np.ascontiguousarray(As, dtype=float)
+            self._ps_a = np.array(self._ps, dtype=float)
+            self._consts = np.array([self._g, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, c.accel_noise_std**2,
+                                     c.accel_bias_walk_std**2, c.position_walk_std**2,
+                                     self._tau if self._tau is not None else -1.0])
+            self._F1, self._F2, self._W = np.eye(6), np.eye(9), np.empty((9, 9))
+            self._w_a, self._wp_a = np.zeros(3), np.zeros(3)
+            self._K6, self._A6, self._K9, self._A9 = np.empty((6, 3)), np.empty((6, 6)), np.empty((9, 3)), np.empty((9, 9))
         self._replay = max_latency_s > 0.0
         # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
         self._hist: deque = deque()
@@ -239,6 +251,19 @@ class CascadeEstimator:
             T = Tp  # the same period up to the round-off of k·T_s: keep the filters' cached matrices
         elif self._f32:
             T = self._dt.type(T)
+        if self._nb:
+            e1, e2 = self.ekf1, self.ekf2
+            x1, x2 = np.array(e1.x), np.array(e2.x)
+            wp = self._w_prev
+            if wp is not None:
+                self._wp_a[:] = wp
+            _kernels.propagate(x1, e1.P, x2, e2.P, g, a, self._wp_a, wp is not None, T, Tp if Tp else 1.0,
+                               self._As_m, self._ps_a, self._consts, self._F1, self._F2, self._W, self._w_a)
+            e1.x, e2.x = x1.tolist(), x2.tolist()
+            self._w_prev = tuple(self._w_a.tolist())
+            self._T_prev = T
+            self._last = sample
+            return
         x1 = self.ekf1.state
         eta = (x1[0], x1[1], x1[2])
         w = self._omega_hat(g, x1[3], x1[4], x1[5])
@@ -260,8 +285,19 @@ class CascadeEstimator:
         self._last = sample
 
     def _fuse(self, t_measured, position, rpy) -> None:
-        nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
-        nu2, S2, nis2 = self.ekf2.update(position, self._r2)
+        if self._nb:
+            e1, e2 = self.ekf1, self.ekf2
+            x1, x2 = e1.x, e2.x
+            nu1 = np.array((rpy[0] - x1[0], rpy[1] - x1[1], MATH64.wrap_pi(rpy[2] - x1[2])))
+            nu2 = np.array((position[0] - x2[6], position[1] - x2[7], position[2] - x2[8]))
+            xa1, xa2 = np.array(x1), np.array(x2)
+            S1, S2 = np.empty((3, 3)), np.empty((3, 3))
+            nis1 = _kernels.update(e1.P, xa1, 0, nu1, self._r1, S1, self._K6, self._A6)
+            nis2 = _kernels.update(e2.P, xa2, 6, nu2, self._r2, S2, self._K9, self._A9)
+            e1.x, e2.x = xa1.tolist(), xa2.tolist()
+        else:
+            nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
+            nu2, S2, nis2 = self.ekf2.update(position, self._r2)
         self.vision_updates += 1
         self.last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
 

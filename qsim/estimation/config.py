@@ -56,8 +56,10 @@ class EstimatorConfig(ValidatedConfig):
     replay_window_s: float = cfg(0.5, "s", "nonneg",
                                  "how far back a late vision sample is fused at its true time (IMU replay); "
                                  "older samples are rejected and counted")
-    impl: str = cfg("fast", "", "choice", "'fast' (structured numpy) or 'filterpy' (ExtendedKalmanFilter "
-                    "subclasses, the reference; same numbers to ~1e-12, ~5x slower)", choices=("fast", "filterpy"))
+    impl: str = cfg("fast", "", "choice", "'fast' (compiled numba kernels; the structured Python filters when "
+                    "numba is missing or in float32), 'python' (the structured Python filters) or 'filterpy' "
+                    "(ExtendedKalmanFilter subclasses, the reference); the same numbers to ~1e-12",
+                    choices=("fast", "python", "filterpy"))
 
     # -- derived variances ------------------------------------------------------------------------
     @property

@@ -11,8 +11,10 @@ Every physics step, from MuJoCo's own state, the plant writes:
 
 The gyroscopic effect is never added: it comes from MuJoCo's dynamics of the spinning rotor bodies.
 
-The force code is scalar Python on cached views of MuJoCo's arrays: per-call overhead, not arithmetic,
-dominates here (see PERFORMANCE-NOTES.md). Free-joint generalised forces: translational part in K_E
+The force code is the numba kernel ``qsim.plant._kernels.forces`` (``kernel="numba"``, default) or the
+scalar-Python reference ``_apply_forces`` (``kernel="python"``), both on cached views of MuJoCo's arrays;
+per-call overhead, not arithmetic, dominates here (see PERFORMANCE-NOTES.md), and the kernel cuts it from
+~3 µs to ~0.3 µs per physics step. Free-joint generalised forces: translational part in K_E
 at the frame origin (the CoG), rotational part in K_H.
 """
 
@@ -25,6 +27,7 @@ import mujoco
 import numpy as np
 
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
+from qsim.plant import _kernels
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
 from qsim.rotations import quat_from_rpy, rpy_from_quat, wrap_angle
 
@@ -113,7 +116,8 @@ class MujocoPlant:
     Voltages passed to :meth:`step` are clipped to [u_min, u_max] of the parameters (the driver's limits).
     """
 
-    def __init__(self, params: QuadParams | None = None, dt: float = 1e-3, model_path: str | Path | None = None):
+    def __init__(self, params: QuadParams | None = None, dt: float = 1e-3, model_path: str | Path | None = None,
+                 kernel: str = "numba"):
         self.params = params if params is not None else QuadParams()
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
             raise ValueError(f"MujocoPlant: dt must be a positive number of seconds, got {dt!r}")
@@ -152,6 +156,11 @@ class MujocoPlant:
             *v.Kt, *v.Kr,
         )
         self._ulim = (r.u_min, r.u_max)
+        self._carr = np.array(self._c, dtype=float)
+        self._uarr = np.zeros(4)
+        if kernel not in ("numba", "python"):
+            raise ValueError(f"MujocoPlant.kernel: expected 'numba' or 'python', got {kernel!r}")
+        self.kernel = kernel if _kernels.AVAILABLE else "python"
         self.reset()
 
     # ----------------------------------------------------------------------------------------------
@@ -221,17 +230,28 @@ class MujocoPlant:
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
         self.hold(u_volts)
-        u1, u2, u3, u4 = self._u
-        m, d, apply, mj_step = self.model, self.data, self._apply_forces, mujoco.mj_step
-        for _ in range(n):
-            apply(u1, u2, u3, u4)
-            mj_step(m, d)
+        m, d, mj_step = self.model, self.data, mujoco.mj_step
+        if self.kernel == "numba":
+            f, qpos, qvel, u, c, qfrc, ctrl = (_kernels.forces, self._qpos, self._qvel, self._uarr, self._carr,
+                                               self._qfrc, self._ctrl)
+            for _ in range(n):
+                f(qpos, qvel, u, c, qfrc, ctrl)
+                mj_step(m, d)
+        else:
+            u1, u2, u3, u4 = self._u
+            apply = self._apply_forces
+            for _ in range(n):
+                apply(u1, u2, u3, u4)
+                mj_step(m, d)
         self._fresh = False
 
     def forward(self) -> None:
         """Evaluate forces, accelerations and sensors at the current state and held voltages."""
         if not self._fresh:
-            self._apply_forces(*self._u)
+            if self.kernel == "numba":
+                _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
+            else:
+                self._apply_forces(*self._u)
             mujoco.mj_forward(self.model, self.data)
             self._fresh = True
 
@@ -240,6 +260,7 @@ class MujocoPlant:
         (accelerometer) is evaluated with them."""
         lo, hi = self._ulim
         self._u = [min(hi, max(lo, float(v))) for v in u_volts]
+        self._uarr[:] = self._u
         self._fresh = False
 
     def accelerations(self, u_volts) -> np.ndarray:

@@ -71,14 +71,16 @@ def test_constant_biases_converge_without_noise(hover_constant_bias):
 
 
 def test_filterpy_reference_flies_the_same_trajectory():
-    """The loop on filterpy's EKF subclasses and on the structured filters: same flight to 1e-9 m over 3 s
+    """The loop on filterpy's EKF subclasses, on the compiled kernels and on the structured Python filters:
+    the same flight to 1e-9 m over 3 s
     (the filters agree to ~1e-15 per step; the closed loop could only amplify that slowly)."""
     sc = load_scenario("path").with_overrides({"duration": 3.0})
-    a = simulate(sc, seed=1)
     b = simulate(sc.with_overrides({"estimator.impl": "filterpy"}), seed=1)
-    for key in ("position", "est_position", "est_rpy", "u_volts"):
-        d = np.max(np.abs(a[key] - b[key]))
-        assert d < 1e-9, f"{key}: fast vs filterpy differ by {d:.2e}"
+    for impl in ("fast", "python"):
+        a = simulate(sc.with_overrides({"estimator.impl": impl}), seed=1)
+        for key in ("position", "est_position", "est_rpy", "u_volts"):
+            d = np.max(np.abs(a[key] - b[key]))
+            assert d < 1e-9, f"{key}: {impl} vs filterpy differ by {d:.2e}"
 
 
 def test_vision_latency_shifts_fusion_by_whole_samples_and_replays():

@@ -99,20 +99,25 @@ def _feed_pair(ests, seed: int, latency_steps: int):
                 e.vision(j * 0.01, pos, rpy)
 
 
-def test_fast_filters_equal_the_filterpy_reference():
-    """The structured EKFs against filterpy's ExtendedKalmanFilter subclasses on identical inputs (random
-    rates, accelerations, late vision with replay): equal to 1e-12 (relative to the entries' size)."""
+@pytest.mark.parametrize("impl", ["fast", "python"])
+def test_fast_filters_equal_the_filterpy_reference(impl):
+    """The compiled kernels ('fast') and the structured Python filters ('python') against filterpy's
+    ExtendedKalmanFilter subclasses on identical inputs (random rates, accelerations, late vision with
+    replay): equal to 1e-12 (relative to the entries' size)."""
+    from qsim.estimation import _kernels
+
     p = load_params("paper")
     kw = dict(rpy0=(0.1, -0.05, 0.3), position0=(1, 2, 3), max_latency_s=0.05)
-    fast = CascadeEstimator(p, EstimatorConfig(impl="fast"), **kw)
+    fast = CascadeEstimator(p, EstimatorConfig(impl=impl), **kw)
     ref = CascadeEstimator(p, EstimatorConfig(impl="filterpy"), **kw)
+    assert fast._nb == (impl == "fast" and _kernels.AVAILABLE)
     assert isinstance(ref.ekf1, FilterpyAttitudeEKF) and isinstance(ref.ekf2, FilterpyPositionEKF)
     _feed_pair([fast, ref], 1, latency_steps=3)
     assert fast.replayed_steps > 100, "the replay path was not exercised"
     for a, b, name in [(fast.ekf1, ref.ekf1, "EKF1"), (fast.ekf2, ref.ekf2, "EKF2")]:
         dx = np.max(np.abs(np.array(a.state) - np.array(b.state)))
         dP = np.max(np.abs(a.P - b.P)) / np.max(np.abs(b.P))
-        assert dx < 1e-12 and dP < 1e-12, f"{name}: fast vs filterpy state diff {dx:.2e}, covariance rel. diff {dP:.2e}"
+        assert dx < 1e-12 and dP < 1e-12, f"{name}: {impl} vs filterpy state diff {dx:.2e}, covariance rel. diff {dP:.2e}"
 
 
 def test_late_vision_fused_at_its_time_equals_on_time_fusion():

@@ -173,3 +173,29 @@ def test_step_validates_dt():
         plant.step([17.0] * 4, 0.0015)
     with pytest.raises(ValueError, match="rotor_speeds"):
         plant.reset(rotor_speeds=[1.0, 2.0])
+
+
+def test_numba_force_kernel_equals_the_python_reference():
+    """The compiled per-step force code and the scalar-Python ``_apply_forces`` from the same state: the same
+    generalised forces and motor torques (IEEE arithmetic, same operation order: bit-identical), and 300
+    control periods of flight end in the same state."""
+    from qsim.plant import _kernels
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    if not _kernels.AVAILABLE:
+        pytest.skip("numba is not installed: the plant uses the Python force code")
+    a, b = MujocoPlant(kernel="numba"), MujocoPlant(kernel="python")
+    assert a.kernel == "numba" and b.kernel == "python"
+    for p in (a, b):
+        p.reset(position=(0, 0, 1), rpy=(0.2, -0.1, 0.3), velocity=(0.5, 0.1, -0.2), body_rates=(1, 2, -1),
+                rotor_speeds=(430.0, 0.0, 450.0, 440.0))
+    u = [17.5, 0.0, 18.0, 17.0]
+    a.hold(u)
+    b.hold(u)
+    _kernels.forces(a._qpos, a._qvel, a._uarr, a._carr, a._qfrc, a._ctrl)
+    b._apply_forces(*b._u)
+    assert np.array_equal(a.data.qfrc_applied, b.data.qfrc_applied) and np.array_equal(a.data.ctrl, b.data.ctrl)
+    for _ in range(300):
+        a.step(u, 0.01)
+        b.step(u, 0.01)
+    assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.data.qvel, b.data.qvel)
