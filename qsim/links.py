@@ -46,7 +46,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     "serial": {"latency_s": 0.02, "jitter_s": 0.01},
     "can": {"latency_s": 2e-4, "jitter_s": 1e-4, "framing": "can"},
 }
-_FRAME = struct.Struct("<2f")  # one CAN frame: two float32, 8 bytes
+
+
+_STRUCTS: dict[int, struct.Struct] = {}
+
+
+def _struct(n_floats: int) -> struct.Struct:
+    st = _STRUCTS.get(n_floats)
+    if st is None:
+        st = _STRUCTS[n_floats] = struct.Struct(f"<{n_floats}f")
+    return st
 
 
 def pack_frames(values) -> list[bytes]:
@@ -54,15 +63,13 @@ def pack_frames(values) -> list[bytes]:
     vals = list(values)
     if len(vals) % 2:
         vals.append(0.0)
-    return [_FRAME.pack(vals[i], vals[i + 1]) for i in range(0, len(vals), 2)]
+    raw = _struct(len(vals)).pack(*vals)
+    return [raw[i:i + 8] for i in range(0, len(raw), 8)]
 
 
 def unpack_frames(frames, n: int) -> tuple[float, ...]:
     """Inverse of :func:`pack_frames`: the first ``n`` values (float32-rounded, as Python floats)."""
-    out: list[float] = []
-    for fr in frames:
-        out.extend(_FRAME.unpack(fr))
-    return tuple(out[:n])
+    return _struct(2 * len(frames)).unpack(b"".join(frames))[:n]
 
 
 @dataclass(frozen=True)
@@ -240,6 +247,7 @@ class Link:
     def _receive_frames(self, ready) -> list:
         c = self.config
         cap = int(c.rx_buffers)
+        gate = c.integrity_gate
         out = []
         i = 0
         while i < len(ready):  # one acquisition poll at a time: frames that share an arrival (poll) instant
@@ -251,39 +259,49 @@ class Link:
             if len(batch) > cap:
                 self.overflow += len(batch) - cap
                 batch = batch[:cap]
+            touched = []
             for (_, _, mid, idx, payload, _) in batch:
-                if c.integrity_gate:
+                if gate:
                     if mid <= self._last_complete:
                         continue  # a late frame of a set already superseded
-                    self._parts.setdefault(mid, {})[idx] = payload
+                    parts = self._parts.get(mid)
+                    if parts is None:
+                        parts = self._parts[mid] = {}
+                    parts[idx] = payload
+                    touched.append(mid)
                 else:
                     self._slots[idx] = (mid, payload)
                     self._dirty = True
-            if c.integrity_gate:
-                out.extend(self._complete(poll))
+            if gate:
+                if touched:
+                    out.extend(self._complete(poll, sorted(set(touched))))
             elif self._dirty:
                 out.append(self._compose(poll))
             i = j
         self.delivered += len(out)
         return out
 
-    def _complete(self, poll: float) -> list:
+    def _complete(self, poll: float, touched) -> list:
         out = []
-        for mid in sorted(self._parts):
-            tm, n, sensor = self._meta[mid]
-            parts = self._parts[mid]
+        parts_all, meta = self._parts, self._meta
+        for mid in touched:
+            parts = parts_all.get(mid)
+            if parts is None or mid <= self._last_complete:
+                continue
+            tm, n, sensor = meta[mid]
             if len(parts) == (n + 1) // 2:
-                for old in [k for k in self._parts if k < mid]:  # older incomplete sets: superseded
-                    del self._parts[old]
-                    self._meta.pop(old, None)
-                    self.stale += 1
-                del self._parts[mid]
-                self._meta.pop(mid, None)
+                if len(parts_all) > 1:
+                    for old in [k for k in parts_all if k < mid]:  # older incomplete sets: superseded
+                        del parts_all[old]
+                        meta.pop(old, None)
+                        self.stale += 1
+                del parts_all[mid]
+                meta.pop(mid, None)
                 self._last_complete = mid
                 out.append((poll, tm, unpack_frames([parts[k] for k in sorted(parts)], n), sensor))
-        # forget the metadata of sets that were lost entirely and are now older than the last complete one
-        for old in [k for k in self._meta if k < self._last_complete and k not in self._parts]:
-            del self._meta[old]
+        if len(meta) > 64:  # sets lost entirely (no frame arrived) and now older than the last complete one
+            for old in [k for k in meta if k < self._last_complete and k not in parts_all]:
+                del meta[old]
         return out
 
     def _compose(self, poll: float):

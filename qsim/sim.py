@@ -18,9 +18,9 @@ import numpy as np
 
 from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
 from qsim.estimation import CascadeEstimator
-from qsim.sensors.base import check_measurement
+from qsim.sensors.base import Measurement
 from qsim.guidance import PathTracker, ReferenceFilter
-from qsim.links import Link, make_links, measurement_of
+from qsim.links import Link, make_links
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
 
@@ -387,13 +387,20 @@ class _Estimation:
         ms = self._direct
         if self.links:
             ms = list(ms)
+            isf = math.isfinite
             for name, link in self.links.items():
-                got = [m for m in (measurement_of(it, name) for it in link.receive(tc)) if m is not None]
-                if not got:
+                got = link.receive(tc)
+                fresh = False
+                for t_av, tm, vals, _ in got:
+                    if vals is None:
+                        continue
+                    if isf(sum(vals)) or all(isf(v) for v in vals):
+                        ms.append(Measurement(tm, t_av, name, vals))
+                        fresh = True
+                    else:  # a finite value beyond float32's range arrives as inf: never fused
+                        self.suite.rejected[name] += 1
+                if not fresh:
                     self.held[name] += 1
-                for m in got:
-                    if check_measurement(m, len(m.values), self.suite.rejected):
-                        ms.append(m)
             ms.sort(key=_ROUTE_ORDER)
         for m in ms:  # validated (suite or above); route without re-checking
             name, v = m.name, m.values

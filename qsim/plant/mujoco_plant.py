@@ -175,6 +175,8 @@ class MujocoPlant:
         self._qvel[6:10] = om
         self._yaw = eta[2]
         self._u = [self.params.hover_voltage] * 4
+        self._uarr[:] = self._u
+        self._u_src = None
         self._fresh = False
 
     @property
@@ -258,9 +260,13 @@ class MujocoPlant:
     def hold(self, u_volts) -> None:
         """Hold these voltages (clipped to the driver's limits) without stepping; :attr:`state`
         (accelerometer) is evaluated with them."""
+        if u_volts is self._u_src:  # the same (immutable) command again: already clipped and held
+            self._fresh = False
+            return
         lo, hi = self._ulim
         self._u = [min(hi, max(lo, float(v))) for v in u_volts]
         self._uarr[:] = self._u
+        self._u_src = u_volts if isinstance(u_volts, tuple) else None
         self._fresh = False
 
     def accelerations(self, u_volts) -> np.ndarray:
