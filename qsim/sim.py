@@ -59,6 +59,8 @@ SERIES = {
     "ekf2_std": 9,            # √diag Σ of EKF2: v [m/s] (K_H), accel bias [m/s²], ζ [m]
     "ekf1_innovation": 3,     # y − η̂⁻ at a vision update [rad] (NaN otherwise)
     "ekf2_innovation": 3,     # y − ζ̂⁻ at a vision update [m] (NaN otherwise)
+    "ekf1_innovation_std": 3,  # √diag S of EKF1's innovation at a vision update [rad]
+    "ekf2_innovation_std": 3,  # √diag S of EKF2's innovation at a vision update [m]
     "ekf1_nis": 1,            # νᵀS⁻¹ν of EKF1 at a vision update (NaN otherwise)
     "ekf2_nis": 1,            # νᵀS⁻¹ν of EKF2 at a vision update (NaN otherwise)
     "vision_fused": 1,        # 1 when a vision sample was fused at this control sample, else 0
@@ -421,7 +423,10 @@ class _Estimation:
         if est.vision_updates != self._seen:
             self._seen = est.vision_updates
             u = est.last_update
-            B[k, _UPD0:_UPD1] = (*u.innovation1.tolist(), *u.innovation2.tolist(), u.nis1, u.nis2, 1.0)
+            S1, S2 = u.S1, u.S2
+            B[k, _UPD0:_UPD1] = (*u.innovation1.tolist(), *u.innovation2.tolist(),
+                                 math.sqrt(S1[0, 0]), math.sqrt(S1[1, 1]), math.sqrt(S1[2, 2]),
+                                 math.sqrt(S2[0, 0]), math.sqrt(S2[1, 1]), math.sqrt(S2[2, 2]), u.nis1, u.nis2, 1.0)
         om = self.omega_meas or omega_d_prev or self.hover
         if cost is not None:
             cost["estimator"] += self._clock() - c1

@@ -36,6 +36,7 @@ def _panels(r: str) -> rrb.Tabs:
                      name="forces"),
         rrb.Vertical(_ts(f"{ts}/estimator/innovation/ekf1", "EKF1 innovation (attitude) [rad]"),
                      _ts(f"{ts}/estimator/innovation/ekf2", "EKF2 innovation (position) [m]"),
+                     _ts(f"{ts}/estimator/innovation_std", "innovation std √diag S"),
                      _ts(f"{ts}/estimator/nis", "NIS"), _ts(f"{ts}/estimator/nees", "NEES (vs truth)"),
                      name="estimator"),
         rrb.Horizontal(

@@ -185,6 +185,8 @@ def _scalars() -> tuple[Scalar, ...]:
         scalar("timeseries/forces/torques", "torques", (0, 1, 2), ("τ_Φ", "τ_Θ", "τ_Ψ"), _AX, "N m"),
         scalar("timeseries/estimator/innovation/ekf1", "ekf1_innovation", (0, 1, 2), RPY, _AX, "rad"),
         scalar("timeseries/estimator/innovation/ekf2", "ekf2_innovation", (0, 1, 2), XYZ, _AX, "m"),
+        scalar("timeseries/estimator/innovation_std/ekf1", "ekf1_innovation_std", (0, 1, 2), RPY, _AX, "rad"),
+        scalar("timeseries/estimator/innovation_std/ekf2", "ekf2_innovation_std", (0, 1, 2), XYZ, _AX, "m"),
         scalar("timeseries/estimator/nis/ekf1", "ekf1_nis", (0,), ("NIS EKF1",), (COLORS["x"],), ""),
         scalar("timeseries/estimator/nis/ekf2", "ekf2_nis", (0,), ("NIS EKF2",), (COLORS["z"],), ""),
         scalar("timeseries/estimator/nees/ekf1", "nees_ekf1", (0,), ("NEES EKF1",), (COLORS["x"],), ""),

@@ -123,3 +123,15 @@ def test_estimator_off_leaves_estimator_series_empty():
     r = simulate(load_scenario("point").with_overrides({"duration": 1.0}), seed=0)
     assert np.all(np.isnan(r["est_position"])) and r.metrics["nees_mean_ekf1"] is None
     assert r.metrics["est_position_rms_m"] is None
+
+
+def test_innovation_diagnostics_are_consistent_per_update():
+    """At every vision update the series hold ν, √diag S and NIS; NIS ≥ (ν_i/σ_i)² summed over axes would
+    be equality only for diagonal S, so check the weaker, exact bound NIS ≥ max_i (ν_i/σ_i)² (a Schur
+    complement property of S⁻¹), and NaN between updates."""
+    r = simulate(load_scenario("point").with_overrides({"estimator": True, "duration": 3.0}), seed=4)
+    fused = r["vision_fused"] == 1
+    for f in ("ekf1", "ekf2"):
+        nu, sd, nis = r[f"{f}_innovation"][fused], r[f"{f}_innovation_std"][fused], r[f"{f}_nis"][fused]
+        assert np.all(np.isfinite(nu)) and np.all(sd > 0) and np.all(np.isnan(r[f"{f}_nis"][~fused]))
+        assert np.all(nis >= np.max((nu / sd) ** 2, axis=1) * (1 - 1e-9)), f
