@@ -68,6 +68,9 @@ class Scenario:
             ``control_dt`` (the rotor loop's period, the fastest loop); None = ``control_dt``.
         control_delay_s: the control step runs this long after the sensors sample, each period [s]
             (an acquisition window; a whole multiple of ``physics_dt``, below ``control_dt``).
+        acquisition_dt: the sensors are polled at this period [s] (None = ``control_dt``); it divides
+            ``control_dt`` and is a whole multiple of ``physics_dt``, so sensors may sample faster than
+            control (e.g. the IMU at 500 Hz with ``acquisition_dt = 0.002``); the estimator takes every sample.
         links: per-path links (``imu``, ``vision``, ``tachometer``, ``motors``): a preset name
             (``ideal``, ``serial``, ``can``) or a table of :class:`~qsim.links.LinkConfig` fields, see
             README "Implementation realism". Keys ``links.PATH`` and ``links.PATH.FIELD``.
@@ -106,6 +109,7 @@ class Scenario:
     position_dt: float | None = None
     attitude_dt: float | None = None
     control_delay_s: float = 0.0
+    acquisition_dt: float | None = None
     links: Mapping[str, Any] = field(default_factory=dict)
     tracking_fail_m: float = 0.5
     summary_metrics: tuple[str, ...] = ()
@@ -158,6 +162,15 @@ class Scenario:
                 raise ValueError(f"{name}: expected a whole multiple of control_dt = {self.control_dt} s "
                                  f"(the rotor loop's period, the fastest loop), got {v}")
             object.__setattr__(self, name, float(v))
+        acq = self.acquisition_dt
+        if acq is not None:
+            if isinstance(acq, bool) or not isinstance(acq, (int, float)) or not 0 < acq <= self.control_dt:
+                raise ValueError(f"acquisition_dt: expected a number in (0, control_dt = {self.control_dt}] s, got {acq!r}")
+            r1, r2 = self.control_dt / acq, acq / self.physics_dt
+            if abs(r1 - round(r1)) > 1e-9 or abs(r2 - round(r2)) > 1e-9:
+                raise ValueError(f"acquisition_dt: expected a divisor of control_dt = {self.control_dt} s and a whole "
+                                 f"multiple of physics_dt = {self.physics_dt} s, got {acq}")
+            object.__setattr__(self, "acquisition_dt", float(acq))
         cd = self.control_delay_s
         if isinstance(cd, bool) or not isinstance(cd, (int, float)) or not 0.0 <= cd < self.control_dt:
             raise ValueError(f"control_delay_s: expected a number in [0, control_dt = {self.control_dt}) s, got {cd!r}")

@@ -162,6 +162,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     est = _Estimation(sc, seed, plant, ctrl_params, n, B, links) if sc.estimator else None
     n_pos, n_att = sc.loop_periods()
     cd = sc.control_delay_s
+    # sub-period sampling instants (offsets in the period) when the sensors are polled faster than control
+    acq = sc.acquisition_dt or Ts
+    n_acq = int(round(Ts / acq))
+    offsets = [j * acq for j in range(1, n_acq)] if est is not None else []
+    pre = [o for o in offsets if o <= cd + 1e-12]
+    post = [o for o in offsets if o > cd + 1e-12]
     u_held = (plant_params.hover_voltage,) * 4  # what the plants hold after reset
     events: list[tuple[float, str]] = []
     crash = None
@@ -199,11 +205,17 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             # -- the sensors sample at t; with an acquisition window the plant runs on to the control
             # instant t + control_delay_s with the voltages it holds (paper Section 8)
             if est is not None:
-                est.sample(k, s, t, cost if profile else None)
+                est.sample(k, s, t, cost if profile else None, first=True)
+            off = 0.0
             if cd:
                 if profile:
                     c1 = clock()
-                u_held = _advance(plant, cd, motor_link, u_held, t)
+                for o in pre:  # sensors faster than control: they sample on the way to the control instant
+                    u_held = _advance(plant, o - off, motor_link, u_held, t + off)
+                    off = o
+                    est.sample(k, plant.state, t + o, None)
+                u_held = _advance(plant, cd - off, motor_link, u_held, t + off)
+                off = cd
                 if profile:
                     cost["plant"] += clock() - c1
             # -- the seam: estimator → controller input (or the true state at the control instant)
@@ -232,10 +244,16 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             # -- motors: directly, or through the controller → motor-driver link
             if motor_link is None:
                 u_held = cmd.u_volts
-                plant.step(u_held, Ts - cd)
             else:
                 motor_link.send(t + cd, cmd.u_volts)
-                u_held = _advance(plant, Ts - cd, motor_link, u_held, t + cd)
+            for o in post:  # the rest of the period, sampling the sensors that are faster than control
+                u_held = _advance(plant, o - off, motor_link, u_held, t + off)
+                off = o
+                est.sample(k, plant.state, t + o, None)
+            if motor_link is None:
+                plant.step(u_held, Ts - off)
+            else:
+                u_held = _advance(plant, Ts - off, motor_link, u_held, t + off)
             if profile:
                 cost["plant"] += clock() - c3
             if recorder is not None and k + 1 - flushed >= chunk:
@@ -331,7 +349,7 @@ class _Estimation:
 
         cfgs = sc.sensor_configs()
         suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
-                            base_period_s=sc.control_dt)
+                            base_period_s=sc.acquisition_dt or sc.control_dt)
         suite.bind(plant)
         self.suite = suite
         self.imu = suite.sensors.get("imu")
@@ -359,23 +377,26 @@ class _Estimation:
         self._nan3 = (math.nan,) * 3
         self._bias = self._nan3 * 2
 
-    def sample(self, k: int, s, t: float, cost) -> None:
-        """The sensors due at t sample the state; their measurements go into their links (or straight on)."""
+    def sample(self, k: int, s, t: float, cost, first: bool = False) -> None:
+        """The sensors due at t sample the state; their measurements go into their links (or straight on,
+        collected until the next control instant). ``first``: t is the row's time (record the true biases)."""
         if cost is not None:
             c0 = self._clock()
         imu = self.imu
-        self._bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2  # carried by sample k
+        if first:  # the biases the row's IMU sample carries
+            self._bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2
         ms = self.suite.poll(s, t)
         links = self.links
         if links:
-            direct = []
+            direct = self._direct
             for m in ms:
                 link = links.get(m.name)
                 if link is None:
                     direct.append(m)
                 else:
                     link.send(m.t_available, m.values, m.t_measured, m.name)
-            self._direct = direct
+        elif self._direct:
+            self._direct.extend(ms)
         else:
             self._direct = ms
         if cost is not None:
@@ -387,7 +408,8 @@ class _Estimation:
             c1 = self._clock()
         est = self.est
         ms = self._direct
-        if self.links:
+        self._direct = []
+        if self.links or len(ms) > 3:
             ms = list(ms)
             isf = math.isfinite
             for name, link in self.links.items():
@@ -403,6 +425,7 @@ class _Estimation:
                         self.suite.rejected[name] += 1
                 if not fresh:
                     self.held[name] += 1
+        if len(ms) > 1:
             ms.sort(key=_ROUTE_ORDER)
         for m in ms:  # validated (suite or above); route without re-checking
             name, v = m.name, m.values
@@ -511,7 +534,8 @@ def _recovery(S: dict, outages) -> float | None:
 def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
     keys = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
             "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
-            "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps")
+            "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps",
+            "imu_samples_used")
     if est is None:
         return dict.fromkeys(keys)
     e_att = S["est_rpy"] - S["rpy"]
@@ -541,6 +565,7 @@ def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
         "dropout_recovery_s": _recovery(S, est.outages),
         "rejected_measurements": int(sum(est.suite.rejected.values()) + sum(ce.rejected.values()) + ce.stale),
         "late_vision_replayed_steps": int(ce.replayed_steps),
+        "imu_samples_used": int(ce.imu_samples),
     }
     return out
 

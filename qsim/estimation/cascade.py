@@ -133,6 +133,7 @@ class CascadeEstimator:
         self.late_fused = 0
         self.replayed_steps = 0
         self.vision_updates = 0
+        self.imu_samples = 0
         self.last_update: VisionUpdate | None = None
 
     # ----------------------------------------------------------------------------------------------
@@ -174,6 +175,7 @@ class CascadeEstimator:
                 return
             self._propagate(sample)
         self._last = sample
+        self.imu_samples += 1
         if self._replay:
             h = self._hist
             h.append([sample[0], sample, self._snapshot(), []])

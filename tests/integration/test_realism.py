@@ -113,3 +113,17 @@ def test_bad_realism_settings_name_the_field(ov, words):
 def test_sensor_links_without_the_estimator_are_an_error():
     with pytest.raises(ValueError, match="need the estimator on"):
         simulate(PATH.with_overrides({"estimator": False, "links.imu": "can"}), seed=0)
+
+
+def test_sensors_faster_than_control_are_all_used():
+    """Acquisition every 2 ms, IMU at 500 Hz, control at 100 Hz: the estimator predicts on every IMU sample
+    (5 per control period: 400 taken in 0.8 s, of which the last period's 4 after its control step are never
+    consumed, so 396), vision keeps its 25 Hz, and the loop flies."""
+    sc = PATH.with_overrides({"duration": 0.8, "acquisition_dt": 0.002, "sensors.imu.rate_hz": 500.0})
+    m = simulate(sc, seed=0).metrics
+    assert m["imu_samples_used"] == 396, m["imu_samples_used"]
+    base = simulate(PATH.with_overrides({"duration": 0.8}), seed=0).metrics
+    assert base["imu_samples_used"] == 80
+    assert not m["crashed"] and m["est_attitude_rms_rad"] < 0.02
+    with pytest.raises(ValueError, match="acquisition_dt: expected a divisor of control_dt"):
+        PATH.with_overrides({"acquisition_dt": 0.003})
