@@ -374,6 +374,7 @@ class _Estimation:
         self.links = dict(links or {})
         self.held = {name: 0 for name in self.links}
         self._direct: list = []
+        self._multi = False  # _direct holds samples of more than one poll
         self._nan3 = (math.nan,) * 3
         self._bias = self._nan3 * 2
 
@@ -397,6 +398,7 @@ class _Estimation:
                     link.send(m.t_available, m.values, m.t_measured, m.name)
         elif self._direct:
             self._direct.extend(ms)
+            self._multi = True
         else:
             self._direct = ms
         if cost is not None:
@@ -425,8 +427,9 @@ class _Estimation:
                         self.suite.rejected[name] += 1
                 if not fresh:
                     self.held[name] += 1
-        if len(ms) > 1:
+        if self.links or self._multi:  # one poll's samples are already in route order (imu, vision, ...)
             ms.sort(key=_ROUTE_ORDER)
+        self._multi = False
         for m in ms:  # validated (suite or above); route without re-checking
             name, v = m.name, m.values
             if name == "imu":

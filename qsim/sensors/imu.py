@@ -64,6 +64,7 @@ class Imu:
     """Gyro + accelerometer. ``mount`` gives A_s for the state-based gyro (default ``QuadParams().imu``);
     :meth:`bind` replaces it with the plant's own mount."""
 
+    trusted = True  # measure() sets Measurement.valid from finite_values, with fields' length
     config_cls = ImuConfig
     fields = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s", "acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2")
 

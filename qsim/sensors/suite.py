@@ -101,7 +101,7 @@ class SensorSuite:
         for name, s in self.sensors.items():
             s.reset()
             self._slots.append([s, sensor_rng(self.seed, name), float(s.rate_hz), s.latency_s > 0.0,
-                                DelayLine(self.tol_s), None, len(s.fields)])
+                                DelayLine(self.tol_s), None, len(s.fields), getattr(s, "trusted", False)])
         self.rejected.clear()
 
     def poll(self, state: PlantState, t: float | None = None) -> list[Measurement]:
@@ -112,13 +112,15 @@ class SensorSuite:
         out: list[Measurement] = []
         tol, rejected = self.tol_s, self.rejected
         for slot in self._slots:
-            sensor, rng, rate, delayed, line, last_k, size = slot
+            sensor, rng, rate, delayed, line, last_k, size, trusted = slot
             x = t * rate
             k = round(x)
             if k != last_k and abs(x - k) <= tol * rate:
                 slot[5] = k
                 m = sensor.measure(state, t, rng)
-                if m is not None and check_measurement(m, size, rejected):
+                # built-in sensors (``trusted``) return Measurements whose ``valid`` flag is the finiteness
+                # check; anything else goes through the full check
+                if m is not None and ((trusted and m.valid) or check_measurement(m, size, rejected)):
                     if delayed:
                         line.push(m)
                     else:

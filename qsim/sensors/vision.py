@@ -40,6 +40,7 @@ class VisionConfig(SensorConfig):
 
 @register("vision")
 class Vision:
+    trusted = True  # measure() sets Measurement.valid from finite_values, with fields' length
     config_cls = VisionConfig
     fields = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
 

@@ -317,3 +317,20 @@ def test_config_errors_name_the_field(config, message):
         SensorSuite.from_config(config)
     assert str(e.value).startswith(message), f"got {str(e.value)!r}, expected it to start with {message!r}"
     assert "\n" not in str(e.value)
+
+
+def test_untrusted_plugin_sensor_gets_the_full_check():
+    """A sensor that is not one of the built-in (``trusted``) ones is checked field by field: a wrong-length
+    measurement that claims to be valid is still rejected and counted."""
+
+    class Liar:
+        name, rate_hz, latency_s, fields = "liar", 100.0, 0.0, ("a", "b")
+
+        def measure(self, state, t, rng):
+            return Measurement(t, t, "liar", (1.0,), True)
+
+        def reset(self):
+            pass
+
+    suite = SensorSuite([Liar()], seed=0)
+    assert suite.poll(_const_state(), 0.0) == [] and suite.rejected == {"liar": 1}
