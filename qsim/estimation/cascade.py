@@ -35,6 +35,22 @@ from qsim.sensors.base import Measurement, check_measurement
 __all__ = ["CascadeEstimator", "VisionUpdate", "EstimateOutputs"]
 
 
+_WARM = []
+
+
+def _warm_kernels() -> None:
+    """Compile (or load from numba's cache) the kernels once per process, on scratch arrays, so the first
+    timed step of a run does not pay for it."""
+    if _WARM:
+        return
+    P6, P9, W = np.eye(6), np.eye(9), np.empty((9, 9))
+    x6, x9, w = np.zeros(6), np.zeros(9), np.zeros(3)
+    _kernels.propagate(x6, P6, x9, P9, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), w, False, 0.01, 1.0, np.eye(3), w.copy(),
+                       np.array([9.81, 1e-4, 1e-7, 1e-4, 1e-6, 1e-6, 0.873]), np.eye(6), np.eye(9), W, np.zeros(3))
+    _kernels.update(P6, x6, 0, np.zeros(3), 1e-4, np.empty((3, 3)), np.empty((6, 3)), np.empty((6, 6)))
+    _WARM.append(True)
+
+
 class VisionUpdate(NamedTuple):
     """Diagnostics of one vision fusion (the last one, when a replay fused several)."""
 
@@ -121,6 +137,7 @@ class CascadeEstimator:
             self._F1, self._F2, self._W = np.eye(6), np.eye(9), np.empty((9, 9))
             self._w_a, self._wp_a = np.zeros(3), np.zeros(3)
             self._K6, self._A6, self._K9, self._A9 = np.empty((6, 3)), np.empty((6, 6)), np.empty((9, 3)), np.empty((9, 9))
+            _warm_kernels()
         self._replay = max_latency_s > 0.0
         # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
         self._hist: deque = deque()

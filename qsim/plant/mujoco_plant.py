@@ -162,6 +162,8 @@ class MujocoPlant:
             raise ValueError(f"MujocoPlant.kernel: expected 'numba' or 'python', got {kernel!r}")
         self.kernel = kernel if _kernels.AVAILABLE else "python"
         self.reset()
+        if self.kernel == "numba":  # compile or load the kernel now, not inside the first timed step
+            _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
 
     # ----------------------------------------------------------------------------------------------
     def reset(self, position=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
