@@ -155,6 +155,11 @@ class Link:
                 raise ValueError(f"links.{name}.acquisition_period_s: expected a whole multiple of the physics step "
                                  f"{physics_dt:g} s, got {c.acquisition_period_s:g}")
             self._acq = c.acquisition_period_s
+        # the whole-message fast path: needs every frame to arrive (no loss), in order (no reordering), and
+        # the gate's semantics (ungated receivers compose slots frame by frame)
+        self._whole = self._can and c.frame_loss_prob == 0.0 and c.reorder_prob == 0.0 and c.integrity_gate
+        self._load: dict[float, int] = {}
+        self._whole_vals: dict[int, tuple] = {}
         self._inflight: list = []  # sorted by arrival: (arrival, seq, msg_id, index, payload, message)
         self._seq = 0
         self._msg = 0
@@ -198,6 +203,30 @@ class Link:
             return
         mid = self._msg
         self._msg += 1
+        if self._whole:
+            # no frame loss or reordering configured: when every frame of the message reaches the same
+            # acquisition poll it is handed over whole at that poll, exactly as frame-by-frame reassembly
+            # would (same draws, same arrival, same float32 values), only cheaper
+            base = t + c.latency_s
+            acq = self._acq
+            nf = (len(values) + 1) // 2
+            polls = [math.ceil((base + (c.jitter_s * self._uniform() if c.jitter_s else 0.0)) / acq - 1e-9) * acq
+                     for _ in range(nf)]
+            p0 = polls[0]
+            if all(p == p0 for p in polls) and self._poll_load(p0, nf, t):
+                vals = list(values)
+                if len(vals) % 2:
+                    vals.append(0.0)
+                st = _struct(len(vals))
+                self._push(p0, mid, -2, nf, (tm, st.unpack(st.pack(*vals))[:len(values)], sensor))
+                return
+            frames = pack_frames(values)
+            self._meta[mid] = (tm, len(values), sensor)
+            load = self._load
+            for i, (fr, arr) in enumerate(zip(frames, polls)):
+                load[arr] = load.get(arr, 0) + 1  # these frames use mailboxes too (in send order)
+                self._push(arr, mid, i, fr, None)
+            return
         frames = pack_frames(values)
         self._meta[mid] = (tm, len(values), sensor)
         for i, fr in enumerate(frames):
@@ -210,6 +239,19 @@ class Link:
             # the acquisition task sees a frame at the first poll at or after its arrival
             arr = math.ceil(arr / self._acq - 1e-9) * self._acq
             self._push(arr, mid, i, fr, None)
+
+    def _poll_load(self, poll: float, n: int, now: float) -> bool:
+        """Book n frames for the acquisition poll at ``poll``; False when they would not fit the mailboxes
+        (then the frame-by-frame path models the overflow). Polls before ``now`` are past: forgotten."""
+        load = self._load
+        if len(load) > 16:
+            for k in [k for k in load if k < now]:
+                del load[k]
+        used = load.get(poll, 0)
+        if used + n > int(self.config.rx_buffers):
+            return False
+        load[poll] = used + n
+        return True
 
     def _push(self, arr, mid, idx, payload, message) -> None:
         self._seq += 1
@@ -242,6 +284,12 @@ class Link:
         if not self._can:
             self.delivered += len(ready)
             return [(it[0], it[5][0], it[5][1], it[5][2]) for it in ready]
+        if len(ready) == 1 and ready[0][3] == -2 and not self._parts and ready[0][2] > self._last_complete:
+            it = ready[0]  # the common case: one whole message, nothing half-received, mailboxes booked
+            self._last_complete = it[2]
+            self.delivered += 1
+            msg = it[5]
+            return [(it[0], msg[0], msg[1], msg[2])]
         return self._receive_frames(ready)
 
     def _receive_frames(self, ready) -> list:
@@ -256,11 +304,25 @@ class Link:
             while j < len(ready) and ready[j][0] == poll:
                 j += 1
             batch = ready[i:j]
-            if len(batch) > cap:
-                self.overflow += len(batch) - cap
-                batch = batch[:cap]
+            if len(batch) > 1:  # mailboxes: frames beyond ``cap`` at one poll are lost (a whole message counts its frames)
+                budget, kept = cap, []
+                for it in batch:
+                    nf = it[4] if it[3] == -2 else 1
+                    if nf <= budget:
+                        kept.append(it)
+                        budget -= nf
+                    else:
+                        self.overflow += nf
+                batch = kept
             touched = []
-            for (_, _, mid, idx, payload, _) in batch:
+            for (_, _, mid, idx, payload, message) in batch:
+                if idx == -2:  # a whole message (see send): all its frames at once, completed below in order
+                    if mid > self._last_complete:
+                        self._parts[mid] = dict.fromkeys(range(payload))
+                        self._meta[mid] = (message[0], len(message[1]), message[2])
+                        self._whole_vals[mid] = message[1]
+                        touched.append(mid)
+                    continue
                 if gate:
                     if mid <= self._last_complete:
                         continue  # a late frame of a set already superseded
@@ -294,11 +356,15 @@ class Link:
                     for old in [k for k in parts_all if k < mid]:  # older incomplete sets: superseded
                         del parts_all[old]
                         meta.pop(old, None)
+                        self._whole_vals.pop(old, None)
                         self.stale += 1
                 del parts_all[mid]
                 meta.pop(mid, None)
                 self._last_complete = mid
-                out.append((poll, tm, unpack_frames([parts[k] for k in sorted(parts)], n), sensor))
+                vals = self._whole_vals.pop(mid, None)
+                if vals is None:
+                    vals = unpack_frames([parts[k] for k in sorted(parts)], n)
+                out.append((poll, tm, vals, sensor))
         if len(meta) > 64:  # sets lost entirely (no frame arrived) and now older than the last complete one
             for old in [k for k in meta if k < self._last_complete and k not in parts_all]:
                 del meta[old]

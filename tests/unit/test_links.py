@@ -116,3 +116,24 @@ def test_link_config_presets_and_errors():
         link_config("vision", {"rx_buffers": 2.5})
     with pytest.raises(ValueError, match="acquisition_period_s: expected a whole multiple of the physics step"):
         Link("imu", LinkConfig(framing="can", acquisition_period_s=1.5e-3), np.random.default_rng(0), 1e-3)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.0, 4e-3), st.integers(1, 16), st.sampled_from([0.004, 0.001, 0.0005]))
+def test_whole_message_fast_path_equals_frame_by_frame_reassembly(seed, jitter, cap, period):
+    """Without loss or reordering the gated CAN link hands messages over whole when all their frames reach
+    the same poll; the result (values, times, counters) must equal the frame-by-frame model, which is
+    forced here by disabling the fast path, for any jitter and any number of mailboxes."""
+    def run(whole: bool):
+        link = Link("imu", LinkConfig(framing="can", latency_s=2e-4, jitter_s=jitter, rx_buffers=float(cap)),
+                    np.random.default_rng(seed), physics_dt=1e-3)
+        link._whole = whole
+        out = []
+        for j in range(80):
+            link.send(j * period, tuple(float(j + i / 8) for i in range(6)), t_measured=j * period)
+            if j % 3 == 0:
+                out += link.receive(j * period)
+        out += link.receive(1.0)
+        return out, link.counters()
+
+    assert run(True) == run(False)
