@@ -61,6 +61,16 @@ SUMMARY_FIELDS = {
 }
 
 
+# fields that only some runs have (None otherwise): the table leaves them out when no run has them
+_OPTIONAL = {
+    "est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
+    "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
+    "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "link_frames_lost", "link_mixed_sets",
+    "link_stale_sets", "imu_held_steps", "float64_diff_position_max_m", "float64_diff_est_position_max_m",
+    "float64_diff_u_max_V",
+}
+
+
 def list_scenarios() -> dict[str, str]:
     """Built-in scenario names → one-line description (read from the scripts' SCENARIO)."""
     out = {}
@@ -169,7 +179,11 @@ def format_summary(results: dict[str, dict], keys=()) -> str:
     """The metrics table, one column per run; ``keys``: only these metrics (default: SUMMARY_FIELDS)."""
     labels = list(results)
     rows = [("metric", *labels)]
-    fields = {k: SUMMARY_FIELDS.get(k, ("", "")) for k in keys} if keys else SUMMARY_FIELDS
+    if keys:
+        fields = {k: SUMMARY_FIELDS.get(k, ("", "")) for k in keys}
+    else:  # leave out the optional groups no run has (the estimator's fields on the true state, ...)
+        fields = {k: v for k, v in SUMMARY_FIELDS.items()
+                  if k not in _OPTIONAL or any(results[l].get(k) is not None for l in labels)}
     for key, (unit, _) in fields.items():
         rows.append((f"{key}" + (f" [{unit}]" if unit else ""), *(_fmt(results[l].get(key)) for l in labels)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

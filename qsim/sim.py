@@ -319,6 +319,9 @@ def _link_metrics(est: "_Estimation | None", motor_link: Link | None) -> dict:
     links = dict(est.links) if est is not None else {}
     if motor_link is not None:
         links["motors"] = motor_link
+    if not links:  # direct connections everywhere: nothing to count
+        return {"links": {}, "link_frames_lost": None, "link_overflow": None, "link_stale_sets": None,
+                "link_mixed_sets": None, "imu_held_steps": None}
     per = {name: link.counters() for name, link in links.items()}
     if est is not None:
         for name, held in est.held.items():
