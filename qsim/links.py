@@ -36,9 +36,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from qsim.sensors.base import Measurement, ValidatedConfig, cfg
+from qsim.sensors.base import ValidatedConfig, cfg
 
-__all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "pack_frames", "unpack_frames", "make_links"]
+__all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "pack_frames", "unpack_frames", "make_links",
+           "link_config", "check_acquisition"]
 
 PATHS = ("imu", "vision", "tachometer", "motors")
 PRESETS: dict[str, dict[str, Any]] = {
@@ -128,6 +129,16 @@ def link_config(path: str, spec: Any) -> LinkConfig:
         raise ValueError(str(exc).replace("link.", f"links.{path}.", 1).replace("link:", f"links.{path}:", 1)) from None
 
 
+def check_acquisition(path: str, config: LinkConfig, physics_dt: float) -> None:
+    """A CAN receiver polls on the physics-step grid: its period must be a whole multiple of the step."""
+    if config.framing != "can":
+        return
+    ratio = config.acquisition_period_s / physics_dt
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ValueError(f"links.{path}.acquisition_period_s: expected a whole multiple of the physics step "
+                         f"{physics_dt:g} s, got {config.acquisition_period_s:g}")
+
+
 class Link:
     """One path: ``send`` at the sender, ``receive(t)`` at the receiver (see the module docstring).
 
@@ -150,10 +161,7 @@ class Link:
         self._dt = physics_dt
         self._can = c.framing == "can"
         if self._can:
-            ratio = c.acquisition_period_s / physics_dt
-            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-                raise ValueError(f"links.{name}.acquisition_period_s: expected a whole multiple of the physics step "
-                                 f"{physics_dt:g} s, got {c.acquisition_period_s:g}")
+            check_acquisition(name, c, physics_dt)
             self._acq = c.acquisition_period_s
         # the whole-message fast path: needs every frame to arrive (no loss), in order (no reordering), and
         # the gate's semantics (ungated receivers compose slots frame by frame)
@@ -402,14 +410,3 @@ def make_links(spec: Mapping[str, Any] | None, seed: int, physics_dt: float) -> 
         if not c.ideal:
             out[path] = Link(path, c, sensor_rng(seed, f"link:{path}"), physics_dt)
     return out
-
-
-def measurement_of(item, name: str) -> Measurement | None:
-    """A received (t_available, t_measured, values, sensor) as a Measurement (None for an empty slot set)."""
-    t_av, tm, values, _ = item
-    if values is None:
-        return None
-    return Measurement(tm, t_av, name, tuple(values), all(math.isfinite(v) for v in values))
-
-
-

@@ -243,14 +243,12 @@ class Scenario:
 
     def link_configs(self) -> dict:
         """Validated ``{path: LinkConfig}`` for the configured paths."""
-        from qsim.links import Link, link_config
-        from qsim.sensors.suite import sensor_rng
+        from qsim.links import check_acquisition, link_config
 
         out = {}
         for path, spec in self.links.items():
-            c = link_config(path, spec)
-            Link(path, c, sensor_rng(0, path), self.physics_dt)  # checks the CAN acquisition period
-            out[path] = c
+            out[path] = c = link_config(path, spec)
+            check_acquisition(path, c, self.physics_dt)
         return out
 
     def estimator_config(self):
