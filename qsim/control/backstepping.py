@@ -35,6 +35,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from qsim.numerics import MATH32, MATH64
 from qsim.params import QuadParams
 
 __all__ = [
@@ -187,18 +188,6 @@ class PositionOutput(NamedTuple):
     lift_clamped: bool
 
 
-class _Math32:
-    """The ``math`` functions the control law uses, computed in float32 (``precision="float32"``)."""
-
-    cos = staticmethod(lambda v: np.cos(np.float32(v)))
-    sin = staticmethod(lambda v: np.sin(np.float32(v)))
-    asin = staticmethod(lambda v: np.arcsin(np.float32(v)))
-    sqrt = staticmethod(lambda v: np.sqrt(np.float32(v)))
-
-
-_MATH32 = _Math32()
-
-
 class Command(NamedTuple):
     """Output of one controller sample."""
 
@@ -244,9 +233,9 @@ class Backstepping:
         self._f32 = config.precision == "float32"
         if self._f32:  # every constant a numpy float32 scalar; NumPy ≥ 2 keeps float32 ⊕ Python float in float32
             cp, ca, cr, mix = (tuple(np.float32(c) for c in group) for group in (cp, ca, cr, mix))
-            self._math, self._zero = _MATH32, np.float32(0.0)
+            self._math, self._zero = MATH32, np.float32(0.0)
         else:
-            self._math, self._zero = math, 0.0
+            self._math, self._zero = MATH64, 0.0
         self._cp, self._ca, self._cr, self._mix = cp, ca, cr, mix
         self.reset()
 

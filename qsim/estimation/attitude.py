@@ -18,45 +18,17 @@ Two implementations with one interface (``x`` list of floats, ``P`` (6, 6) array
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-__all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "wrap_pi", "block_update", "scalars", "MATH32", "MATH64"]
+from qsim.numerics import MATH32, MATH64, wrap_pi
 
-_TWO_PI = 2.0 * math.pi
+__all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "block_update", "scalars"]
+
 # flat indices of the entries a prediction rewrites: rows 0-2 of F (EKF1), the attitude block of Q
 _F1_IDX = np.array([r * 6 + c for r in range(3) for c in range(6)])
 _Q1_IDX = np.array([r * 6 + c for r in range(3) for c in range(3)])
-
-
-def wrap_pi(a: float) -> float:
-    """Angle in (−π, π]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
-
-
-class _Math32:
-    """The ``math`` functions the filters use, in numpy float32 (``precision="float32"``, paper Section 8)."""
-
-    _pi, _two_pi = np.float32(math.pi), np.float32(2.0 * math.pi)
-    sin = staticmethod(lambda v: np.sin(np.float32(v)))
-    cos = staticmethod(lambda v: np.cos(np.float32(v)))
-    tan = staticmethod(lambda v: np.tan(np.float32(v)))
-    exp = staticmethod(lambda v: np.exp(np.float32(v)))
-
-    def wrap_pi(self, a):
-        a = np.fmod(np.float32(a) + self._pi, self._two_pi)
-        if a <= 0:
-            a += self._two_pi
-        return a - self._pi
-
-
-MATH32 = _Math32()
-MATH64 = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, exp=math.exp, wrap_pi=wrap_pi)
 
 
 def scalars(a: np.ndarray) -> list:

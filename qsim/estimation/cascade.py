@@ -24,10 +24,11 @@ from typing import NamedTuple
 import numpy as np
 
 from qsim.estimation import _kernels
-from qsim.estimation.attitude import MATH32, MATH64, AttitudeEKF, FilterpyAttitudeEKF, scalars
+from qsim.estimation.attitude import AttitudeEKF, FilterpyAttitudeEKF, scalars
 from qsim.estimation.config import EstimatorConfig
 from qsim.estimation.position import FilterpyPositionEKF, PositionEKF, coupling_block
 from qsim.estimation.transform import accel_transform
+from qsim.numerics import MATH32, MATH64
 from qsim.params import QuadParams
 from qsim.rotations import R_t
 from qsim.sensors.base import Measurement, check_measurement

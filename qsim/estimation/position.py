@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from qsim.estimation.attitude import MATH32, MATH64, block_update, scalars
+from qsim.estimation.attitude import block_update, scalars
+from qsim.numerics import MATH32, MATH64
 
 __all__ = ["PositionEKF", "FilterpyPositionEKF", "coupling_block"]
 

@@ -9,7 +9,7 @@ carries the (rotated) accelerometer bias and noise, which EKF2 models. β̂ = ω
 
 from __future__ import annotations
 
-from qsim.estimation.attitude import MATH64
+from qsim.numerics import MATH64
 
 __all__ = ["accel_transform"]
 
