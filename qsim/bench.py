@@ -73,13 +73,21 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     scenario: real-time factor of ``simulate`` as users run it, and (from a separate profiled run)
     the cost per control period of each block."""
     from qsim.runner import load_scenario
-    from qsim.sim import simulate
 
     sc = load_scenario("point").with_overrides({"duration": float(seconds)})
-    simulate(sc)  # warm-up
+    rtf, prof = _loop_figures(sc, repeats)
+    return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
+
+
+def _loop_figures(sc, repeats: int) -> tuple[float, dict]:
+    """After a warm-up run: the best real-time factor of plain runs, and the per-block costs of the
+    profiled run with the smallest total."""
+    from qsim.sim import simulate
+
+    simulate(sc)
     rtf = max(simulate(sc).metrics["real_time_factor"] for _ in range(repeats))
     prof = min((simulate(sc, profile=True).metrics["profile_us"] for _ in range(repeats)), key=lambda d: d["total"])
-    return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
+    return rtf, prof
 
 
 def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None = None) -> dict:
@@ -88,16 +96,13 @@ def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None 
     plain run (best of ``repeats``) and µs per control period of each block from a profiled run.
     ``links="can"``: every path over a CAN link (framing, gate) with the control step 2 ms after sampling."""
     from qsim.runner import load_scenario
-    from qsim.sim import simulate
 
     ov = {"duration": float(seconds), "estimator": True}
     if links:
         ov.update({f"links.{p}": links for p in ("imu", "vision", "tachometer", "motors")})
         ov["control_delay_s"] = 0.002
     sc = load_scenario("path").with_overrides(ov)
-    simulate(sc)  # warm-up
-    rtf = max(simulate(sc).metrics["real_time_factor"] for _ in range(repeats))
-    prof = min((simulate(sc, profile=True).metrics["profile_us"] for _ in range(repeats)), key=lambda d: d["total"])
+    rtf, prof = _loop_figures(sc, repeats)
     return {"scenario": "path", "links": links or "direct", "simulated_s": seconds, "real_time_factor": rtf,
             "target_real_time_factor": 100.0, "per_period_us": prof}
 

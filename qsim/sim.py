@@ -126,7 +126,8 @@ def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False,
              recorder: Recorder | None = None) -> Result:
-    """Run ``scenario``; ``seed`` seeds every random source (none yet with the true-state loop).
+    """Run ``scenario``; ``seed`` seeds every random source (sensors, links, the estimator's sampled
+    initial error; the true-state loop without links has none).
 
     ``plant``: optionally a ready plant (otherwise built from the scenario's kind and parameters).
     ``profile``: time each block (plant, sensors (with the sending side of links), estimator (with the
@@ -250,10 +251,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 u_held = _advance(plant, o - off, motor_link, u_held, t + off)
                 off = o
                 est.sample(k, plant.state, t + o, None)
-            if motor_link is None:
-                plant.step(u_held, Ts - off)
-            else:
-                u_held = _advance(plant, Ts - off, motor_link, u_held, t + off)
+            u_held = _advance(plant, Ts - off, motor_link, u_held, t + off)
             if profile:
                 cost["plant"] += clock() - c3
             if recorder is not None and k + 1 - flushed >= chunk:
@@ -468,8 +466,7 @@ class _Estimation:
         P1, P2 = self.P1[k0:k1], self.P2[k0:k1]
         S["ekf1_std"][k0:k1] = np.sqrt(np.diagonal(P1, axis1=1, axis2=2))
         S["ekf2_std"][k0:k1] = np.sqrt(np.diagonal(P2, axis1=1, axis2=2))
-        e_att = S["est_rpy"][k0:k1] - S["rpy"][k0:k1]
-        e_att[:, 2] = np.mod(e_att[:, 2] + np.pi, 2 * np.pi) - np.pi
+        e_att = _attitude_error(S["est_rpy"][k0:k1], S["rpy"][k0:k1])
         e1 = np.concatenate([e_att, S["est_gyro_bias"][k0:k1] - S["gyro_bias"][k0:k1]], axis=1)
         v_H = np.einsum("nji,nj->ni", _R_t_batch(S["rpy"][k0:k1]), S["velocity"][k0:k1])  # R_tᵀ ζ̇
         e2 = np.concatenate([self.v_H[k0:k1] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
@@ -484,6 +481,13 @@ _ORDER = {"imu": 0, "vision": 1}
 def _ROUTE_ORDER(m) -> tuple:
     """IMU samples first (in time order), then vision, then the rest: the estimator predicts before it corrects."""
     return (_ORDER.get(m.name, 2), m.t_measured)
+
+
+def _attitude_error(est: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """η̂ − η per row (n, 3), the yaw difference wrapped into [−π, π)."""
+    e = est - true
+    e[:, 2] = np.mod(e[:, 2] + np.pi, 2 * np.pi) - np.pi
+    return e
 
 
 def _nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -544,8 +548,7 @@ def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
             "imu_samples_used")
     if est is None:
         return dict.fromkeys(keys)
-    e_att = S["est_rpy"] - S["rpy"]
-    e_att[:, 2] = np.mod(e_att[:, 2] + np.pi, 2 * np.pi) - np.pi
+    e_att = _attitude_error(S["est_rpy"], S["rpy"])
     m = len(S["t"])
 
     def final_norm(a, b):

@@ -24,7 +24,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from qsim.estimation.attitude import block_update, scalars
-from qsim.numerics import MATH32, MATH64
+from qsim.numerics import MATH64
 
 __all__ = ["PositionEKF", "FilterpyPositionEKF", "coupling_block"]
 
