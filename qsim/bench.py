@@ -6,6 +6,7 @@ every comparison is a ratio of two figures taken in the same run.
 
 from __future__ import annotations
 
+import copy
 import platform
 import time
 
@@ -29,7 +30,7 @@ def _best(fn, repeats: int) -> float:
 
 def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | None = None) -> dict:
     """Physics only: ``MujocoPlant.step`` (forces every 1 ms step) vs a bare ``mj_step`` loop on the
-    same model. Returns µs per physics step for both and their ratio."""
+    same model as loaded (all stages on, no forces). Returns µs per physics step for both and their ratio."""
     plant = MujocoPlant(params)
     p = plant.params
     n_periods = int(round(seconds / 0.01))
@@ -40,7 +41,8 @@ def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | N
         for _ in range(n_periods):
             plant.step(u, 0.01)
 
-    m = plant.model
+    m = copy.copy(plant.model)  # the model as loaded: the plant switches stages off while it steps
+    m.opt.disableflags = plant._flags_fwd
     d = mujoco.MjData(m)
     n_steps = n_periods * int(round(0.01 / plant.dt))
 

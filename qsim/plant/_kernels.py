@@ -8,12 +8,17 @@ equal. Without numba, ``forces`` is None and the plant uses the Python version.
 
 from __future__ import annotations
 
+import math
+import threading
+
+import numpy as np
+
 try:
     from numba import njit
 except ImportError:  # pragma: no cover - numba is a dependency; keep the plant usable without it
     njit = None
 
-__all__ = ["forces", "AVAILABLE"]
+__all__ = ["forces", "state_vector", "AVAILABLE", "install_callback", "register", "unregister"]
 
 
 def _forces(qpos, qvel, u, c, qfrc, ctrl):
@@ -67,6 +72,159 @@ def _forces(qpos, qvel, u, c, qfrc, ctrl):
     ctrl[3] = t4
 
 
+def _state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
+    """The plant state as one vector ``out`` (26,): ζ, ζ̇, (Φ, Θ, Ψ), η̇, ω_B, Ω (4), the accelerometer
+    (sensordata[acc_adr:acc_adr + 3]), the quaternion (w, x, y, z); Ψ continuous from ``yaw_prev``.
+    Same equations and operation order as ``MujocoPlant._state_vector_py`` (the reference)."""
+    w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n
+    r20 = s * (x * z - w * y)
+    r21 = s * (y * z + w * x)
+    r22 = 1 - s * (x * x + y * y)
+    r10 = s * (x * y + w * z)
+    r00 = 1 - s * (y * y + z * z)
+    phi = math.atan2(r21, r22)
+    theta = math.asin(max(-1.0, min(1.0, -r20)))
+    psi = math.atan2(r10, r00)
+    a = np.fmod(psi - yaw_prev + math.pi, 2.0 * math.pi)  # wrap_angle (C fmod, as math.fmod)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    yaw = yaw_prev + (a - math.pi)
+    p, q, r = qvel[3], qvel[4], qvel[5]
+    cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
+    tt = math.tan(theta)
+    out[0], out[1], out[2] = qpos[0], qpos[1], qpos[2]
+    out[3], out[4], out[5] = qvel[0], qvel[1], qvel[2]
+    out[6], out[7], out[8] = phi, theta, yaw
+    # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
+    out[9] = p + sf * tt * q + cf * tt * r
+    out[10] = cf * q - sf * r
+    out[11] = (sf * q + cf * r) / ct
+    out[12], out[13], out[14] = p, q, r
+    out[15], out[16], out[17], out[18] = qvel[6], qvel[7], qvel[8], qvel[9]
+    out[19], out[20], out[21] = sens[acc_adr], sens[acc_adr + 1], sens[acc_adr + 2]
+    out[22], out[23], out[24], out[25] = w, x, y, z
+    return yaw
+
+
 # error_model="numpy": no ZeroDivision checks; fastmath off: IEEE semantics, the same rounding as Python
 forces = njit(cache=True, error_model="numpy")(_forces) if njit is not None else None
+state_vector = njit(cache=True, error_model="numpy")(_state_vector) if njit is not None else None
 AVAILABLE = forces is not None
+
+
+# --------------------------------------------------------------------------------------------------
+# The force code inside MuJoCo's own step loop (``MujocoPlant(kernel="callback")``, the default).
+#
+# ``mj_step(model, data, nstep=n)`` runs n physics steps in C; MuJoCo calls the global control callback
+# ``mjcb_control`` in every forward pass (after the velocity stage, before actuation), so a compiled
+# callback that writes qfrc_applied and ctrl there gives exactly the loop ``forces(); mj_step()`` without a
+# Python round trip per step. The callback is process-global, so it acts only on the (model, data) pairs
+# registered here by a plant: a table of raw addresses (model, data, qpos, qvel, qfrc_applied, ctrl, the
+# plant's held voltages u and its constants c) that the plant adds at construction and removes when it is
+# garbage-collected. Any other MjData stepped in the process is left alone. qsim installs the callback only
+# when no other is installed, and a plant checks before each step that it is still installed (otherwise
+# it steps with the Python loop).
+
+_ROWS = 256  # row 0: [number of rows in use]; rows 1..: one registered plant each
+_REGISTRY = np.zeros((_ROWS, 8), dtype=np.int64)
+_LOCK = threading.Lock()
+_CALLBACK = None  # the ctypes function object handed to MuJoCo (kept alive here)
+_FAILED = False
+
+
+def _build_callback():
+    """Compile the callback (once per process: it bakes in the registry's address, so it is not cached)."""
+    from numba import carray, cfunc, types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def as_f64p(typingctx, addr):
+        sig = types.CPointer(types.float64)(types.int64)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+        return sig, codegen
+
+    @intrinsic
+    def as_i64p(typingctx, addr):
+        sig = types.CPointer(types.int64)(types.int64)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
+        return sig, codegen
+
+    @intrinsic
+    def address(typingctx, ptr):
+        sig = types.int64(types.voidptr)
+
+        def codegen(context, builder, signature, args):
+            return builder.ptrtoint(args[0], context.get_value_type(types.int64))
+        return sig, codegen
+
+    reg_addr, rows, f = int(_REGISTRY.ctypes.data), _ROWS, forces
+
+    @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
+    def control(m, d):
+        reg = carray(as_i64p(reg_addr), (rows, 8))
+        ma, da = address(m), address(d)
+        for i in range(1, reg[0, 0] + 1):
+            if reg[i, 1] == da and reg[i, 0] == ma:
+                f(carray(as_f64p(reg[i, 2]), (11,)), carray(as_f64p(reg[i, 3]), (10,)),
+                  carray(as_f64p(reg[i, 6]), (4,)), carray(as_f64p(reg[i, 7]), (14,)),
+                  carray(as_f64p(reg[i, 4]), (10,)), carray(as_f64p(reg[i, 5]), (4,)))
+                return
+
+    return control.ctypes
+
+
+def install_callback():
+    """Install qsim's control callback if no other is installed. Returns the installed ctypes function
+    object, or None when it cannot be used (numba missing, the compile failed, another callback is there)."""
+    global _CALLBACK, _FAILED
+    import mujoco
+
+    with _LOCK:
+        if _CALLBACK is None and not _FAILED and AVAILABLE:
+            try:
+                _CALLBACK = _build_callback()
+            except Exception:  # pragma: no cover - a numba/LLVM problem: fall back to the Python loop
+                _FAILED = True
+        if _CALLBACK is None:
+            return None
+        current = mujoco.get_mjcb_control()
+        if current is None:
+            mujoco.set_mjcb_control(_CALLBACK)
+            return _CALLBACK
+        return _CALLBACK if current is _CALLBACK else None
+
+
+def register(model, data, qpos, qvel, qfrc, ctrl, u, c) -> int | None:
+    """Add a plant's arrays to the callback's table; returns its row (None when the table is full)."""
+    for a, n in ((qpos, 11), (qvel, 10), (qfrc, 10), (ctrl, 4), (u, 4), (c, 14)):
+        if a.dtype != np.float64 or a.shape != (n,) or not a.flags.c_contiguous:
+            raise ValueError(f"register: expected a contiguous float64 array of {n}, got {a.dtype} {a.shape}")
+    row = (int(model._address), int(data._address), qpos.ctypes.data, qvel.ctypes.data, qfrc.ctypes.data,
+           ctrl.ctypes.data, u.ctypes.data, c.ctypes.data)
+    with _LOCK:
+        reg = _REGISTRY
+        used = int(reg[0, 0])
+        free = [i for i in range(1, used + 1) if reg[i, 1] == 0]
+        i = free[0] if free else used + 1
+        if i >= _ROWS:
+            return None
+        reg[i, 0] = row[0]
+        reg[i, 2:] = row[2:]
+        reg[i, 1] = row[1]  # the data address last: the row matches only once it is complete
+        if i > used:
+            reg[0, 0] = i
+    return i
+
+
+def unregister(row: int, data_address: int) -> None:
+    """Remove a row (when its plant is collected); a no-op if the row was already reused."""
+    with _LOCK:
+        if _REGISTRY[row, 1] == data_address:
+            _REGISTRY[row, 1] = 0
+            _REGISTRY[row, 0] = 0

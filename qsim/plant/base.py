@@ -40,6 +40,16 @@ class PlantState:
     specific_force_S: np.ndarray
     quat_WB: np.ndarray
 
+    @classmethod
+    def from_vector(cls, t: float, v: np.ndarray) -> "PlantState":
+        """The state whose fields are views into one vector ``v`` (26,): position, velocity, rpy, rpy_rate,
+        omega_B, rotor_speeds, specific_force_S, quat_WB, in that order (the plants' hot path: one
+        allocation, no per-field checks)."""
+        s = object.__new__(cls)
+        s.__dict__.update(t=t, position_W=v[0:3], velocity_W=v[3:6], rpy=v[6:9], rpy_rate=v[9:12],
+                          omega_B=v[12:15], rotor_speeds=v[15:19], specific_force_S=v[19:22], quat_WB=v[22:26])
+        return s
+
 
 @runtime_checkable
 class Plant(Protocol):

@@ -11,16 +11,26 @@ Every physics step, from MuJoCo's own state, the plant writes:
 
 The gyroscopic effect is never added: it comes from MuJoCo's dynamics of the spinning rotor bodies.
 
-The force code is the numba kernel ``qsim.plant._kernels.forces`` (``kernel="numba"``, default) or the
-scalar-Python reference ``_apply_forces`` (``kernel="python"``), both on cached views of MuJoCo's arrays;
-per-call overhead, not arithmetic, dominates here (see PERFORMANCE-NOTES.md), and the kernel cuts it from
-~3 µs to ~0.3 µs per physics step. Free-joint generalised forces: translational part in K_E
-at the frame origin (the CoG), rotational part in K_H.
+The force code is the numba kernel ``qsim.plant._kernels.forces``, or the scalar-Python reference
+``_apply_forces`` (``kernel="python"``), both on cached views of MuJoCo's arrays. Per-call overhead, not
+arithmetic, dominates here (see PERFORMANCE-NOTES.md). With ``kernel="callback"`` (the default) the kernel
+runs inside MuJoCo's own step loop as its control callback, and :meth:`MujocoPlant.step` is a single
+``mj_step(model, data, nstep)``: no Python per physics step (about 25 µs per 10 ms instead of 33 µs with
+``kernel="numba"``, the kernel called from a Python loop). The callback is process-global but acts only on
+the plants registered with it (see ``_kernels``); when another control callback is installed the plant
+uses the Python loop. All three give bit-identical trajectories (tested). Free-joint generalised forces:
+translational part in K_E at the frame origin (the CoG), rotational part in K_H.
+
+While stepping, the plant switches off the stages nothing reads between two state reads: the sensors
+(:attr:`MujocoPlant.state` evaluates them again), and, on a model that can have no constraint at all (the
+free-space vehicle; not ``scene.xml`` with its floor), the constraint solver. The trajectory is
+bit-identical (tested). So ``data.sensordata`` is current only after :meth:`forward` or :attr:`state`.
 """
 
 from __future__ import annotations
 
 import math
+import weakref
 from pathlib import Path
 
 import mujoco
@@ -36,6 +46,9 @@ __all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model
 MODEL_DIR = Path(__file__).resolve().parents[2] / "models"
 DEFAULT_MODEL = MODEL_DIR / "quadrotor.xml"
 SCENE_MODEL = MODEL_DIR / "scene.xml"
+
+KERNELS = ("callback", "numba", "python")
+_get_callback = mujoco.get_mjcb_control
 
 ROTOR_NAMES = ("rotor1", "rotor2", "rotor3", "rotor4")
 MOTOR_NAMES = ("motor1", "motor2", "motor3", "motor4")
@@ -105,6 +118,15 @@ def apply_params_to_model(model: mujoco.MjModel, p: QuadParams) -> None:
     model.opt.gravity[:] = (0.0, 0.0, -v.g)
 
 
+def _constraint_free(m: mujoco.MjModel) -> bool:
+    """True when no constraint can ever arise in ``m``: no equality, tendon, joint limit or friction loss,
+    and every geom that can collide belongs to one body (MuJoCo never collides a body with itself)."""
+    if m.neq or m.ntendon or m.jnt_limited.any() or m.dof_frictionloss.any():
+        return False
+    colliding = {int(m.geom_bodyid[g]) for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]}
+    return len(colliding) <= 1
+
+
 class MujocoPlant:
     """The MJCF quadrotor in MuJoCo behind the :class:`qsim.plant.base.Plant` interface.
 
@@ -117,7 +139,7 @@ class MujocoPlant:
     """
 
     def __init__(self, params: QuadParams | None = None, dt: float = 1e-3, model_path: str | Path | None = None,
-                 kernel: str = "numba"):
+                 kernel: str = "callback"):
         self.params = params if params is not None else QuadParams()
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
             raise ValueError(f"MujocoPlant: dt must be a positive number of seconds, got {dt!r}")
@@ -158,12 +180,33 @@ class MujocoPlant:
         self._ulim = (r.u_min, r.u_max)
         self._carr = np.array(self._c, dtype=float)
         self._uarr = np.zeros(4)
-        if kernel not in ("numba", "python"):
-            raise ValueError(f"MujocoPlant.kernel: expected 'numba' or 'python', got {kernel!r}")
+        if kernel not in KERNELS:
+            raise ValueError(f"MujocoPlant.kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
         self.kernel = kernel if _kernels.AVAILABLE else "python"
+        # Stages whose results nothing reads between two state reads are switched off while stepping;
+        # both leave the trajectory bit-identical (tested): sensors (evaluated again by ``forward`` when the
+        # state is read), and the constraint solver when the model cannot have a constraint at all (no
+        # possible contact pair, equality, joint limit, friction loss or tendon: the free-space vehicle).
+        dsbl = mujoco.mjtDisableBit
+        self._flags_fwd = int(m.opt.disableflags)
+        self.constraint_free = _constraint_free(m)
+        self._flags_step = self._flags_fwd | int(dsbl.mjDSBL_SENSOR)
+        if self.constraint_free:
+            self._flags_step |= int(dsbl.mjDSBL_CONSTRAINT)
+        self._flags_now = self._flags_fwd
+        self._cb = None
         self.reset()
-        if self.kernel == "numba":  # compile or load the kernel now, not inside the first timed step
+        if self.kernel == "callback":
+            self._cb = _kernels.install_callback()
+            row = _kernels.register(m, self.data, self._qpos, self._qvel, self._qfrc, self._ctrl, self._uarr,
+                                    self._carr) if self._cb is not None else None
+            if row is None:  # another control callback is installed, or the table is full
+                self.kernel, self._cb = "numba", None
+            else:
+                weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
+        if self.kernel != "python":  # compile or load the kernels now, not inside the first timed step
             _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
+            _kernels.state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26))
 
     # ----------------------------------------------------------------------------------------------
     def reset(self, position=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
@@ -235,7 +278,11 @@ class MujocoPlant:
         n = steps_per_interval(dt, self.dt)
         self.hold(u_volts)
         m, d, mj_step = self.model, self.data, mujoco.mj_step
-        if self.kernel == "numba":
+        if self._flags_now != self._flags_step:
+            m.opt.disableflags = self._flags_now = self._flags_step
+        if self._cb is not None and _get_callback() is self._cb:
+            mj_step(m, d, n)  # the forces are written in MuJoCo's step loop (see _kernels)
+        elif self.kernel != "python":
             f, qpos, qvel, u, c, qfrc, ctrl = (_kernels.forces, self._qpos, self._qvel, self._uarr, self._carr,
                                                self._qfrc, self._ctrl)
             for _ in range(n):
@@ -252,11 +299,14 @@ class MujocoPlant:
     def forward(self) -> None:
         """Evaluate forces, accelerations and sensors at the current state and held voltages."""
         if not self._fresh:
-            if self.kernel == "numba":
-                _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
-            else:
+            m = self.model
+            if self._flags_now != self._flags_fwd:
+                m.opt.disableflags = self._flags_now = self._flags_fwd
+            if self.kernel == "python":
                 self._apply_forces(*self._u)
-            mujoco.mj_forward(self.model, self.data)
+            elif self._cb is None or _get_callback() is not self._cb:
+                _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
+            mujoco.mj_forward(m, self.data)
             self._fresh = True
 
     def hold(self, u_volts) -> None:
@@ -281,23 +331,30 @@ class MujocoPlant:
     @property
     def state(self) -> PlantState:
         self.forward()
+        v = np.empty(26)
+        if self.kernel == "python":
+            self._yaw = self._state_vector_py(v)
+        else:
+            self._yaw = _kernels.state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v)
+        return PlantState.from_vector(float(self.data.time), v)
+
+    def _state_vector_py(self, out: np.ndarray) -> float:
+        """The reference for ``_kernels.state_vector``: the state as one vector (layout of
+        :meth:`PlantState.from_vector`); returns the continuous yaw."""
         qp = self._qpos[0:7].tolist()
         qv = self._qvel.tolist()
         quat = qp[3:7]
         phi, theta, psi = rpy_from_quat(quat)
         yaw = self._yaw + wrap_angle(psi - self._yaw)  # continuous yaw
-        self._yaw = yaw
         p, q, r = qv[3:6]
         cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
         tt = math.tan(theta)
         a = self._acc_adr
-        # one array for all fields (views into it): one allocation instead of eight
-        v = np.array((*qp[0:3], *qv[0:3], phi, theta, yaw,
-                      # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
-                      p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct,
-                      p, q, r, *qv[6:10], *self._sensordata[a:a + 3].tolist(), *quat))
-        return PlantState(float(self.data.time), v[0:3], v[3:6], v[6:9], v[9:12], v[12:15], v[15:19], v[19:22],
-                          v[22:26])
+        out[:] = (*qp[0:3], *qv[0:3], phi, theta, yaw,
+                  # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
+                  p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct,
+                  p, q, r, *qv[6:10], *self._sensordata[a:a + 3].tolist(), *quat)
+        return yaw
 
     def ground_contact_speed(self) -> float | None:
         """Speed [m/s] of the frame while any of its geoms touches another body (a floor), else None.

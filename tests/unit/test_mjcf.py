@@ -104,6 +104,7 @@ def test_generalised_forces_equal_mj_applyFT_on_the_rotor_bodies():
     plant.reset(position=(0.2, 0.1, 1.0), rpy=(0.2, -0.3, 0.9), velocity=(0.5, -0.4, 0.3),
                 body_rates=(0.3, -0.2, 0.5), rotor_speeds=om)
     u = [17.0, 17.5, 16.8, 17.3]
+    plant.hold(u)  # with the default kernel ("callback") every forward pass recomputes the forces from the held u
     plant._apply_forces(*u)
     m, d = plant.model, plant.data
     mujoco.mj_forward(m, d)
@@ -175,12 +176,25 @@ def test_step_validates_dt():
         plant.reset(rotor_speeds=[1.0, 2.0])
 
 
+def _fly(plant, us, read_state=True):
+    plant.reset(position=(0, 0, 1), rpy=(0.2, -0.1, 0.3), velocity=(0.5, 0.1, -0.2), body_rates=(1, 2, -1),
+                rotor_speeds=(430.0, 0.0, 450.0, 440.0))
+    states = []
+    for u in us:
+        plant.step(u, 0.01)
+        if read_state:
+            states.append(plant.state)
+    return states
+
+
 def test_numba_force_kernel_equals_the_python_reference():
     """The compiled per-step force code and the scalar-Python ``_apply_forces`` from the same state: the same
     generalised forces and motor torques (IEEE arithmetic, same operation order: bit-identical), and 300
-    control periods of flight end in the same state."""
+    control periods of flight end in the same state, whether the kernel runs in a Python loop around
+    ``mj_step`` ("numba") or inside MuJoCo's step loop as its control callback ("callback", the default),
+    in free space and with the floor."""
     from qsim.plant import _kernels
-    from qsim.plant.mujoco_plant import MujocoPlant
+    from qsim.plant.mujoco_plant import SCENE_MODEL, MujocoPlant
 
     if not _kernels.AVAILABLE:
         pytest.skip("numba is not installed: the plant uses the Python force code")
@@ -195,7 +209,104 @@ def test_numba_force_kernel_equals_the_python_reference():
     _kernels.forces(a._qpos, a._qvel, a._uarr, a._carr, a._qfrc, a._ctrl)
     b._apply_forces(*b._u)
     assert np.array_equal(a.data.qfrc_applied, b.data.qfrc_applied) and np.array_equal(a.data.ctrl, b.data.ctrl)
-    for _ in range(300):
-        a.step(u, 0.01)
-        b.step(u, 0.01)
-    assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.data.qvel, b.data.qvel)
+    rng = np.random.default_rng(5)
+    us = [tuple(17.2 + rng.uniform(-3.0, 3.0, 4)) for _ in range(300)]
+    for model in (None, SCENE_MODEL):
+        plants = {k: MujocoPlant(kernel=k, model_path=model) for k in ("callback", "numba", "python")}
+        assert plants["callback"].kernel == "callback"
+        runs = {k: _fly(p, us) for k, p in plants.items()}
+        for k in ("numba", "python"):
+            for sa, sb in zip(runs["callback"], runs[k]):
+                for f in ("position_W", "velocity_W", "rpy", "rpy_rate", "omega_B", "rotor_speeds",
+                          "specific_force_S", "quat_WB"):
+                    assert np.array_equal(getattr(sa, f), getattr(sb, f)), (model, k, sa.t, f)
+
+
+def test_state_vector_kernel_equals_the_python_reference():
+    """``_kernels.state_vector`` (the state read of the compiled kernels) against the plant's Python
+    reference on random attitudes, rates and previous yaws (continuity branch): bit-identical."""
+    from qsim.plant import _kernels
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    if not _kernels.AVAILABLE:
+        pytest.skip("numba is not installed")
+    plant = MujocoPlant()
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        plant.reset(position=rng.normal(size=3), rpy=(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5),
+                                                      rng.uniform(-3.1, 3.1)),
+                    velocity=rng.normal(size=3), body_rates=3.0 * rng.normal(size=3))
+        plant.forward()
+        yaw_prev = rng.uniform(-30.0, 30.0)
+        a, b = np.empty(26), np.empty(26)
+        plant._yaw = yaw_prev
+        ya = _kernels.state_vector(plant._qpos, plant._qvel, plant._sensordata, plant._acc_adr, yaw_prev, a)
+        plant._yaw = yaw_prev
+        yb = plant._state_vector_py(b)
+        assert ya == yb and np.array_equal(a, b)
+        assert abs(ya - yaw_prev) <= math.pi  # continuous yaw: the nearest branch to the previous one
+
+
+def test_stages_switched_off_while_stepping_leave_the_trajectory_unchanged():
+    """The plant steps with sensors off (and, on a model that cannot have constraints, the constraint solver
+    off): the same trajectory, sensors included, as stepping with every stage on."""
+    from qsim.plant.mujoco_plant import SCENE_MODEL, MujocoPlant
+
+    rng = np.random.default_rng(2)
+    us = [tuple(17.2 + rng.uniform(-1.0, 1.0, 4)) for _ in range(200)]
+    for model, free in ((None, True), (SCENE_MODEL, False)):
+        fast, full = MujocoPlant(model_path=model), MujocoPlant(model_path=model)
+        assert fast.constraint_free is free and full.constraint_free is free
+        full._flags_step = full._flags_fwd  # every stage on
+        for sa, sb in zip(_fly(fast, us), _fly(full, us)):
+            assert np.array_equal(sa.position_W, sb.position_W) and np.array_equal(sa.rpy, sb.rpy)
+            assert np.array_equal(sa.specific_force_S, sb.specific_force_S)
+        off = mujoco.mjtDisableBit
+        assert fast._flags_step & int(off.mjDSBL_SENSOR)
+        assert bool(fast._flags_step & int(off.mjDSBL_CONSTRAINT)) is free
+
+
+def test_control_callback_acts_only_on_registered_plants():
+    """MuJoCo's control callback is process-global: another MjData of the same model, stepped while qsim's
+    callback is installed, gets no forces (it falls as a bare model does); a collected plant leaves the
+    callback's table; with a foreign callback installed a new plant steps with the Python loop instead,
+    on the same trajectory."""
+    import ctypes
+    import gc
+
+    from qsim.plant import _kernels
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    if not _kernels.AVAILABLE:
+        pytest.skip("numba is not installed")
+    plant = MujocoPlant()
+    assert plant.kernel == "callback" and mujoco.get_mjcb_control() is plant._cb
+    m = plant.model
+    d = mujoco.MjData(m)
+    d.qvel[6:10] = 400.0
+    mujoco.mj_step(m, d, 100)
+    assert not d.qfrc_applied.any() and not d.ctrl.any()
+    np.testing.assert_allclose(d.qvel[2], -9.81 * 0.1, rtol=1e-9)  # free fall, no thrust
+
+    row_data = int(plant.data._address)
+    assert row_data in _kernels._REGISTRY[:, 1]
+    del plant
+    gc.collect()
+    assert row_data not in _kernels._REGISTRY[:, 1]
+
+    rng = np.random.default_rng(8)
+    us = [tuple(17.2 + rng.uniform(-1.0, 1.0, 4)) for _ in range(50)]
+    ref = _fly(MujocoPlant(), us)
+    saved = mujoco.get_mjcb_control()
+    foreign = []
+    try:
+        # a native-signature callback (MuJoCo's Python-object callbacks fail while a model compiles)
+        hook = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(lambda m, d: foreign.append(1))
+        mujoco.set_mjcb_control(hook)
+        other = MujocoPlant()
+        assert other.kernel == "numba" and other._cb is None
+        got = _fly(other, us)
+    finally:
+        mujoco.set_mjcb_control(saved)
+    assert foreign, "the foreign callback was not called"
+    assert all(np.array_equal(a.position_W, b.position_W) for a, b in zip(ref, got))
