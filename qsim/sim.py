@@ -186,17 +186,17 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 c0 = clock()
             s = plant.state
             t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
-            true_pos, true_rpy = s.position_W.tolist(), s.rpy.tolist()
-            tilt = math.acos(max(-1.0, min(1.0, math.cos(true_rpy[0]) * math.cos(true_rpy[1]))))
-            if not all(math.isfinite(v) for v in true_pos) or not all(math.isfinite(v) for v in true_rpy):
+            truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
+            cos_tilt = math.cos(truth[6]) * math.cos(truth[7])
+            if not math.isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
                 crash = (t, "state is not finite (NaN or inf)")
-            elif tilt > math.pi / 2:
-                crash = (t, f"tilt {math.degrees(tilt):.0f}° beyond 90°")
+            elif cos_tilt < 0.0:  # tilt beyond 90°
+                crash = (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
             elif contact is not None:
                 speed = contact()
                 if speed is not None and speed > CRASH_CONTACT_SPEED:
                     crash = (t, f"ground contact at {speed:.2f} m/s")
-            truth = (t, *true_pos, *s.velocity_W.tolist(), *true_rpy, *s.omega_B.tolist(), *s.rotor_speeds.tolist())
+            truth = (t, *truth)
             if crash is not None:
                 B[k, 0:_TRUTH_END] = truth
                 break

@@ -73,7 +73,7 @@ def _forces(qpos, qvel, u, c, qfrc, ctrl):
 
 
 def _state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
-    """The plant state as one vector ``out`` (26,): ζ, ζ̇, (Φ, Θ, Ψ), η̇, ω_B, Ω (4), the accelerometer
+    """The plant state as one vector ``out`` (26,): ζ, ζ̇, (Φ, Θ, Ψ), ω_B, Ω (4), η̇, the accelerometer
     (sensordata[acc_adr:acc_adr + 3]), the quaternion (w, x, y, z); Ψ continuous from ``yaw_prev``.
     Same equations and operation order as ``MujocoPlant._state_vector_py`` (the reference)."""
     w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
@@ -97,12 +97,12 @@ def _state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
     out[0], out[1], out[2] = qpos[0], qpos[1], qpos[2]
     out[3], out[4], out[5] = qvel[0], qvel[1], qvel[2]
     out[6], out[7], out[8] = phi, theta, yaw
+    out[9], out[10], out[11] = p, q, r
+    out[12], out[13], out[14], out[15] = qvel[6], qvel[7], qvel[8], qvel[9]
     # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
-    out[9] = p + sf * tt * q + cf * tt * r
-    out[10] = cf * q - sf * r
-    out[11] = (sf * q + cf * r) / ct
-    out[12], out[13], out[14] = p, q, r
-    out[15], out[16], out[17], out[18] = qvel[6], qvel[7], qvel[8], qvel[9]
+    out[16] = p + sf * tt * q + cf * tt * r
+    out[17] = cf * q - sf * r
+    out[18] = (sf * q + cf * r) / ct
     out[19], out[20], out[21] = sens[acc_adr], sens[acc_adr + 1], sens[acc_adr + 2]
     out[22], out[23], out[24], out[25] = w, x, y, z
     return yaw

@@ -42,13 +42,22 @@ class PlantState:
 
     @classmethod
     def from_vector(cls, t: float, v: np.ndarray) -> "PlantState":
-        """The state whose fields are views into one vector ``v`` (26,): position, velocity, rpy, rpy_rate,
-        omega_B, rotor_speeds, specific_force_S, quat_WB, in that order (the plants' hot path: one
+        """The state whose fields are views into one vector ``v`` (26,): position, velocity, rpy, omega_B,
+        rotor_speeds, rpy_rate, specific_force_S, quat_WB, in that order (the plants' hot path: one
         allocation, no per-field checks)."""
         s = object.__new__(cls)
-        s.__dict__.update(t=t, position_W=v[0:3], velocity_W=v[3:6], rpy=v[6:9], rpy_rate=v[9:12],
-                          omega_B=v[12:15], rotor_speeds=v[15:19], specific_force_S=v[19:22], quat_WB=v[22:26])
+        s.__dict__.update(t=t, position_W=v[0:3], velocity_W=v[3:6], rpy=v[6:9], omega_B=v[9:12],
+                          rotor_speeds=v[12:16], rpy_rate=v[16:19], specific_force_S=v[19:22], quat_WB=v[22:26],
+                          _vector=v)
         return s
+
+    def truth(self) -> list[float]:
+        """position_W, velocity_W, rpy, omega_B, rotor_speeds as one list of 16 floats (a time-series row)."""
+        v = self.__dict__.get("_vector")
+        if v is not None:
+            return v[0:16].tolist()
+        return [*self.position_W.tolist(), *self.velocity_W.tolist(), *self.rpy.tolist(), *self.omega_B.tolist(),
+                *self.rotor_speeds.tolist()]
 
 
 @runtime_checkable

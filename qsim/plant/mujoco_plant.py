@@ -350,10 +350,10 @@ class MujocoPlant:
         cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
         tt = math.tan(theta)
         a = self._acc_adr
-        out[:] = (*qp[0:3], *qv[0:3], phi, theta, yaw,
+        out[:] = (*qp[0:3], *qv[0:3], phi, theta, yaw, p, q, r, *qv[6:10],
                   # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
                   p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct,
-                  p, q, r, *qv[6:10], *self._sensordata[a:a + 3].tolist(), *quat)
+                  *self._sensordata[a:a + 3].tolist(), *quat)
         return yaw
 
     def ground_contact_speed(self) -> float | None:
