@@ -156,9 +156,9 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
     res = {
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
         "physics": bench_physics(seconds, repeats),
-        "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), max(1, repeats // 2)),
-        "full_stack": bench_full_stack(max(5.0, 5 * seconds), max(1, repeats // 2)),
-        "full_stack_can": bench_full_stack(max(5.0, 5 * seconds), max(1, repeats // 2), links="can"),
+        "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), repeats),
+        "full_stack": bench_full_stack(max(5.0, 5 * seconds), repeats),
+        "full_stack_can": bench_full_stack(max(5.0, 5 * seconds), repeats, links="can"),
     }
     if record:
         res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
