@@ -35,6 +35,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from qsim.control import _kernels
 from qsim.numerics import MATH32, MATH64
 from qsim.params import QuadParams
 
@@ -52,6 +53,9 @@ __all__ = [
 # Same meaning as qsim.plant.analytic.GYRO_SIGNS (a unit test keeps them equal): h = sign · I_r Σ s_i Ω_i e₃.
 GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
 VARIANTS = ("full", "simplified")
+IMPLS = ("fast", "python")
+_new_tuple = tuple.__new__
+_S_CNT = _kernels.S_CNT
 
 
 def _gain(default: tuple[float, ...], doc: str):
@@ -208,7 +212,10 @@ class Backstepping:
     the backward difference Ω̇_d and counts the flags.
     """
 
-    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig()) -> None:
+    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig(), *,
+                 impl: str = "fast") -> None:
+        if impl not in IMPLS:
+            raise ValueError(f"Backstepping: impl expected one of {', '.join(IMPLS)}, got {impl!r}")
         if not isinstance(params, QuadParams):
             raise ValueError(f"Backstepping: params expected a QuadParams, got {type(params).__name__}")
         if not isinstance(config, ControllerConfig):
@@ -237,18 +244,65 @@ class Backstepping:
         else:
             self._math, self._zero = MATH64, 0.0
         self._cp, self._ca, self._cr, self._mix = cp, ca, cr, mix
+        # constants and state of the compiled step (qsim/control/_kernels.py); the counters live here for both paths
+        self._w = np.zeros(_kernels.SIZE)
+        self._w[: _kernels.N_CONST] = (*cp, *ca, *cr, *mix, float(self._full), float(self._ff))
+        self._kern = None
+        if impl == "fast" and not self._f32 and _kernels.AVAILABLE:
+            self._kern = _kernels.compile_step()  # compiled or loaded from the cache here, not in the first step
         self.reset()
 
     def reset(self) -> None:
-        """Forget Ω_d of the previous sample and zero the counters."""
-        self.omega_d_prev: tuple[float, float, float, float] | None = None
-        self.steps = 0
-        self.tilt_limited_count = 0
-        self.lift_clamped_count = 0
-        self.saturated_samples = 0  # samples with at least one motor saturated
-        self.saturated_count = [0, 0, 0, 0]  # per motor
+        """Forget Ω_d of the previous sample and the held loop outputs, and zero the counters."""
+        self._w[_kernels.N_CONST:] = 0.0
+        self._odp: tuple[float, float, float, float] | None = None
         self._pos: PositionOutput | None = None  # held position-loop outputs (multi-rate)
         self._T: tuple | None = None  # held attitude-loop torques
+
+    @property
+    def impl(self) -> str:
+        """``"fast"`` when :meth:`step` runs the compiled kernel, else ``"python"`` (float32, or no numba)."""
+        return "python" if self._kern is None else "fast"
+
+    @property
+    def omega_d_prev(self) -> tuple[float, float, float, float] | None:
+        """Ω_d (4,) of the previous sample [rad/s], None before the first."""
+        return self._odp
+
+    @omega_d_prev.setter
+    def omega_d_prev(self, value) -> None:
+        self._odp = None if value is None else tuple(value)
+        w, i = self._w, _kernels.S_PREV
+        if value is None:
+            w[i:i + 5] = 0.0
+        else:
+            w[i:i + 4] = self._odp
+            w[i + 4] = 1.0
+
+    @property
+    def steps(self) -> int:
+        """Number of :meth:`step` calls since the last reset."""
+        return int(self._w[_S_CNT])
+
+    @property
+    def tilt_limited_count(self) -> int:
+        """Position-loop runs whose Φ_d or Θ_d was clipped to the tilt limit."""
+        return int(self._w[_S_CNT + 1])
+
+    @property
+    def lift_clamped_count(self) -> int:
+        """Position-loop runs whose lift was clamped to the minimum."""
+        return int(self._w[_S_CNT + 2])
+
+    @property
+    def saturated_samples(self) -> int:
+        """Samples with at least one motor voltage clipped."""
+        return int(self._w[_S_CNT + 3])
+
+    @property
+    def saturated_count(self) -> list[int]:
+        """Per motor: samples whose voltage was clipped."""
+        return [int(v) for v in self._w[_S_CNT + 4:_S_CNT + 8]]
 
     def allocate(self, T, f: float) -> tuple[float, float, float, float]:
         """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: corrected eq. (42), the exact
@@ -426,23 +480,37 @@ class Backstepping:
 
         Multi-rate (paper Section 8): ``run_position`` / ``run_attitude`` False hold the position loop's
         outputs (f, Φ_d, Θ_d) and the attitude loop's torques from their last run; the rotor loop (40) runs
-        every call. With both True (default) this is :meth:`compute`."""
+        every call. With both True (default) this is :meth:`compute`.
+
+        In float64 with ``impl="fast"`` one call of the compiled kernel (``_kernels.py``) does all of it,
+        bit-identical to the Python methods (:meth:`_step_python`, the reference)."""
+        kern = self._kern
+        if kern is None:
+            return self._step_python(x, ref, run_position, run_attitude)
+        r = kern(self._w, run_position, run_attitude, *x.position_W, *x.velocity_W, *x.rpy, *x.rpy_rate,
+                 *x.rotor_speeds, *ref.pos, *ref.vel, *ref.acc, ref.yaw, ref.yaw_rate, ref.yaw_acc)
+        self._odp = r[1]
+        return _new_tuple(Command, r)
+
+    def _step_python(self, x: ControlInput, ref: Reference, run_position: bool, run_attitude: bool) -> Command:
+        """:meth:`step` in Python: the law's methods in order (float32, and the kernel's reference)."""
         if self._f32:
             x, ref = self._cast(x, ref)
+        w = self._w
         if run_position or self._pos is None:
             self._pos = pos = self.position_law(x, ref)
             if pos.tilt_limited:
-                self.tilt_limited_count += 1
+                w[_S_CNT + 1] += 1.0
             if pos.lift_clamped:
-                self.lift_clamped_count += 1
+                w[_S_CNT + 2] += 1.0
         if run_attitude or self._T is None:
             self._T = self.attitude_law(x, ref, self._pos)
-        cmd = self.rotor_law(x, self._pos, self._T, self.omega_d_prev)
-        self.omega_d_prev = cmd.omega_d
-        self.steps += 1
+        cmd = self.rotor_law(x, self._pos, self._T, self._odp)
+        self._odp = cmd.omega_d
+        w[_S_CNT] += 1.0
         sat = cmd.saturated
         if sat[0] or sat[1] or sat[2] or sat[3]:
-            self.saturated_samples += 1
+            w[_S_CNT + 3] += 1.0
             for i in range(4):
-                self.saturated_count[i] += sat[i]
+                w[_S_CNT + 4 + i] += sat[i]
         return cmd

@@ -26,7 +26,13 @@ from numbers import Integral
 import numpy as np
 from scipy.linalg import expm
 
+from qsim.control.backstepping import Reference
+from qsim.guidance import _kernels
+
 __all__ = ["ReferenceFilter", "continuous_matrices"]
+
+IMPLS = ("fast", "python")
+_new_tuple = tuple.__new__
 
 
 def _make_step(rows: tuple[tuple[float, ...], ...], b: tuple[float, ...]):
@@ -82,6 +88,9 @@ class ReferenceFilter:
             The response time scales as 1/p_W (50 % at 5.01 s, 99 % at 11.98 s for p_W = 1).
         Ts: sample time [s] (> 0).
         channels: number of channels (integer ≥ 1); 4 for (x, y, z, Ψ).
+        impl: ``"fast"`` (default): with 4 channels and numba, the state is a (4, N) float64 array and
+            :meth:`outputs`, :meth:`step` and :meth:`reference_step` are compiled kernels (``_kernels.py``),
+            bit-identical to ``"python"`` (unrolled Python on lists; any number of channels).
 
     Attributes:
         A_d (N, N), B_d (N,): the exact ZOH matrices of one channel (read-only numpy copies).
@@ -89,7 +98,10 @@ class ReferenceFilter:
     Every state starts at 0; call :meth:`reset` with the initial reference before use.
     """
 
-    def __init__(self, n: int = 5, gamma: float = 3.0, p_w: float = 1.0, Ts: float = 0.01, channels: int = 4) -> None:
+    def __init__(self, n: int = 5, gamma: float = 3.0, p_w: float = 1.0, Ts: float = 0.01, channels: int = 4,
+                 *, impl: str = "fast") -> None:
+        if impl not in IMPLS:
+            raise ValueError(f"ReferenceFilter: impl expected one of {', '.join(IMPLS)}, got {impl!r}")
         self.n = _count("n", n, 2)
         self.gamma = _positive("gamma", gamma, "-")
         self.p_w = _positive("p_w", p_w, "rad/s")
@@ -108,7 +120,18 @@ class ReferenceFilter:
         self.A_d, self.B_d = A_d, B_d
         rows = tuple(tuple(float(a) for a in A_d[i, : i + 1]) for i in range(N))
         self._step = _make_step(rows, tuple(float(v) for v in B_d))
-        self._x = [[0.0] * N for _ in range(self.channels)]
+        self._fast = impl == "fast" and self.channels == 4 and _kernels.AVAILABLE
+        if self._fast:
+            self._k_outputs, self._k_step, self._k_reference_step = _kernels.compiled()  # compile / load now
+            self._c = np.concatenate(([self.p_w, self.p_w * self.p_w], A_d.ravel(), B_d))
+            self._x = np.zeros((self.channels, N))
+        else:
+            self._x = [[0.0] * N for _ in range(self.channels)]
+
+    @property
+    def impl(self) -> str:
+        """``"fast"`` (compiled kernels on a float64 array) or ``"python"``."""
+        return "fast" if self._fast else "python"
 
     def reset(self, r0) -> None:
         """Set every state of channel c to ``r0[c]`` (the filter at rest at r0)."""
@@ -119,10 +142,15 @@ class ReferenceFilter:
         if len(vals) != self.channels or not all(math.isfinite(v) for v in vals):
             raise ValueError(f"ReferenceFilter.reset: r0 expected {self.channels} finite numbers, got {r0!r}")
         N = self.n + 1
-        self._x = [[v] * N for v in vals]
+        if self._fast:
+            self._x[:] = np.array(vals)[:, None]
+        else:
+            self._x = [[v] * N for v in vals]
 
     def outputs(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """(y, ẏ, ÿ) of the current state, one float per channel in each tuple."""
+        if self._fast:
+            return self._k_outputs(self._x, self._c)
         n, p = self.n, self.p_w
         p2 = p * p
         xs = self._x
@@ -136,9 +164,25 @@ class ReferenceFilter:
 
         Not validated (hot path): ``r`` must hold ``channels`` floats; extra entries are ignored.
         """
+        if self._fast:
+            self._k_step(self._x, self._c, r[0], r[1], r[2], r[3])
+        else:
+            self._step(self._x, r)
+
+    def reference_step(self, r) -> Reference:
+        """:meth:`outputs` as a :class:`~qsim.control.Reference` (channels x, y, z, Ψ), then :meth:`step` with
+        ``r``: the same as ``Reference.from_filter(self.outputs()); self.step(r)`` in one call.
+
+        Not validated (hot path): 4 channels; ``r`` must hold 4 floats."""
+        if self._fast:
+            return _new_tuple(Reference, self._k_reference_step(self._x, self._c, r[0], r[1], r[2], r[3]))
+        ref = Reference.from_filter(self.outputs())
         self._step(self._x, r)
+        return ref
 
     @property
     def state(self) -> list[list[float]]:
         """Copy of the state, one list of N = n + 1 floats per channel (index 0 fed by r, index n = y)."""
+        if self._fast:
+            return self._x.tolist()
         return [list(x) for x in self._x]

@@ -1,0 +1,195 @@
+"""Compiled (numba) hot path of :meth:`qsim.control.Backstepping.step` in float64.
+
+One call runs the whole sample of the cascade: the position law (28), (33)-(35), the attitude law
+(38)/(39), the corrected allocation (42) and the rotor law (40), with the multi-rate holds, Ω_d of the
+previous sample and the counters kept in one float64 array ``w`` (layout below). The arithmetic is the
+same expressions in the same order as the Python methods ``position_law``, ``attitude_law``, ``allocate``
+and ``rotor_law`` of ``backstepping.py`` (which stay the reference: ``tests/unit/test_control_kernel.py``
+holds the two bit-identical); compiled without fastmath, so IEEE results are the same to the last bit.
+
+Inputs are scalars (a Python float unboxes in ~20 ns; a list or a small array costs far more) and the
+result is the :class:`~qsim.control.Command` fields as a nested tuple.
+"""
+
+from __future__ import annotations
+
+import math
+
+try:
+    from numba import njit, types
+except ImportError:  # pragma: no cover
+    njit = None
+
+__all__ = ["AVAILABLE", "compile_step", "N_CONST", "S_POS", "S_T", "S_PREV", "S_CNT", "SIZE"]
+
+# w[0:N_CONST]: constants, in the order of Backstepping's _cp (13), _ca (13), _cr (11), _mix (3), then
+# full and acc_feedforward as 1.0 / 0.0.
+N_CONST = 42
+S_POS = 42  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
+S_T = 51  # held torques T₁, T₂, T₃, valid
+S_PREV = 55  # Ω_d of the previous sample (4), valid
+S_CNT = 60  # steps, tilt_limited_count, lift_clamped_count, saturated_samples, saturated_count (4)
+SIZE = 68
+
+
+def _step(w, run_position, run_attitude,
+          px, py, pz, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4,
+          xd, yd, zd, vxd, vyd, vzd, axd, ayd, azd, ref_yaw, ref_yaw_rate, ref_yaw_acc):
+    full = w[40] != 0.0
+    ff = w[41] != 0.0
+
+    # -- position law, eq. (28), (33)-(35) (Backstepping.position_law)
+    if run_position or w[S_POS + 8] == 0.0:
+        m, g = w[0], w[1]
+        ktx, kty, ktz = w[2], w[3], w[4]
+        kpx, kpy, kpz = w[5], w[6], w[7]
+        kdx, kdy, kdz = w[8], w[9], w[10]
+        s_max, f_min = w[11], w[12]
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(th), math.sin(th)
+        cp, sp = math.cos(psi), math.sin(psi)
+        nux = kpx * (xd - px) + kdx * (vxd - vx)
+        nuy = kpy * (yd - py) + kdy * (vyd - vy)
+        nuz = kpz * (zd - pz) + kdz * (vzd - vz) + g
+        if ff:
+            nux += axd
+            nuy += ayd
+            nuz += azd
+        if full:
+            r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
+            r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
+            r20, r21, r22 = -st, sf * ct, cf * ct
+            dx = ktx * (r00 * vx + r10 * vy + r20 * vz) / m
+            dy = kty * (r01 * vx + r11 * vy + r21 * vz) / m
+            dz = ktz * (r02 * vx + r12 * vy + r22 * vz) / m
+            nux += r00 * dx + r01 * dy + r02 * dz
+            nuy += r10 * dx + r11 * dy + r12 * dz
+            nuz += r20 * dx + r21 * dy + r22 * dz
+        den = cf * ct
+        f = m * nuz / den if den > 1e-9 else -1.0
+        lift_clamped = not f >= f_min
+        if lift_clamped:
+            f = f_min
+        ux = m * nux / f
+        uy = m * nuy / f
+        tilt_limited = False
+        s = sp * ux - cp * uy
+        if s > s_max:
+            s, tilt_limited = s_max, True
+        elif s < -s_max:
+            s, tilt_limited = -s_max, True
+        phid = math.asin(s)
+        s = (cp * ux + sp * uy) / math.cos(phid)
+        if s > s_max:
+            s, tilt_limited = s_max, True
+        elif s < -s_max:
+            s, tilt_limited = -s_max, True
+        thd = math.asin(s)
+        w[S_POS], w[S_POS + 1], w[S_POS + 2] = f, phid, thd
+        w[S_POS + 3], w[S_POS + 4], w[S_POS + 5] = ref_yaw, ref_yaw_rate, ref_yaw_acc
+        w[S_POS + 6] = 1.0 if tilt_limited else 0.0
+        w[S_POS + 7] = 1.0 if lift_clamped else 0.0
+        w[S_POS + 8] = 1.0
+        if tilt_limited:
+            w[S_CNT + 1] += 1.0
+        if lift_clamped:
+            w[S_CNT + 2] += 1.0
+    f, phid, thd = w[S_POS], w[S_POS + 1], w[S_POS + 2]
+    psid, yaw_rate, yaw_acc = w[S_POS + 3], w[S_POS + 4], w[S_POS + 5]
+
+    # -- attitude law, eq. (38) / (39) (Backstepping.attitude_law), on the (held) position outputs
+    if run_attitude or w[S_T + 3] == 0.0:
+        Ix, Iy, Iz = w[13], w[14], w[15]
+        krx, kry, krz = w[16], w[17], w[18]
+        hIr = w[19]
+        ka1, ka2, ka3 = w[20], w[21], w[22]
+        kb1, kb2, kb3 = w[23], w[24], w[25]
+        e1 = ka1 * (phid - phi) - kb1 * dphi
+        e2 = ka2 * (thd - th) - kb2 * dth
+        e3 = ka3 * (psid - psi) + kb3 * (yaw_rate - dpsi)
+        if ff:
+            e3 += yaw_acc
+        hz = hIr * (o1 - o2 + o3 - o4)
+        if full:
+            cf, sf = math.cos(phi), math.sin(phi)
+            ct, st = math.cos(th), math.sin(th)
+            wx = dphi - st * dpsi
+            wy = cf * dth + sf * ct * dpsi
+            wz = -sf * dth + cf * ct * dpsi
+            cx = -ct * dth * dpsi
+            cy = -sf * dphi * dth + (cf * ct * dphi - sf * st * dth) * dpsi
+            cz = -cf * dphi * dth + (-sf * ct * dphi - cf * st * dth) * dpsi
+            Lx, Ly, Lz = Ix * wx, Iy * wy, Iz * wz + hz
+            T1 = Ix * (e1 - st * e3 + cx) + krx * wx + (wy * Lz - wz * Ly)
+            T2 = Iy * (cf * e2 + sf * ct * e3 + cy) + kry * wy + (wz * Lx - wx * Lz)
+            T3 = Iz * (-sf * e2 + cf * ct * e3 + cz) + krz * wz + (wx * Ly - wy * Lx)
+        else:
+            Lx, Ly, Lz = Ix * dphi, Iy * dth, Iz * dpsi + hz
+            T1 = Ix * e1 + (dth * Lz - dpsi * Ly)
+            T2 = Iy * e2 + (dpsi * Lx - dphi * Lz)
+            T3 = Iz * e3 + (dphi * Ly - dth * Lx)
+        w[S_T], w[S_T + 1], w[S_T + 2], w[S_T + 3] = T1, T2, T3, 1.0
+    T1, T2, T3 = w[S_T], w[S_T + 1], w[S_T + 2]
+
+    # -- allocation (42) corrected (Backstepping.allocate) and rotor law (40) (Backstepping.rotor_law)
+    k0, k1, k2, iku = w[26], w[27], w[28], w[29]
+    kap1, kap2, kap3, kap4 = w[30], w[31], w[32], w[33]
+    iTs, u_min, u_max = w[34], w[35], w[36]
+    i2lb, i4d, i4b = w[37], w[38], w[39]
+    fb = f * i4b
+    w1 = fb - T2 * i2lb - T3 * i4d
+    w2 = fb - T1 * i2lb + T3 * i4d
+    w3 = fb + T2 * i2lb - T3 * i4d
+    w4 = fb + T1 * i2lb + T3 * i4d
+    od1 = math.sqrt(w1) if w1 > 0.0 else 0.0
+    od2 = math.sqrt(w2) if w2 > 0.0 else 0.0
+    od3 = math.sqrt(w3) if w3 > 0.0 else 0.0
+    od4 = math.sqrt(w4) if w4 > 0.0 else 0.0
+    if w[S_PREV + 4] == 0.0:
+        dd1 = dd2 = dd3 = dd4 = 0.0
+    else:
+        dd1 = (od1 - w[S_PREV]) * iTs
+        dd2 = (od2 - w[S_PREV + 1]) * iTs
+        dd3 = (od3 - w[S_PREV + 2]) * iTs
+        dd4 = (od4 - w[S_PREV + 3]) * iTs
+    u1 = (dd1 + k0 + (k1 + k2 * o1) * o1 + kap1 * (od1 - o1)) * iku
+    u2 = (dd2 + k0 + (k1 + k2 * o2) * o2 + kap2 * (od2 - o2)) * iku
+    u3 = (dd3 + k0 + (k1 + k2 * o3) * o3 + kap3 * (od3 - o3)) * iku
+    u4 = (dd4 + k0 + (k1 + k2 * o4) * o4 + kap4 * (od4 - o4)) * iku
+    s1 = not (u_min <= u1 and u1 <= u_max)
+    s2 = not (u_min <= u2 and u2 <= u_max)
+    s3 = not (u_min <= u3 and u3 <= u_max)
+    s4 = not (u_min <= u4 and u4 <= u_max)
+    if s1 or s2 or s3 or s4:
+        u1 = u_min if u1 < u_min else u_max if u1 > u_max else u1
+        u2 = u_min if u2 < u_min else u_max if u2 > u_max else u2
+        u3 = u_min if u3 < u_min else u_max if u3 > u_max else u3
+        u4 = u_min if u4 < u_min else u_max if u4 > u_max else u4
+        w[S_CNT + 3] += 1.0
+        if s1:
+            w[S_CNT + 4] += 1.0
+        if s2:
+            w[S_CNT + 5] += 1.0
+        if s3:
+            w[S_CNT + 6] += 1.0
+        if s4:
+            w[S_CNT + 7] += 1.0
+    w[S_PREV], w[S_PREV + 1], w[S_PREV + 2], w[S_PREV + 3], w[S_PREV + 4] = od1, od2, od3, od4, 1.0
+    w[S_CNT] += 1.0
+    return ((u1, u2, u3, u4), (od1, od2, od3, od4), f, (T1, T2, T3), (phid, thd, psid),
+            w[S_POS + 6] != 0.0, w[S_POS + 7] != 0.0, (s1, s2, s3, s4))
+
+
+AVAILABLE = njit is not None
+step = njit(cache=True, error_model="numpy")(_step) if AVAILABLE else None
+_ENTRY = []
+
+
+def compile_step():
+    """The compiled kernel's entry point for its one signature (float64 array, 2 booleans, 28 float64):
+    compiled or loaded from numba's cache once per process, then called without the dispatcher's type
+    resolution (≈ 0.4 µs less per call; Python floats, ints and numpy scalars unbox as float64)."""
+    if not _ENTRY:
+        sig = (types.float64[::1], types.boolean, types.boolean) + (types.float64,) * 28
+        _ENTRY.append(step.compile(sig))
+    return _ENTRY[0]
