@@ -37,6 +37,8 @@ def _step(w, run_position, run_attitude,
           xd, yd, zd, vxd, vyd, vzd, axd, ayd, azd, ref_yaw, ref_yaw_rate, ref_yaw_acc):
     full = w[40] != 0.0
     ff = w[41] != 0.0
+    trig = False  # cos/sin of Φ and Θ computed by the position law in this call (the attitude law reuses them)
+    cf = sf = ct = st = 0.0
 
     # -- position law, eq. (28), (33)-(35) (Backstepping.position_law)
     if run_position or w[S_POS + 8] == 0.0:
@@ -48,6 +50,7 @@ def _step(w, run_position, run_attitude,
         cf, sf = math.cos(phi), math.sin(phi)
         ct, st = math.cos(th), math.sin(th)
         cp, sp = math.cos(psi), math.sin(psi)
+        trig = True
         nux = kpx * (xd - px) + kdx * (vxd - vx)
         nuy = kpy * (yd - py) + kdy * (vyd - vy)
         nuz = kpz * (zd - pz) + kdz * (vzd - vz) + g
@@ -111,8 +114,9 @@ def _step(w, run_position, run_attitude,
             e3 += yaw_acc
         hz = hIr * (o1 - o2 + o3 - o4)
         if full:
-            cf, sf = math.cos(phi), math.sin(phi)
-            ct, st = math.cos(th), math.sin(th)
+            if not trig:
+                cf, sf = math.cos(phi), math.sin(phi)
+                ct, st = math.cos(th), math.sin(th)
             wx = dphi - st * dpsi
             wy = cf * dth + sf * ct * dpsi
             wz = -sf * dth + cf * ct * dpsi

@@ -171,7 +171,7 @@ class Reference(NamedTuple):
     def from_filter(cls, outputs) -> "Reference":
         """From :meth:`qsim.guidance.ReferenceFilter.outputs` with channels (x, y, z, Ψ)."""
         y, yd, ydd = outputs
-        return cls(y[:3], yd[:3], ydd[:3], y[3], yd[3], ydd[3])
+        return _new_tuple(cls, (y[:3], yd[:3], ydd[:3], y[3], yd[3], ydd[3]))
 
     @classmethod
     def hold(cls, pos, yaw: float) -> "Reference":
