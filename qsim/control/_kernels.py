@@ -1,14 +1,25 @@
-"""Compiled (numba) hot path of :meth:`qsim.control.Backstepping.step` in float64.
+"""Compiled (numba) hot paths of a control period in float64: the reference filter, the controller, both in one.
 
-One call runs the whole sample of the cascade: the position law (28), (33)-(35), the attitude law
-(38)/(39), the corrected allocation (42) and the rotor law (40), with the multi-rate holds, Ω_d of the
-previous sample and the counters kept in one float64 array ``w`` (layout below). The arithmetic is the
-same expressions in the same order as the Python methods ``position_law``, ``attitude_law``, ``allocate``
-and ``rotor_law`` of ``backstepping.py`` (which stay the reference: ``tests/unit/test_control_kernel.py``
-holds the two bit-identical); compiled without fastmath, so IEEE results are the same to the last bit.
+* ``step`` — :meth:`qsim.control.Backstepping.step`: the position law (28), (33)-(35), the attitude law
+  (38)/(39), the corrected allocation (42) and the rotor law (40), with the multi-rate holds, Ω_d of the
+  previous sample and the counters kept in one float64 array ``w`` (layout below). The same expressions in
+  the same order as the Python methods ``position_law``, ``attitude_law``, ``allocate`` and ``rotor_law``
+  of ``backstepping.py``, which stay the reference.
+* ``filter_outputs``, ``filter_step``, ``filter_reference_step`` — :class:`qsim.guidance.ReferenceFilter`
+  with 4 channels: state (4, N), constants ``c = (p_W, p_W², A_d row-major (N × N), B_d (N))``; the same
+  arithmetic as its Python methods (row sums of x ← A_d x + B_d r from left to right over the lower
+  triangle, the derivative outputs as written in ``ReferenceFilter.outputs``).
+* ``fused`` — filter outputs, filter step and controller step of one sample, writing the sample's row
+  (:func:`qsim.control.fused.make_fused_step`).
 
-Inputs are scalars (a Python float unboxes in ~20 ns; a list or a small array costs far more) and the
-result is the :class:`~qsim.control.Command` fields as a nested tuple.
+All compiled without fastmath (and no FMA contraction), so the IEEE results equal the Python references
+to the last bit; ``tests/unit/test_control_kernel.py`` holds them so. They share this one file because
+numba's cache checks only the file of the function it compiled, not the files of the functions it calls.
+
+Inputs are scalars (a Python float unboxes in ~10 ns; a tuple, a list or a small array costs more).
+Each kernel is called through the entry point of its one signature (``compiled``): compiled or loaded from
+the cache once per process, at construction of its user, and called without the dispatcher's type
+resolution (≈ 0.4 µs less per call; Python floats, ints and numpy scalars unbox as float64).
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ try:
 except ImportError:  # pragma: no cover
     njit = None
 
-__all__ = ["AVAILABLE", "compile_step", "N_CONST", "S_POS", "S_T", "S_PREV", "S_CNT", "SIZE"]
+__all__ = ["AVAILABLE", "compiled", "N_CONST", "S_POS", "S_T", "S_PREV", "S_CNT", "SIZE", "ROW_WIDTH"]
 
 # w[0:N_CONST]: constants, in the order of Backstepping's _cp (13), _ca (13), _cr (11), _mix (3), then
 # full and acc_feedforward as 1.0 / 0.0.
@@ -184,16 +195,108 @@ def _step(w, run_position, run_attitude,
             w[S_POS + 6] != 0.0, w[S_POS + 7] != 0.0, (s1, s2, s3, s4))
 
 
+# --- reference filter, 4 channels
+
+
+def _filter_advance(x, c, r0, r1, r2, r3):
+    """x ← A_d x + B_d r for the 4 channels, in place."""
+    N = x.shape[1]
+    b0 = 2 + N * N
+    for ch in range(4):
+        rc = r0 if ch == 0 else r1 if ch == 1 else r2 if ch == 2 else r3
+        for i in range(N - 1, -1, -1):  # row i reads x[ch, :i+1], which rows above i have not written yet
+            a0 = 2 + i * N
+            acc = c[a0] * x[ch, 0]
+            for j in range(1, i + 1):
+                acc = acc + c[a0 + j] * x[ch, j]
+            x[ch, i] = acc + c[b0 + i] * rc
+
+
+def _filter_outputs(x, c):
+    """(y, ẏ, ÿ), one 4-tuple each, of the current state."""
+    n = x.shape[1] - 1
+    p, p2 = c[0], c[1]
+    y0, y1, y2, y3 = x[0, n], x[1, n], x[2, n], x[3, n]
+    d0 = p * (x[0, n - 1] - x[0, n])
+    d1 = p * (x[1, n - 1] - x[1, n])
+    d2 = p * (x[2, n - 1] - x[2, n])
+    d3 = p * (x[3, n - 1] - x[3, n])
+    a0 = p2 * (x[0, n - 2] - 2.0 * x[0, n - 1] + x[0, n])
+    a1 = p2 * (x[1, n - 2] - 2.0 * x[1, n - 1] + x[1, n])
+    a2 = p2 * (x[2, n - 2] - 2.0 * x[2, n - 1] + x[2, n])
+    a3 = p2 * (x[3, n - 2] - 2.0 * x[3, n - 1] + x[3, n])
+    return (y0, y1, y2, y3), (d0, d1, d2, d3), (a0, a1, a2, a3)
+
+
+def _filter_step(x, c, r0, r1, r2, r3):
+    filter_advance(x, c, r0, r1, r2, r3)
+
+
+def _filter_reference_step(x, c, r0, r1, r2, r3):
+    """The outputs of the current state in the order of :class:`qsim.control.Reference` (ξ_d, ξ̇_d, ξ̈_d as
+    3-tuples, then Ψ_d, Ψ̇_d, Ψ̈_d), then advance the state with the target r."""
+    y, yd, ydd = filter_outputs(x, c)
+    filter_advance(x, c, r0, r1, r2, r3)
+    return (y[0], y[1], y[2]), (yd[0], yd[1], yd[2]), (ydd[0], ydd[1], ydd[2]), y[3], yd[3], ydd[3]
+
+
+# --- filter and controller of one sample, writing its row
+
+# columns written: ref position (3), velocity (3), acceleration (3), yaw (1), target (4), u_volts (4),
+# omega_d (4), lift (1), torques (3), rpy_d (3), saturated (1)
+ROW_WIDTH = 30
+
+
+def _fused(w, fx, fc, block, k, col, run_position, run_attitude,
+           px, py, pz, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, r0, r1, r2, r3):
+    """Reference from the filter's outputs, filter step with r, controller step; row k of ``block`` gets
+    the ROW_WIDTH columns from ``col``. Returns (u_volts, Ω_d)."""
+    if k < 0 or k >= block.shape[0] or col < 0 or col + ROW_WIDTH > block.shape[1]:
+        raise IndexError("fused: row or columns outside the block")
+    y, yd, ydd = filter_outputs(fx, fc)
+    filter_advance(fx, fc, r0, r1, r2, r3)
+    u, od, f, T, rpy_d, _, _, sat = step(
+        w, run_position, run_attitude, px, py, pz, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4,
+        y[0], y[1], y[2], yd[0], yd[1], yd[2], ydd[0], ydd[1], ydd[2], y[3], yd[3], ydd[3])
+    row = block[k]
+    row[col], row[col + 1], row[col + 2] = y[0], y[1], y[2]
+    row[col + 3], row[col + 4], row[col + 5] = yd[0], yd[1], yd[2]
+    row[col + 6], row[col + 7], row[col + 8] = ydd[0], ydd[1], ydd[2]
+    row[col + 9] = y[3]
+    row[col + 10], row[col + 11], row[col + 12], row[col + 13] = r0, r1, r2, r3
+    row[col + 14], row[col + 15], row[col + 16], row[col + 17] = u[0], u[1], u[2], u[3]
+    row[col + 18], row[col + 19], row[col + 20], row[col + 21] = od[0], od[1], od[2], od[3]
+    row[col + 22] = f
+    row[col + 23], row[col + 24], row[col + 25] = T[0], T[1], T[2]
+    row[col + 26], row[col + 27], row[col + 28] = rpy_d[0], rpy_d[1], rpy_d[2]
+    row[col + 29] = 1.0 if sat[0] or sat[1] or sat[2] or sat[3] else 0.0
+    return u, od
+
+
 AVAILABLE = njit is not None
-step = njit(cache=True, error_model="numpy")(_step) if AVAILABLE else None
-_ENTRY = []
+if AVAILABLE:
+    _jit = njit(cache=True, error_model="numpy")
+    step = _jit(_step)
+    filter_advance = _jit(_filter_advance)
+    filter_outputs = _jit(_filter_outputs)
+    filter_step = _jit(_filter_step)
+    filter_reference_step = _jit(_filter_reference_step)
+    fused = _jit(_fused)
+    _F8, _ARR, _MAT = types.float64, types.float64[::1], types.float64[:, ::1]
+    _SIGNATURES = {
+        "step": (_ARR, types.boolean, types.boolean) + (_F8,) * 28,
+        "filter_outputs": (_MAT, _ARR),
+        "filter_step": (_MAT, _ARR) + (_F8,) * 4,
+        "filter_reference_step": (_MAT, _ARR) + (_F8,) * 4,
+        "fused": (_ARR, _MAT, _ARR, _MAT, types.intp, types.intp, types.boolean, types.boolean) + (_F8,) * 20,
+    }
+_ENTRIES: dict = {}
 
 
-def compile_step():
-    """The compiled kernel's entry point for its one signature (float64 array, 2 booleans, 28 float64):
-    compiled or loaded from numba's cache once per process, then called without the dispatcher's type
-    resolution (≈ 0.4 µs less per call; Python floats, ints and numpy scalars unbox as float64)."""
-    if not _ENTRY:
-        sig = (types.float64[::1], types.boolean, types.boolean) + (types.float64,) * 28
-        _ENTRY.append(step.compile(sig))
-    return _ENTRY[0]
+def compiled(name: str):
+    """The entry point of kernel ``name`` for its one signature, compiled or loaded from numba's cache once
+    per process."""
+    entry = _ENTRIES.get(name)
+    if entry is None:
+        entry = _ENTRIES[name] = globals()[name].compile(_SIGNATURES[name])
+    return entry

@@ -249,7 +249,7 @@ class Backstepping:
         self._w[: _kernels.N_CONST] = (*cp, *ca, *cr, *mix, float(self._full), float(self._ff))
         self._kern = None
         if impl == "fast" and not self._f32 and _kernels.AVAILABLE:
-            self._kern = _kernels.compile_step()  # compiled or loaded from the cache here, not in the first step
+            self._kern = _kernels.compiled("step")  # compiled or loaded from the cache here, not in the first step
         self.reset()
 
     def reset(self) -> None:
@@ -482,7 +482,7 @@ class Backstepping:
         outputs (f, Φ_d, Θ_d) and the attitude loop's torques from their last run; the rotor loop (40) runs
         every call. With both True (default) this is :meth:`compute`.
 
-        In float64 with ``impl="fast"`` one call of the compiled kernel (``_kernels.py``) does all of it,
+        In float64 with ``impl="fast"`` one call of the compiled kernel (``qsim/control/_kernels.py``) does all of it,
         bit-identical to the Python methods (:meth:`_step_python`, the reference)."""
         kern = self._kern
         if kern is None:

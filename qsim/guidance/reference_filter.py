@@ -26,8 +26,8 @@ from numbers import Integral
 import numpy as np
 from scipy.linalg import expm
 
+from qsim.control import _kernels
 from qsim.control.backstepping import Reference
-from qsim.guidance import _kernels
 
 __all__ = ["ReferenceFilter", "continuous_matrices"]
 
@@ -89,8 +89,9 @@ class ReferenceFilter:
         Ts: sample time [s] (> 0).
         channels: number of channels (integer ≥ 1); 4 for (x, y, z, Ψ).
         impl: ``"fast"`` (default): with 4 channels and numba, the state is a (4, N) float64 array and
-            :meth:`outputs`, :meth:`step` and :meth:`reference_step` are compiled kernels (``_kernels.py``),
-            bit-identical to ``"python"`` (unrolled Python on lists; any number of channels).
+            :meth:`outputs`, :meth:`step` and :meth:`reference_step` are compiled kernels
+            (``qsim/control/_kernels.py``), bit-identical to ``"python"`` (unrolled Python on lists; any
+            number of channels).
 
     Attributes:
         A_d (N, N), B_d (N,): the exact ZOH matrices of one channel (read-only numpy copies).
@@ -122,7 +123,9 @@ class ReferenceFilter:
         self._step = _make_step(rows, tuple(float(v) for v in B_d))
         self._fast = impl == "fast" and self.channels == 4 and _kernels.AVAILABLE
         if self._fast:
-            self._k_outputs, self._k_step, self._k_reference_step = _kernels.compiled()  # compile / load now
+            # compiled or loaded from the cache here, not in the first step
+            self._k_outputs, self._k_step, self._k_reference_step = (
+                _kernels.compiled(name) for name in ("filter_outputs", "filter_step", "filter_reference_step"))
             self._c = np.concatenate(([self.p_w, self.p_w * self.p_w], A_d.ravel(), B_d))
             self._x = np.zeros((self.channels, N))
         else:

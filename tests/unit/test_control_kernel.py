@@ -1,5 +1,6 @@
-"""The compiled hot paths (qsim/control/_kernels.py, qsim/guidance/_kernels.py) against their Python references:
-bit-identical outputs, state and counters on thousands of random samples, every variant and multi-rate pattern."""
+"""The compiled hot paths (qsim/control/_kernels.py: controller, reference filter, both fused) against their Python
+references: bit-identical outputs, state and counters on thousands of random samples, every variant and multi-rate
+pattern."""
 
 from __future__ import annotations
 
@@ -10,12 +11,12 @@ import numpy as np
 import pytest
 
 from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
-from qsim.control import _kernels as ctrl_kernels
-from qsim.guidance import ReferenceFilter
-from qsim.guidance import _kernels as guid_kernels
+from qsim.control import _kernels
+from qsim.control.fused import ROW_WIDTH, make_fused_step
+from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.params import QuadParams
 
-pytestmark = pytest.mark.skipif(not (ctrl_kernels.AVAILABLE and guid_kernels.AVAILABLE), reason="numba missing")
+pytestmark = pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba missing")
 
 P = QuadParams()
 
@@ -130,7 +131,9 @@ def test_float32_stays_on_the_python_path():
 def test_kernels_are_compiled_at_construction():
     Backstepping(P)
     ReferenceFilter()
-    assert ctrl_kernels._ENTRY and len(guid_kernels._ENTRIES) == 3
+    assert {"step", "filter_outputs", "filter_step", "filter_reference_step"} <= set(_kernels._ENTRIES)
+    make_fused_step(ReferenceFilter(), Backstepping(P), np.zeros((2, ROW_WIDTH)), 0)
+    assert "fused" in _kernels._ENTRIES
 
 
 def test_impl_validation():
@@ -175,3 +178,67 @@ def test_filter_other_channel_counts_use_python():
     f.reset((1.0, 2.0))
     f.step((3.0, 4.0))
     assert f.state[0][0] > 1.0 and math.isclose(f.outputs()[0][1], 2.0)
+
+
+def _fused_run(impl, cfg, n=2500, col=5):
+    """A closed-loop-like sequence: tracker → fused step, with inputs that follow the reference loosely."""
+    ctl = Backstepping(P, ControllerConfig(**cfg), impl=impl)
+    filt = ReferenceFilter(p_w=2.0, impl=impl)
+    filt.reset((0.0, 0.0, 1.0, 0.0))
+    tracker = PathTracker.from_start((0.0, 0.0, 1.0), 0.0, [(1.0, -0.5, 0.8, 0.5), (3.0, 2.0, 2.0, -2.0),
+                                                              (0.0, 0.0, 1.0, 0.0)], dzeta0=0.5, dpsi0=3.0)
+    block = np.full((n, col + ROW_WIDTH + 3), np.nan)
+    fused = make_fused_step(filt, ctl, block, col)
+    rng = np.random.default_rng(5)
+    us, pos = [], np.array([0.0, 0.0, 1.0])
+    for k, (x, _) in enumerate(random_samples(rng, n)):
+        if k % 3:  # mostly near the reference (the tracker advances), sometimes a wide random state
+            pos = pos + 0.02 * (np.array(filt.outputs()[0][:3]) - pos) + rng.normal(0.0, 0.01, 3)
+            x = x._replace(position_W=pos.tolist())
+        target = tracker.update(x.position_W, x.rpy[2])
+        us.append(fused(x, target, k, k % 4 == 0, k % 2 == 0))
+    counters = tuple(getattr(ctl, a) for a in ("steps", "tilt_limited_count", "lift_clamped_count",
+                                               "saturated_samples", "saturated_count"))
+    return block, us, ctl.omega_d_prev, counters, filt.state, tracker.reached
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[:3], ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
+def test_fused_step_is_bit_identical_to_the_separate_python_calls(cfg):
+    fast = _fused_run("fast", cfg)
+    slow = _fused_run("python", cfg)
+    np.testing.assert_array_equal(fast[0], slow[0])
+    assert np.isnan(fast[0][:, :5]).all() and np.isnan(fast[0][:, -3:]).all(), "wrote outside its columns"
+    assert not np.isnan(fast[0][:, 5:5 + ROW_WIDTH]).any()
+    assert bits(fast[1]) == bits(slow[1]) and bits(fast[2]) == bits(slow[2])
+    assert fast[3] == slow[3] and fast[4] == slow[4] and fast[5] == slow[5]
+    assert fast[5] >= 2, "the tracker should switch targets during the run"
+    assert 0 < fast[3][3] < fast[3][0], "some samples saturated, not all"
+    # the row holds the reference, target and command in the order of qsim.sim.SERIES
+    from qsim.sim import COLUMNS
+    c0 = COLUMNS["ref_position"][0]
+    widths = [COLUMNS[k][1] - COLUMNS[k][0] for k in ("ref_position", "ref_velocity", "ref_acceleration", "ref_yaw",
+                                                       "target", "u_volts", "omega_d", "lift", "torques", "rpy_d",
+                                                       "saturated")]
+    assert COLUMNS["saturated"][1] - c0 == ROW_WIDTH == sum(widths) and widths == [3, 3, 3, 1, 4, 4, 4, 1, 3, 3, 1]
+    np.testing.assert_array_equal(fast[0][:, 5 + 14:5 + 18], np.array(fast[1]))
+
+
+def test_fused_step_float32_falls_back_to_python():
+    ctl = Backstepping(P, ControllerConfig(precision="float32"))
+    filt = ReferenceFilter()
+    filt.reset((0.0, 0.0, 1.0, 0.0))
+    block = np.zeros((3, ROW_WIDTH))
+    fused = make_fused_step(filt, ctl, block, 0)
+    x, _ = next(random_samples(np.random.default_rng(1), 1))
+    u = fused(x, (1.0, 0.0, 1.0, 0.0), 1, True, True)
+    assert all(type(v) is np.float32 for v in u) and block[1, 14] == float(u[0]) and ctl.steps == 1
+
+
+def test_fused_step_checks_its_block():
+    ctl, filt = Backstepping(P), ReferenceFilter()
+    with pytest.raises(ValueError, match="block"):
+        make_fused_step(filt, ctl, np.zeros((3, ROW_WIDTH)), 1)
+    fused = make_fused_step(filt, ctl, np.zeros((3, ROW_WIDTH)), 0)
+    x, _ = next(random_samples(np.random.default_rng(1), 1))
+    with pytest.raises(IndexError):
+        fused(x, (1.0, 0.0, 1.0, 0.0), 3, True, True)
