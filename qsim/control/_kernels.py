@@ -58,6 +58,8 @@ def _step(w, run_position, run_attitude,
         kpx, kpy, kpz = w[5], w[6], w[7]
         kdx, kdy, kdz = w[8], w[9], w[10]
         s_max, f_min = w[11], w[12]
+        if math.isinf(phi) or math.isinf(th) or math.isinf(psi):
+            raise ValueError("math domain error")  # what math.cos(±inf) raises in the Python law
         cf, sf = math.cos(phi), math.sin(phi)
         ct, st = math.cos(th), math.sin(th)
         cp, sp = math.cos(psi), math.sin(psi)
@@ -126,6 +128,8 @@ def _step(w, run_position, run_attitude,
         hz = hIr * (o1 - o2 + o3 - o4)
         if full:
             if not trig:
+                if math.isinf(phi) or math.isinf(th):
+                    raise ValueError("math domain error")
                 cf, sf = math.cos(phi), math.sin(phi)
                 ct, st = math.cos(th), math.sin(th)
             wx = dphi - st * dpsi

@@ -23,8 +23,11 @@ Gyroscopic term: h = s_g I_r Σ s_i Ω_i e₃ with the measured rotor speeds, s_
 the analytic plant's ``gyro`` option.
 
 The controller's :class:`~qsim.params.QuadParams` is its own nominal model; it may differ from the
-plant's. :meth:`Backstepping.compute` is pure scalar ``math`` on Python floats (numpy scalars work
-but are about 2x slower; use :meth:`ControlInput.from_plant_state`).
+plant's. :meth:`Backstepping.compute` and the law's methods are pure scalar ``math`` on Python floats
+(numpy scalars work but are about 2x slower; use :meth:`ControlInput.from_plant_state`); they are the
+reference. In float64 :meth:`Backstepping.step` runs the same law as one compiled call
+(``qsim/control/_kernels.py``, bit-identical, ≈ 1.2 µs instead of ≈ 5 µs), and
+:func:`qsim.control.fused.make_fused_step` runs the reference filter and the controller of a sample in one.
 """
 
 from __future__ import annotations
@@ -105,8 +108,9 @@ class ControllerConfig:
         acc_feedforward: use the reference accelerations ξ̈_d and Ψ̈_d. None (default) means True for
             ``full`` and False for ``simplified`` (the "further simplification" after (39)). The
             simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
-        precision: ``"float64"`` (Python floats) or ``"float32"``: inputs, constants and every operation
-            of the law in numpy float32 (Section 8 of the paper; about 5x slower in CPython).
+        precision: ``"float64"`` (Python floats; compiled :meth:`Backstepping.step`) or ``"float32"``:
+            inputs, constants and every operation of the law in numpy float32 (Section 8 of the paper; on
+            the Python path, about 5x slower than the Python float64 law).
     """
 
     variant: str = "full"
@@ -210,6 +214,10 @@ class Backstepping:
 
     :meth:`compute` is side-effect free; :meth:`step` wraps it, keeps Ω_d of the previous sample for
     the backward difference Ω̇_d and counts the flags.
+
+    ``impl``: ``"fast"`` (default): :meth:`step` in float64 is one call of the compiled kernel (compiled or
+    loaded from numba's cache here, at construction); ``"python"``: the law's methods (always so in float32
+    or without numba). Both give the same bits.
     """
 
     def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig(), *,

@@ -119,6 +119,42 @@ def test_omega_d_prev_setter_reaches_the_kernel():
     assert ctl.step(x, ref) == ctl.compute(x, ref, None)
 
 
+@pytest.mark.parametrize("variant", ["full", "simplified"])
+def test_infinite_angles_raise_like_the_python_law(variant):
+    """math.cos(±inf) raises ValueError in the Python law; the kernel raises the same, after the same state
+    changes (the attitude law of ``full`` raises after the position loop's output has been stored)."""
+    x, ref = next(random_samples(np.random.default_rng(2), 1))
+    for i, run_pos in ((0, True), (2, True), (1, False)):
+        ctls = [Backstepping(P, ControllerConfig(variant=variant), impl=impl) for impl in ("fast", "python")]
+        for c in ctls:
+            c.step(x, ref)
+        rpy = list(x.rpy)
+        rpy[i] = -math.inf
+        xi = x._replace(rpy=rpy)
+        outcomes = []
+        for c in ctls:
+            try:
+                outcomes.append(bits(c.step(xi, ref, run_pos, True)))
+            except ValueError as e:
+                outcomes.append(str(e))
+            outcomes[-1] = (outcomes[-1], c.steps, c.tilt_limited_count, c.lift_clamped_count)
+        assert outcomes[0] == outcomes[1], f"rpy[{i}] = -inf, run_position {run_pos}: {outcomes}"
+        expect_raise = run_pos or (variant == "full" and i < 2)
+        assert (outcomes[0][0] == "math domain error") == expect_raise, outcomes
+
+
+def test_without_numba_everything_runs_the_python_paths(monkeypatch):
+    monkeypatch.setattr(_kernels, "AVAILABLE", False)
+    ctl, filt = Backstepping(P), ReferenceFilter()
+    assert ctl.impl == "python" and filt.impl == "python"
+    filt.reset((0.0, 0.0, 1.0, 0.0))
+    block = np.zeros((2, ROW_WIDTH))
+    fused = make_fused_step(filt, ctl, block, 0)
+    x, _ = next(random_samples(np.random.default_rng(1), 1))
+    u = fused(x, (1.0, 0.0, 1.0, 0.0), 0, True, True)
+    assert ctl.steps == 1 and tuple(block[0, 14:18]) == u and block[0, 10] == 1.0
+
+
 def test_float32_stays_on_the_python_path():
     ctl = Backstepping(P, ControllerConfig(precision="float32"))
     assert ctl.impl == "python"
