@@ -490,8 +490,8 @@ class Backstepping:
         outputs (f, Φ_d, Θ_d) and the attitude loop's torques from their last run; the rotor loop (40) runs
         every call. With both True (default) this is :meth:`compute`.
 
-        In float64 with ``impl="fast"`` one call of the compiled kernel (``qsim/control/_kernels.py``) does all of it,
-        bit-identical to the Python methods (:meth:`_step_python`, the reference)."""
+        In float64 with ``impl="fast"`` one call of the compiled kernel (``qsim/control/_kernels.py``) does
+        all of it, bit-identical to the Python methods (:meth:`_step_python`, the reference)."""
         kern = self._kern
         if kern is None:
             return self._step_python(x, ref, run_position, run_attitude)
