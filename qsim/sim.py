@@ -16,7 +16,8 @@ from typing import Protocol
 
 import numpy as np
 
-from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
+from qsim.control import Backstepping, ControlInput, ControllerConfig
+from qsim.control.fused import ROW_WIDTH, make_fused_step
 from qsim.estimation import CascadeEstimator
 from qsim.sensors.base import Measurement
 from qsim.guidance import PathTracker, ReferenceFilter
@@ -117,6 +118,7 @@ _LOOP_END = COLUMNS["saturated"][1]  # … reference, command
 _EST0, _EST1 = COLUMNS["est_position"][0], COLUMNS["accel_bias"][1]  # estimates and true biases
 _UPD0, _UPD1 = COLUMNS["ekf1_innovation"][0], COLUMNS["vision_fused"][1]  # vision-update diagnostics
 assert list(SERIES)[:17][-1] == "saturated" and COLUMNS["rotor_speeds"][1] == COLUMNS["ref_position"][0]
+assert _LOOP_END - _TRUTH_END == ROW_WIDTH  # the fused controller step writes reference … saturated
 
 
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -162,6 +164,9 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
     est = _Estimation(sc, seed, plant, ctrl_params, n, B, links) if sc.estimator else None
     n_pos, n_att = sc.loop_periods()
+    # the reference filter's outputs and step and the controller, in one (compiled) call writing the row's
+    # reference and command columns
+    fused = make_fused_step(filt, ctrl, B, COLUMNS["ref_position"][0])
     cd = sc.control_delay_s
     # sub-period sampling instants (offsets in the period) when the sensors are polled faster than control
     acq = sc.acquisition_dt or Ts
@@ -226,27 +231,25 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 x = est.consume(k, t + cd, ctrl.omega_d_prev, cost if profile else None)
             if profile:
                 c1 = clock()
-            # -- guidance: target selection (62)-(63), then filter outputs, then advance the filter
+            # -- guidance: target selection (62)-(63)
             target = tracker.update(x.position_W, x.rpy[2])
             if tracker.event is not None:
                 events.append((t, f"waypoint {tracker.event} reached"))
-            ref = Reference.from_filter(filt.outputs())
-            filt.step(target)
             if profile:
                 c2 = clock()
                 cost["guidance"] += c2 - c1
-            # -- controller (position and attitude loops at their own periods, rotor loop every sample)
-            cmd = ctrl.step(x, ref, k % n_pos == 0, k % n_att == 0)
+            # -- the reference filter (outputs, then advance), then the controller (position and attitude loops
+            # at their own periods, rotor loop every sample); profiled as the controller
+            u = fused(x, target, k, k % n_pos == 0, k % n_att == 0)
             if profile:
                 c3 = clock()
                 cost["controller"] += c3 - c2
-            B[k, 0:_LOOP_END] = (*truth, *ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *cmd.u_volts, *cmd.omega_d,
-                                 cmd.f, *cmd.T, *cmd.rpy_d, 1.0 if any(cmd.saturated) else 0.0)
+            B[k, 0:_TRUTH_END] = truth
             # -- motors: directly, or through the controller → motor-driver link
             if motor_link is None:
-                u_held = cmd.u_volts
+                u_held = u
             else:
-                motor_link.send(t + cd, cmd.u_volts)
+                motor_link.send(t + cd, u)
             for o in post:  # the rest of the period, sampling the sensors that are faster than control
                 u_held = _advance(plant, o - off, motor_link, u_held, t + off)
                 off = o
