@@ -166,6 +166,7 @@ class Link:
         # the whole-message fast path: needs every frame to arrive (no loss), in order (no reordering), and
         # the gate's semantics (ungated receivers compose slots frame by frame)
         self._whole = self._can and c.frame_loss_prob == 0.0 and c.reorder_prob == 0.0 and c.integrity_gate
+        self._lat, self._jit, self._cap = c.latency_s, c.jitter_s, int(c.rx_buffers)
         self._load: dict[float, int] = {}
         self._whole_vals: dict[int, tuple] = {}
         self._inflight: list = []  # sorted by arrival: (arrival, seq, msg_id, index, payload, message)
@@ -210,26 +211,53 @@ class Link:
             self._push(arr, -1, -1, None, (tm, tuple(values), sensor))
             return
         mid = self._msg
-        self._msg += 1
+        self._msg = mid + 1
         if self._whole:
             # no frame loss or reordering configured: when every frame of the message reaches the same
             # acquisition poll it is handed over whole at that poll, exactly as frame-by-frame reassembly
             # would (same draws, same arrival, same float32 values), only cheaper
-            base = t + c.latency_s
+            n = len(values)
+            nf = (n + 1) >> 1
+            base = t + self._lat
             acq = self._acq
-            nf = (len(values) + 1) // 2
-            polls = [math.ceil((base + (c.jitter_s * self._uniform() if c.jitter_s else 0.0)) / acq - 1e-9) * acq
-                     for _ in range(nf)]
-            p0 = polls[0]
-            if all(p == p0 for p in polls) and self._poll_load(p0, nf, t):
-                vals = list(values)
-                if len(vals) % 2:
-                    vals.append(0.0)
-                st = _struct(len(vals))
-                self._push(p0, mid, -2, nf, (tm, st.unpack(st.pack(*vals))[:len(values)], sensor))
-                return
+            jit = self._jit
+            p0 = math.ceil(base / acq - 1e-9) * acq
+            ui = self._ui + nf
+            # a frame's poll is monotonic in its jitter draw u ∈ [0, 1): when the largest possible draw
+            # leaves it at p0, every frame reaches p0 whatever the draws, so they are only consumed (the
+            # common case: latency + jitter within one poll period). No jitter: no draws.
+            if not jit:
+                same = True
+            elif ui <= len(self._u) and math.ceil((base + jit) / acq - 1e-9) * acq == p0:
+                self._ui = ui
+                same = True
+            else:
+                polls = [math.ceil((base + (jit * self._uniform() if jit else 0.0)) / acq - 1e-9) * acq
+                         for _ in range(nf)]
+                p0 = polls[0]
+                same = all(p == p0 for p in polls)
+            if same:
+                # book the nf frames in the poll's mailboxes (_poll_load, inlined)
+                load = self._load
+                if len(load) > 16:
+                    for k in [k for k in load if k < t]:
+                        del load[k]
+                used = load.get(p0, 0) + nf
+                if used <= self._cap:
+                    load[p0] = used
+                    st = _struct(2 * nf)
+                    vals = st.unpack(st.pack(*values)) if n == 2 * nf else st.unpack(st.pack(*values, 0.0))[:n]
+                    self._seq += 1
+                    item = (p0, self._seq, mid, -2, nf, (p0, tm, vals, sensor))
+                    fl = self._inflight
+                    if not fl or fl[-1][0] <= p0:
+                        fl.append(item)
+                    else:
+                        bisect.insort(fl, item)
+                    return
+                polls = [p0] * nf
             frames = pack_frames(values)
-            self._meta[mid] = (tm, len(values), sensor)
+            self._meta[mid] = (tm, n, sensor)
             load = self._load
             for i, (fr, arr) in enumerate(zip(frames, polls)):
                 load[arr] = load.get(arr, 0) + 1  # these frames use mailboxes too (in send order)
@@ -247,19 +275,6 @@ class Link:
             # the acquisition task sees a frame at the first poll at or after its arrival
             arr = math.ceil(arr / self._acq - 1e-9) * self._acq
             self._push(arr, mid, i, fr, None)
-
-    def _poll_load(self, poll: float, n: int, now: float) -> bool:
-        """Book n frames for the acquisition poll at ``poll``; False when they would not fit the mailboxes
-        (then the frame-by-frame path models the overflow). Polls before ``now`` are past: forgotten."""
-        load = self._load
-        if len(load) > 16:
-            for k in [k for k in load if k < now]:
-                del load[k]
-        used = load.get(poll, 0)
-        if used + n > int(self.config.rx_buffers):
-            return False
-        load[poll] = used + n
-        return True
 
     def _push(self, arr, mid, idx, payload, message) -> None:
         self._seq += 1
@@ -282,22 +297,27 @@ class Link:
         """Messages the receiver has at time ``t``: (t_available, t_measured, values, sensor) in order.
         ``t_available`` is when the receiver got them (the arrival, or the poll that completed the set)."""
         fl = self._inflight
-        limit = t + 1e-9
-        if not fl or fl[0][0] > limit:
+        if not fl:
             return []
-        n = 0
-        while n < len(fl) and fl[n][0] <= limit:
-            n += 1
-        ready, self._inflight = fl[:n], fl[n:]
-        if not self._can:
-            self.delivered += len(ready)
-            return [(it[0], it[5][0], it[5][1], it[5][2]) for it in ready]
-        if len(ready) == 1 and ready[0][3] == -2 and not self._parts and ready[0][2] > self._last_complete:
-            it = ready[0]  # the common case: one whole message, nothing half-received, mailboxes booked
+        it = fl[0]
+        limit = t + 1e-9
+        if it[0] > limit:
+            return []
+        if self._can and (len(fl) == 1 or fl[1][0] > limit) and it[3] == -2 and not self._parts \
+                and it[2] > self._last_complete:
+            # the common case: one whole message, nothing half-received, mailboxes booked at send
+            del fl[0]
             self._last_complete = it[2]
             self.delivered += 1
-            msg = it[5]
-            return [(it[0], msg[0], msg[1], msg[2])]
+            return [it[5]]
+        n = 1
+        while n < len(fl) and fl[n][0] <= limit:
+            n += 1
+        ready = fl[:n]
+        del fl[:n]
+        if not self._can:
+            self.delivered += n
+            return [(it[0], it[5][0], it[5][1], it[5][2]) for it in ready]
         return self._receive_frames(ready)
 
     def _receive_frames(self, ready) -> list:
@@ -327,8 +347,8 @@ class Link:
                 if idx == -2:  # a whole message (see send): all its frames at once, completed below in order
                     if mid > self._last_complete:
                         self._parts[mid] = dict.fromkeys(range(payload))
-                        self._meta[mid] = (message[0], len(message[1]), message[2])
-                        self._whole_vals[mid] = message[1]
+                        self._meta[mid] = (message[1], len(message[2]), message[3])
+                        self._whole_vals[mid] = message[2]
                         touched.append(mid)
                     continue
                 if gate:
