@@ -10,6 +10,7 @@ voltages for one control period. A run is fully determined by the scenario and t
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -117,6 +118,7 @@ _LOOP_END = COLUMNS["saturated"][1]  # … reference, command
 _EST0, _EST1 = COLUMNS["est_position"][0], COLUMNS["accel_bias"][1]  # estimates and true biases
 _UPD0, _UPD1 = COLUMNS["ekf1_innovation"][0], COLUMNS["vision_fused"][1]  # vision-update diagnostics
 assert list(SERIES)[:17][-1] == "saturated" and COLUMNS["rotor_speeds"][1] == COLUMNS["ref_position"][0]
+assert _EST1 - _EST0 == 21 and _UPD1 - _UPD0 == 15  # the layout CascadeEstimator.record writes
 
 
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -363,9 +365,14 @@ class _Estimation:
                                                                     if links and "vision" in links else 0.0))
                                     if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)
-        self.P1 = np.full((n, 6, 6), np.nan)
-        self.P2 = np.full((n, 9, 9), np.nan)
-        self.v_H = np.full((n, 3), np.nan)
+        # per row: Σ of EKF1 (36), Σ of EKF2 (81), v̂ (3) in one block (the compiled estimator writes a row
+        # in the kernel call that forms its outputs); P1, P2, v_H are views of it
+        self.H = np.full((n, 120), np.nan)
+        self.P1 = self.H[:, 0:36].reshape(n, 6, 6)
+        self.P2 = self.H[:, 36:117].reshape(n, 9, 9)
+        self.v_H = self.H[:, 117:120]
+        assert np.shares_memory(self.P1, self.H) and np.shares_memory(self.P2, self.H)
+        self._compiled = self.est.compiled
         self.omega_meas = None
         self.hover = (ctrl_params.hover_speed,) * 4
         self._seen = 0
@@ -412,33 +419,28 @@ class _Estimation:
         est = self.est
         ms = self._direct
         self._direct = []
-        if self.links or len(ms) > 3:
-            ms = list(ms)
-            isf = math.isfinite
-            for name, link in self.links.items():
-                got = link.receive(tc)
-                fresh = False
-                for t_av, tm, vals, _ in got:
-                    if vals is None:
-                        continue
-                    if isf(sum(vals)) or all(isf(v) for v in vals):
-                        ms.append(Measurement(tm, t_av, name, vals))
-                        fresh = True
-                    else:  # a finite value beyond float32's range arrives as inf: never fused
-                        self.suite.rejected[name] += 1
-                if not fresh:
-                    self.held[name] += 1
-        if self.links or self._multi:  # one poll's samples are already in route order (imu, vision, ...)
-            ms.sort(key=_ROUTE_ORDER)
-        self._multi = False
-        for m in ms:  # validated (suite or above); route without re-checking
-            name, v = m.name, m.values
-            if name == "imu":
-                est.imu(m.t_measured, v[0:3], v[3:6])
-            elif name == "vision":
-                est.vision(m.t_measured, v[0:3], v[3:6])
-            elif name == "tachometer":
-                self.omega_meas = v
+        if self.links:
+            self._route_links(ms, tc)
+        else:
+            if self._multi:  # samples of several polls (one poll's are already in route order: imu, vision, ...)
+                ms.sort(key=_ROUTE_ORDER)
+                self._multi = False
+            for m in ms:  # validated (suite or above); route without re-checking
+                name, v = m.name, m.values
+                if name == "imu":
+                    est.imu_tuples(m.t_measured, v[0:3], v[3:6])
+                elif name == "vision":
+                    est.vision(m.t_measured, v[0:3], v[3:6])
+                elif name == "tachometer":
+                    self.omega_meas = v
+        om = self.omega_meas or omega_d_prev or self.hover
+        if self._compiled:  # outputs, this row's estimates, covariances and update diagnostics: one kernel call
+            fused = est.vision_updates != self._seen
+            self._seen = est.vision_updates
+            o = est.record(self.B, k, _EST0, self._bias, self.H, fused, _UPD0)
+            if cost is not None:
+                cost["estimator"] += self._clock() - c1
+            return ControlInput(o[0:3], o[3:6], o[6:9], o[9:12], om)
         o = est.outputs()
         x1, x2 = est.ekf1.state, est.ekf2.state
         B = self.B
@@ -454,10 +456,52 @@ class _Estimation:
             B[k, _UPD0:_UPD1] = (*u.innovation1.tolist(), *u.innovation2.tolist(),
                                  math.sqrt(S1[0, 0]), math.sqrt(S1[1, 1]), math.sqrt(S1[2, 2]),
                                  math.sqrt(S2[0, 0]), math.sqrt(S2[1, 1]), math.sqrt(S2[2, 2]), u.nis1, u.nis2, 1.0)
-        om = self.omega_meas or omega_d_prev or self.hover
         if cost is not None:
             cost["estimator"] += self._clock() - c1
         return ControlInput(o.position_W, o.velocity_W, o.rpy, o.rpy_rate, om)
+
+    def _route_links(self, ms: list, tc: float) -> None:
+        """What has arrived by ``tc`` (links) and the samples of the paths without a link (``ms``) go to the
+        estimator in route order: the IMU samples in time order, then vision in time order; the last
+        tachometer sample in time order is the one the controller gets (the order a stable sort by
+        ``_ROUTE_ORDER`` of them all gives)."""
+        est = self.est
+        groups = {"imu": [], "vision": [], "tachometer": []}
+        for m in ms:
+            g = groups.get(m.name)
+            if g is not None:
+                g.append((m.t_measured, m.values))
+        isf = math.isfinite
+        held = self.held
+        for name, link in self.links.items():
+            got = link.receive(tc)
+            g = groups.get(name)
+            fresh = False
+            for _, tm, vals, _ in got:
+                if vals is None:
+                    continue
+                if isf(sum(vals)) or all(isf(v) for v in vals):
+                    if g is not None:
+                        g.append((tm, vals))
+                    fresh = True
+                else:  # a finite value beyond float32's range arrives as inf: never fused
+                    self.suite.rejected[name] += 1
+            if not fresh:
+                held[name] += 1
+        imus, viss, tachs = groups["imu"], groups["vision"], groups["tachometer"]
+        if len(imus) > 1:
+            imus.sort(key=_T_MEASURED)
+        for tm, v in imus:
+            est.imu_tuples(tm, v[0:3], v[3:6])
+        if viss:
+            if len(viss) > 1:
+                viss.sort(key=_T_MEASURED)
+            for tm, v in viss:
+                est.vision(tm, v[0:3], v[3:6])
+        if tachs:
+            if len(tachs) > 1:
+                tachs.sort(key=_T_MEASURED)
+            self.omega_meas = tachs[-1][1]
 
     def fill(self, k0: int, k1: int, S: dict) -> None:
         """Covariance diagonals and NEES of rows [k0, k1) (vectorised)."""
@@ -476,6 +520,7 @@ class _Estimation:
 
 
 _ORDER = {"imu": 0, "vision": 1}
+_T_MEASURED = operator.itemgetter(0)
 
 
 def _ROUTE_ORDER(m) -> tuple:

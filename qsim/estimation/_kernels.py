@@ -10,13 +10,30 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 
 try:
     from numba import njit
 except ImportError:  # pragma: no cover
     njit = None
 
-__all__ = ["AVAILABLE", "propagate", "update"]
+__all__ = ["AVAILABLE", "propagate", "update", "imu_step", "fuse", "outputs", "record", "NX", "NC", "NS", "NOUT"]
+
+# The cascade's fast path keeps both filters in one flat float64 vector X, so that a snapshot (the replay
+# history) is one copy and a kernel call passes one array: x1 (6), P1 (6×6), x2 (9), P2 (9×9), ω̂ of the
+# previous IMU sample (3) and whether there is one (1.0/0.0).
+X_X1, X_P1, X_X2, X_P2, X_WP, X_HP = 0, 6, 42, 51, 132, 135
+NX = 136
+# constants C: A_s (3×3, row-major), p_s (3), c of _propagate (7), R of EKF1 and EKF2 (per axis)
+C_AS, C_PS, C_C, C_R1, C_R2 = 0, 9, 12, 19, 20
+NC = 21
+# scratch S: F1 (6×6), F2 (9×9), W (9×9), ω̂ out (3), K (up to 9×3), A (up to 9×9), then the last vision
+# update's diagnostics D: ν1 (3), ν2 (3), S1 (3×3), S2 (3×3), NIS1, NIS2
+S_F1, S_F2, S_W, S_WO, S_K, S_A, S_D = 0, 36, 117, 198, 201, 228, 309
+NS = 335
+# outputs: ζ̂ (3), R_t(η̂) v̂ (3), η̂ (3), R_r⁻¹(η̂) ω̂ (3), ω̂ (3)
+NOUT = 15
+_TWO_PI = 2.0 * math.pi
 
 
 def _sandwich(F, P, W, n):
@@ -183,10 +200,113 @@ def _update(P, x, i0, nu, r, S_out, K, A):
     return nis
 
 
+def _wrap_pi(a):
+    """``qsim.numerics.wrap_pi``: angle in (−π, π] (fmod is exact, so numpy's equals math's)."""
+    a = np.fmod(a + math.pi, _TWO_PI)
+    if a <= 0.0:
+        a += _TWO_PI
+    return a - math.pi
+
+
+def _imu_step(X, C, S, g, a, T, T_prev):
+    """``_propagate`` on the flat state X (layout above) with the previous IMU sample's gyro g and
+    accelerometer a; ω̂ of that sample becomes X's previous ω̂."""
+    wp = X[X_WP:X_WP + 3]
+    w_out = S[S_WO:S_WO + 3]
+    propagate(X[X_X1:X_X1 + 6], X[X_P1:X_P1 + 36].reshape((6, 6)), X[X_X2:X_X2 + 9],
+              X[X_P2:X_P2 + 81].reshape((9, 9)), g, a, wp, X[X_HP] != 0.0, T, T_prev,
+              C[C_AS:C_AS + 9].reshape((3, 3)), C[C_PS:C_PS + 3], C[C_C:C_C + 7],
+              S[S_F1:S_F1 + 36].reshape((6, 6)), S[S_F2:S_F2 + 81].reshape((9, 9)),
+              S[S_W:S_W + 81].reshape((9, 9)), w_out)
+    wp[0], wp[1], wp[2] = w_out[0], w_out[1], w_out[2]
+    X[X_HP] = 1.0
+
+
+def _fuse(X, C, S, position, rpy):
+    """One vision sample on the flat state: EKF1 with the attitude (yaw innovation wrapped), EKF2 with the
+    position, both innovations formed before either update; ν, S and NIS go to S's diagnostics."""
+    x1, x2 = X[X_X1:X_X1 + 6], X[X_X2:X_X2 + 9]
+    D = S[S_D:S_D + 26]
+    nu1, nu2 = D[0:3], D[3:6]
+    nu1[0] = rpy[0] - x1[0]
+    nu1[1] = rpy[1] - x1[1]
+    nu1[2] = wrap_pi(rpy[2] - x1[2])
+    nu2[0] = position[0] - x2[6]
+    nu2[1] = position[1] - x2[7]
+    nu2[2] = position[2] - x2[8]
+    D[24] = update(X[X_P1:X_P1 + 36].reshape((6, 6)), x1, 0, nu1, C[C_R1], D[6:15].reshape((3, 3)),
+                   S[S_K:S_K + 18].reshape((6, 3)), S[S_A:S_A + 36].reshape((6, 6)))
+    D[25] = update(X[X_P2:X_P2 + 81].reshape((9, 9)), x2, 6, nu2, C[C_R2], D[15:24].reshape((3, 3)),
+                   S[S_K:S_K + 27].reshape((9, 3)), S[S_A:S_A + 81].reshape((9, 9)))
+
+
+def _outputs(X, C, g, has_g, OUT):
+    """The controller's estimates at the newest IMU time into OUT (layout above), as
+    ``CascadeEstimator.outputs``: ω̂ = A_s (ω_m − b̂) with the newest gyro sample g (zero before any)."""
+    phi, th, psi, b0, b1, b2 = X[0], X[1], X[2], X[3], X[4], X[5]
+    if has_g:
+        d0, d1, d2 = g[0] - b0, g[1] - b1, g[2] - b2
+        p = C[0] * d0 + C[1] * d1 + C[2] * d2
+        q = C[3] * d0 + C[4] * d1 + C[5] * d2
+        r = C[6] * d0 + C[7] * d1 + C[8] * d2
+    else:
+        p = q = r = b0 * 0.0
+    sf, cf = math.sin(phi), math.cos(phi)
+    ct = math.cos(th)
+    tt = math.tan(th)
+    OUT[9] = p + sf * tt * q + cf * tt * r
+    OUT[10] = cf * q - sf * r
+    OUT[11] = (sf * q + cf * r) / ct
+    v0, v1, v2 = X[X_X2], X[X_X2 + 1], X[X_X2 + 2]
+    st, cp, sp = math.sin(th), math.cos(psi), math.sin(psi)
+    OUT[3] = ct * cp * v0 + (sf * st * cp - cf * sp) * v1 + (cf * st * cp + sf * sp) * v2
+    OUT[4] = ct * sp * v0 + (sf * st * sp + cf * cp) * v1 + (cf * st * sp - sf * cp) * v2
+    OUT[5] = -st * v0 + sf * ct * v1 + cf * ct * v2
+    OUT[0], OUT[1], OUT[2] = X[X_X2 + 6], X[X_X2 + 7], X[X_X2 + 8]
+    OUT[6], OUT[7], OUT[8] = phi, th, psi
+    OUT[12], OUT[13], OUT[14] = p, q, r
+
+
+def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
+    """``_outputs``, then one row of the simulation's records: B[k, e0:e0+21] = ζ̂, R_t(η̂) v̂, η̂, the
+    bias estimates of EKF1 and EKF2, ``extra`` (6 values); H[k] = P1 (36), P2 (81), v̂ (3); when ``fused``,
+    B[k, u0:u0+15] = ν1, ν2, √diag S1, √diag S2, NIS1, NIS2 of the last vision update, 1.0."""
+    outputs(X, C, g, has_g, OUT)
+    for i in range(9):
+        B[k, e0 + i] = OUT[i]
+    for i in range(3):
+        B[k, e0 + 9 + i] = X[X_X1 + 3 + i]
+        B[k, e0 + 12 + i] = X[X_X2 + 3 + i]
+    for i in range(6):
+        B[k, e0 + 15 + i] = extra[i]
+    for i in range(36):
+        H[k, i] = X[X_P1 + i]
+    for i in range(81):
+        H[k, 36 + i] = X[X_P2 + i]
+    for i in range(3):
+        H[k, 117 + i] = X[X_X2 + i]
+    if fused:
+        D = S[S_D:S_D + 26]
+        for i in range(6):
+            B[k, u0 + i] = D[i]
+        for i in range(3):
+            B[k, u0 + 6 + i] = math.sqrt(D[6 + 4 * i])
+            B[k, u0 + 9 + i] = math.sqrt(D[15 + 4 * i])
+        B[k, u0 + 12] = D[24]
+        B[k, u0 + 13] = D[25]
+        B[k, u0 + 14] = 1.0
+
+
 if njit is not None:
-    _sandwich = njit(cache=True, error_model="numpy")(_sandwich)
-    propagate = njit(cache=True, error_model="numpy")(_propagate)
-    update = njit(cache=True, error_model="numpy")(_update)
+    _jit = njit(cache=True, error_model="numpy")
+    _sandwich = _jit(_sandwich)
+    propagate = _jit(_propagate)
+    update = _jit(_update)
+    wrap_pi = _jit(_wrap_pi)
+    imu_step = _jit(_imu_step)
+    fuse = _jit(_fuse)
+    outputs = _jit(_outputs)
+    record = _jit(_record)
 else:  # pragma: no cover
-    propagate = update = None
+    propagate = update = wrap_pi = imu_step = fuse = outputs = record = None
 AVAILABLE = propagate is not None

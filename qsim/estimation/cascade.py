@@ -49,7 +49,51 @@ def _warm_kernels() -> None:
     _kernels.propagate(x6, P6, x9, P9, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), w, False, 0.01, 1.0, np.eye(3), w.copy(),
                        np.array([9.81, 1e-4, 1e-7, 1e-4, 1e-6, 1e-6, 0.873]), np.eye(6), np.eye(9), W, np.zeros(3))
     _kernels.update(P6, x6, 0, np.zeros(3), 1e-4, np.empty((3, 3)), np.empty((6, 3)), np.empty((6, 6)))
+    # the flat-state kernels, with the argument types the cascade and the simulation pass
+    X, C, S, out = np.zeros(_kernels.NX), np.zeros(_kernels.NC), np.zeros(_kernels.NS), np.zeros(_kernels.NOUT)
+    X[_kernels.X_P1:_kernels.X_P1 + 36] = np.eye(6).ravel()
+    X[_kernels.X_P2:_kernels.X_P2 + 81] = np.eye(9).ravel()
+    C[_kernels.C_AS:_kernels.C_AS + 9] = np.eye(3).ravel()
+    C[_kernels.C_R1], C[_kernels.C_R2] = 1e-4, 4e-4
+    z3 = (0.0, 0.0, 0.0)
+    _kernels.imu_step(X, C, S, z3, (0.0, 0.0, 9.81), 0.01, 1.0)
+    _kernels.fuse(X, C, S, z3, z3)
+    _kernels.outputs(X, C, z3, True, out)
+    _kernels.record(X, C, S, z3, True, out, np.zeros((1, 50)), 0, 0, (0.0,) * 6, np.zeros((1, 120)), True, 21)
     _WARM.append(True)
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+class _FlatFilter:
+    """EKF1 or EKF2 of the compiled path: a view of the cascade's flat state (see ``_kernels``), with the
+    interface the cascade's readers use (``x``/``state`` as a list of floats, ``P`` the live covariance)."""
+
+    def __init__(self, X: np.ndarray, i_x: int, n: int) -> None:
+        self.dim = n
+        self._X = X
+        self._x = X[i_x:i_x + n]
+        self._P = X[i_x + n:i_x + n + n * n].reshape(n, n)
+        assert np.shares_memory(self._P, X)
+
+    @property
+    def x(self) -> list[float]:
+        return self._x.tolist()
+
+    state = x
+
+    @property
+    def P(self) -> np.ndarray:
+        """The covariance (a view of the flat state: the filter's own, do not modify)."""
+        return self._P
+
+    def snapshot(self):
+        return (self.x, self._P.copy())
+
+    def restore(self, snap) -> None:
+        self._x[:] = snap[0]
+        self._P[...] = snap[1]
 
 
 class VisionUpdate(NamedTuple):
@@ -127,17 +171,25 @@ class CascadeEstimator:
             self.ekf1 = FilterpyAttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
             self.ekf2 = FilterpyPositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2,
                                             c.position_walk_std**2, x2, P2)
-        # the compiled hot path (same equations, see _kernels.py)
+        # the compiled hot path (same equations, see _kernels.py): both filters in one flat state vector
         self._nb = c.impl == "fast" and not self._f32 and _kernels.AVAILABLE
         if self._nb:
-            self._As_m = np.ascontiguousarray(As, dtype=float)
-            self._ps_a = np.array(self._ps, dtype=float)
-            self._consts = np.array([self._g, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, c.accel_noise_std**2,
-                                     c.accel_bias_walk_std**2, c.position_walk_std**2,
-                                     self._tau if self._tau is not None else -1.0])
-            self._F1, self._F2, self._W = np.eye(6), np.eye(9), np.empty((9, 9))
-            self._w_a, self._wp_a = np.zeros(3), np.zeros(3)
-            self._K6, self._A6, self._K9, self._A9 = np.empty((6, 3)), np.empty((6, 6)), np.empty((9, 3)), np.empty((9, 9))
+            K = _kernels
+            X = np.zeros(K.NX)
+            X[K.X_X1:K.X_X1 + 6] = self.ekf1.x
+            X[K.X_P1:K.X_P1 + 36] = self.ekf1.P.ravel()
+            X[K.X_X2:K.X_X2 + 9] = self.ekf2.x
+            X[K.X_P2:K.X_P2 + 81] = self.ekf2.P.ravel()
+            self._X = X
+            self.ekf1, self.ekf2 = _FlatFilter(X, K.X_X1, 6), _FlatFilter(X, K.X_X2, 9)
+            C = np.zeros(K.NC)
+            C[K.C_AS:K.C_AS + 9] = np.ascontiguousarray(As, dtype=float).ravel()
+            C[K.C_PS:K.C_PS + 3] = self._ps
+            C[K.C_C:K.C_C + 7] = (self._g, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, c.accel_noise_std**2,
+                                  c.accel_bias_walk_std**2, c.position_walk_std**2,
+                                  self._tau if self._tau is not None else -1.0)
+            C[K.C_R1], C[K.C_R2] = self._r1, self._r2
+            self._C, self._S, self._OUT = C, np.zeros(K.NS), np.zeros(K.NOUT)
             _warm_kernels()
         self._replay = max_latency_s > 0.0
         # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
@@ -152,7 +204,18 @@ class CascadeEstimator:
         self.replayed_steps = 0
         self.vision_updates = 0
         self.imu_samples = 0
-        self.last_update: VisionUpdate | None = None
+        self._last_update: VisionUpdate | None = None
+        self._lu_t = None  # compiled path: t_measured of a fusion whose VisionUpdate is not built yet
+
+    @property
+    def last_update(self) -> VisionUpdate | None:
+        """Diagnostics of the last vision fusion (None before any)."""
+        if self._lu_t is not None:  # compiled path: built on demand from the kernel's diagnostics
+            D = self._S[_kernels.S_D:_kernels.S_D + 26]
+            self._last_update = VisionUpdate(self._lu_t, D[0:3].copy(), D[6:15].reshape(3, 3).copy(), float(D[24]),
+                                             D[3:6].copy(), D[15:24].reshape(3, 3).copy(), float(D[25]))
+            self._lu_t = None
+        return self._last_update
 
     # ----------------------------------------------------------------------------------------------
     @property
@@ -184,9 +247,17 @@ class CascadeEstimator:
         """An IMU sample taken at t: gyro ω_m [rad/s] and accelerometer a_s [m/s²], both K_S."""
         if self._f32:
             f = self._dt.type
-            sample = (float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
+            self.imu_tuples(float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
+        elif self._nb:  # the kernels take tuples of floats (one compiled signature)
+            self.imu_tuples(float(t), (float(gyro[0]), float(gyro[1]), float(gyro[2])),
+                            (float(accel[0]), float(accel[1]), float(accel[2])))
         else:
-            sample = (float(t), tuple(gyro), tuple(accel))
+            self.imu_tuples(float(t), tuple(gyro), tuple(accel))
+
+    def imu_tuples(self, t: float, gyro: tuple, accel: tuple) -> None:
+        """:meth:`imu` for a float time and tuples of 3 Python floats (float32 scalars in float32 mode), as
+        the sensors and links deliver them: no conversion."""
+        sample = (t, gyro, accel)
         if self._last is not None:
             if not t > self._last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
@@ -196,12 +267,15 @@ class CascadeEstimator:
         self.imu_samples += 1
         if self._replay:
             h = self._hist
-            h.append([sample[0], sample, self._snapshot(), []])
+            h.append([t, sample, self._snapshot(), []])
             while h[-1][0] - h[0][0] > self._window + 1e-9:
                 h.popleft()
 
     def vision(self, t_measured: float, position, rpy) -> bool:
         """A vision sample of ζ [m] and η [rad] taken at ``t_measured``. Returns True when fused."""
+        if self._nb:  # the kernels take tuples of floats (one compiled signature)
+            position = (float(position[0]), float(position[1]), float(position[2]))
+            rpy = (float(rpy[0]), float(rpy[1]), float(rpy[2]))
         last = self._last
         if last is None or t_measured >= last[0] - 1e-9 or not self._replay:
             if last is not None and t_measured < last[0] - 1e-9:
@@ -236,6 +310,11 @@ class CascadeEstimator:
 
     def outputs(self) -> EstimateOutputs:
         """Estimates for the controller at the newest IMU time (see module docstring)."""
+        if self._nb:
+            last = self._last
+            _kernels.outputs(self._X, self._C, last[1] if last is not None else _ZERO3, last is not None, self._OUT)
+            o = self._OUT.tolist()
+            return EstimateOutputs(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15])
         phi, th, psi, b0, b1, b2 = self.ekf1.state
         x2 = self.ekf2.state
         if self._last is not None:
@@ -256,6 +335,22 @@ class CascadeEstimator:
                -st * v0 + sf * ct * v1 + cf * ct * v2]
         return EstimateOutputs([x2[6], x2[7], x2[8]], vel, [phi, th, psi], rate, list(w))
 
+    @property
+    def compiled(self) -> bool:
+        """True when the compiled kernels run the filters (then :meth:`record` is available)."""
+        return self._nb
+
+    def record(self, B: np.ndarray, k: int, e0: int, extra: tuple, H: np.ndarray, fused: bool, u0: int) -> list:
+        """Compiled path only: :meth:`outputs` as one list (ζ̂, R_t(η̂) v̂, η̂, R_r⁻¹(η̂) ω̂, ω̂: 3 each) and, in
+        the same kernel call, the simulation's row k: ``B[k, e0:e0+21]`` = ζ̂, R_t(η̂) v̂, η̂, the gyro and
+        accelerometer bias estimates, ``extra`` (6 floats); ``H[k]`` = Σ of EKF1 (36), of EKF2 (81), v̂ (3);
+        with ``fused``, ``B[k, u0:u0+15]`` = the last vision update's ν1, ν2, √diag S1, √diag S2, NIS1,
+        NIS2, 1.0 (see ``_kernels.record``)."""
+        last = self._last
+        _kernels.record(self._X, self._C, self._S, last[1] if last is not None else _ZERO3, last is not None,
+                        self._OUT, B, k, e0, extra, H, fused, u0)
+        return self._OUT.tolist()
+
     # ----------------------------------------------------------------------------------------------
     def _omega_hat(self, g, b0, b1, b2):
         a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._As
@@ -272,15 +367,7 @@ class CascadeEstimator:
         elif self._f32:
             T = self._dt.type(T)
         if self._nb:
-            e1, e2 = self.ekf1, self.ekf2
-            x1, x2 = np.array(e1.x), np.array(e2.x)
-            wp = self._w_prev
-            if wp is not None:
-                self._wp_a[:] = wp
-            _kernels.propagate(x1, e1.P, x2, e2.P, g, a, self._wp_a, wp is not None, T, Tp if Tp else 1.0,
-                               self._As_m, self._ps_a, self._consts, self._F1, self._F2, self._W, self._w_a)
-            e1.x, e2.x = x1.tolist(), x2.tolist()
-            self._w_prev = tuple(self._w_a.tolist())
+            _kernels.imu_step(self._X, self._C, self._S, g, a, T, Tp if Tp else 1.0)
             self._T_prev = T
             self._last = sample
             return
@@ -306,25 +393,25 @@ class CascadeEstimator:
 
     def _fuse(self, t_measured, position, rpy) -> None:
         if self._nb:
-            e1, e2 = self.ekf1, self.ekf2
-            x1, x2 = e1.x, e2.x
-            nu1 = np.array((rpy[0] - x1[0], rpy[1] - x1[1], MATH64.wrap_pi(rpy[2] - x1[2])))
-            nu2 = np.array((position[0] - x2[6], position[1] - x2[7], position[2] - x2[8]))
-            xa1, xa2 = np.array(x1), np.array(x2)
-            S1, S2 = np.empty((3, 3)), np.empty((3, 3))
-            nis1 = _kernels.update(e1.P, xa1, 0, nu1, self._r1, S1, self._K6, self._A6)
-            nis2 = _kernels.update(e2.P, xa2, 6, nu2, self._r2, S2, self._K9, self._A9)
-            e1.x, e2.x = xa1.tolist(), xa2.tolist()
-        else:
-            nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
-            nu2, S2, nis2 = self.ekf2.update(position, self._r2)
+            _kernels.fuse(self._X, self._C, self._S, position, rpy)
+            self.vision_updates += 1
+            self._lu_t = float(t_measured)
+            return
+        nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
+        nu2, S2, nis2 = self.ekf2.update(position, self._r2)
         self.vision_updates += 1
-        self.last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
+        self._last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
 
     def _snapshot(self):
+        if self._nb:
+            return (self._X.copy(), self._last, self._T_prev)
         return (self.ekf1.snapshot(), self.ekf2.snapshot(), self._last, self._w_prev, self._T_prev)
 
     def _restore(self, snap) -> None:
+        if self._nb:
+            X, self._last, self._T_prev = snap
+            self._X[:] = X
+            return
         s1, s2, self._last, self._w_prev, self._T_prev = snap
         self.ekf1.restore(s1)
         self.ekf2.restore(s2)
