@@ -393,7 +393,7 @@ class _Estimation:
             c0 = self._clock()
         imu = self.imu
         if first:  # the biases the row's IMU sample carries
-            self._bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2
+            self._bias = imu.biases if imu is not None else self._nan3 * 2
         ms = self.suite.poll(s, t)
         links = self.links
         if links:

@@ -205,7 +205,10 @@ def dropout_threshold(p: float) -> float:
 
 
 def finite_values(vals: tuple[float, ...]) -> bool:
+    """True when every value is finite."""
     isf = math.isfinite
+    if isf(sum(vals)):  # a finite sum means finite values; a sum can overflow, so otherwise look at each
+        return True
     for v in vals:
         if not isf(v):
             return False

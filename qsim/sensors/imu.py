@@ -34,6 +34,8 @@ from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
 )
 
+_new = tuple.__new__  # Measurement(...) without the namedtuple's Python-level constructor
+
 __all__ = ["ImuConfig", "Imu"]
 
 # Initial biases: not in the paper. Chosen as typical MEMS turn-on biases (~0.5°/s, ~5 mg) and
@@ -94,6 +96,7 @@ class Imu:
         model = getattr(plant, "model", None)
         if model is not None and hasattr(plant, "data"):
             self._plant_data = plant.data
+            self._sensordata = plant.data.sensordata  # a view: MjData's arrays keep their memory
             self._gyro_adr = int(model.sensor_adr[model.sensor("gyro").id])
         else:
             self._plant_data = None
@@ -114,12 +117,17 @@ class Imu:
         """True accelerometer bias b_a [m/s²] that the next sample will carry."""
         return tuple(self._ba)
 
+    @property
+    def biases(self) -> tuple[float, ...]:
+        """``gyro_bias`` and ``accel_bias`` as one 6-tuple."""
+        return (*self._bg, *self._ba)
+
     def ideal(self, state: PlantState) -> tuple[float, ...]:
         """Noise- and bias-free (ω_S, a_S) in K_S from the plant (see module docstring)."""
         d = self._plant_data
         if d is not None and d.time == state.t:
             a = self._gyro_adr
-            gx, gy, gz = d.sensordata[a:a + 3].tolist()
+            gx, gy, gz = self._sensordata[a:a + 3].tolist()
         else:  # analytic plant, or a state that is not the MuJoCo plant's current one
             m0, m1, m2, m3, m4, m5, m6, m7, m8 = self._AsT
             wx, wy, wz = state.omega_B.tolist()
@@ -130,24 +138,29 @@ class Imu:
         return (gx, gy, gz, ax, ay, az)
 
     def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
-        n = self._noise.row(rng)
+        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11, n12 = self._noise.row(rng)
         bg, ba = self._bg, self._ba
-        c = self.config
         out = None
-        if not (n[12] < self._drop_z or (c.outages and in_outage(c.outages, t))):
-            gx, gy, gz, ax, ay, az = self.ideal(state)
+        outages = self.config.outages
+        if not (n12 < self._drop_z or (outages and in_outage(outages, t))):
+            d = self._plant_data
+            if d is not None and d.time == state.t:  # ideal(), inlined
+                a = self._gyro_adr
+                gx, gy, gz = self._sensordata[a:a + 3].tolist()
+                ax, ay, az = state.specific_force_S.tolist()
+            else:
+                gx, gy, gz, ax, ay, az = self.ideal(state)
             sg, sa = self._sg, self._sa
             vals = (
-                gx + bg[0] + sg * n[0], gy + bg[1] + sg * n[1], gz + bg[2] + sg * n[2],
-                ax + ba[0] + sa * n[3], ay + ba[1] + sa * n[4], az + ba[2] + sa * n[5],
+                gx + bg[0] + sg * n0, gy + bg[1] + sg * n1, gz + bg[2] + sg * n2,
+                ax + ba[0] + sa * n3, ay + ba[1] + sa * n4, az + ba[2] + sa * n5,
             )
-            out = Measurement(t, t + self.latency_s, "imu", vals, finite_values(vals))
+            out = _new(Measurement, (t, t + self.latency_s, "imu", vals, finite_values(vals)))
         wg, wa = self._wg, self._wa  # eq. (47) discrete: b_{k+1} = b_k + T w
-        bg[0] += wg * n[6]
-        bg[1] += wg * n[7]
-        bg[2] += wg * n[8]
-        ba[0] += wa * n[9]
-        ba[1] += wa * n[10]
-        ba[2] += wa * n[11]
+        bg[0] += wg * n6
+        bg[1] += wg * n7
+        bg[2] += wg * n8
+        ba[0] += wa * n9
+        ba[1] += wa * n10
+        ba[2] += wa * n11
         return out
-

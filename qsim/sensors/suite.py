@@ -100,7 +100,8 @@ class SensorSuite:
         self._slots = []
         for name, s in self.sensors.items():
             s.reset()
-            self._slots.append([s, sensor_rng(self.seed, name), float(s.rate_hz), s.latency_s > 0.0,
+            rate = float(s.rate_hz)
+            self._slots.append([s.measure, sensor_rng(self.seed, name), rate, self.tol_s * rate, s.latency_s > 0.0,
                                 DelayLine(self.tol_s), None, len(s.fields), getattr(s, "trusted", False)])
         self.rejected.clear()
 
@@ -110,14 +111,14 @@ class SensorSuite:
         if t is None:
             t = state.t
         out: list[Measurement] = []
-        tol, rejected = self.tol_s, self.rejected
+        rejected = self.rejected
         for slot in self._slots:
-            sensor, rng, rate, delayed, line, last_k, size, trusted = slot
+            measure, rng, rate, tol_rate, delayed, line, last_k, size, trusted = slot
             x = t * rate
             k = round(x)
-            if k != last_k and abs(x - k) <= tol * rate:
-                slot[5] = k
-                m = sensor.measure(state, t, rng)
+            if k != last_k and abs(x - k) <= tol_rate:
+                slot[6] = k
+                m = measure(state, t, rng)
                 # built-in sensors (``trusted``) return Measurements whose ``valid`` flag is the finiteness
                 # check; anything else goes through the full check
                 if m is not None and ((trusted and m.valid) or check_measurement(m, size, rejected)):
@@ -131,4 +132,4 @@ class SensorSuite:
 
     def pending(self) -> int:
         """Measurements taken but not yet available."""
-        return sum(len(slot[4]) for slot in self._slots)
+        return sum(len(slot[5]) for slot in self._slots)

@@ -20,6 +20,8 @@ from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
 )
 
+_new = tuple.__new__  # Measurement(...) without the namedtuple's Python-level constructor
+
 __all__ = ["TachometerConfig", "Tachometer"]
 
 
@@ -51,11 +53,11 @@ class Tachometer:
         self._noise.clear()
 
     def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
-        n = self._noise.row(rng)
+        n0, n1, n2, n3, n4 = self._noise.row(rng)
         c = self.config
-        if n[4] < self._drop_z or (c.outages and in_outage(c.outages, t)):
+        if n4 < self._drop_z or (c.outages and in_outage(c.outages, t)):
             return None
         o1, o2, o3, o4 = state.rotor_speeds.tolist()
         s, b = c.noise_std, c.bias
-        vals = (o1 + b[0] + s * n[0], o2 + b[1] + s * n[1], o3 + b[2] + s * n[2], o4 + b[3] + s * n[3])
-        return Measurement(t, t + self.latency_s, "tachometer", vals, finite_values(vals))
+        vals = (o1 + b[0] + s * n0, o2 + b[1] + s * n1, o3 + b[2] + s * n2, o4 + b[3] + s * n3)
+        return _new(Measurement, (t, t + self.latency_s, "tachometer", vals, finite_values(vals)))

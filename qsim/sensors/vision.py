@@ -23,6 +23,8 @@ from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
 )
 
+_new = tuple.__new__  # Measurement(...) without the namedtuple's Python-level constructor
+
 __all__ = ["VisionConfig", "Vision"]
 
 
@@ -58,16 +60,16 @@ class Vision:
         self._noise.clear()
 
     def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
-        n = self._noise.row(rng)
+        n0, n1, n2, n3, n4, n5, n6 = self._noise.row(rng)
         c = self.config
-        if n[6] < self._drop_z or (c.outages and in_outage(c.outages, t)):
+        if n6 < self._drop_z or (c.outages and in_outage(c.outages, t)):
             return None
         x, y, z = state.position_W.tolist()
         r, p, yw = state.rpy.tolist()
         sp, sa = self._s
         b = self._b
         vals = (
-            x + b[0] + sp * n[0], y + b[1] + sp * n[1], z + b[2] + sp * n[2],
-            r + b[3] + sa * n[3], p + b[4] + sa * n[4], yw + b[5] + sa * n[5],
+            x + b[0] + sp * n0, y + b[1] + sp * n1, z + b[2] + sp * n2,
+            r + b[3] + sa * n3, p + b[4] + sa * n4, yw + b[5] + sa * n5,
         )
-        return Measurement(t, t + self.latency_s, "vision", vals, finite_values(vals))
+        return _new(Measurement, (t, t + self.latency_s, "vision", vals, finite_values(vals)))
