@@ -381,6 +381,9 @@ class _Estimation:
         block[:, COLUMNS["vision_fused"][0]] = 0.0
         self.links = dict(links or {})
         self.held = {name: 0 for name in self.links}
+        self._senders = {name: link.send for name, link in self.links.items()}
+        # receiving side, in the links' order: (path, receive, its route group: 0 imu, 1 vision, 2 tachometer)
+        self._routes = [(name, link.receive, _GROUP.get(name)) for name, link in self.links.items()]
         self._direct: list = []
         self._multi = False  # _direct holds samples of more than one poll
         self._nan3 = (math.nan,) * 3
@@ -395,15 +398,16 @@ class _Estimation:
         if first:  # the biases the row's IMU sample carries
             self._bias = imu.biases if imu is not None else self._nan3 * 2
         ms = self.suite.poll(s, t)
-        links = self.links
-        if links:
+        if self.links:
             direct = self._direct
+            senders = self._senders
             for m in ms:
-                link = links.get(m.name)
-                if link is None:
+                tm, t_av, name, vals, _ = m
+                send = senders.get(name)
+                if send is None:
                     direct.append(m)
                 else:
-                    link.send(m.t_available, m.values, m.t_measured, m.name)
+                    send(t_av, vals, tm, name)
         elif self._direct:
             self._direct.extend(ms)
             self._multi = True
@@ -466,29 +470,25 @@ class _Estimation:
         tachometer sample in time order is the one the controller gets (the order a stable sort by
         ``_ROUTE_ORDER`` of them all gives)."""
         est = self.est
-        groups = {"imu": [], "vision": [], "tachometer": []}
+        groups = imus, viss, tachs = [], [], []
         for m in ms:
-            g = groups.get(m.name)
-            if g is not None:
-                g.append((m.t_measured, m.values))
+            gi = _GROUP.get(m.name)
+            if gi is not None:
+                groups[gi].append((m.t_measured, m.values))
         isf = math.isfinite
-        held = self.held
-        for name, link in self.links.items():
-            got = link.receive(tc)
-            g = groups.get(name)
+        for name, receive, gi in self._routes:
             fresh = False
-            for _, tm, vals, _ in got:
+            for _, tm, vals, _ in receive(tc):
                 if vals is None:
                     continue
                 if isf(sum(vals)) or all(isf(v) for v in vals):
-                    if g is not None:
-                        g.append((tm, vals))
+                    if gi is not None:
+                        groups[gi].append((tm, vals))
                     fresh = True
                 else:  # a finite value beyond float32's range arrives as inf: never fused
                     self.suite.rejected[name] += 1
             if not fresh:
-                held[name] += 1
-        imus, viss, tachs = groups["imu"], groups["vision"], groups["tachometer"]
+                self.held[name] += 1
         if len(imus) > 1:
             imus.sort(key=_T_MEASURED)
         for tm, v in imus:
@@ -520,6 +520,7 @@ class _Estimation:
 
 
 _ORDER = {"imu": 0, "vision": 1}
+_GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # _Estimation._route_links
 _T_MEASURED = operator.itemgetter(0)
 
 

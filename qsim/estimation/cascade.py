@@ -195,6 +195,7 @@ class CascadeEstimator:
         # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
         self._hist: deque = deque()
         self._window = max(c.replay_window_s, max_latency_s)
+        self._window_tol = self._window + 1e-9
         self._last = None  # (t, gyro (3), accel (3)) of the newest IMU sample
         self._w_prev = None  # ω̂ of the sample before it (for β̂)
         self._T_prev = None
@@ -258,17 +259,27 @@ class CascadeEstimator:
         """:meth:`imu` for a float time and tuples of 3 Python floats (float32 scalars in float32 mode), as
         the sensors and links deliver them: no conversion."""
         sample = (t, gyro, accel)
-        if self._last is not None:
-            if not t > self._last[0]:
+        last = self._last
+        if last is not None:
+            if not t > last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
                 return
-            self._propagate(sample)
+            if self._nb:  # _propagate, inlined
+                T = t - last[0]
+                Tp = self._T_prev
+                if Tp is not None and abs(T - Tp) < 1e-9:
+                    T = Tp
+                _kernels.imu_step(self._X, self._C, self._S, last[1], last[2], T, Tp if Tp else 1.0)
+                self._T_prev = T
+            else:
+                self._propagate(sample)
         self._last = sample
         self.imu_samples += 1
         if self._replay:
             h = self._hist
             h.append([t, sample, self._snapshot(), []])
-            while h[-1][0] - h[0][0] > self._window + 1e-9:
+            lim = self._window_tol
+            while h[-1][0] - h[0][0] > lim:
                 h.popleft()
 
     def vision(self, t_measured: float, position, rpy) -> bool:
