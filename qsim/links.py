@@ -50,6 +50,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 _STRUCTS: dict[int, struct.Struct] = {}
+_ceil = math.ceil
 
 
 def _struct(n_floats: int) -> struct.Struct:
@@ -168,6 +169,7 @@ class Link:
         self._whole = self._can and c.frame_loss_prob == 0.0 and c.reorder_prob == 0.0 and c.integrity_gate
         self._lat, self._jit, self._cap = c.latency_s, c.jitter_s, int(c.rx_buffers)
         self._load: dict[float, int] = {}
+        self._formats: dict[int, tuple] = {}  # number of values → (frames, pack, unpack, even)
         self._whole_vals: dict[int, tuple] = {}
         self._inflight: list = []  # sorted by arrival: (arrival, seq, msg_id, index, payload, message)
         self._seq = 0
@@ -198,46 +200,40 @@ class Link:
     # ----------------------------------------------------------------------------------------------
     def send(self, t: float, values, t_measured: float | None = None, sensor: str = "") -> None:
         """Send ``values`` at time ``t`` [s]; ``t_measured`` travels with them (default t)."""
-        c = self.config
         self.sent += 1
         tm = t if t_measured is None else t_measured
-        if not self._can:
-            if c.loss_prob and self._uniform() < c.loss_prob:
-                self.lost += 1
-                return
-            arr = t + c.latency_s + (c.jitter_s * self._uniform() if c.jitter_s else 0.0)
-            arr = max(self._ceil(arr), self._last_arrival)  # FIFO
-            self._last_arrival = arr
-            self._push(arr, -1, -1, None, (tm, tuple(values), sensor))
-            return
-        mid = self._msg
-        self._msg = mid + 1
         if self._whole:
             # no frame loss or reordering configured: when every frame of the message reaches the same
             # acquisition poll it is handed over whole at that poll, exactly as frame-by-frame reassembly
             # would (same draws, same arrival, same float32 values), only cheaper
+            mid = self._msg
+            self._msg = mid + 1
             n = len(values)
-            nf = (n + 1) >> 1
+            fmt = self._formats.get(n)
+            if fmt is None:
+                st = _struct(n + n % 2)
+                fmt = self._formats[n] = ((n + 1) // 2, st.pack, st.unpack, n % 2 == 0)
+            nf = fmt[0]
             base = t + self._lat
             acq = self._acq
             jit = self._jit
-            p0 = math.ceil(base / acq - 1e-9) * acq
-            ui = self._ui + nf
+            p0 = _ceil(base / acq - 1e-9) * acq
             # a frame's poll is monotonic in its jitter draw u ∈ [0, 1): when the largest possible draw
             # leaves it at p0, every frame reaches p0 whatever the draws, so they are only consumed (the
             # common case: latency + jitter within one poll period). No jitter: no draws.
             if not jit:
                 same = True
-            elif ui <= len(self._u) and math.ceil((base + jit) / acq - 1e-9) * acq == p0:
-                self._ui = ui
+            elif self._ui + nf <= len(self._u) and _ceil((base + jit) / acq - 1e-9) * acq == p0:
+                self._ui += nf
                 same = True
             else:
-                polls = [math.ceil((base + (jit * self._uniform() if jit else 0.0)) / acq - 1e-9) * acq
+                polls = [_ceil((base + (jit * self._uniform() if jit else 0.0)) / acq - 1e-9) * acq
                          for _ in range(nf)]
                 p0 = polls[0]
                 same = all(p == p0 for p in polls)
             if same:
-                # book the nf frames in the poll's mailboxes (_poll_load, inlined)
+                # book the nf frames in the poll's mailboxes: past polls forgotten, beyond the mailboxes the
+                # frame-by-frame path below models the overflow
                 load = self._load
                 if len(load) > 16:
                     for k in [k for k in load if k < t]:
@@ -245,8 +241,7 @@ class Link:
                 used = load.get(p0, 0) + nf
                 if used <= self._cap:
                     load[p0] = used
-                    st = _struct(2 * nf)
-                    vals = st.unpack(st.pack(*values)) if n == 2 * nf else st.unpack(st.pack(*values, 0.0))[:n]
+                    vals = fmt[2](fmt[1](*values)) if fmt[3] else fmt[2](fmt[1](*values, 0.0))[:n]
                     self._seq += 1
                     item = (p0, self._seq, mid, -2, nf, (p0, tm, vals, sensor))
                     fl = self._inflight
@@ -263,6 +258,18 @@ class Link:
                 load[arr] = load.get(arr, 0) + 1  # these frames use mailboxes too (in send order)
                 self._push(arr, mid, i, fr, None)
             return
+        c = self.config
+        if not self._can:
+            if c.loss_prob and self._uniform() < c.loss_prob:
+                self.lost += 1
+                return
+            arr = t + c.latency_s + (c.jitter_s * self._uniform() if c.jitter_s else 0.0)
+            arr = max(self._ceil(arr), self._last_arrival)  # FIFO
+            self._last_arrival = arr
+            self._push(arr, -1, -1, None, (tm, tuple(values), sensor))
+            return
+        mid = self._msg
+        self._msg = mid + 1
         frames = pack_frames(values)
         self._meta[mid] = (tm, len(values), sensor)
         for i, fr in enumerate(frames):
