@@ -432,7 +432,7 @@ class _Estimation:
             for m in ms:  # validated (suite or above); route without re-checking
                 name, v = m.name, m.values
                 if name == "imu":
-                    est.imu_tuples(m.t_measured, v[0:3], v[3:6])
+                    est.imu_values(m.t_measured, v)
                 elif name == "vision":
                     est.vision(m.t_measured, v[0:3], v[3:6])
                 elif name == "tachometer":
@@ -492,7 +492,7 @@ class _Estimation:
         if len(imus) > 1:
             imus.sort(key=_T_MEASURED)
         for tm, v in imus:
-            est.imu_tuples(tm, v[0:3], v[3:6])
+            est.imu_values(tm, v)
         if viss:
             if len(viss) > 1:
                 viss.sort(key=_T_MEASURED)

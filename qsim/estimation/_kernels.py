@@ -208,11 +208,14 @@ def _wrap_pi(a):
     return a - math.pi
 
 
-def _imu_step(X, C, S, g, a, T, T_prev):
-    """``_propagate`` on the flat state X (layout above) with the previous IMU sample's gyro g and
-    accelerometer a; ω̂ of that sample becomes X's previous ω̂."""
+def _imu_step(X, C, S, v, T, T_prev, R, slot):
+    """``_propagate`` on the flat state X (layout above) with the previous IMU sample v (gyro, accelerometer:
+    6 values); ω̂ of that sample becomes X's previous ω̂. With ``slot`` ≥ 0 the new state is copied to row
+    ``slot`` of R (the replay history)."""
     wp = X[X_WP:X_WP + 3]
     w_out = S[S_WO:S_WO + 3]
+    g = (v[0], v[1], v[2])
+    a = (v[3], v[4], v[5])
     propagate(X[X_X1:X_X1 + 6], X[X_P1:X_P1 + 36].reshape((6, 6)), X[X_X2:X_X2 + 9],
               X[X_P2:X_P2 + 81].reshape((9, 9)), g, a, wp, X[X_HP] != 0.0, T, T_prev,
               C[C_AS:C_AS + 9].reshape((3, 3)), C[C_PS:C_PS + 3], C[C_C:C_C + 7],
@@ -220,6 +223,9 @@ def _imu_step(X, C, S, g, a, T, T_prev):
               S[S_W:S_W + 81].reshape((9, 9)), w_out)
     wp[0], wp[1], wp[2] = w_out[0], w_out[1], w_out[2]
     X[X_HP] = 1.0
+    if slot >= 0:
+        for i in range(NX):
+            R[slot, i] = X[i]
 
 
 def _fuse(X, C, S, position, rpy):
@@ -242,7 +248,7 @@ def _fuse(X, C, S, position, rpy):
 
 def _outputs(X, C, g, has_g, OUT):
     """The controller's estimates at the newest IMU time into OUT (layout above), as
-    ``CascadeEstimator.outputs``: ω̂ = A_s (ω_m − b̂) with the newest gyro sample g (zero before any)."""
+    ``CascadeEstimator.outputs``: ω̂ = A_s (ω_m − b̂) with the newest gyro sample g[0:3] (zero before any)."""
     phi, th, psi, b0, b1, b2 = X[0], X[1], X[2], X[3], X[4], X[5]
     if has_g:
         d0, d1, d2 = g[0] - b0, g[1] - b1, g[2] - b2

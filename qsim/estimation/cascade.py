@@ -55,15 +55,15 @@ def _warm_kernels() -> None:
     X[_kernels.X_P2:_kernels.X_P2 + 81] = np.eye(9).ravel()
     C[_kernels.C_AS:_kernels.C_AS + 9] = np.eye(3).ravel()
     C[_kernels.C_R1], C[_kernels.C_R2] = 1e-4, 4e-4
-    z3 = (0.0, 0.0, 0.0)
-    _kernels.imu_step(X, C, S, z3, (0.0, 0.0, 9.81), 0.01, 1.0)
+    z3, v6 = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 9.81)
+    _kernels.imu_step(X, C, S, v6, 0.01, 1.0, np.empty((2, _kernels.NX)), 1)
     _kernels.fuse(X, C, S, z3, z3)
-    _kernels.outputs(X, C, z3, True, out)
-    _kernels.record(X, C, S, z3, True, out, np.zeros((1, 50)), 0, 0, (0.0,) * 6, np.zeros((1, 120)), True, 21)
+    _kernels.outputs(X, C, v6, True, out)
+    _kernels.record(X, C, S, v6, True, out, np.zeros((1, 50)), 0, 0, v6, np.zeros((1, 120)), True, 21)
     _WARM.append(True)
 
 
-_ZERO3 = (0.0, 0.0, 0.0)
+_ZERO6 = (0.0,) * 6
 
 
 class _FlatFilter:
@@ -192,8 +192,11 @@ class CascadeEstimator:
             self._C, self._S, self._OUT = C, np.zeros(K.NS), np.zeros(K.NOUT)
             _warm_kernels()
         self._replay = max_latency_s > 0.0
-        # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
+        # history entries: [t, imu sample, the state after it (structured filters: a snapshot; compiled: T_prev,
+        # the flat state being the entry's row of the ring), vision samples fused at t (None: none)]
         self._hist: deque = deque()
+        self._ring = np.empty((64 if self._replay else 1, _kernels.NX))
+        self._ring_next = 0
         self._window = max(c.replay_window_s, max_latency_s)
         self._window_tol = self._window + 1e-9
         self._last = None  # (t, gyro (3), accel (3)) of the newest IMU sample
@@ -246,41 +249,99 @@ class CascadeEstimator:
 
     def imu(self, t: float, gyro, accel) -> None:
         """An IMU sample taken at t: gyro ω_m [rad/s] and accelerometer a_s [m/s²], both K_S."""
-        if self._f32:
+        if self._nb:  # the kernels take a 6-tuple of floats (one compiled signature)
+            self.imu_values(float(t), (float(gyro[0]), float(gyro[1]), float(gyro[2]),
+                                       float(accel[0]), float(accel[1]), float(accel[2])))
+        elif self._f32:
             f = self._dt.type
-            self.imu_tuples(float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
-        elif self._nb:  # the kernels take tuples of floats (one compiled signature)
-            self.imu_tuples(float(t), (float(gyro[0]), float(gyro[1]), float(gyro[2])),
-                            (float(accel[0]), float(accel[1]), float(accel[2])))
+            self._imu(float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
         else:
-            self.imu_tuples(float(t), tuple(gyro), tuple(accel))
+            self._imu(float(t), tuple(gyro), tuple(accel))
 
-    def imu_tuples(self, t: float, gyro: tuple, accel: tuple) -> None:
-        """:meth:`imu` for a float time and tuples of 3 Python floats (float32 scalars in float32 mode), as
-        the sensors and links deliver them: no conversion."""
-        sample = (t, gyro, accel)
+    def imu_values(self, t: float, values: tuple) -> None:
+        """:meth:`imu` as the sensors and links deliver a sample: ``t`` a float, ``values`` the gyro and the
+        accelerometer as one tuple of 6 Python floats (the compiled path takes them as they are)."""
+        if not self._nb:
+            self.imu(t, values[0:3], values[3:6])
+            return
         last = self._last
         if last is not None:
             if not t > last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
                 return
-            if self._nb:  # _propagate, inlined
-                T = t - last[0]
-                Tp = self._T_prev
-                if Tp is not None and abs(T - Tp) < 1e-9:
-                    T = Tp
-                _kernels.imu_step(self._X, self._C, self._S, last[1], last[2], T, Tp if Tp else 1.0)
-                self._T_prev = T
-            else:
-                self._propagate(sample)
+            T = t - last[0]  # _propagate, inlined
+            Tp = self._T_prev
+            if Tp is not None and abs(T - Tp) < 1e-9:
+                T = Tp
+            # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
+            # as it may grow the ring
+            slot = self._ring_slot() if self._replay else -1
+            _kernels.imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
+            self._T_prev = T
+        elif self._replay:
+            self._ring[self._ring_slot()] = self._X
+        sample = (t, values)
         self._last = sample
         self.imu_samples += 1
         if self._replay:
             h = self._hist
-            h.append([t, sample, self._snapshot(), []])
+            h.append([t, sample, self._T_prev, None])
             lim = self._window_tol
             while h[-1][0] - h[0][0] > lim:
                 h.popleft()
+
+    def _imu(self, t: float, gyro: tuple, accel: tuple) -> None:
+        """The structured filters' IMU sample (``gyro``, ``accel``: tuples)."""
+        sample = (t, gyro, accel)
+        if self._last is not None:
+            if not t > self._last[0]:
+                self.rejected["imu (not after the previous sample)"] += 1
+                return
+            self._propagate(sample)
+        self._last = sample
+        self.imu_samples += 1
+        if self._replay:
+            h = self._hist
+            h.append([t, sample, self._snapshot(), None])
+            lim = self._window_tol
+            while h[-1][0] - h[0][0] > lim:
+                h.popleft()
+
+    def _ring_slot(self) -> int:
+        """Compiled path: the replay ring's row for the history entry about to be appended. Entries are
+        appended and dropped in order, so entry j of the history has ring counter next − len + j; the ring
+        doubles when it is full (the live rows keep their counters)."""
+        ring, h = self._ring, self._hist
+        cap = len(ring)
+        if len(h) >= cap:
+            new = np.empty((2 * cap, ring.shape[1]))
+            first = self._ring_next - len(h)
+            for c in range(first, self._ring_next):
+                new[c % (2 * cap)] = ring[c % cap]
+            self._ring = ring = new
+            cap *= 2
+        slot = self._ring_next % cap
+        self._ring_next += 1
+        return slot
+
+    def _save(self, j: int) -> None:
+        """The current state as history entry j's (the state just after its IMU sample and the vision
+        samples fused at it)."""
+        h = self._hist
+        if self._nb:
+            self._ring[(self._ring_next - len(h) + j) % len(self._ring)] = self._X
+            h[j][2] = self._T_prev
+        else:
+            h[j][2] = self._snapshot()
+
+    def _load(self, j: int) -> None:
+        h = self._hist
+        if self._nb:
+            self._X[:] = self._ring[(self._ring_next - len(h) + j) % len(self._ring)]
+            self._last = h[j][1]
+            self._T_prev = h[j][2]
+        else:
+            self._restore(h[j][2])
 
     def vision(self, t_measured: float, position, rpy) -> bool:
         """A vision sample of ζ [m] and η [rad] taken at ``t_measured``. Returns True when fused."""
@@ -288,16 +349,18 @@ class CascadeEstimator:
             position = (float(position[0]), float(position[1]), float(position[2]))
             rpy = (float(rpy[0]), float(rpy[1]), float(rpy[2]))
         last = self._last
+        h = self._hist
         if last is None or t_measured >= last[0] - 1e-9 or not self._replay:
             if last is not None and t_measured < last[0] - 1e-9:
                 self.late_fused += 1
             self._fuse(t_measured, position, rpy)
-            if self._replay and self._hist:
-                e = self._hist[-1]
+            if self._replay and h:
+                e = h[-1]
+                if e[3] is None:
+                    e[3] = []
                 e[3].append((t_measured, tuple(position), tuple(rpy)))
-                e[2] = self._snapshot()
+                self._save(len(h) - 1)
             return True
-        h = self._hist
         j = None
         for i in range(len(h) - 1, -1, -1):  # newest first: the latest entry at or before t_measured
             if h[i][0] <= t_measured + 1e-9:
@@ -306,16 +369,18 @@ class CascadeEstimator:
         if j is None:
             self.stale += 1
             return False
-        self._restore(h[j][2])
+        self._load(j)
         self._fuse(t_measured, position, rpy)
+        if h[j][3] is None:
+            h[j][3] = []
         h[j][3].append((t_measured, tuple(position), tuple(rpy)))
-        h[j][2] = self._snapshot()
+        self._save(j)
         for i in range(j + 1, len(h)):
             self._propagate(h[i][1])
             self._last = h[i][1]
-            for (tm, pos, att) in h[i][3]:
+            for (tm, pos, att) in h[i][3] or ():
                 self._fuse(tm, pos, att)
-            h[i][2] = self._snapshot()
+            self._save(i)
             self.replayed_steps += 1
         return True
 
@@ -323,7 +388,7 @@ class CascadeEstimator:
         """Estimates for the controller at the newest IMU time (see module docstring)."""
         if self._nb:
             last = self._last
-            _kernels.outputs(self._X, self._C, last[1] if last is not None else _ZERO3, last is not None, self._OUT)
+            _kernels.outputs(self._X, self._C, last[1] if last is not None else _ZERO6, last is not None, self._OUT)
             o = self._OUT.tolist()
             return EstimateOutputs(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15])
         phi, th, psi, b0, b1, b2 = self.ekf1.state
@@ -358,7 +423,7 @@ class CascadeEstimator:
         with ``fused``, ``B[k, u0:u0+15]`` = the last vision update's ν1, ν2, √diag S1, √diag S2, NIS1,
         NIS2, 1.0 (see ``_kernels.record``)."""
         last = self._last
-        _kernels.record(self._X, self._C, self._S, last[1] if last is not None else _ZERO3, last is not None,
+        _kernels.record(self._X, self._C, self._S, last[1] if last is not None else _ZERO6, last is not None,
                         self._OUT, B, k, e0, extra, H, fused, u0)
         return self._OUT.tolist()
 
@@ -370,6 +435,16 @@ class CascadeEstimator:
 
     def _propagate(self, sample) -> None:
         """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs."""
+        if self._nb:  # samples are (t, 6 values)
+            t0, v = self._last
+            T = sample[0] - t0
+            Tp = self._T_prev
+            if Tp is not None and abs(T - Tp) < 1e-9:
+                T = Tp
+            _kernels.imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
+            self._T_prev = T
+            self._last = sample
+            return
         t0, g, a = self._last
         T = sample[0] - t0
         Tp = self._T_prev
@@ -377,11 +452,6 @@ class CascadeEstimator:
             T = Tp  # the same period up to the round-off of k·T_s: keep the filters' cached matrices
         elif self._f32:
             T = self._dt.type(T)
-        if self._nb:
-            _kernels.imu_step(self._X, self._C, self._S, g, a, T, Tp if Tp else 1.0)
-            self._T_prev = T
-            self._last = sample
-            return
         x1 = self.ekf1.state
         eta = (x1[0], x1[1], x1[2])
         w = self._omega_hat(g, x1[3], x1[4], x1[5])
@@ -414,15 +484,9 @@ class CascadeEstimator:
         self._last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
 
     def _snapshot(self):
-        if self._nb:
-            return (self._X.copy(), self._last, self._T_prev)
         return (self.ekf1.snapshot(), self.ekf2.snapshot(), self._last, self._w_prev, self._T_prev)
 
     def _restore(self, snap) -> None:
-        if self._nb:
-            X, self._last, self._T_prev = snap
-            self._X[:] = X
-            return
         s1, s2, self._last, self._w_prev, self._T_prev = snap
         self.ekf1.restore(s1)
         self.ekf2.restore(s2)
