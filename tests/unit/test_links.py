@@ -118,22 +118,101 @@ def test_link_config_presets_and_errors():
         Link("imu", LinkConfig(framing="can", acquisition_period_s=1.5e-3), np.random.default_rng(0), 1e-3)
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.integers(0, 10_000), st.floats(0.0, 4e-3), st.integers(1, 16), st.sampled_from([0.004, 0.001, 0.0005]))
-def test_whole_message_fast_path_equals_frame_by_frame_reassembly(seed, jitter, cap, period):
+@settings(max_examples=120, deadline=None)
+@given(st.integers(0, 10_000), st.one_of(st.just(0.0), st.floats(0.0, 4e-3)), st.integers(1, 16),
+       st.sampled_from([0.004, 0.001, 0.0005, 0.0013]), st.sampled_from([0.0, 2e-4, 7e-4]),
+       st.lists(st.integers(1, 9), min_size=1, max_size=3), st.sampled_from([1e-3, 2e-3]))
+def test_whole_message_fast_path_equals_frame_by_frame_reassembly(seed, jitter, cap, period, latency, sizes, acq):
     """Without loss or reordering the gated CAN link hands messages over whole when all their frames reach
-    the same poll; the result (values, times, counters) must equal the frame-by-frame model, which is
-    forced here by disabling the fast path, for any jitter and any number of mailboxes."""
+    the same poll (and skips the per-frame poll arithmetic when the largest jitter cannot leave the first
+    poll); the result (values, times, counters) and the random draws consumed must equal the frame-by-frame
+    model, which is forced here by disabling the fast path, for any jitter (none: no draws), latency, poll
+    period, number of mailboxes and message length (odd lengths pad the last frame)."""
     def run(whole: bool):
-        link = Link("imu", LinkConfig(framing="can", latency_s=2e-4, jitter_s=jitter, rx_buffers=float(cap)),
-                    np.random.default_rng(seed), physics_dt=1e-3)
+        link = Link("imu", LinkConfig(framing="can", latency_s=latency, jitter_s=jitter, rx_buffers=float(cap),
+                                      acquisition_period_s=acq), np.random.default_rng(seed), physics_dt=1e-3)
         link._whole = whole
         out = []
         for j in range(80):
-            link.send(j * period, tuple(float(j + i / 8) for i in range(6)), t_measured=j * period)
+            n = sizes[j % len(sizes)]
+            link.send(j * period, tuple(float(j + i / 8) + 1e-9 * i for i in range(n)), t_measured=j * period)
             if j % 3 == 0:
                 out += link.receive(j * period)
         out += link.receive(1.0)
-        return out, link.counters()
+        return out, link.counters(), link._uniform()  # the next draw: both consumed the same number
 
-    assert run(True) == run(False)
+    fast, slow = run(True), run(False)
+    assert fast == slow
+    assert fast[1]["delivered"] > 0
+
+
+def test_whole_message_fast_path_is_taken_and_rounds_to_float32():
+    """The bench's case (CAN preset, sent on the 10 ms grid): every message goes whole, arrives at the next
+    1 ms poll, float32-rounded, and the jitter draws are consumed (3 per 6-value message)."""
+    link = Link("imu", link_config("imu", "can"), np.random.default_rng(3), physics_dt=1e-3)
+    vals = (0.1, -1.0 / 3.0, 2.0, 1e-8, 123.456, -7.0)
+    ref = np.random.default_rng(3).random(512)
+    for j in range(5):
+        t = j * 0.01
+        link.send(t, vals, t, "imu")
+        assert link._inflight[-1][3] == -2, "not handed over whole"
+        got = link.receive(t + 0.002)
+        assert len(got) == 1
+        t_av, tm, v, name = got[0]
+        assert math.isclose(t_av, t + 0.001, abs_tol=1e-12) and tm == t and name == "imu"
+        assert v == tuple(float(np.float32(x)) for x in vals) and v != vals
+    assert link._uniform() == ref[15], "the frames' jitter draws were not consumed"
+    assert link.counters() == {"sent": 5, "delivered": 5, "lost": 0, "overflow": 0, "stale": 0, "mixed": 0}
+
+
+def _route_reference(direct, received):
+    """The seam's routing as a stable sort by (imu, vision, rest; t_measured) of all samples: the calls the
+    estimator gets and the tachometer sample the controller keeps."""
+    from qsim.sensors.base import Measurement
+    from qsim.sim import _ROUTE_ORDER
+
+    ms = list(direct)
+    for name, got in received.items():
+        ms += [Measurement(tm, t_av, name, vals) for t_av, tm, vals, _ in got if vals is not None]
+    ms.sort(key=_ROUTE_ORDER)
+    calls = [(m.name, m.t_measured, m.values) for m in ms if m.name in ("imu", "vision")]
+    tach = [m.values for m in ms if m.name == "tachometer"]
+    return calls, (tach[-1] if tach else None)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.data())
+def test_link_routing_equals_a_stable_sort_by_route_order(data):
+    """_Estimation._route_links groups what the links deliver (and the unlinked paths' samples) instead of
+    sorting them all: the estimator must get the same calls in the same order (IMU by time, then vision by
+    time; ties keep the delivery order) and the controller the same tachometer sample."""
+    from types import SimpleNamespace
+
+    from qsim.sensors.base import Measurement
+    from qsim.sim import _GROUP, _Estimation
+
+    times = st.sampled_from([0.0, 0.001, 0.002, 0.003, 0.004])
+    paths = data.draw(st.lists(st.sampled_from(["imu", "vision", "tachometer"]), unique=True))
+    received = {}
+    for name in paths:
+        n = 6 if name != "tachometer" else 4
+        items = data.draw(st.lists(st.tuples(times, st.booleans()), max_size=4))
+        received[name] = [(0.002, tm, None if none else tuple(float(len(received) * 100 + i) + tm for _ in range(n)),
+                           name) for i, (tm, none) in enumerate(items)]
+    unlinked = [p for p in ("imu", "vision", "tachometer") if p not in paths]
+    direct = [Measurement(tm, tm, name, (float(i),) * (6 if name != "tachometer" else 4))
+              for i, (name, tm) in enumerate(data.draw(st.lists(st.tuples(st.sampled_from(unlinked or ["imu"]), times),
+                                                                  max_size=4 if unlinked else 0)))]
+    calls = []
+    est = SimpleNamespace(imu_values=lambda t, v: calls.append(("imu", t, v)),
+                          vision=lambda t, p, r: calls.append(("vision", t, tuple(p) + tuple(r))))
+    links = {name: SimpleNamespace(receive=lambda tc, got=got: list(got)) for name, got in received.items()}
+    seam = SimpleNamespace(est=est, links=links, held=dict.fromkeys(links, 0), omega_meas=None,
+                           suite=SimpleNamespace(rejected={}),
+                           _routes=[(name, link.receive, _GROUP.get(name)) for name, link in links.items()])
+    _Estimation._route_links(seam, list(direct), 0.002)
+    want_calls, want_tach = _route_reference(direct, received)
+    assert calls == want_calls
+    assert seam.omega_meas == want_tach
+    for name, got in received.items():
+        assert seam.held[name] == (0 if any(v is not None for _, _, v, _ in got) else 1)
