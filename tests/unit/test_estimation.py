@@ -216,3 +216,117 @@ def test_sampled_initial_error_needs_a_generator_and_config_errors_name_the_fiel
         EstimatorConfig(vision_position_std=0.0)
     with pytest.raises(ValueError, match=r"estimator: unknown key 'gyro_noise'"):
         EstimatorConfig.from_mapping({"gyro_noise": 1.0})
+
+
+def _random_flat_state(rng):
+    from qsim.estimation import _kernels as K
+
+    X = np.zeros(K.NX)
+    A1, A2 = rng.normal(size=(6, 6)), rng.normal(size=(9, 9))
+    X[K.X_X1:K.X_X1 + 6] = rng.normal(0, 0.3, 6)
+    X[K.X_P1:K.X_P1 + 36] = (A1 @ A1.T * 1e-4 + np.eye(6) * 1e-5).ravel()
+    X[K.X_X2:K.X_X2 + 9] = rng.normal(0, 0.5, 9)
+    X[K.X_P2:K.X_P2 + 81] = (A2 @ A2.T * 1e-3 + np.eye(9) * 1e-5).ravel()
+    X[K.X_WP:K.X_WP + 3] = rng.normal(0, 0.5, 3)
+    X[K.X_HP] = float(rng.integers(0, 2))
+    C = np.zeros(K.NC)
+    C[K.C_AS:K.C_AS + 9] = R_t(rng.normal(0, 0.1, 3)).ravel()
+    C[K.C_PS:K.C_PS + 3] = rng.normal(0, 0.03, 3)
+    C[K.C_C:K.C_C + 7] = (9.81, 4e-4, 2.5e-7, 1e-4, 4e-6, 6.25e-6, 0.873 if rng.random() < 0.5 else -1.0)
+    C[K.C_R1], C[K.C_R2] = 3e-4, 4e-4
+    return X, C
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_flat_state_kernels_equal_their_python_code_bit_for_bit(seed):
+    """The compiled IMU step, vision fusion, outputs and record on the flat state: exactly the numbers of
+    the same functions run as Python (which call the compiled propagate/update: the glue is what is
+    compared, and the outputs' trigonometry)."""
+    from qsim.estimation import _kernels as K
+
+    if not K.AVAILABLE:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(seed)
+    X, C = _random_flat_state(rng)
+    v = tuple(rng.normal(0, 0.5, 6).tolist())
+    pos, rpy = tuple(rng.normal(0, 0.5, 3).tolist()), (0.1, -0.2, 3.1 + 0.5 * rng.random())  # yaw wraps
+    runs = []
+    for imu_step, fuse, outputs, record in [(K.imu_step, K.fuse, K.outputs, K.record),
+                                            (K._imu_step, K._fuse, K._outputs, K._record)]:
+        Xc, S, R, OUT = X.copy(), np.zeros(K.NS), np.full((3, K.NX), np.nan), np.zeros(K.NOUT)
+        B, H = np.full((4, 60), np.nan), np.full((4, 120), np.nan)
+        imu_step(Xc, C, S, v, 0.01, 0.0099, R, 1)
+        Xstep = Xc.copy()
+        fuse(Xc, C, S, pos, rpy)
+        o1 = OUT.copy()
+        outputs(Xc, C, v, True, o1)
+        record(Xc, C, S, v, True, OUT, B, 2, 5, v, H, True, 30)
+        o0 = np.zeros(K.NOUT)
+        outputs(Xc, C, v, False, o0)
+        runs.append((Xc, S, R, o1, OUT, B, H, o0, Xstep))
+    for a, b, what in zip(*runs, ("X", "S", "ring", "outputs", "record outputs", "B", "H", "outputs before any IMU",
+                                  "X after the step")):
+        np.testing.assert_array_equal(a, b, err_msg=what)
+    Xc, S, R, o1, OUT, B, H, o0, Xstep = runs[0]
+    assert not np.array_equal(Xstep, X) and not np.array_equal(Xstep, Xc), "the step or the fusion did nothing"
+    assert np.array_equal(R[1], Xstep) and np.all(np.isnan(R[[0, 2]])), "the step's state is not in ring row 1"
+    assert np.array_equal(o1, OUT) and np.array_equal(B[2, 5:14], OUT[0:9]) and np.array_equal(B[2, 20:26], v)
+    assert np.array_equal(H[2, 117:120], Xc[K.X_X2:K.X_X2 + 3]) and np.all(np.isnan(B[[0, 1, 3]]))
+    assert B[2, 44] == 1.0 and abs(B[2, 32]) < math.pi, "update diagnostics (yaw innovation wrapped)"
+
+
+def test_compiled_record_row_is_the_outputs_and_the_filters_state():
+    """CascadeEstimator.record writes, in one call, what outputs() returns and the filters hold."""
+    p = load_params("paper")
+    est = CascadeEstimator(p, rpy0=(0.1, -0.05, 0.3), position0=(1, 2, 3), max_latency_s=0.05)
+    if not est.compiled:
+        pytest.skip("numba is not installed")
+    _feed_pair([est], 2, latency_steps=2)
+    B, H = np.full((3, 60), np.nan), np.full((3, 120), np.nan)
+    extra = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    o = est.record(B, 1, 4, extra, H, True, 30)
+    out = est.outputs()
+    assert o == [*out.position_W, *out.velocity_W, *out.rpy, *out.rpy_rate, *out.omega_B]
+    x1, x2 = est.ekf1.state, est.ekf2.state
+    assert B[1, 4:25].tolist() == [*o[0:9], *x1[3:6], *x2[3:6], *extra]
+    assert H[1].tolist() == [*est.ekf1.P.ravel(), *est.ekf2.P.ravel(), *x2[0:3]]
+    u = est.last_update
+    assert est.last_update is u, "built once"
+    assert B[1, 30:45].tolist() == [*u.innovation1, *u.innovation2, *np.sqrt(np.diag(u.S1)), *np.sqrt(np.diag(u.S2)),
+                                    u.nis1, u.nis2, 1.0]
+
+
+def test_compiled_replay_ring_grows_and_equals_the_structured_filters():
+    """500 Hz IMU, a 1 s replay window (≈ 500 history entries, beyond the ring's first 64 rows), vision
+    arriving 30 ms late: the compiled cascade (its states kept in the replay ring) equals the structured
+    Python filters to 1e-12, also in the last update's diagnostics."""
+    p = load_params("paper")
+    kw = dict(rpy0=(0.1, -0.05, 0.3), position0=(1, 2, 3), max_latency_s=0.05)
+    fast = CascadeEstimator(p, EstimatorConfig(replay_window_s=1.0), **kw)
+    ref = CascadeEstimator(p, EstimatorConfig(replay_window_s=1.0, impl="python"), **kw)
+    if not fast.compiled:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(7)
+    for k in range(1500):
+        t = k * 0.002
+        g, a = rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3) + [0, 0, 9.81]
+        for e in (fast, ref):
+            e.imu(t, g, a)
+        j = k - 15
+        if j >= 0 and j % 20 == 0:
+            r = np.random.default_rng((7, j))
+            pos, rpy = r.normal(0, 0.1, 3), r.normal(0, 0.1, 3)
+            for e in (fast, ref):
+                assert e.vision(j * 0.002, pos, rpy)
+    assert len(fast._ring) >= 512 and fast.replayed_steps == ref.replayed_steps > 1000
+    for a, b, name in [(fast.ekf1, ref.ekf1, "EKF1"), (fast.ekf2, ref.ekf2, "EKF2")]:
+        dx = np.max(np.abs(np.array(a.state) - np.array(b.state)))
+        dP = np.max(np.abs(a.P - b.P)) / np.max(np.abs(b.P))
+        assert dx < 1e-12 and dP < 1e-12, f"{name}: compiled vs structured {dx:.2e}, {dP:.2e}"
+    uf, ur = fast.last_update, ref.last_update
+    assert uf.t_measured == ur.t_measured
+    for f in ("innovation1", "S1", "innovation2", "S2"):
+        assert np.max(np.abs(getattr(uf, f) - getattr(ur, f))) < 1e-12, f
+    assert abs(uf.nis1 - ur.nis1) < 1e-9 and abs(uf.nis2 - ur.nis2) < 1e-9
+    of, orf = fast.outputs(), ref.outputs()
+    assert np.max(np.abs(np.array(of.rpy_rate) - np.array(orf.rpy_rate))) < 1e-10

@@ -334,3 +334,37 @@ def test_untrusted_plugin_sensor_gets_the_full_check():
 
     suite = SensorSuite([Liar()], seed=0)
     assert suite.poll(_const_state(), 0.0) == [] and suite.rejected == {"liar": 1}
+
+
+def test_bound_imu_follows_mujoco_after_steps_and_resets():
+    """The IMU keeps a view of MuJoCo's sensordata: after steps and a reset it still reads the current gyro,
+    and its biases property is gyro_bias + accel_bias as the next sample carries them."""
+    p = QuadParams()
+    plant = MujocoPlant(p)
+    plant.reset(**RESET)
+    imu = Imu(ImuConfig(**{**NOISE_FREE_IMU, "gyro_bias0": (0.01, 0.02, 0.03), "accel_bias0": (0.1, 0.2, 0.3)}))
+    imu.bind(plant)
+    adr = int(plant.model.sensor_adr[plant.model.sensor("gyro").id])
+    seen = []
+    for j in range(4):
+        if j == 2:
+            plant.reset(position=(0.0, 0.0, 1.0), rpy=(-0.2, 0.1, 0.0), body_rates=(-1.0, 0.4, 0.2))
+        plant.step(_volts(p), 0.003)
+        st = plant.state
+        assert imu.biases == imu.gyro_bias + imu.accel_bias == (0.01, 0.02, 0.03, 0.1, 0.2, 0.3)
+        m = imu.measure(st, st.t, np.random.default_rng(j))
+        want = [g + b for g, b in zip(plant.data.sensordata[adr:adr + 3].tolist(), (0.01, 0.02, 0.03))]
+        assert list(m.values[:3]) == want
+        seen.append(m.values[:3])
+    assert len(set(seen)) == 4, "the gyro did not change between steps"
+
+
+def test_finite_values_and_measurement_validity():
+    from qsim.sensors.base import finite_values
+
+    assert finite_values((1e308, 1e308, -1.0)), "finite values whose sum overflows"
+    assert not finite_values((1.0, math.nan, 2.0)) and not finite_values((math.inf, -math.inf))
+    assert not finite_values((0.0, -math.inf))
+    st = _const_state()
+    m = Vision().measure(st, 0.0, np.random.default_rng(0))
+    assert type(m) is Measurement and m.valid is True and m.name == "vision" and m.t_available == m.t_measured == 0.0
