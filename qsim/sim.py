@@ -19,7 +19,6 @@ import numpy as np
 
 from qsim.control import Backstepping, ControlInput, ControllerConfig, Reference
 from qsim.estimation import CascadeEstimator
-from qsim.sensors.base import Measurement
 from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
 from qsim.plant import make_plant

@@ -4,6 +4,12 @@ The same equations as ``attitude.py`` (EKF1, eq. (49)-(50)), ``transform.py`` (e
 (EKF2 with the attitude coupling), written as loops over small arrays; ``CascadeEstimator`` uses them for
 ``impl="fast"`` in float64 when numba is installed. The structured Python filters and the filterpy
 reference stay: ``tests/unit/test_estimation.py`` holds all three equal to 1e-12.
+
+The cascade calls them on one flat state vector (layout below) so that a call passes few arguments (numba
+unboxes each, ~0.1 µs an array): ``imu_step`` (a prediction, and the replay history's copy of the state),
+``fuse`` (a vision update and its diagnostics), ``outputs`` (the controller's estimates) and ``record``
+(the outputs and the simulation's row of records in the same call). Each has its Python code beside it
+(``_imu_step`` …), tested equal bit for bit.
 """
 
 from __future__ import annotations

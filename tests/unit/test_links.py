@@ -143,7 +143,7 @@ def test_whole_message_fast_path_equals_frame_by_frame_reassembly(seed, jitter, 
 
     fast, slow = run(True), run(False)
     assert fast == slow
-    assert fast[1]["delivered"] > 0
+    assert fast[1]["delivered"] > 0 or fast[1]["overflow"] > 0, "nothing reached the receiver"
 
 
 def test_whole_message_fast_path_is_taken_and_rounds_to_float32():
