@@ -443,7 +443,7 @@ class _Estimation:
             o = est.record(self.B, k, _EST0, self._bias, self.H, fused, _UPD0)
             if cost is not None:
                 cost["estimator"] += self._clock() - c1
-            return ControlInput(o[0:3], o[3:6], o[6:9], o[9:12], om)
+            return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
         o = est.outputs()
         x1, x2 = est.ekf1.state, est.ekf2.state
         B = self.B
@@ -521,6 +521,7 @@ class _Estimation:
 _ORDER = {"imu": 0, "vision": 1}
 _GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # _Estimation._route_links
 _T_MEASURED = operator.itemgetter(0)
+_new_tuple = tuple.__new__
 
 
 def _ROUTE_ORDER(m) -> tuple:
