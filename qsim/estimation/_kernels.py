@@ -58,6 +58,59 @@ def _sandwich(F, P, W, n):
             P[i, j] = s
 
 
+def _all_finite(A, n):
+    for i in range(n):
+        for j in range(n):
+            if not math.isfinite(A[i, j]):
+                return False
+    return True
+
+
+def _sandwich_ekf2(F, P, W):
+    """:func:`_sandwich` for EKF2's F (9 × 9: rows 0-2 non-zero in columns 0-5, rows 3-5 only on the
+    diagonal, rows 6-8 in columns 0-2 and on the diagonal), skipping the structural zeros; bit for bit
+    ``_sandwich(F, P, W, 9)``. Each entry is the same sum, from +0 over ascending k, less terms that are
+    ±0 when the other factor is finite, and adding ±0 never changes such a sum (in round-to-nearest it is
+    never −0, and x ± 0 = x otherwise). A non-finite factor (0·inf = NaN) falls back to every term."""
+    if not _all_finite(P, 9):
+        _sandwich(F, P, W, 9)
+        return
+    for j in range(9):  # W = F P
+        for i in range(3):
+            s = 0.0
+            for k in range(6):
+                s += F[i, k] * P[k, j]
+            W[i, j] = s
+        for i in range(3, 6):
+            W[i, j] = 0.0 + F[i, i] * P[i, j]
+        for i in range(6, 9):
+            s = 0.0
+            for k in range(3):
+                s += F[i, k] * P[k, j]
+            W[i, j] = s + F[i, i] * P[i, j]
+    if not _all_finite(W, 9):
+        for i in range(9):
+            for j in range(9):
+                s = 0.0
+                for k in range(9):
+                    s += W[i, k] * F[j, k]
+                P[i, j] = s
+        return
+    for i in range(9):  # P = W Fᵀ
+        for j in range(3):
+            s = 0.0
+            for k in range(6):
+                s += W[i, k] * F[j, k]
+            P[i, j] = s
+        for j in range(3, 6):
+            P[i, j] = 0.0 + W[i, j] * F[j, j]
+        for j in range(6, 9):
+            s = 0.0
+            for k in range(3):
+                s += W[i, k] * F[j, k]
+            P[i, j] = s + W[i, j] * F[j, j]
+
+
 def _propagate(x1, P1, x2, P2, g, a, w_prev, has_prev, T, T_prev, As, ps, c, F1, F2, W, w_out):
     """Predict both filters over T with the inputs of the previous IMU sample (gyro g, accelerometer a, K_S)
     and EKF1's posterior at that sample. c = (grav, σ_ω, σ_ω,b, σ_a, σ_a,b, σ_v, τ (≤ 0: no coupling)).
@@ -151,7 +204,7 @@ def _propagate(x1, P1, x2, P2, g, a, w_prev, has_prev, T, T_prev, As, ps, c, F1,
     F2[6, 0], F2[6, 1], F2[6, 2] = T * r00, T * r01, T * r02
     F2[7, 0], F2[7, 1], F2[7, 2] = T * r10, T * r11, T * r12
     F2[8, 0], F2[8, 1], F2[8, 2] = T * r20, T * r21, T * r22
-    _sandwich(F2, P2, W, 9)
+    _sandwich_ekf2(F2, P2, W)
     P2[0, 0] += T2 * qa + e00
     P2[1, 1] += T2 * qa + e11
     P2[2, 2] += T2 * qa + e22
@@ -312,6 +365,9 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
 if njit is not None:
     _jit = njit(cache=True, error_model="numpy")
     _sandwich = _jit(_sandwich)
+    _all_finite = _jit(_all_finite)
+    _sandwich_ekf2 = _jit(_sandwich_ekf2)
+    sandwich, sandwich_ekf2 = _sandwich, _sandwich_ekf2
     propagate = _jit(_propagate)
     update = _jit(_update)
     wrap_pi = _jit(_wrap_pi)
@@ -320,5 +376,5 @@ if njit is not None:
     outputs = _jit(_outputs)
     record = _jit(_record)
 else:  # pragma: no cover
-    propagate = update = wrap_pi = imu_step = fuse = outputs = record = None
+    propagate = update = wrap_pi = imu_step = fuse = outputs = record = sandwich = sandwich_ekf2 = None
 AVAILABLE = propagate is not None

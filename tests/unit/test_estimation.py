@@ -330,3 +330,45 @@ def test_compiled_replay_ring_grows_and_equals_the_structured_filters():
     assert abs(uf.nis1 - ur.nis1) < 1e-9 and abs(uf.nis2 - ur.nis2) < 1e-9
     of, orf = fast.outputs(), ref.outputs()
     assert np.max(np.abs(np.array(of.rpy_rate) - np.array(orf.rpy_rate))) < 1e-10
+
+
+def _ekf2_F(rng):
+    """A random F with EKF2's structure (as _propagate builds it); some structural non-zeros exactly 0."""
+    F = np.eye(9)
+    F[0:3, 0:6] += rng.normal(0, 0.01, (3, 6)) * (rng.random((3, 6)) < 0.8)
+    F[0:3, 0:3] -= np.diag(np.diag(F[0:3, 0:3])) - np.eye(3)
+    F[6:9, 0:3] = rng.normal(0, 0.01, (3, 3))
+    return F
+
+
+@pytest.mark.parametrize("case", ["finite", "signed zeros", "inf in P", "nan in P", "F P overflows"])
+def test_ekf2_sandwich_skipping_structural_zeros_is_bit_for_bit_the_dense_one(case):
+    """F P Fᵀ without the products by EKF2's structural zeros equals every-term _sandwich exactly,
+    -0 entries and the non-finite fallbacks included."""
+    from qsim.estimation import _kernels as K
+
+    if not K.AVAILABLE:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(["finite", "signed zeros", "inf in P", "nan in P", "F P overflows"].index(case))
+    for _ in range(20):
+        F = _ekf2_F(rng)
+        A = rng.normal(size=(9, 9))
+        P = A @ A.T
+        if case == "signed zeros":
+            P[rng.random((9, 9)) < 0.3] = -0.0
+            F[0:3, 3:6][rng.random((3, 3)) < 0.5] = -0.0
+        elif case == "inf in P":
+            P[rng.integers(0, 9), rng.integers(0, 9)] = np.inf
+        elif case == "nan in P":
+            P[rng.integers(0, 9), rng.integers(0, 9)] = np.nan
+        elif case == "F P overflows":  # P finite, F P not: the second product's fallback
+            P *= 1e308 / np.max(np.abs(P))
+            F[0:3, 0:6] *= 1e4
+            assert np.all(np.isfinite(P))
+        want, got = P.copy(), P.copy()
+        K.sandwich(F, want, np.empty((9, 9)), 9)
+        K.sandwich_ekf2(F, got, np.empty((9, 9)))
+        assert np.array_equal(want, got, equal_nan=True), case
+        assert np.array_equal(np.signbit(want), np.signbit(got)), f"{case}: signs of zeros differ"
+    if case == "F P overflows":
+        assert not np.all(np.isfinite(want)), "the overflow case did not overflow"
