@@ -433,7 +433,7 @@ class _Estimation:
                 if name == "imu":
                     est.imu_values(m.t_measured, v)
                 elif name == "vision":
-                    est.vision(m.t_measured, v[0:3], v[3:6])
+                    est.vision_values(m.t_measured, v)
                 elif name == "tachometer":
                     self.omega_meas = v
         om = self.omega_meas or omega_d_prev or self.hover
@@ -469,20 +469,21 @@ class _Estimation:
         tachometer sample in time order is the one the controller gets (the order a stable sort by
         ``_ROUTE_ORDER`` of them all gives)."""
         est = self.est
-        groups = imus, viss, tachs = [], [], []
+        groups = imus, viss, tachs = [], [], []  # items as links deliver them: (t_available, t_measured, values, name)
         for m in ms:
             gi = _GROUP.get(m.name)
             if gi is not None:
-                groups[gi].append((m.t_measured, m.values))
+                groups[gi].append((m.t_available, m.t_measured, m.values, m.name))
         isf = math.isfinite
         for name, receive, gi in self._routes:
             fresh = False
-            for _, tm, vals, _ in receive(tc):
+            for item in receive(tc):
+                vals = item[2]
                 if vals is None:
                     continue
                 if isf(sum(vals)) or all(isf(v) for v in vals):
                     if gi is not None:
-                        groups[gi].append((tm, vals))
+                        groups[gi].append(item)
                     fresh = True
                 else:  # a finite value beyond float32's range arrives as inf: never fused
                     self.suite.rejected[name] += 1
@@ -490,17 +491,17 @@ class _Estimation:
                 self.held[name] += 1
         if len(imus) > 1:
             imus.sort(key=_T_MEASURED)
-        for tm, v in imus:
+        for _, tm, v, _ in imus:
             est.imu_values(tm, v)
         if viss:
             if len(viss) > 1:
                 viss.sort(key=_T_MEASURED)
-            for tm, v in viss:
-                est.vision(tm, v[0:3], v[3:6])
+            for _, tm, v, _ in viss:
+                est.vision_values(tm, v)
         if tachs:
             if len(tachs) > 1:
                 tachs.sort(key=_T_MEASURED)
-            self.omega_meas = tachs[-1][1]
+            self.omega_meas = tachs[-1][2]
 
     def fill(self, k0: int, k1: int, S: dict) -> None:
         """Covariance diagonals and NEES of rows [k0, k1) (vectorised)."""
@@ -520,7 +521,7 @@ class _Estimation:
 
 _ORDER = {"imu": 0, "vision": 1}
 _GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # _Estimation._route_links
-_T_MEASURED = operator.itemgetter(0)
+_T_MEASURED = operator.itemgetter(1)
 _new_tuple = tuple.__new__
 
 

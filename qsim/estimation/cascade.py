@@ -275,7 +275,15 @@ class CascadeEstimator:
                 T = Tp
             # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
             # as it may grow the ring
-            slot = self._ring_slot() if self._replay else -1
+            if self._replay:
+                slot = self._ring_next
+                if len(self._hist) < len(self._ring):  # _ring_slot without growing
+                    self._ring_next = slot + 1
+                    slot %= len(self._ring)
+                else:
+                    slot = self._ring_slot()
+            else:
+                slot = -1
             _kernels.imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
             self._T_prev = T
         elif self._replay:
@@ -348,6 +356,16 @@ class CascadeEstimator:
         if self._nb:  # the kernels take tuples of floats (one compiled signature)
             position = (float(position[0]), float(position[1]), float(position[2]))
             rpy = (float(rpy[0]), float(rpy[1]), float(rpy[2]))
+        return self._vision(t_measured, position, rpy)
+
+    def vision_values(self, t_measured: float, values: tuple) -> bool:
+        """:meth:`vision` as the sensors and links deliver a sample: ``values`` = position and attitude as one
+        tuple of 6 Python floats (the compiled path takes them as they are)."""
+        if self._nb:
+            return self._vision(t_measured, values[0:3], values[3:6])
+        return self.vision(t_measured, values[0:3], values[3:6])
+
+    def _vision(self, t_measured: float, position, rpy) -> bool:
         last = self._last
         h = self._hist
         if last is None or t_measured >= last[0] - 1e-9 or not self._replay:

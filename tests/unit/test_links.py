@@ -205,7 +205,7 @@ def test_link_routing_equals_a_stable_sort_by_route_order(data):
                                                                   max_size=4 if unlinked else 0)))]
     calls = []
     est = SimpleNamespace(imu_values=lambda t, v: calls.append(("imu", t, v)),
-                          vision=lambda t, p, r: calls.append(("vision", t, tuple(p) + tuple(r))))
+                          vision_values=lambda t, v: calls.append(("vision", t, v)))
     links = {name: SimpleNamespace(receive=lambda tc, got=got: list(got)) for name, got in received.items()}
     seam = SimpleNamespace(est=est, links=links, held=dict.fromkeys(links, 0), omega_meas=None,
                            suite=SimpleNamespace(rejected={}),
