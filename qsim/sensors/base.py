@@ -260,7 +260,7 @@ class NormalBlock:
     sensor gets depend only on its generator and on how many samples it has taken.
     """
 
-    __slots__ = ("width", "_rows", "_i", "_rng")
+    __slots__ = ("width", "_rows", "_block", "_i", "_rng")
 
     def __init__(self, width: int) -> None:
         self.width = width
@@ -268,8 +268,20 @@ class NormalBlock:
 
     def clear(self) -> None:
         self._rows: list[list[float]] = []
+        self._block = None
         self._i = 0
         self._rng = None
+
+    def block(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        """:meth:`row` for a compiled consumer: the block as an array and the next row's index (the same
+        numbers :meth:`row` would hand out; use one of the two on a buffer)."""
+        i = self._i
+        if rng is not self._rng or i >= NOISE_BLOCK_ROWS or self._block is None:
+            self._block = rng.standard_normal((NOISE_BLOCK_ROWS, self.width))
+            self._rng = rng
+            i = 0
+        self._i = i + 1
+        return self._block, i
 
     def row(self, rng: np.random.Generator) -> list[float]:
         i = self._i

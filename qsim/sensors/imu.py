@@ -30,8 +30,9 @@ import numpy as np
 from qsim.params import ImuMount
 from qsim.plant.base import PlantState
 from qsim.rotations import R_t
+from qsim.sensors import _kernels as _k
 from qsim.sensors.base import (
-    Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
+    Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, in_outage, register,
 )
 
 _new = tuple.__new__  # Measurement(...) without the namedtuple's Python-level constructor
@@ -66,7 +67,7 @@ class Imu:
     """Gyro + accelerometer. ``mount`` gives A_s for the state-based gyro (default ``QuadParams().imu``);
     :meth:`bind` replaces it with the plant's own mount."""
 
-    trusted = True  # measure() sets Measurement.valid from finite_values, with fields' length
+    trusted = True  # measure() sets Measurement.valid (all values finite), with fields' length
     config_cls = ImuConfig
     fields = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s", "acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2")
 
@@ -80,7 +81,12 @@ class Imu:
         self._wg, self._wa = self._T * c.gyro_bias_walk_std, self._T * c.accel_bias_walk_std
         self._drop_z = dropout_threshold(c.dropout_prob)
         self._noise = NormalBlock(13)  # 3 gyro, 3 accel, 3 + 3 bias steps, 1 dropout draw
+        # biases, noise scales and the last readings in one array (see qsim/sensors/_kernels.py)
+        self._b = np.zeros(_k.NB)
+        self._b[_k.B_SG:_k.B_WA + 1] = (self._sg, self._sa, self._wg, self._wa)
+        _k.warm()
         self._plant_data = None
+        self._no_gyro = np.zeros(3)
         self.set_mount(mount if mount is not None else ImuMount())
         self.reset()
 
@@ -103,24 +109,23 @@ class Imu:
 
     def reset(self) -> None:
         c = self.config
-        self._bg = list(c.gyro_bias0)
-        self._ba = list(c.accel_bias0)
+        self._b[0:6] = (*c.gyro_bias0, *c.accel_bias0)
         self._noise.clear()
 
     @property
     def gyro_bias(self) -> tuple[float, float, float]:
         """True gyro bias b_ω [rad/s] that the next sample will carry (ground truth for estimators)."""
-        return tuple(self._bg)
+        return tuple(self._b[0:3].tolist())
 
     @property
     def accel_bias(self) -> tuple[float, float, float]:
         """True accelerometer bias b_a [m/s²] that the next sample will carry."""
-        return tuple(self._ba)
+        return tuple(self._b[3:6].tolist())
 
     @property
     def biases(self) -> tuple[float, ...]:
         """``gyro_bias`` and ``accel_bias`` as one 6-tuple."""
-        return (*self._bg, *self._ba)
+        return tuple(self._b[0:6].tolist())
 
     def ideal(self, state: PlantState) -> tuple[float, ...]:
         """Noise- and bias-free (ω_S, a_S) in K_S from the plant (see module docstring)."""
@@ -138,29 +143,18 @@ class Imu:
         return (gx, gy, gz, ax, ay, az)
 
     def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
-        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11, n12 = self._noise.row(rng)
-        bg, ba = self._bg, self._ba
-        out = None
+        nz, i = self._noise.block(rng)
         outages = self.config.outages
-        if not (n12 < self._drop_z or (outages and in_outage(outages, t))):
-            d = self._plant_data
-            if d is not None and d.time == state.t:  # ideal(), inlined
-                a = self._gyro_adr
-                gx, gy, gz = self._sensordata[a:a + 3].tolist()
-                ax, ay, az = state.specific_force_S.tolist()
-            else:
-                gx, gy, gz, ax, ay, az = self.ideal(state)
-            sg, sa = self._sg, self._sa
-            vals = (
-                gx + bg[0] + sg * n0, gy + bg[1] + sg * n1, gz + bg[2] + sg * n2,
-                ax + ba[0] + sa * n3, ay + ba[1] + sa * n4, az + ba[2] + sa * n5,
-            )
-            out = _new(Measurement, (t, t + self.latency_s, "imu", vals, finite_values(vals)))
-        wg, wa = self._wg, self._wa  # eq. (47) discrete: b_{k+1} = b_k + T w
-        bg[0] += wg * n6
-        bg[1] += wg * n7
-        bg[2] += wg * n8
-        ba[0] += wa * n9
-        ba[1] += wa * n10
-        ba[2] += wa * n11
-        return out
+        blocked = bool(outages) and in_outage(outages, t)
+        d = self._plant_data
+        if d is not None and d.time == state.t:  # MuJoCo's gyro, read by the kernel (ideal())
+            gyro, adr = self._sensordata, self._gyro_adr
+        elif nz[i, 12] < self._drop_z or blocked:
+            gyro, adr = self._no_gyro, 0  # no sample: the biases still step
+        else:
+            gyro, adr = np.array(self.ideal(state)[0:3]), 0
+        code = _k.imu_sample(gyro, adr, state.specific_force_S, nz, i, self._b, self._drop_z, blocked)
+        if not code:
+            return None
+        vals = tuple(self._b[_k.B_OUT:_k.B_OUT + 6].tolist())
+        return _new(Measurement, (t, t + self.latency_s, "imu", vals, code == 1))

@@ -368,3 +368,50 @@ def test_finite_values_and_measurement_validity():
     st = _const_state()
     m = Vision().measure(st, 0.0, np.random.default_rng(0))
     assert type(m) is Measurement and m.valid is True and m.name == "vision" and m.t_available == m.t_measured == 0.0
+
+
+@pytest.mark.parametrize("case", ["sample", "dropout", "outage", "not finite"])
+def test_imu_kernel_equals_its_python_code_bit_for_bit(case):
+    """The compiled IMU sample against the same function run as Python: readings, return code and the
+    stepped biases; a dropout or an outage gives no readings but still steps the biases."""
+    from qsim.sensors import _kernels as K
+
+    rng = np.random.default_rng(["sample", "dropout", "outage", "not finite"].index(case))
+    nz = rng.standard_normal((4, 13))
+    gyro = rng.normal(0, 1.0, 8)
+    if case == "not finite":
+        gyro[3] = math.inf
+    accel = rng.normal(0, 5.0, 3)
+    b0 = np.zeros(K.NB)
+    b0[0:6] = rng.normal(0, 0.05, 6)
+    b0[K.B_SG:K.B_WA + 1] = (0.02, 0.01, 5e-6, 2e-5)
+    drop_z = math.inf if case == "dropout" else -math.inf
+    res = []
+    for fn in (K.imu_sample, K._imu_sample):
+        b = b0.copy()
+        code = fn(gyro, 2, accel, nz, 3, b, drop_z, case == "outage")
+        res.append((code, b))
+    (c1, b1), (c2, b2) = res
+    assert c1 == c2 == {"sample": 1, "dropout": 0, "outage": 0, "not finite": 2}[case]
+    np.testing.assert_array_equal(b1, b2)
+    assert np.all(b1[0:3] == b0[0:3] + 5e-6 * nz[3, 6:9]) and np.all(b1[3:6] == b0[3:6] + 2e-5 * nz[3, 9:12])
+    if c1:
+        want = [g + bb + 0.02 * n for g, bb, n in zip(gyro[2:5], b0[0:3], nz[3, 0:3])]
+        want += [a + bb + 0.01 * n for a, bb, n in zip(accel, b0[3:6], nz[3, 3:6])]
+        assert b1[K.B_OUT:K.B_OUT + 6].tolist() == want
+
+
+def test_imu_noise_block_array_and_rows_hand_out_the_same_numbers():
+    """NormalBlock.block (the IMU kernel's array) and .row read the same stream in the same chunking."""
+    from qsim.sensors import NormalBlock
+
+    a, b = NormalBlock(13), NormalBlock(13)
+    r1, r2 = np.random.default_rng(9), np.random.default_rng(9)
+    for _ in range(2100):  # across two refills
+        blk, i = a.block(r1)
+        assert blk[i].tolist() == b.row(r2)
+    a.clear()  # a cleared buffer draws a fresh block from where the generator is
+    blk, i = a.block(r1)
+    assert i == 0 and np.array_equal(blk, r2.standard_normal((1024, 13)))
+    blk2, j = a.block(np.random.default_rng(9))  # another generator: its own buffer
+    assert j == 0 and np.array_equal(blk2, np.random.default_rng(9).standard_normal((1024, 13)))

@@ -1,0 +1,70 @@
+"""Compiled (numba) IMU sample: the arithmetic of :meth:`qsim.sensors.imu.Imu.measure` in one call.
+
+``imu_sample`` forms the six readings (noise-free value + bias + σ · normal, in that order of operations, as
+the Python code it replaces did) and steps the bias random walks, on the sensor's arrays: the noise block
+(rows of 13 normals), the biases and a scratch output. Without numba the same function runs as Python;
+``tests/unit/test_sensors.py`` holds the two equal bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover
+    njit = None
+
+__all__ = ["imu_sample", "warm", "AVAILABLE", "B_SG", "B_SA", "B_WG", "B_WA", "B_OUT", "NB"]
+
+# the IMU's state vector: biases (gyro 3, accelerometer 3), σ_gyro, σ_accel, T σ_gyro-walk, T σ_accel-walk,
+# the sample's six readings
+B_SG, B_SA, B_WG, B_WA, B_OUT = 6, 7, 8, 9, 10
+NB = 16
+
+
+def _imu_sample(gyro, adr, accel, nz, i, b, drop_z, blocked):
+    """Row i of the noise block nz: unless normal 12 is below ``drop_z`` (a dropout) or ``blocked`` (an
+    outage), b[B_OUT:B_OUT+6] = gyro[adr:adr+3], accel (3) plus the biases plus σ times normals 0-5; then
+    the biases step by T σ_walk times normals 6-11. Returns 0 without a sample, 1 for finite readings, 2
+    when one is not finite."""
+    code = 0
+    if not (nz[i, 12] < drop_z or blocked):
+        sg, sa = b[B_SG], b[B_SA]
+        b[B_OUT] = gyro[adr] + b[0] + sg * nz[i, 0]
+        b[B_OUT + 1] = gyro[adr + 1] + b[1] + sg * nz[i, 1]
+        b[B_OUT + 2] = gyro[adr + 2] + b[2] + sg * nz[i, 2]
+        b[B_OUT + 3] = accel[0] + b[3] + sa * nz[i, 3]
+        b[B_OUT + 4] = accel[1] + b[4] + sa * nz[i, 4]
+        b[B_OUT + 5] = accel[2] + b[5] + sa * nz[i, 5]
+        code = 1
+        for k in range(6):
+            if not math.isfinite(b[B_OUT + k]):
+                code = 2
+    wg, wa = b[B_WG], b[B_WA]  # eq. (47) discrete: b_{k+1} = b_k + T w
+    b[0] += wg * nz[i, 6]
+    b[1] += wg * nz[i, 7]
+    b[2] += wg * nz[i, 8]
+    b[3] += wa * nz[i, 9]
+    b[4] += wa * nz[i, 10]
+    b[5] += wa * nz[i, 11]
+    return code
+
+
+if njit is not None:
+    imu_sample = njit(cache=True, error_model="numpy")(_imu_sample)
+else:  # pragma: no cover
+    imu_sample = _imu_sample
+AVAILABLE = njit is not None
+
+_WARM = []
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) once per process, on scratch arrays, before a timed run."""
+    if _WARM:
+        return
+    import numpy as np
+
+    imu_sample(np.zeros(3), 0, np.zeros(3), np.zeros((1, 13)), 0, np.zeros(NB), -1.0, False)
+    _WARM.append(True)
