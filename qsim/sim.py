@@ -10,6 +10,7 @@ voltages for one control period. A run is fully determined by the scenario and t
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -19,7 +20,6 @@ import numpy as np
 from qsim.control import Backstepping, ControlInput, ControllerConfig
 from qsim.control.fused import ROW_WIDTH, make_fused_step
 from qsim.estimation import CascadeEstimator
-from qsim.sensors.base import Measurement
 from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
 from qsim.plant import make_plant
@@ -119,6 +119,7 @@ _EST0, _EST1 = COLUMNS["est_position"][0], COLUMNS["accel_bias"][1]  # estimates
 _UPD0, _UPD1 = COLUMNS["ekf1_innovation"][0], COLUMNS["vision_fused"][1]  # vision-update diagnostics
 assert list(SERIES)[:17][-1] == "saturated" and COLUMNS["rotor_speeds"][1] == COLUMNS["ref_position"][0]
 assert _LOOP_END - _TRUTH_END == ROW_WIDTH  # the fused controller step writes reference … saturated
+assert _EST1 - _EST0 == 21 and _UPD1 - _UPD0 == 15  # the layout CascadeEstimator.record writes
 
 
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -366,9 +367,14 @@ class _Estimation:
                                                                     if links and "vision" in links else 0.0))
                                     if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)
-        self.P1 = np.full((n, 6, 6), np.nan)
-        self.P2 = np.full((n, 9, 9), np.nan)
-        self.v_H = np.full((n, 3), np.nan)
+        # per row: Σ of EKF1 (36), Σ of EKF2 (81), v̂ (3) in one block (the compiled estimator writes a row
+        # in the kernel call that forms its outputs); P1, P2, v_H are views of it
+        self.H = np.full((n, 120), np.nan)
+        self.P1 = self.H[:, 0:36].reshape(n, 6, 6)
+        self.P2 = self.H[:, 36:117].reshape(n, 9, 9)
+        self.v_H = self.H[:, 117:120]
+        assert np.shares_memory(self.P1, self.H) and np.shares_memory(self.P2, self.H)
+        self._compiled = self.est.compiled
         self.omega_meas = None
         self.hover = (ctrl_params.hover_speed,) * 4
         self._seen = 0
@@ -377,6 +383,9 @@ class _Estimation:
         block[:, COLUMNS["vision_fused"][0]] = 0.0
         self.links = dict(links or {})
         self.held = {name: 0 for name in self.links}
+        self._senders = {name: link.send for name, link in self.links.items()}
+        # receiving side, in the links' order: (path, receive, its route group: 0 imu, 1 vision, 2 tachometer)
+        self._routes = [(name, link.receive, _GROUP.get(name)) for name, link in self.links.items()]
         self._direct: list = []
         self._multi = False  # _direct holds samples of more than one poll
         self._nan3 = (math.nan,) * 3
@@ -389,17 +398,18 @@ class _Estimation:
             c0 = self._clock()
         imu = self.imu
         if first:  # the biases the row's IMU sample carries
-            self._bias = (*imu.gyro_bias, *imu.accel_bias) if imu is not None else self._nan3 * 2
+            self._bias = imu.biases if imu is not None else self._nan3 * 2
         ms = self.suite.poll(s, t)
-        links = self.links
-        if links:
+        if self.links:
             direct = self._direct
+            senders = self._senders
             for m in ms:
-                link = links.get(m.name)
-                if link is None:
+                tm, t_av, name, vals, _ = m
+                send = senders.get(name)
+                if send is None:
                     direct.append(m)
                 else:
-                    link.send(m.t_available, m.values, m.t_measured, m.name)
+                    send(t_av, vals, tm, name)
         elif self._direct:
             self._direct.extend(ms)
             self._multi = True
@@ -415,33 +425,28 @@ class _Estimation:
         est = self.est
         ms = self._direct
         self._direct = []
-        if self.links or len(ms) > 3:
-            ms = list(ms)
-            isf = math.isfinite
-            for name, link in self.links.items():
-                got = link.receive(tc)
-                fresh = False
-                for t_av, tm, vals, _ in got:
-                    if vals is None:
-                        continue
-                    if isf(sum(vals)) or all(isf(v) for v in vals):
-                        ms.append(Measurement(tm, t_av, name, vals))
-                        fresh = True
-                    else:  # a finite value beyond float32's range arrives as inf: never fused
-                        self.suite.rejected[name] += 1
-                if not fresh:
-                    self.held[name] += 1
-        if self.links or self._multi:  # one poll's samples are already in route order (imu, vision, ...)
-            ms.sort(key=_ROUTE_ORDER)
-        self._multi = False
-        for m in ms:  # validated (suite or above); route without re-checking
-            name, v = m.name, m.values
-            if name == "imu":
-                est.imu(m.t_measured, v[0:3], v[3:6])
-            elif name == "vision":
-                est.vision(m.t_measured, v[0:3], v[3:6])
-            elif name == "tachometer":
-                self.omega_meas = v
+        if self.links:
+            self._route_links(ms, tc)
+        else:
+            if self._multi:  # samples of several polls (one poll's are already in route order: imu, vision, ...)
+                ms.sort(key=_ROUTE_ORDER)
+                self._multi = False
+            for m in ms:  # validated (suite or above); route without re-checking
+                name, v = m.name, m.values
+                if name == "imu":
+                    est.imu_values(m.t_measured, v)
+                elif name == "vision":
+                    est.vision_values(m.t_measured, v)
+                elif name == "tachometer":
+                    self.omega_meas = v
+        om = self.omega_meas or omega_d_prev or self.hover
+        if self._compiled:  # outputs, this row's estimates, covariances and update diagnostics: one kernel call
+            fused = est.vision_updates != self._seen
+            self._seen = est.vision_updates
+            o = est.record(self.B, k, _EST0, self._bias, self.H, fused, _UPD0)
+            if cost is not None:
+                cost["estimator"] += self._clock() - c1
+            return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
         o = est.outputs()
         x1, x2 = est.ekf1.state, est.ekf2.state
         B = self.B
@@ -457,10 +462,49 @@ class _Estimation:
             B[k, _UPD0:_UPD1] = (*u.innovation1.tolist(), *u.innovation2.tolist(),
                                  math.sqrt(S1[0, 0]), math.sqrt(S1[1, 1]), math.sqrt(S1[2, 2]),
                                  math.sqrt(S2[0, 0]), math.sqrt(S2[1, 1]), math.sqrt(S2[2, 2]), u.nis1, u.nis2, 1.0)
-        om = self.omega_meas or omega_d_prev or self.hover
         if cost is not None:
             cost["estimator"] += self._clock() - c1
         return ControlInput(o.position_W, o.velocity_W, o.rpy, o.rpy_rate, om)
+
+    def _route_links(self, ms: list, tc: float) -> None:
+        """What has arrived by ``tc`` (links) and the samples of the paths without a link (``ms``) go to the
+        estimator in route order: the IMU samples in time order, then vision in time order; the last
+        tachometer sample in time order is the one the controller gets (the order a stable sort by
+        ``_ROUTE_ORDER`` of them all gives)."""
+        est = self.est
+        groups = imus, viss, tachs = [], [], []  # items as links deliver them: (t_available, t_measured, values, name)
+        for m in ms:
+            gi = _GROUP.get(m.name)
+            if gi is not None:
+                groups[gi].append((m.t_available, m.t_measured, m.values, m.name))
+        isf = math.isfinite
+        for name, receive, gi in self._routes:
+            fresh = False
+            for item in receive(tc):
+                vals = item[2]
+                if vals is None:
+                    continue
+                if isf(sum(vals)) or all(isf(v) for v in vals):
+                    if gi is not None:
+                        groups[gi].append(item)
+                    fresh = True
+                else:  # a finite value beyond float32's range arrives as inf: never fused
+                    self.suite.rejected[name] += 1
+            if not fresh:
+                self.held[name] += 1
+        if len(imus) > 1:
+            imus.sort(key=_T_MEASURED)
+        for _, tm, v, _ in imus:
+            est.imu_values(tm, v)
+        if viss:
+            if len(viss) > 1:
+                viss.sort(key=_T_MEASURED)
+            for _, tm, v, _ in viss:
+                est.vision_values(tm, v)
+        if tachs:
+            if len(tachs) > 1:
+                tachs.sort(key=_T_MEASURED)
+            self.omega_meas = tachs[-1][2]
 
     def fill(self, k0: int, k1: int, S: dict) -> None:
         """Covariance diagonals and NEES of rows [k0, k1) (vectorised)."""
@@ -479,6 +523,9 @@ class _Estimation:
 
 
 _ORDER = {"imu": 0, "vision": 1}
+_GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # _Estimation._route_links
+_T_MEASURED = operator.itemgetter(1)
+_new_tuple = tuple.__new__
 
 
 def _ROUTE_ORDER(m) -> tuple:

@@ -49,7 +49,51 @@ def _warm_kernels() -> None:
     _kernels.propagate(x6, P6, x9, P9, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81), w, False, 0.01, 1.0, np.eye(3), w.copy(),
                        np.array([9.81, 1e-4, 1e-7, 1e-4, 1e-6, 1e-6, 0.873]), np.eye(6), np.eye(9), W, np.zeros(3))
     _kernels.update(P6, x6, 0, np.zeros(3), 1e-4, np.empty((3, 3)), np.empty((6, 3)), np.empty((6, 6)))
+    # the flat-state kernels, with the argument types the cascade and the simulation pass
+    X, C, S, out = np.zeros(_kernels.NX), np.zeros(_kernels.NC), np.zeros(_kernels.NS), np.zeros(_kernels.NOUT)
+    X[_kernels.X_P1:_kernels.X_P1 + 36] = np.eye(6).ravel()
+    X[_kernels.X_P2:_kernels.X_P2 + 81] = np.eye(9).ravel()
+    C[_kernels.C_AS:_kernels.C_AS + 9] = np.eye(3).ravel()
+    C[_kernels.C_R1], C[_kernels.C_R2] = 1e-4, 4e-4
+    z3, v6 = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 9.81)
+    _kernels.imu_step(X, C, S, v6, 0.01, 1.0, np.empty((2, _kernels.NX)), 1)
+    _kernels.fuse(X, C, S, z3, z3)
+    _kernels.outputs(X, C, v6, True, out)
+    _kernels.record(X, C, S, v6, True, out, np.zeros((1, 50)), 0, 0, v6, np.zeros((1, 120)), True, 21)
     _WARM.append(True)
+
+
+_ZERO6 = (0.0,) * 6
+
+
+class _FlatFilter:
+    """EKF1 or EKF2 of the compiled path: a view of the cascade's flat state (see ``_kernels``), with the
+    interface the cascade's readers use (``x``/``state`` as a list of floats, ``P`` the live covariance)."""
+
+    def __init__(self, X: np.ndarray, i_x: int, n: int) -> None:
+        self.dim = n
+        self._X = X
+        self._x = X[i_x:i_x + n]
+        self._P = X[i_x + n:i_x + n + n * n].reshape(n, n)
+        assert np.shares_memory(self._P, X)
+
+    @property
+    def x(self) -> list[float]:
+        return self._x.tolist()
+
+    state = x
+
+    @property
+    def P(self) -> np.ndarray:
+        """The covariance (a view of the flat state: the filter's own, do not modify)."""
+        return self._P
+
+    def snapshot(self):
+        return (self.x, self._P.copy())
+
+    def restore(self, snap) -> None:
+        self._x[:] = snap[0]
+        self._P[...] = snap[1]
 
 
 class VisionUpdate(NamedTuple):
@@ -127,22 +171,34 @@ class CascadeEstimator:
             self.ekf1 = FilterpyAttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
             self.ekf2 = FilterpyPositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2,
                                             c.position_walk_std**2, x2, P2)
-        # the compiled hot path (same equations, see _kernels.py)
+        # the compiled hot path (same equations, see _kernels.py): both filters in one flat state vector
         self._nb = c.impl == "fast" and not self._f32 and _kernels.AVAILABLE
         if self._nb:
-            self._As_m = np.ascontiguousarray(As, dtype=float)
-            self._ps_a = np.array(self._ps, dtype=float)
-            self._consts = np.array([self._g, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, c.accel_noise_std**2,
-                                     c.accel_bias_walk_std**2, c.position_walk_std**2,
-                                     self._tau if self._tau is not None else -1.0])
-            self._F1, self._F2, self._W = np.eye(6), np.eye(9), np.empty((9, 9))
-            self._w_a, self._wp_a = np.zeros(3), np.zeros(3)
-            self._K6, self._A6, self._K9, self._A9 = np.empty((6, 3)), np.empty((6, 6)), np.empty((9, 3)), np.empty((9, 9))
+            K = _kernels
+            X = np.zeros(K.NX)
+            X[K.X_X1:K.X_X1 + 6] = self.ekf1.x
+            X[K.X_P1:K.X_P1 + 36] = self.ekf1.P.ravel()
+            X[K.X_X2:K.X_X2 + 9] = self.ekf2.x
+            X[K.X_P2:K.X_P2 + 81] = self.ekf2.P.ravel()
+            self._X = X
+            self.ekf1, self.ekf2 = _FlatFilter(X, K.X_X1, 6), _FlatFilter(X, K.X_X2, 9)
+            C = np.zeros(K.NC)
+            C[K.C_AS:K.C_AS + 9] = np.ascontiguousarray(As, dtype=float).ravel()
+            C[K.C_PS:K.C_PS + 3] = self._ps
+            C[K.C_C:K.C_C + 7] = (self._g, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, c.accel_noise_std**2,
+                                  c.accel_bias_walk_std**2, c.position_walk_std**2,
+                                  self._tau if self._tau is not None else -1.0)
+            C[K.C_R1], C[K.C_R2] = self._r1, self._r2
+            self._C, self._S, self._OUT = C, np.zeros(K.NS), np.zeros(K.NOUT)
             _warm_kernels()
         self._replay = max_latency_s > 0.0
-        # history entries: [t, imu sample, full-state snapshot, vision samples fused at t]
+        # history entries: [t, imu sample, the state after it (structured filters: a snapshot; compiled: T_prev,
+        # the flat state being the entry's row of the ring), vision samples fused at t (None: none)]
         self._hist: deque = deque()
+        self._ring = np.empty((64 if self._replay else 1, _kernels.NX))
+        self._ring_next = 0
         self._window = max(c.replay_window_s, max_latency_s)
+        self._window_tol = self._window + 1e-9
         self._last = None  # (t, gyro (3), accel (3)) of the newest IMU sample
         self._w_prev = None  # ω̂ of the sample before it (for β̂)
         self._T_prev = None
@@ -152,7 +208,18 @@ class CascadeEstimator:
         self.replayed_steps = 0
         self.vision_updates = 0
         self.imu_samples = 0
-        self.last_update: VisionUpdate | None = None
+        self._last_update: VisionUpdate | None = None
+        self._lu_t = None  # compiled path: t_measured of a fusion whose VisionUpdate is not built yet
+
+    @property
+    def last_update(self) -> VisionUpdate | None:
+        """Diagnostics of the last vision fusion (None before any)."""
+        if self._lu_t is not None:  # compiled path: built on demand from the kernel's diagnostics
+            D = self._S[_kernels.S_D:_kernels.S_D + 26]
+            self._last_update = VisionUpdate(self._lu_t, D[0:3].copy(), D[6:15].reshape(3, 3).copy(), float(D[24]),
+                                             D[3:6].copy(), D[15:24].reshape(3, 3).copy(), float(D[25]))
+            self._lu_t = None
+        return self._last_update
 
     # ----------------------------------------------------------------------------------------------
     @property
@@ -182,11 +249,58 @@ class CascadeEstimator:
 
     def imu(self, t: float, gyro, accel) -> None:
         """An IMU sample taken at t: gyro ω_m [rad/s] and accelerometer a_s [m/s²], both K_S."""
-        if self._f32:
+        if self._nb:  # the kernels take a 6-tuple of floats (one compiled signature)
+            self.imu_values(float(t), (float(gyro[0]), float(gyro[1]), float(gyro[2]),
+                                       float(accel[0]), float(accel[1]), float(accel[2])))
+        elif self._f32:
             f = self._dt.type
-            sample = (float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
+            self._imu(float(t), tuple(f(v) for v in gyro), tuple(f(v) for v in accel))
         else:
-            sample = (float(t), tuple(gyro), tuple(accel))
+            self._imu(float(t), tuple(gyro), tuple(accel))
+
+    def imu_values(self, t: float, values: tuple) -> None:
+        """:meth:`imu` as the sensors and links deliver a sample: ``t`` a float, ``values`` the gyro and the
+        accelerometer as one tuple of 6 Python floats (the compiled path takes them as they are)."""
+        if not self._nb:
+            self.imu(t, values[0:3], values[3:6])
+            return
+        last = self._last
+        if last is not None:
+            if not t > last[0]:
+                self.rejected["imu (not after the previous sample)"] += 1
+                return
+            T = t - last[0]  # _propagate, inlined
+            Tp = self._T_prev
+            if Tp is not None and abs(T - Tp) < 1e-9:
+                T = Tp
+            # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
+            # as it may grow the ring
+            if self._replay:
+                slot = self._ring_next
+                if len(self._hist) < len(self._ring):  # _ring_slot without growing
+                    self._ring_next = slot + 1
+                    slot %= len(self._ring)
+                else:
+                    slot = self._ring_slot()
+            else:
+                slot = -1
+            _kernels.imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
+            self._T_prev = T
+        elif self._replay:
+            self._ring[self._ring_slot()] = self._X
+        sample = (t, values)
+        self._last = sample
+        self.imu_samples += 1
+        if self._replay:
+            h = self._hist
+            h.append([t, sample, self._T_prev, None])
+            lim = self._window_tol
+            while h[-1][0] - h[0][0] > lim:
+                h.popleft()
+
+    def _imu(self, t: float, gyro: tuple, accel: tuple) -> None:
+        """The structured filters' IMU sample (``gyro``, ``accel``: tuples)."""
+        sample = (t, gyro, accel)
         if self._last is not None:
             if not t > self._last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
@@ -196,23 +310,75 @@ class CascadeEstimator:
         self.imu_samples += 1
         if self._replay:
             h = self._hist
-            h.append([sample[0], sample, self._snapshot(), []])
-            while h[-1][0] - h[0][0] > self._window + 1e-9:
+            h.append([t, sample, self._snapshot(), None])
+            lim = self._window_tol
+            while h[-1][0] - h[0][0] > lim:
                 h.popleft()
+
+    def _ring_slot(self) -> int:
+        """Compiled path: the replay ring's row for the history entry about to be appended. Entries are
+        appended and dropped in order, so entry j of the history has ring counter next − len + j; the ring
+        doubles when it is full (the live rows keep their counters)."""
+        ring, h = self._ring, self._hist
+        cap = len(ring)
+        if len(h) >= cap:
+            new = np.empty((2 * cap, ring.shape[1]))
+            first = self._ring_next - len(h)
+            for c in range(first, self._ring_next):
+                new[c % (2 * cap)] = ring[c % cap]
+            self._ring = ring = new
+            cap *= 2
+        slot = self._ring_next % cap
+        self._ring_next += 1
+        return slot
+
+    def _save(self, j: int) -> None:
+        """The current state as history entry j's (the state just after its IMU sample and the vision
+        samples fused at it)."""
+        h = self._hist
+        if self._nb:
+            self._ring[(self._ring_next - len(h) + j) % len(self._ring)] = self._X
+            h[j][2] = self._T_prev
+        else:
+            h[j][2] = self._snapshot()
+
+    def _load(self, j: int) -> None:
+        h = self._hist
+        if self._nb:
+            self._X[:] = self._ring[(self._ring_next - len(h) + j) % len(self._ring)]
+            self._last = h[j][1]
+            self._T_prev = h[j][2]
+        else:
+            self._restore(h[j][2])
 
     def vision(self, t_measured: float, position, rpy) -> bool:
         """A vision sample of ζ [m] and η [rad] taken at ``t_measured``. Returns True when fused."""
+        if self._nb:  # the kernels take tuples of floats (one compiled signature)
+            position = (float(position[0]), float(position[1]), float(position[2]))
+            rpy = (float(rpy[0]), float(rpy[1]), float(rpy[2]))
+        return self._vision(t_measured, position, rpy)
+
+    def vision_values(self, t_measured: float, values: tuple) -> bool:
+        """:meth:`vision` as the sensors and links deliver a sample: ``values`` = position and attitude as one
+        tuple of 6 Python floats (the compiled path takes them as they are)."""
+        if self._nb:
+            return self._vision(t_measured, values[0:3], values[3:6])
+        return self.vision(t_measured, values[0:3], values[3:6])
+
+    def _vision(self, t_measured: float, position, rpy) -> bool:
         last = self._last
+        h = self._hist
         if last is None or t_measured >= last[0] - 1e-9 or not self._replay:
             if last is not None and t_measured < last[0] - 1e-9:
                 self.late_fused += 1
             self._fuse(t_measured, position, rpy)
-            if self._replay and self._hist:
-                e = self._hist[-1]
+            if self._replay and h:
+                e = h[-1]
+                if e[3] is None:
+                    e[3] = []
                 e[3].append((t_measured, tuple(position), tuple(rpy)))
-                e[2] = self._snapshot()
+                self._save(len(h) - 1)
             return True
-        h = self._hist
         j = None
         for i in range(len(h) - 1, -1, -1):  # newest first: the latest entry at or before t_measured
             if h[i][0] <= t_measured + 1e-9:
@@ -221,21 +387,28 @@ class CascadeEstimator:
         if j is None:
             self.stale += 1
             return False
-        self._restore(h[j][2])
+        self._load(j)
         self._fuse(t_measured, position, rpy)
+        if h[j][3] is None:
+            h[j][3] = []
         h[j][3].append((t_measured, tuple(position), tuple(rpy)))
-        h[j][2] = self._snapshot()
+        self._save(j)
         for i in range(j + 1, len(h)):
             self._propagate(h[i][1])
             self._last = h[i][1]
-            for (tm, pos, att) in h[i][3]:
+            for (tm, pos, att) in h[i][3] or ():
                 self._fuse(tm, pos, att)
-            h[i][2] = self._snapshot()
+            self._save(i)
             self.replayed_steps += 1
         return True
 
     def outputs(self) -> EstimateOutputs:
         """Estimates for the controller at the newest IMU time (see module docstring)."""
+        if self._nb:
+            last = self._last
+            _kernels.outputs(self._X, self._C, last[1] if last is not None else _ZERO6, last is not None, self._OUT)
+            o = self._OUT.tolist()
+            return EstimateOutputs(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15])
         phi, th, psi, b0, b1, b2 = self.ekf1.state
         x2 = self.ekf2.state
         if self._last is not None:
@@ -256,6 +429,22 @@ class CascadeEstimator:
                -st * v0 + sf * ct * v1 + cf * ct * v2]
         return EstimateOutputs([x2[6], x2[7], x2[8]], vel, [phi, th, psi], rate, list(w))
 
+    @property
+    def compiled(self) -> bool:
+        """True when the compiled kernels run the filters (then :meth:`record` is available)."""
+        return self._nb
+
+    def record(self, B: np.ndarray, k: int, e0: int, extra: tuple, H: np.ndarray, fused: bool, u0: int) -> list:
+        """Compiled path only: :meth:`outputs` as one list (ζ̂, R_t(η̂) v̂, η̂, R_r⁻¹(η̂) ω̂, ω̂: 3 each) and, in
+        the same kernel call, the simulation's row k: ``B[k, e0:e0+21]`` = ζ̂, R_t(η̂) v̂, η̂, the gyro and
+        accelerometer bias estimates, ``extra`` (6 floats); ``H[k]`` = Σ of EKF1 (36), of EKF2 (81), v̂ (3);
+        with ``fused``, ``B[k, u0:u0+15]`` = the last vision update's ν1, ν2, √diag S1, √diag S2, NIS1,
+        NIS2, 1.0 (see ``_kernels.record``)."""
+        last = self._last
+        _kernels.record(self._X, self._C, self._S, last[1] if last is not None else _ZERO6, last is not None,
+                        self._OUT, B, k, e0, extra, H, fused, u0)
+        return self._OUT.tolist()
+
     # ----------------------------------------------------------------------------------------------
     def _omega_hat(self, g, b0, b1, b2):
         a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._As
@@ -264,6 +453,16 @@ class CascadeEstimator:
 
     def _propagate(self, sample) -> None:
         """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs."""
+        if self._nb:  # samples are (t, 6 values)
+            t0, v = self._last
+            T = sample[0] - t0
+            Tp = self._T_prev
+            if Tp is not None and abs(T - Tp) < 1e-9:
+                T = Tp
+            _kernels.imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
+            self._T_prev = T
+            self._last = sample
+            return
         t0, g, a = self._last
         T = sample[0] - t0
         Tp = self._T_prev
@@ -271,19 +470,6 @@ class CascadeEstimator:
             T = Tp  # the same period up to the round-off of k·T_s: keep the filters' cached matrices
         elif self._f32:
             T = self._dt.type(T)
-        if self._nb:
-            e1, e2 = self.ekf1, self.ekf2
-            x1, x2 = np.array(e1.x), np.array(e2.x)
-            wp = self._w_prev
-            if wp is not None:
-                self._wp_a[:] = wp
-            _kernels.propagate(x1, e1.P, x2, e2.P, g, a, self._wp_a, wp is not None, T, Tp if Tp else 1.0,
-                               self._As_m, self._ps_a, self._consts, self._F1, self._F2, self._W, self._w_a)
-            e1.x, e2.x = x1.tolist(), x2.tolist()
-            self._w_prev = tuple(self._w_a.tolist())
-            self._T_prev = T
-            self._last = sample
-            return
         x1 = self.ekf1.state
         eta = (x1[0], x1[1], x1[2])
         w = self._omega_hat(g, x1[3], x1[4], x1[5])
@@ -306,20 +492,14 @@ class CascadeEstimator:
 
     def _fuse(self, t_measured, position, rpy) -> None:
         if self._nb:
-            e1, e2 = self.ekf1, self.ekf2
-            x1, x2 = e1.x, e2.x
-            nu1 = np.array((rpy[0] - x1[0], rpy[1] - x1[1], MATH64.wrap_pi(rpy[2] - x1[2])))
-            nu2 = np.array((position[0] - x2[6], position[1] - x2[7], position[2] - x2[8]))
-            xa1, xa2 = np.array(x1), np.array(x2)
-            S1, S2 = np.empty((3, 3)), np.empty((3, 3))
-            nis1 = _kernels.update(e1.P, xa1, 0, nu1, self._r1, S1, self._K6, self._A6)
-            nis2 = _kernels.update(e2.P, xa2, 6, nu2, self._r2, S2, self._K9, self._A9)
-            e1.x, e2.x = xa1.tolist(), xa2.tolist()
-        else:
-            nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
-            nu2, S2, nis2 = self.ekf2.update(position, self._r2)
+            _kernels.fuse(self._X, self._C, self._S, position, rpy)
+            self.vision_updates += 1
+            self._lu_t = float(t_measured)
+            return
+        nu1, S1, nis1 = self.ekf1.update(rpy, self._r1)
+        nu2, S2, nis2 = self.ekf2.update(position, self._r2)
         self.vision_updates += 1
-        self.last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
+        self._last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
 
     def _snapshot(self):
         return (self.ekf1.snapshot(), self.ekf2.snapshot(), self._last, self._w_prev, self._T_prev)
