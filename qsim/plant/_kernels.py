@@ -139,21 +139,17 @@ def _build_callback():
     from numba import carray, cfunc, types
     from numba.extending import intrinsic
 
-    @intrinsic
-    def as_f64p(typingctx, addr):
-        sig = types.CPointer(types.float64)(types.int64)
+    def pointer_from_address(dtype):
+        """An intrinsic turning an int64 address into a ``dtype*`` (for ``carray``)."""
+        ptr = types.CPointer(dtype)
 
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
-        return sig, codegen
+        def as_pointer(typingctx, addr):
+            def codegen(context, builder, signature, args):
+                return builder.inttoptr(args[0], context.get_value_type(ptr))
+            return ptr(types.int64), codegen
+        return intrinsic(as_pointer)
 
-    @intrinsic
-    def as_i64p(typingctx, addr):
-        sig = types.CPointer(types.int64)(types.int64)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
-        return sig, codegen
+    as_f64p, as_i64p = pointer_from_address(types.float64), pointer_from_address(types.int64)
 
     @intrinsic
     def address(typingctx, ptr):
