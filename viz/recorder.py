@@ -1,9 +1,11 @@
 """Recording a run to rerun: a :class:`Session` owns the sinks, a :class:`RerunRecorder` per run logs it.
 
 :class:`RerunRecorder` implements ``qsim.sim.Recorder``: ``begin`` logs the static world and the
-vehicle, every ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series with one
-``send_columns`` call per entity (the time series, the vehicle transform and the trail segments),
-and ``end`` logs what is left and the outcome. Entity paths are in :mod:`viz.layout`.
+vehicle, every ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series (the time
+series, the vehicle transform and the trail segments) as Arrow record batches, one per set of rows
+logged (most entities log all rows), each column tagged with its entity path, archetype and
+component, which rerun turns into one chunk per entity: the same chunks as one ``send_columns`` call
+per entity, at a fraction of the cost. ``end`` logs what is left and the outcome. Entity paths are in :mod:`viz.layout`.
 
 A :class:`Session` opens one recording stream with any of: a file (``record``), a spawned native
 viewer (``spawn``), a web viewer served on ``bind`` (``serve``), or a running viewer (``connect``), and
@@ -25,7 +27,9 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
+from rerun.chunk import Chunk
 
 from viz import layout as L
 from viz.blueprint import build_blueprint
@@ -50,6 +54,55 @@ def _ns(t: np.ndarray) -> np.ndarray:
 
 def _time(t: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn(L.TIMELINE, duration=_ns(t))
+
+
+# Arrow columns as rerun stores them: (archetype, component, component type, Arrow type), with the
+# entity path in each field's metadata, so one record batch can carry many entities (rerun's
+# Chunk.from_record_batch makes one chunk per entity path).
+_F32 = pa.field("item", pa.float32(), nullable=False)
+_POINT3 = pa.list_(_F32, 3)
+_POINT3_LIST = pa.list_(pa.field("item", _POINT3, nullable=False))  # a strip: its points
+_SCALARS = ("rerun.archetypes.Scalars", "Scalars:scalars", "rerun.components.Scalar", pa.list_(pa.float64()))
+_TRANSLATION = ("rerun.archetypes.Transform3D", "Transform3D:translation", "rerun.components.Translation3D",
+                pa.list_(_POINT3))
+_QUATERNION = ("rerun.archetypes.Transform3D", "Transform3D:quaternion", "rerun.components.RotationQuat",
+               pa.list_(pa.list_(_F32, 4)))
+_STRIPS = ("rerun.archetypes.LineStrips3D", "LineStrips3D:strips", "rerun.components.LineStrip3D",
+           pa.list_(_POINT3_LIST))
+_SERIES_NAMES = ("rerun.archetypes.SeriesLines", "SeriesLines:names", "rerun.components.Name", pa.list_(pa.utf8()))
+_SERIES_COLORS = ("rerun.archetypes.SeriesLines", "SeriesLines:colors", "rerun.components.Color",
+                  pa.list_(pa.uint32()))
+_TIME_FIELD = pa.field(L.TIMELINE, pa.duration("ns"), nullable=False,
+                       metadata={b"rerun:kind": b"index", b"rerun:index_name": L.TIMELINE.encode()})
+
+
+def _field(entity: str, archetype: str, component: str, component_type: str, type_: pa.DataType) -> pa.Field:
+    return pa.field(f"/{entity}:{component}", type_, metadata={
+        b"rerun:kind": b"data", b"rerun:entity_path": ("/" + entity).encode(), b"rerun:archetype": archetype.encode(),
+        b"rerun:component": component.encode(), b"rerun:component_type": component_type.encode()})
+
+
+def _lists(values, k: int | None = None, type_: pa.DataType | None = None) -> pa.ListArray:
+    """Rows of ``k`` consecutive items of ``values`` (an (m, k) float64 array, or an Arrow array with ``k``)."""
+    if isinstance(values, np.ndarray):
+        m, k = values.shape
+        values = pa.array(values.reshape(-1))
+    else:
+        m = len(values) // k
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, m * k + 1, k, dtype=np.int32)), values, type=type_)
+
+
+def _one_row(values: pa.Array) -> pa.ListArray:
+    return pa.ListArray.from_arrays(pa.array(np.array([0, len(values)], dtype=np.int32)), values)
+
+
+def _vec3(a: np.ndarray) -> pa.FixedSizeListArray:
+    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(a, dtype=np.float32).reshape(-1)), type=_POINT3)
+
+
+def _vec4(a: np.ndarray) -> pa.FixedSizeListArray:
+    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(a, dtype=np.float32).reshape(-1)),
+                                             type=pa.list_(_F32, 4))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -161,6 +214,7 @@ class RerunRecorder:
                                              labels=labels, show_labels=len(pts) <= 12), static=True)
         rec.log(p + L.REFERENCE_PATH, rr.LineStrips3D([pts], colors=(214, 39, 40), radii=0.004), static=True)
         self._log_vehicle(scenario)
+        self._plan()
         for path, series_name in L.TRAILS.items():
             role = path.rsplit("/", 1)[1]
             rec.log(p + path, rr.LineStrips3D.from_fields(colors=L.COLORS[role], radii=0.006), static=True)
@@ -240,58 +294,89 @@ class RerunRecorder:
                 labels=[f"{g.rotor} {'CCW' if SPIN[g.rotor - 1] > 0 else 'CW'}" for g in rotors]), static=True)
         rec.log(p + L.QUADROTOR, rr.TransformAxes3D(0.15), static=True)
 
-    def _style(self, s: L.Scalar) -> None:
-        # logged with an entity's first samples, so entities that never get data (the estimator's
-        # series on the true-state loop) cost nothing
+    def _plan(self) -> None:
+        """Per-entity Arrow fields (entity path, archetype, component, type), made once per run."""
+        p = self.root
+        self._scalar_plan = [(s, _field(p + s.path, *_SCALARS)) for s in L.SCALARS]
+        self._pose_fields = (_field(p + L.QUADROTOR, *_TRANSLATION), _field(p + L.QUADROTOR, *_QUATERNION))
+        self._trail_plan = [(path, name, _field(p + path, *_STRIPS)) for path, name in L.TRAILS.items()]
+
+    def _style(self, s: L.Scalar) -> tuple[tuple[pa.Field, pa.Array], tuple[pa.Field, pa.Array]]:
+        """The entity's static SeriesLines (names, colours) as two one-row columns; sent with the
+        entity's first samples, so entities that never get data (the estimator's series on the
+        true-state loop) have none."""
         colors, names = s.colors, s.names
         if self.label:
             names = tuple(f"{n} ({self.label})" for n in names)
             if s.path.startswith("timeseries/tracking_error/") and len(colors) == 1:
                 colors = (_VARIANT_COLORS[self.variant_index % len(_VARIANT_COLORS)],)
-        self.stream.log(self.root + s.path, rr.SeriesLines(names=list(names), colors=list(colors)), static=True)
+        e = self.root + s.path
+        packed = [(r << 24) | (g << 16) | (b << 8) | 0xFF for r, g, b in colors]  # rerun's Color: 0xRRGGBBAA
+        return ((_field(e, *_SERIES_NAMES), _one_row(pa.array(names, pa.utf8()))),
+                (_field(e, *_SERIES_COLORS), _one_row(pa.array(packed, pa.uint32()))))
 
     def _send(self, k0: int, k1: int) -> None:
-        S, rec, p = self.S, self.stream, self.root
+        """Rows [k0, k1): every entity's finite samples, in one record batch per set of logged rows
+        (most entities share all rows), which rerun splits into one chunk per entity."""
+        S = self.S
         rows = slice(k0, k1)
         t = S["t"][rows]
+        n = len(t)
         tfin = np.isfinite(t)
-        full_time = _time(t) if tfin.all() else None
-        for s in L.SCALARS:
+        t_ns = _ns(np.where(tfin, t, 0.0))  # rows with a non-finite time are not logged
+        groups: dict[bytes | None, tuple[np.ndarray, list]] = {}  # rows logged → (mask, columns)
+
+        def add(ok: np.ndarray, path: str, cols: list) -> None:
+            m = int(np.count_nonzero(ok))
+            key = None if m == n else ok.tobytes()
+            g = groups.get(key)
+            if g is None:
+                g = groups[key] = (ok, [])
+            g[1].extend(cols)
+            self.samples[path] = self.samples.get(path, 0) + m
+
+        styles = []
+        for s, fld in self._scalar_plan:
             v = s.values(S, rows)
             ok = np.isfinite(v).all(axis=1) & tfin
-            n = int(ok.sum())
-            if n == 0:
+            if not ok.any():
                 continue
             if s.path not in self.samples:
-                self._style(s)
-            if n == len(ok) and full_time is not None:
-                rec.send_columns(p + s.path, indexes=[full_time], columns=rr.Scalars.columns(scalars=v))
-            else:
-                rec.send_columns(p + s.path, indexes=[_time(t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
-            self.samples[s.path] = self.samples.get(s.path, 0) + n
+                styles.extend(self._style(s))
+            add(ok, s.path, [(fld, _lists(np.ascontiguousarray(v[ok] if not ok.all() else v, dtype=np.float64)))])
         # vehicle pose
         pos, rpy = S["position"][rows], S["rpy"][rows]
         ok = np.isfinite(pos).all(axis=1) & np.isfinite(rpy).all(axis=1) & tfin
         if ok.any():
-            rec.send_columns(p + L.QUADROTOR, indexes=[_time(t[ok])], columns=rr.Transform3D.columns(
-                translation=pos[ok], quaternion=quat_xyzw_from_rpy(rpy[ok])))  # (x, y, z, w) for rerun
-            self.samples[L.QUADROTOR] = self.samples.get(L.QUADROTOR, 0) + int(ok.sum())
-        # trails: segment from the previous sample to this one (the first sample has none)
+            ft, fq = self._pose_fields
+            add(ok, L.QUADROTOR, [(ft, _lists(_vec3(pos[ok]), 1, ft.type)),  # (x, y, z, w) for rerun:
+                                  (fq, _lists(_vec4(quat_xyzw_from_rpy(rpy[ok])), 1, fq.type))])
+        # trails: at row k the segment from sample k − 1 to sample k (the first sample has none)
         lo = max(k0 - 1, 0)
-        for path, name in L.TRAILS.items():
+        for path, name, fld in self._trail_plan:
             a = S[name][lo:k1]
-            ta = S["t"][lo:k1]
-            seg = np.stack([a[:-1], a[1:]], axis=1)  # (m, 2, 3)
-            tt = ta[1:]
-            ok = np.isfinite(seg).all(axis=(1, 2)) & np.isfinite(tt)
+            seg = np.stack([a[:-1], a[1:]], axis=1)  # (m, 2, 3), the segments ending at rows lo+1 … k1−1
+            ok = np.isfinite(seg).all(axis=(1, 2))
+            if k0 == 0:
+                ok = np.concatenate([[False], ok])
+                seg = np.concatenate([np.zeros((1, 2, 3)), seg])
+            ok &= tfin
             if ok.any():
-                rec.send_columns(p + path, indexes=[_time(tt[ok])], columns=rr.LineStrips3D.columns(strips=seg[ok]))
-                self.samples[path] = self.samples.get(path, 0) + int(ok.sum())
+                add(ok, path, [(fld, _lists(_lists(_vec3(seg[ok].reshape(-1, 3)), 2, _POINT3_LIST), 1, fld.type))])
+        rec = self.stream
+        if styles:
+            rec_batch = pa.RecordBatch.from_arrays([a for _, a in styles], schema=pa.schema([f for f, _ in styles]))
+            rr.send_chunks(Chunk.from_record_batch(rec_batch, index=None), recording=rec)
+        for key, (ok, cols) in groups.items():
+            tt = t_ns if key is None else t_ns[ok]
+            batch = pa.RecordBatch.from_arrays([pa.array(tt, pa.duration("ns"))] + [a for _, a in cols],
+                                               schema=pa.schema([_TIME_FIELD] + [f for f, _ in cols]))
+            rr.send_chunks(Chunk.from_record_batch(batch), recording=rec)
         # derived events
         ev = self._sat.feed(t, S["saturated"][rows]) + self._vision.feed(t, S["vision_fused"][rows])
         if ev:
             ev.sort(key=lambda e: e[0])
-            rec.send_columns(p + L.EVENTS, indexes=[_time(np.array([e[0] for e in ev]))],
+            rec.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([e[0] for e in ev]))],
                              columns=rr.TextLog.columns(text=[e[1] for e in ev], level=[e[2] for e in ev]))
 
     def _send_events(self, events) -> None:
