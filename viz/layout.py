@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["TIMELINE", "WORLD", "QUADROTOR", "FRAME_GEOMS", "ROTORS", "AXES", "FLOOR", "WAYPOINTS",
-           "REFERENCE_PATH", "TRAILS", "EVENTS", "SCALARS", "Scalar", "scalar", "root_of", "COLORS"]
+           "REFERENCE_PATH", "TRAILS", "EVENTS", "SCALARS", "Scalar", "scalar", "root_of", "COLORS", "Gather"]
 
 TIMELINE = "sim_time"
 
@@ -203,3 +203,58 @@ def _scalars() -> tuple[Scalar, ...]:
 
 
 SCALARS: tuple[Scalar, ...] = _scalars()
+
+
+class Gather:
+    """The values of many :class:`Scalar` entities for a row range in one (K, n) array, entity ``i``'s
+    ``widths[i]`` values in rows ``starts[i]:starts[i] + widths[i]`` (one row of the array per value, so
+    a one-value entity's samples are contiguous).
+
+    One numpy operation per (kind, series, other series) rather than per entity, and bit for bit each
+    ``Scalar.values`` (the same operations on the same numbers); ``norm`` entities are computed by
+    ``Scalar.values`` itself.
+    """
+
+    def __init__(self, scalars: tuple[Scalar, ...] | list[Scalar]) -> None:
+        self.scalars = tuple(scalars)
+        self.widths = np.array([1 if s.kind == "norm" else len(s.cols) for s in self.scalars], dtype=np.intp)
+        self.starts = np.concatenate([[0], np.cumsum(self.widths)[:-1]]).astype(np.intp)
+        self.size = int(self.widths.sum())
+        groups: dict[tuple, list] = {}
+        self._norms: list[tuple[int, Scalar]] = []
+        for s, j0 in zip(self.scalars, self.starts):
+            if s.kind == "norm":
+                self._norms.append((int(j0), s))
+                continue
+            if s.kind not in ("col", "band", "diff"):
+                raise ValueError(f"Scalar.kind: expected col, band, diff or norm, got {s.kind!r}")
+            g = groups.setdefault((s.kind, s.series, s.other), [[], [], [], []])  # dest, cols, other cols, coef
+            g[0] += range(j0, j0 + len(s.cols))
+            g[1] += s.cols
+            g[2] += s.other_cols if s.kind != "col" else ()
+            g[3] += [s.sign * 3.0] * len(s.cols)  # the band's factor, as Scalar.values forms it
+        self._ops = [(kind, series, other, np.array(d, dtype=np.intp), np.array(c, dtype=np.intp),
+                      np.array(oc, dtype=np.intp), np.array(f, dtype=float)[:, None])
+                     for (kind, series, other), (d, c, oc, f) in groups.items()]
+
+    def values(self, S: dict[str, np.ndarray], rows: slice) -> np.ndarray:
+        """(size, n) float64: row ``starts[i] + c`` is value ``c`` of entity ``i`` on ``rows``."""
+        n = len(S["t"][rows])
+        out = np.empty((self.size, n))
+        for kind, series, other, dest, cols, other_cols, factor in self._ops:
+            a = _rows_first(S[series][rows], cols)
+            if kind == "col":
+                out[dest] = a
+            else:
+                b = _rows_first(S[other][rows], other_cols)
+                out[dest] = a + factor * b if kind == "band" else a - b
+        for j0, s in self._norms:
+            out[j0] = s.values(S, rows)[:, 0]
+        return out
+
+
+def _rows_first(a: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Columns ``cols`` of ``a`` as rows (a 1-D series is its own single column, as in ``_cols``)."""
+    if a.ndim == 1:
+        return np.broadcast_to(a, (len(cols), len(a)))
+    return a.T[cols]

@@ -82,13 +82,9 @@ def _field(entity: str, archetype: str, component: str, component_type: str, typ
         b"rerun:component": component.encode(), b"rerun:component_type": component_type.encode()})
 
 
-def _lists(values, k: int | None = None, type_: pa.DataType | None = None) -> pa.ListArray:
-    """Rows of ``k`` consecutive items of ``values`` (an (m, k) float64 array, or an Arrow array with ``k``)."""
-    if isinstance(values, np.ndarray):
-        m, k = values.shape
-        values = pa.array(values.reshape(-1))
-    else:
-        m = len(values) // k
+def _lists(values: pa.Array, k: int, type_: pa.DataType) -> pa.ListArray:
+    """Rows of ``k`` consecutive items of ``values``."""
+    m = len(values) // k
     return pa.ListArray.from_arrays(pa.array(np.arange(0, m * k + 1, k, dtype=np.int32)), values, type=type_)
 
 
@@ -297,7 +293,8 @@ class RerunRecorder:
     def _plan(self) -> None:
         """Per-entity Arrow fields (entity path, archetype, component, type), made once per run."""
         p = self.root
-        self._scalar_plan = [(s, _field(p + s.path, *_SCALARS)) for s in L.SCALARS]
+        self._gather = L.Gather(L.SCALARS)
+        self._scalar_fields = [_field(p + s.path, *_SCALARS) for s in L.SCALARS]
         self._pose_fields = (_field(p + L.QUADROTOR, *_TRANSLATION), _field(p + L.QUADROTOR, *_QUATERNION))
         self._trail_plan = [(path, name, _field(p + path, *_STRIPS)) for path, name in L.TRAILS.items()]
 
@@ -317,40 +314,50 @@ class RerunRecorder:
 
     def _send(self, k0: int, k1: int) -> None:
         """Rows [k0, k1): every entity's finite samples, in one record batch per set of logged rows
-        (most entities share all rows), which rerun splits into one chunk per entity."""
+        (most entities log all rows), which rerun splits into one chunk per entity."""
         S = self.S
         rows = slice(k0, k1)
         t = S["t"][rows]
         n = len(t)
         tfin = np.isfinite(t)
         t_ns = _ns(np.where(tfin, t, 0.0))  # rows with a non-finite time are not logged
-        groups: dict[bytes | None, tuple[np.ndarray, list]] = {}  # rows logged → (mask, columns)
+        batches: dict[bytes | None, tuple[np.ndarray, list]] = {}  # rows logged → (mask, [(field, column)])
+        offsets: dict[tuple[int, int], pa.Array] = {}
 
-        def add(ok: np.ndarray, path: str, cols: list) -> None:
-            m = int(np.count_nonzero(ok))
+        def add(path: str, ok: np.ndarray, m: int, cols: list) -> None:
             key = None if m == n else ok.tobytes()
-            g = groups.get(key)
-            if g is None:
-                g = groups[key] = (ok, [])
-            g[1].extend(cols)
+            batch = batches.get(key)
+            if batch is None:
+                batch = batches[key] = (ok, [])
+            batch[1].extend(cols)
             self.samples[path] = self.samples.get(path, 0) + m
 
+        # the time series, all values at once: (values, rows); an entity logs the rows where all its values are finite
+        gather = self._gather
+        V = gather.values(S, rows)
+        ok_all = np.logical_and.reduceat(np.isfinite(V), gather.starts, axis=0) & tfin  # (entities, rows)
+        counts = np.count_nonzero(ok_all, axis=1)
         styles = []
-        for s, fld in self._scalar_plan:
-            v = s.values(S, rows)
-            ok = np.isfinite(v).all(axis=1) & tfin
-            if not ok.any():
-                continue
+        for i in np.flatnonzero(counts):
+            s, j0, k, ok, m = gather.scalars[i], gather.starts[i], int(gather.widths[i]), ok_all[i], int(counts[i])
+            v = V[j0] if k == 1 else V[j0:j0 + k].T  # (rows,) or (rows, k)
+            if m < n:
+                v = v[ok]
+            o = offsets.get((m, k))
+            if o is None:
+                o = offsets[(m, k)] = pa.array(np.arange(0, m * k + 1, k, dtype=np.int32))
             if s.path not in self.samples:
                 styles.extend(self._style(s))
-            add(ok, s.path, [(fld, _lists(np.ascontiguousarray(v[ok] if not ok.all() else v, dtype=np.float64)))])
+            add(s.path, ok, m, [(self._scalar_fields[i],
+                                 pa.ListArray.from_arrays(o, pa.array(np.ascontiguousarray(v).reshape(-1))))])
         # vehicle pose
         pos, rpy = S["position"][rows], S["rpy"][rows]
         ok = np.isfinite(pos).all(axis=1) & np.isfinite(rpy).all(axis=1) & tfin
-        if ok.any():
+        m = int(np.count_nonzero(ok))
+        if m:
             ft, fq = self._pose_fields
-            add(ok, L.QUADROTOR, [(ft, _lists(_vec3(pos[ok]), 1, ft.type)),  # (x, y, z, w) for rerun:
-                                  (fq, _lists(_vec4(quat_xyzw_from_rpy(rpy[ok])), 1, fq.type))])
+            add(L.QUADROTOR, ok, m, [(ft, _lists(_vec3(pos[ok]), 1, ft.type)),  # (x, y, z, w) for rerun:
+                                     (fq, _lists(_vec4(quat_xyzw_from_rpy(rpy[ok])), 1, fq.type))])
         # trails: at row k the segment from sample k − 1 to sample k (the first sample has none)
         lo = max(k0 - 1, 0)
         for path, name, fld in self._trail_plan:
@@ -361,13 +368,14 @@ class RerunRecorder:
                 ok = np.concatenate([[False], ok])
                 seg = np.concatenate([np.zeros((1, 2, 3)), seg])
             ok &= tfin
-            if ok.any():
-                add(ok, path, [(fld, _lists(_lists(_vec3(seg[ok].reshape(-1, 3)), 2, _POINT3_LIST), 1, fld.type))])
+            m = int(np.count_nonzero(ok))
+            if m:
+                add(path, ok, m, [(fld, _lists(_lists(_vec3(seg[ok].reshape(-1, 3)), 2, _POINT3_LIST), 1, fld.type))])
         rec = self.stream
         if styles:
-            rec_batch = pa.RecordBatch.from_arrays([a for _, a in styles], schema=pa.schema([f for f, _ in styles]))
-            rr.send_chunks(Chunk.from_record_batch(rec_batch, index=None), recording=rec)
-        for key, (ok, cols) in groups.items():
+            batch = pa.RecordBatch.from_arrays([a for _, a in styles], schema=pa.schema([f for f, _ in styles]))
+            rr.send_chunks(Chunk.from_record_batch(batch, index=None), recording=rec)
+        for key, (ok, cols) in batches.items():
             tt = t_ns if key is None else t_ns[ok]
             batch = pa.RecordBatch.from_arrays([pa.array(tt, pa.duration("ns"))] + [a for _, a in cols],
                                                schema=pa.schema([_TIME_FIELD] + [f for f, _ in cols]))

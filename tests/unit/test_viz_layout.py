@@ -71,6 +71,43 @@ def test_tracking_error_and_its_norm():
                                [[0.0, -3.0, -4.0]])
 
 
+def _random_series(n, seed):
+    rng = np.random.default_rng(seed)
+    S = {}
+    for k, c in SERIES.items():
+        a = rng.standard_normal((n, c)) * 10.0 ** rng.integers(-3, 4, size=(n, c))
+        a[rng.random((n, c)) < 0.1] = np.nan
+        a[rng.random((n, c)) < 0.02] = np.inf
+        a[rng.random((n, c)) < 0.02] = -0.0
+        S[k] = a[:, 0] if c == 1 else a
+    return S
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gather_is_each_entitys_values_bit_for_bit(seed):
+    """Gather computes all entities' values per (kind, series); each entity's rows must be exactly its
+    Scalar.values (NaN, inf and signed zeros included), in the table's order and widths."""
+    S = _random_series(57, seed)
+    g = L.Gather(L.SCALARS)
+    for rows in (slice(0, 57), slice(13, 40), slice(56, 57)):
+        V = g.values(S, rows)
+        assert V.shape == (sum(1 if s.kind == "norm" else len(s.cols) for s in L.SCALARS), rows.stop - rows.start)
+        for s, j0, k in zip(g.scalars, g.starts, g.widths):
+            want = s.values(S, rows)
+            got = V[j0:j0 + k].T
+            assert got.shape == want.shape, s.path
+            assert got.tobytes() == np.ascontiguousarray(want).tobytes(), s.path
+
+
+def test_gather_widths_and_starts_tile_the_array():
+    g = L.Gather(L.SCALARS)
+    assert list(g.widths) == [1 if s.kind == "norm" else len(s.cols) for s in L.SCALARS]
+    assert g.starts[0] == 0 and all(g.starts[1:] == g.starts[:-1] + g.widths[:-1])
+    assert g.size == g.starts[-1] + g.widths[-1]
+    with pytest.raises(ValueError, match="kind"):
+        L.Gather([L.scalar("x", "t", (0,), ("x",), ((0, 0, 0),), "", kind="sum")])
+
+
 def test_root_of_labels():
     assert L.root_of(None) == "" and L.root_of("") == ""
     assert L.root_of("full") == "full/"
