@@ -114,6 +114,93 @@ def test_time_series_match_the_simulation(point_run):
     np.testing.assert_allclose(band, np.linalg.norm(S["position"] - S["ref_position"], axis=1), rtol=1e-6, atol=1e-9)
 
 
+def _stock_recording(path, series, label=None, variant_index=0):
+    """The per-step entities of a run written with rerun's own archetype API, one ``send_columns`` call
+    per entity (and ``log`` for the styles): the oracle the recorder's record batches must equal."""
+    from viz.geometry import quat_xyzw_from_rpy
+    from viz.recorder import _VARIANT_COLORS
+
+    S, root = series, L.root_of(label)
+    rec = rr.RecordingStream("qsim-oracle", recording_id="oracle")
+    rec.set_sinks(rr.FileSink(str(path)))
+    t = S["t"]
+    tc = lambda tt: rr.TimeColumn(L.TIMELINE, duration=np.rint(tt * 1e9).astype(np.int64).astype("timedelta64[ns]"))
+    for s in L.SCALARS:
+        v = s.values(S, slice(0, len(t)))
+        ok = np.isfinite(v).all(axis=1) & np.isfinite(t)
+        if not ok.any():
+            continue
+        names, colors = list(s.names), list(s.colors)
+        if label:
+            names = [f"{n} ({label})" for n in names]
+            if s.path.startswith("timeseries/tracking_error/") and len(colors) == 1:
+                colors = [_VARIANT_COLORS[variant_index % len(_VARIANT_COLORS)]]
+        rec.log(root + s.path, rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.send_columns(root + s.path, indexes=[tc(t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
+    pos, rpy = S["position"], S["rpy"]
+    ok = np.isfinite(pos).all(axis=1) & np.isfinite(rpy).all(axis=1) & np.isfinite(t)
+    rec.send_columns(root + L.QUADROTOR, indexes=[tc(t[ok])], columns=rr.Transform3D.columns(
+        translation=pos[ok], quaternion=quat_xyzw_from_rpy(rpy[ok])))
+    for entity, name in L.TRAILS.items():
+        a = S[name]
+        seg = np.stack([a[:-1], a[1:]], axis=1)
+        ok = np.isfinite(seg).all(axis=(1, 2)) & np.isfinite(t[1:])
+        if ok.any():
+            rec.send_columns(root + entity, indexes=[tc(t[1:][ok])], columns=rr.LineStrips3D.columns(strips=seg[ok]))
+    rec.flush()
+    rec.disconnect()
+
+
+def _content(path, entities):
+    """entity → {(static, component): (archetype, component type, arrow type, values in (time, row) order)}."""
+    parts: dict = {}
+    for ch in rr.chunk.RrdReader(path).stream():
+        if ch.entity_path not in entities:
+            continue
+        rb = ch.to_record_batch()
+        t = rb.column(L.TIMELINE).cast(pa.int64()).to_pylist() if not ch.is_static else [None] * rb.num_rows
+        for f in rb.schema:
+            md = f.metadata or {}
+            if md.get(b"rerun:kind") != b"data":
+                continue
+            key = (ch.entity_path, ch.is_static, f.name)
+            desc = (md.get(b"rerun:archetype"), md.get(b"rerun:component_type"), str(f.type))
+            rows = list(zip(t, rb.column(f.name).to_pylist()))
+            if key in parts:
+                assert parts[key][0] == desc, (key, parts[key][0], desc)
+                parts[key][1].extend(rows)
+            else:
+                parts[key] = (desc, rows)
+    return {k: (d, sorted(r, key=lambda x: -1 if x[0] is None else x[0]) if not k[1] else r[-1:])
+            for k, (d, r) in parts.items()}
+
+
+@pytest.mark.parametrize("label", [None, "full"])
+def test_recording_equals_rerun_archetype_api(tmp_path, label):
+    """The record batches the recorder sends are rerun's own archetype columns: per entity the same
+    components (archetype, component type, Arrow type), times and values, exactly, as one
+    ``send_columns``/``log`` call per entity gives: estimator on (entities whose rows differ: the
+    innovations only at vision updates), small chunks (many flushes), and a variant's names/colours."""
+    sc = load_scenario("point").with_overrides({"duration": 2.0, "estimator": True})
+    ours = tmp_path / "ours.rrd"
+    with Session(ViewOptions(record=str(ours)), labels=[label] if label else None) as session:
+        res = simulate(sc, recorder=session.recorder(label, index=1, chunk_rows=37))
+    oracle = tmp_path / "oracle.rrd"
+    _stock_recording(oracle, res.series, label, variant_index=1)
+    root = "/" + L.root_of(label)
+    entities = {root + s.path for s in L.SCALARS} | {root + p for p in L.TRAILS} | {root + L.QUADROTOR}
+    got, want = _content(ours, entities), _content(oracle, entities)
+    # the static styles of the vehicle and the trails (logged in begin) are not per step: not in the oracle
+    got = {k: v for k, v in got.items() if not k[1] or k[2].startswith("SeriesLines:")}
+    assert sorted(got) == sorted(want)
+    partial = 0
+    for k in want:
+        assert got[k][0] == want[k][0], (k, got[k][0], want[k][0])
+        assert got[k][1] == want[k][1], k
+        partial += not k[1] and 0 < len(want[k][1]) < len(res.series["t"]) - 1
+    assert len(want) > 150 and partial >= 6, (len(want), partial)  # innovations, their std, NIS
+
+
 def test_vehicle_transform_is_position_and_attitude(point_run):
     _, res, _, data = point_run
     S = res.series
