@@ -220,6 +220,7 @@ class Gather:
         self.widths = np.array([1 if s.kind == "norm" else len(s.cols) for s in self.scalars], dtype=np.intp)
         self.starts = np.concatenate([[0], np.cumsum(self.widths)[:-1]]).astype(np.intp)
         self.size = int(self.widths.sum())
+        self._wide = np.flatnonzero(self.widths > 1)
         groups: dict[tuple, list] = {}
         self._norms: list[tuple[int, Scalar]] = []
         for s, j0 in zip(self.scalars, self.starts):
@@ -251,6 +252,15 @@ class Gather:
         for j0, s in self._norms:
             out[j0] = s.values(S, rows)[:, 0]
         return out
+
+    def finite(self, V: np.ndarray) -> np.ndarray:
+        """(entities, n) bool: all of entity ``i``'s values finite, from ``values``' array ``V``."""
+        F = np.isfinite(V)
+        ok = F[self.starts]
+        for i in self._wide:
+            j0 = self.starts[i]
+            ok[i] &= F[j0 + 1:j0 + self.widths[i]].all(axis=0)
+        return ok
 
 
 def _rows_first(a: np.ndarray, cols: np.ndarray) -> np.ndarray:

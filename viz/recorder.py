@@ -42,7 +42,15 @@ __all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "rerun
 
 APPLICATION_ID = "qsim"
 FLUSH_TIMEOUT_S = 30.0
-CHUNK_ROWS = 1000  # rows per flush: 10 s of flight at 100 Hz; a call costs ~0.1 ms whatever its size up to ~2000 rows
+CHUNK_ROWS = 1000  # rows per flush with a viewer watching: 10 s of flight at 100 Hz, sent as they come
+# A file-only recording (nobody watches it live) is flushed every FILE_CHUNK_ROWS rows but sent in
+# batches of up to FILE_BATCH_ROWS rows: each send costs ~20 µs per entity in rerun whatever its size,
+# and the file's close waits for the encoding of the last send, so the rows are held back (they are
+# in the run's arrays anyway) and sent once the next flush would overflow a batch or be the last one.
+# 4096 rows is rerun's own chunk-store compaction limit (RERUN_CHUNK_MAX_ROWS): the viewer merges
+# smaller chunks up to that size when it loads a file.
+FILE_CHUNK_ROWS = 500
+FILE_BATCH_ROWS = 4096
 
 _VARIANT_COLORS = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (140, 86, 75))
 
@@ -86,10 +94,6 @@ def _lists(values: pa.Array, k: int, type_: pa.DataType) -> pa.ListArray:
     """Rows of ``k`` consecutive items of ``values``."""
     m = len(values) // k
     return pa.ListArray.from_arrays(pa.array(np.arange(0, m * k + 1, k, dtype=np.int32)), values, type=type_)
-
-
-def _one_row(values: pa.Array) -> pa.ListArray:
-    return pa.ListArray.from_arrays(pa.array(np.array([0, len(values)], dtype=np.int32)), values)
 
 
 def _vec3(a: np.ndarray) -> pa.FixedSizeListArray:
@@ -173,20 +177,29 @@ class RerunRecorder:
 
     ``variant_index`` colours the run's tracking-error lines so variants overlaid in the ``compare``
     tab can be told apart. ``chunk_rows``: rows per flush (the loop calls ``flush`` that often).
+    ``batch_rows``: at most this many rows per send (default ``chunk_rows``: every flush is sent
+    at once); larger, the flushed rows are held back until the next flush would make the batch
+    longer than ``batch_rows`` or would be the run's last, so the last send is at most one flush.
     """
 
     def __init__(self, stream: rr.RecordingStream, label: str | None = None, *, variant_index: int = 0,
-                 chunk_rows: int = CHUNK_ROWS, model_path=None) -> None:
+                 chunk_rows: int = CHUNK_ROWS, batch_rows: int | None = None, model_path=None) -> None:
         if isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows < 1:
             raise ValueError(f"chunk_rows: expected a positive integer, got {chunk_rows!r}")
+        if batch_rows is None:
+            batch_rows = chunk_rows
+        if isinstance(batch_rows, bool) or not isinstance(batch_rows, int) or batch_rows < chunk_rows:
+            raise ValueError(f"batch_rows: expected an integer ≥ chunk_rows ({chunk_rows}), got {batch_rows!r}")
         self.stream = stream
         self.label = label
         self.root = L.root_of(label)
         self.variant_index = variant_index
         self.chunk_rows = chunk_rows
+        self.batch_rows = batch_rows
         self.model_path = model_path
         self.S: dict[str, np.ndarray] | None = None
         self.flushed = 0          # rows [0, flushed) are logged
+        self.pending = 0          # rows [flushed, pending) are flushed by the loop, not sent yet
         self.n_events = 0         # events[:n_events] are logged
         self.samples: dict[str, int] = {}  # entity path → rows logged (for the summary and the tests)
         self.ended = False
@@ -222,9 +235,11 @@ class RerunRecorder:
     def flush(self, k0: int, k1: int, events) -> None:
         if self.S is None or k1 <= k0:
             return
-        self._send(k0, k1)
+        self.pending = max(self.pending, k1)
+        rows_left = len(self.S["t"]) - self.pending
+        if self.pending - self.flushed + self.chunk_rows > self.batch_rows or rows_left <= self.chunk_rows:
+            self._send_pending()
         self._send_events(events)
-        self.flushed = max(self.flushed, k1)
 
     def end(self, result) -> None:
         if self.ended:
@@ -232,14 +247,14 @@ class RerunRecorder:
         self.ended = True
         if self.S is None:
             return
+        t = self.S["t"]
         if result is None:
-            # aborted by an exception: log the rows filled since the last flush (rows fill in order)
-            t = self.S["t"]
-            filled = np.nonzero(np.isfinite(t[self.flushed:]))[0]
+            # aborted by an exception: log the rows filled since the last flush too (rows fill in order)
+            filled = np.nonzero(np.isfinite(t[self.pending:]))[0]
             if len(filled):
-                k1 = self.flushed + int(filled[-1]) + 1
-                self._send(self.flushed, k1)
-                self.flushed = k1
+                self.pending += int(filled[-1]) + 1
+        self._send_pending()
+        if result is None:
             t_end = float(t[self.flushed - 1]) if self.flushed else 0.0
             self.stream.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([t_end]))],
                                      columns=rr.TextLog.columns(text=["run aborted by an exception"], level=["ERROR"]))
@@ -248,11 +263,16 @@ class RerunRecorder:
             m = result.metrics
             text = (f"end: {m['sim_time_s']:.2f} s simulated, waypoints {m['waypoints_reached']}/{m['waypoints_total']}, "
                     f"position RMS {m['position_rms_m']:.4g} m")
-            t_end = float(self.S["t"][self.flushed - 1]) if self.flushed else 0.0
+            t_end = float(t[self.flushed - 1]) if self.flushed else 0.0
             self.stream.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([t_end]))],
                                      columns=rr.TextLog.columns(text=[text], level=["INFO"]))
 
     # -- logging ---------------------------------------------------------------------------------------
+    def _send_pending(self) -> None:
+        if self.pending > self.flushed:
+            self._send(self.flushed, self.pending)
+            self.flushed = self.pending
+
     def _log_vehicle(self, scenario) -> None:
         path = scenario.model_path() if scenario.plant == "mujoco" else None
         geoms = vehicle_geoms(self.model_path or path)
@@ -309,8 +329,8 @@ class RerunRecorder:
                 colors = (_VARIANT_COLORS[self.variant_index % len(_VARIANT_COLORS)],)
         e = self.root + s.path
         packed = [(r << 24) | (g << 16) | (b << 8) | 0xFF for r, g, b in colors]  # rerun's Color: 0xRRGGBBAA
-        return ((_field(e, *_SERIES_NAMES), _one_row(pa.array(names, pa.utf8()))),
-                (_field(e, *_SERIES_COLORS), _one_row(pa.array(packed, pa.uint32()))))
+        return ((_field(e, *_SERIES_NAMES), pa.array([names], _SERIES_NAMES[3])),
+                (_field(e, *_SERIES_COLORS), pa.array([packed], _SERIES_COLORS[3])))
 
     def _send(self, k0: int, k1: int) -> None:
         """Rows [k0, k1): every entity's finite samples, in one record batch per set of logged rows
@@ -335,7 +355,7 @@ class RerunRecorder:
         # the time series, all values at once: (values, rows); an entity logs the rows where all its values are finite
         gather = self._gather
         V = gather.values(S, rows)
-        ok_all = np.logical_and.reduceat(np.isfinite(V), gather.starts, axis=0) & tfin  # (entities, rows)
+        ok_all = gather.finite(V) & tfin  # (entities, rows)
         counts = np.count_nonzero(ok_all, axis=1)
         styles = []
         for i in np.flatnonzero(counts):
@@ -564,6 +584,9 @@ class Session:
     def recorder(self, label: str | None = None, index: int = 0, **kw) -> RerunRecorder:
         if self.labels and label not in self.labels:
             raise ValueError(f"label: expected one of {', '.join(self.labels)}, got {label!r}")
+        o = self.options
+        if "chunk_rows" not in kw and not (o.spawn or o.serve or o.connect):
+            kw.update(chunk_rows=FILE_CHUNK_ROWS, batch_rows=FILE_BATCH_ROWS)  # a file only: batches
         return RerunRecorder(self.stream, label if self.labels else None, variant_index=index, **kw)
 
     def close(self) -> None:

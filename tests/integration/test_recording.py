@@ -307,33 +307,69 @@ def test_crashed_run_still_yields_a_readable_recording(tmp_path):
 
 
 class _FailingPlant(MujocoPlant):
-    """Raises on its 150th step, i.e. during control sample k = 149, after rows 0..149 are filled."""
+    """Raises on its ``at``-th step, i.e. during control sample k = at − 1, after rows 0..at − 1 are filled."""
 
-    def __init__(self, *a, **kw):
+    def __init__(self, *a, at=150, **kw):
         super().__init__(*a, **kw)
-        self.calls = 0
+        self.calls, self.at = 0, at
 
     def step(self, u, dt):
         self.calls += 1
-        if self.calls == 150:
+        if self.calls == self.at:
             raise RuntimeError("plant failure (test)")
         return super().step(u, dt)
 
 
-def test_aborted_run_closes_the_recording_with_the_rows_it_had(tmp_path):
-    sc = load_scenario("point").with_overrides({"duration": 5.0})
+@pytest.mark.parametrize("duration, at, chunk_rows", [(5.0, 150, 100), (30.0, 1750, None)])
+def test_aborted_run_closes_the_recording_with_the_rows_it_had(tmp_path, duration, at, chunk_rows):
+    """Sent at every flush (chunk_rows=100), and a file-only recording's default, which holds flushed
+    rows back (here rows 0..1499 were flushed, none sent yet): either way all filled rows are in the file."""
+    sc = load_scenario("point").with_overrides({"duration": duration})
     path = tmp_path / "abort.rrd"
+    kw = {"chunk_rows": chunk_rows} if chunk_rows else {}
     with pytest.raises(RuntimeError, match="plant failure"):
         with Session(ViewOptions(record=str(path))) as session:
-            simulate(sc, plant=_FailingPlant(sc.plant_params()), recorder=session.recorder(chunk_rows=100))
+            simulate(sc, plant=_FailingPlant(sc.plant_params(), at=at), recorder=session.recorder(**kw))
     data = read_rrd(path)
     t = data["/timeseries/position/x/truth"]["t_ns"]
-    assert len(t) == 150 and t[-1] == 149 * 10_000_000, (len(t), t[-1])
+    assert len(t) == at and t[-1] == (at - 1) * 10_000_000, (len(t), t[-1])
+    np.testing.assert_array_equal(np.diff(t), 10_000_000)
+    assert len(data["/world/trails/truth"]["t_ns"]) == at - 1
     texts = one(data["/" + L.EVENTS], "TextLog:text")
     assert "run aborted by an exception" in texts, texts
     if RERUN_CLI.is_file():
         r = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_file_only_recording_is_sent_in_batches_with_a_short_last_one(tmp_path):
+    """A file-only session's recorder is flushed every FILE_CHUNK_ROWS rows and sends batches of at
+    most FILE_BATCH_ROWS rows, the last at most one flush: the file holds the same as one sent at
+    every flush of 1000 rows, in fewer, larger chunks."""
+    from viz.recorder import FILE_BATCH_ROWS, FILE_CHUNK_ROWS
+
+    sc = load_scenario("point").with_overrides({"duration": 60.0, "estimator": True})
+    a, b = tmp_path / "batched.rrd", tmp_path / "every_flush.rrd"
+    with Session(ViewOptions(record=str(a))) as session:
+        rec = session.recorder()
+        assert (rec.chunk_rows, rec.batch_rows) == (FILE_CHUNK_ROWS, FILE_BATCH_ROWS)
+        res = simulate(sc, recorder=rec)
+    with Session(ViewOptions(record=str(b))) as session:
+        rec = session.recorder(chunk_rows=1000)
+        assert rec.batch_rows == 1000
+        with pytest.raises(ValueError, match="batch_rows"):
+            session.recorder(chunk_rows=1000, batch_rows=999)
+        simulate(sc, recorder=rec)
+    n = len(res.series["t"])
+    sizes = [ch.num_rows for ch in rr.chunk.RrdReader(a).stream()
+             if ch.entity_path == "/timeseries/position/x/truth" and not ch.is_static]
+    assert sum(sizes) == n == 6000 and max(sizes) <= FILE_BATCH_ROWS and sizes[-1] <= FILE_CHUNK_ROWS, sizes
+    assert len(sizes) < n // 1000, sizes
+    entities = {"/" + s.path for s in L.SCALARS} | {"/" + p for p in L.TRAILS} | {"/" + L.QUADROTOR, "/" + L.EVENTS}
+    got, want = _content(a, entities), _content(b, entities)
+    assert sorted(got) == sorted(want)
+    for k in want:
+        assert got[k] == want[k], k
 
 
 def test_variants_are_recorded_under_their_labels(tmp_path):

@@ -97,6 +97,10 @@ def test_gather_is_each_entitys_values_bit_for_bit(seed):
             got = V[j0:j0 + k].T
             assert got.shape == want.shape, s.path
             assert got.tobytes() == np.ascontiguousarray(want).tobytes(), s.path
+        ok = g.finite(V)
+        for i, s in enumerate(g.scalars):
+            np.testing.assert_array_equal(ok[i], np.isfinite(s.values(S, rows)).all(axis=1), err_msg=s.path)
+        assert 0 < ok.sum() < ok.size
 
 
 def test_gather_widths_and_starts_tile_the_array():
