@@ -119,6 +119,9 @@ class SaturationEvents:
         self.last_on: float | None = None
 
     def feed(self, t: np.ndarray, sat: np.ndarray) -> list[tuple[float, str, str]]:
+        with np.errstate(invalid="ignore"):
+            if self.on_since is None and not np.any(sat > 0.5):
+                return []  # off throughout: nothing starts, nothing ends
         out = []
         for ti, s in zip(t, sat):
             if not math.isfinite(s):

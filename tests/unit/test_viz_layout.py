@@ -171,6 +171,47 @@ def test_saturation_events_debounced():
     assert "0.04 s" in ends[0][1], ends
 
 
+class _SaturationReference:
+    """SaturationEvents' rule sample by sample (no shortcut for chunks that are off throughout)."""
+
+    def __init__(self, hold_s=0.1):
+        self.hold_s, self.on_since, self.last_on = hold_s, None, None
+
+    def feed(self, t, sat):
+        out = []
+        for ti, s in zip(t, sat):
+            if not math.isfinite(s):
+                continue
+            if s > 0.5:
+                if self.on_since is None:
+                    self.on_since = float(ti)
+                    out.append((float(ti), "saturation: a motor voltage is at its limit", "WARN"))
+                self.last_on = float(ti)
+            elif self.on_since is not None and ti - self.last_on >= self.hold_s - 1e-9:
+                out.append((float(ti), f"saturation ended after {self.last_on - self.on_since + 0.0:.2f} s", "INFO"))
+                self.on_since = None
+        return out
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 1.0, float("nan")]), min_size=1, max_size=120),
+       st.lists(st.integers(min_value=1, max_value=40), min_size=1, max_size=10))
+def test_saturation_events_equal_the_sample_by_sample_rule(flags, cuts):
+    from viz.recorder import SaturationEvents
+
+    sat = np.array(flags)
+    t = np.arange(len(sat)) * 0.01
+    ev, ref = SaturationEvents(), _SaturationReference()
+    out, want, k = [], [], 0
+    for c in cuts * 20:
+        if k >= len(t):
+            break
+        out += ev.feed(t[k:k + c], sat[k:k + c])
+        want += ref.feed(t[k:k + c], sat[k:k + c])
+        k += c
+    assert out == want
+
+
 def test_vision_dropout_events():
     from viz.recorder import VisionDropoutEvents
 
