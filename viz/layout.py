@@ -15,7 +15,7 @@ overlay them. Paths below are relative to that root.
     world/trails/{truth,reference,estimate} per step LineStrips3D: one segment per step, from the previous
                                                      sample to this one (the 3-D view shows all segments
                                                      up to the time cursor, which draws the trail)
-    timeseries/...                          per step Scalars, one chunk per entity per flush:
+    timeseries/...                          per step Scalars (one chunk per entity per send, viz.recorder):
         position/{x,y,z}/{truth,reference,target,estimate,estimate_plus_3sigma,estimate_minus_3sigma}  [m]
         velocity/{x,y,z}/{truth,reference,estimate}  [m/s]       reference_acceleration  [m/s²]
         attitude/{roll,pitch,yaw}/{truth,reference,estimate,estimate_±3sigma} (+ yaw/target)  [rad]

@@ -1,11 +1,13 @@
 """Recording a run to rerun: a :class:`Session` owns the sinks, a :class:`RerunRecorder` per run logs it.
 
 :class:`RerunRecorder` implements ``qsim.sim.Recorder``: ``begin`` logs the static world and the
-vehicle, every ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series (the time
-series, the vehicle transform and the trail segments) as Arrow record batches, one per set of rows
-logged (most entities log all rows), each column tagged with its entity path, archetype and
-component, which rerun turns into one chunk per entity: the same chunks as one ``send_columns`` call
-per entity, at a fraction of the cost. ``end`` logs what is left and the outcome. Entity paths are in :mod:`viz.layout`.
+vehicle, ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series (the time series,
+the vehicle transform and the trail segments) as Arrow record batches, one per set of rows logged
+(most entities log all rows), each column tagged with its entity path, archetype and component,
+which rerun turns into one chunk per entity: the chunks one ``send_columns`` call per entity would
+make, at a fraction of the cost. A file-only recording holds flushed rows back and sends them in
+batches of up to ``FILE_BATCH_ROWS``. ``end`` logs what is left and the outcome. Entity paths are in
+:mod:`viz.layout`.
 
 A :class:`Session` opens one recording stream with any of: a file (``record``), a spawned native
 viewer (``spawn``), a web viewer served on ``bind`` (``serve``), or a running viewer (``connect``), and
@@ -97,12 +99,16 @@ def _lists(values: pa.Array, k: int, type_: pa.DataType) -> pa.ListArray:
 
 
 def _vec3(a: np.ndarray) -> pa.FixedSizeListArray:
-    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(a, dtype=np.float32).reshape(-1)), type=_POINT3)
+    return _fixed(a, _POINT3)
 
 
 def _vec4(a: np.ndarray) -> pa.FixedSizeListArray:
-    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(a, dtype=np.float32).reshape(-1)),
-                                             type=pa.list_(_F32, 4))
+    return _fixed(a, pa.list_(_F32, 4))
+
+
+def _fixed(a: np.ndarray, type_: pa.DataType) -> pa.FixedSizeListArray:
+    """float32 rows of ``a`` (as rerun's archetypes convert float64 input)."""
+    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(a, dtype=np.float32).reshape(-1)), type=type_)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -379,7 +385,7 @@ class RerunRecorder:
         m = int(np.count_nonzero(ok))
         if m:
             ft, fq = self._pose_fields
-            add(L.QUADROTOR, ok, m, [(ft, _lists(_vec3(pos[ok]), 1, ft.type)),  # (x, y, z, w) for rerun:
+            add(L.QUADROTOR, ok, m, [(ft, _lists(_vec3(pos[ok]), 1, ft.type)),  # quaternion (x, y, z, w):
                                      (fq, _lists(_vec4(quat_xyzw_from_rpy(rpy[ok])), 1, fq.type))])
         # trails: at row k the segment from sample k − 1 to sample k (the first sample has none)
         lo = max(k0 - 1, 0)
