@@ -1,9 +1,13 @@
 """Recording a run to rerun: a :class:`Session` owns the sinks, a :class:`RerunRecorder` per run logs it.
 
 :class:`RerunRecorder` implements ``qsim.sim.Recorder``: ``begin`` logs the static world and the
-vehicle, every ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series with one
-``send_columns`` call per entity (the time series, the vehicle transform and the trail segments),
-and ``end`` logs what is left and the outcome. Entity paths are in :mod:`viz.layout`.
+vehicle, ``flush(k0, k1, events)`` sends rows [k0, k1) of the preallocated series (the time series,
+the vehicle transform and the trail segments) as Arrow record batches, one per set of rows logged
+(most entities log all rows), each column tagged with its entity path, archetype and component,
+which rerun turns into one chunk per entity: the chunks one ``send_columns`` call per entity would
+make, at a fraction of the cost. A file-only recording holds flushed rows back and sends them in
+batches of up to ``FILE_BATCH_ROWS``. ``end`` logs what is left and the outcome. Entity paths are in
+:mod:`viz.layout`.
 
 A :class:`Session` opens one recording stream with any of: a file (``record``), a spawned native
 viewer (``spawn``), a web viewer served on ``bind`` (``serve``), or a running viewer (``connect``), and
@@ -25,7 +29,9 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
+from rerun.chunk import Chunk
 
 from viz import layout as L
 from viz.blueprint import build_blueprint
@@ -38,7 +44,15 @@ __all__ = ["RerunRecorder", "Session", "WebServer", "web_server_command", "rerun
 
 APPLICATION_ID = "qsim"
 FLUSH_TIMEOUT_S = 30.0
-CHUNK_ROWS = 1000  # rows per flush: 10 s of flight at 100 Hz; a call costs ~0.1 ms whatever its size up to ~2000 rows
+CHUNK_ROWS = 1000  # rows per flush with a viewer watching: 10 s of flight at 100 Hz, sent as they come
+# A file-only recording (nobody watches it live) is flushed every FILE_CHUNK_ROWS rows but sent in
+# batches of up to FILE_BATCH_ROWS rows: each send costs ~20 µs per entity in rerun whatever its size,
+# and the file's close waits for the encoding of the last send, so the rows are held back (they are
+# in the run's arrays anyway) and sent once the next flush would overflow a batch or be the last one.
+# 4096 rows is rerun's own chunk-store compaction limit (RERUN_CHUNK_MAX_ROWS): the viewer merges
+# smaller chunks up to that size when it loads a file.
+FILE_CHUNK_ROWS = 500
+FILE_BATCH_ROWS = 4096
 
 _VARIANT_COLORS = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (140, 86, 75))
 
@@ -50,6 +64,51 @@ def _ns(t: np.ndarray) -> np.ndarray:
 
 def _time(t: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn(L.TIMELINE, duration=_ns(t))
+
+
+# Arrow columns as rerun stores them: (archetype, component, component type, Arrow type), with the
+# entity path in each field's metadata, so one record batch can carry many entities (rerun's
+# Chunk.from_record_batch makes one chunk per entity path).
+_F32 = pa.field("item", pa.float32(), nullable=False)
+_POINT3 = pa.list_(_F32, 3)
+_POINT3_LIST = pa.list_(pa.field("item", _POINT3, nullable=False))  # a strip: its points
+_SCALARS = ("rerun.archetypes.Scalars", "Scalars:scalars", "rerun.components.Scalar", pa.list_(pa.float64()))
+_TRANSLATION = ("rerun.archetypes.Transform3D", "Transform3D:translation", "rerun.components.Translation3D",
+                pa.list_(_POINT3))
+_QUATERNION = ("rerun.archetypes.Transform3D", "Transform3D:quaternion", "rerun.components.RotationQuat",
+               pa.list_(pa.list_(_F32, 4)))
+_STRIPS = ("rerun.archetypes.LineStrips3D", "LineStrips3D:strips", "rerun.components.LineStrip3D",
+           pa.list_(_POINT3_LIST))
+_SERIES_NAMES = ("rerun.archetypes.SeriesLines", "SeriesLines:names", "rerun.components.Name", pa.list_(pa.utf8()))
+_SERIES_COLORS = ("rerun.archetypes.SeriesLines", "SeriesLines:colors", "rerun.components.Color",
+                  pa.list_(pa.uint32()))
+_TIME_FIELD = pa.field(L.TIMELINE, pa.duration("ns"), nullable=False,
+                       metadata={b"rerun:kind": b"index", b"rerun:index_name": L.TIMELINE.encode()})
+
+
+def _field(entity: str, archetype: str, component: str, component_type: str, type_: pa.DataType) -> pa.Field:
+    return pa.field(f"/{entity}:{component}", type_, metadata={
+        b"rerun:kind": b"data", b"rerun:entity_path": ("/" + entity).encode(), b"rerun:archetype": archetype.encode(),
+        b"rerun:component": component.encode(), b"rerun:component_type": component_type.encode()})
+
+
+def _lists(values: pa.Array, k: int, type_: pa.DataType) -> pa.ListArray:
+    """Rows of ``k`` consecutive items of ``values``."""
+    m = len(values) // k
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, m * k + 1, k, dtype=np.int32)), values, type=type_)
+
+
+def _vec3(a: np.ndarray) -> pa.FixedSizeListArray:
+    return _fixed(a, _POINT3)
+
+
+def _vec4(a: np.ndarray) -> pa.FixedSizeListArray:
+    return _fixed(a, pa.list_(_F32, 4))
+
+
+def _fixed(a: np.ndarray, type_: pa.DataType) -> pa.FixedSizeListArray:
+    """float32 rows of ``a`` (as rerun's archetypes convert float64 input)."""
+    return pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(a, dtype=np.float32).reshape(-1)), type=type_)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -66,6 +125,9 @@ class SaturationEvents:
         self.last_on: float | None = None
 
     def feed(self, t: np.ndarray, sat: np.ndarray) -> list[tuple[float, str, str]]:
+        with np.errstate(invalid="ignore"):
+            if self.on_since is None and not np.any(sat > 0.5):
+                return []  # off throughout: nothing starts, nothing ends
         out = []
         for ti, s in zip(t, sat):
             if not math.isfinite(s):
@@ -124,20 +186,29 @@ class RerunRecorder:
 
     ``variant_index`` colours the run's tracking-error lines so variants overlaid in the ``compare``
     tab can be told apart. ``chunk_rows``: rows per flush (the loop calls ``flush`` that often).
+    ``batch_rows``: at most this many rows per send (default ``chunk_rows``: every flush is sent
+    at once); larger, the flushed rows are held back until the next flush would make the batch
+    longer than ``batch_rows`` or would be the run's last, so the last send is at most one flush.
     """
 
     def __init__(self, stream: rr.RecordingStream, label: str | None = None, *, variant_index: int = 0,
-                 chunk_rows: int = CHUNK_ROWS, model_path=None) -> None:
+                 chunk_rows: int = CHUNK_ROWS, batch_rows: int | None = None, model_path=None) -> None:
         if isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows < 1:
             raise ValueError(f"chunk_rows: expected a positive integer, got {chunk_rows!r}")
+        if batch_rows is None:
+            batch_rows = chunk_rows
+        if isinstance(batch_rows, bool) or not isinstance(batch_rows, int) or batch_rows < chunk_rows:
+            raise ValueError(f"batch_rows: expected an integer ≥ chunk_rows ({chunk_rows}), got {batch_rows!r}")
         self.stream = stream
         self.label = label
         self.root = L.root_of(label)
         self.variant_index = variant_index
         self.chunk_rows = chunk_rows
+        self.batch_rows = batch_rows
         self.model_path = model_path
         self.S: dict[str, np.ndarray] | None = None
         self.flushed = 0          # rows [0, flushed) are logged
+        self.pending = 0          # rows [flushed, pending) are flushed by the loop, not sent yet
         self.n_events = 0         # events[:n_events] are logged
         self.samples: dict[str, int] = {}  # entity path → rows logged (for the summary and the tests)
         self.ended = False
@@ -161,6 +232,7 @@ class RerunRecorder:
                                              labels=labels, show_labels=len(pts) <= 12), static=True)
         rec.log(p + L.REFERENCE_PATH, rr.LineStrips3D([pts], colors=(214, 39, 40), radii=0.004), static=True)
         self._log_vehicle(scenario)
+        self._plan()
         for path, series_name in L.TRAILS.items():
             role = path.rsplit("/", 1)[1]
             rec.log(p + path, rr.LineStrips3D.from_fields(colors=L.COLORS[role], radii=0.006), static=True)
@@ -172,9 +244,11 @@ class RerunRecorder:
     def flush(self, k0: int, k1: int, events) -> None:
         if self.S is None or k1 <= k0:
             return
-        self._send(k0, k1)
+        self.pending = max(self.pending, k1)
+        rows_left = len(self.S["t"]) - self.pending
+        if self.pending - self.flushed + self.chunk_rows > self.batch_rows or rows_left <= self.chunk_rows:
+            self._send_pending()
         self._send_events(events)
-        self.flushed = max(self.flushed, k1)
 
     def end(self, result) -> None:
         if self.ended:
@@ -182,14 +256,14 @@ class RerunRecorder:
         self.ended = True
         if self.S is None:
             return
+        t = self.S["t"]
         if result is None:
-            # aborted by an exception: log the rows filled since the last flush (rows fill in order)
-            t = self.S["t"]
-            filled = np.nonzero(np.isfinite(t[self.flushed:]))[0]
+            # aborted by an exception: log the rows filled since the last flush too (rows fill in order)
+            filled = np.nonzero(np.isfinite(t[self.pending:]))[0]
             if len(filled):
-                k1 = self.flushed + int(filled[-1]) + 1
-                self._send(self.flushed, k1)
-                self.flushed = k1
+                self.pending += int(filled[-1]) + 1
+        self._send_pending()
+        if result is None:
             t_end = float(t[self.flushed - 1]) if self.flushed else 0.0
             self.stream.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([t_end]))],
                                      columns=rr.TextLog.columns(text=["run aborted by an exception"], level=["ERROR"]))
@@ -198,11 +272,16 @@ class RerunRecorder:
             m = result.metrics
             text = (f"end: {m['sim_time_s']:.2f} s simulated, waypoints {m['waypoints_reached']}/{m['waypoints_total']}, "
                     f"position RMS {m['position_rms_m']:.4g} m")
-            t_end = float(self.S["t"][self.flushed - 1]) if self.flushed else 0.0
+            t_end = float(t[self.flushed - 1]) if self.flushed else 0.0
             self.stream.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([t_end]))],
                                      columns=rr.TextLog.columns(text=[text], level=["INFO"]))
 
     # -- logging ---------------------------------------------------------------------------------------
+    def _send_pending(self) -> None:
+        if self.pending > self.flushed:
+            self._send(self.flushed, self.pending)
+            self.flushed = self.pending
+
     def _log_vehicle(self, scenario) -> None:
         path = scenario.model_path() if scenario.plant == "mujoco" else None
         geoms = vehicle_geoms(self.model_path or path)
@@ -240,58 +319,101 @@ class RerunRecorder:
                 labels=[f"{g.rotor} {'CCW' if SPIN[g.rotor - 1] > 0 else 'CW'}" for g in rotors]), static=True)
         rec.log(p + L.QUADROTOR, rr.TransformAxes3D(0.15), static=True)
 
-    def _style(self, s: L.Scalar) -> None:
-        # logged with an entity's first samples, so entities that never get data (the estimator's
-        # series on the true-state loop) cost nothing
+    def _plan(self) -> None:
+        """Per-entity Arrow fields (entity path, archetype, component, type), made once per run."""
+        p = self.root
+        self._gather = L.Gather(L.SCALARS)
+        self._scalar_fields = [_field(p + s.path, *_SCALARS) for s in L.SCALARS]
+        self._pose_fields = (_field(p + L.QUADROTOR, *_TRANSLATION), _field(p + L.QUADROTOR, *_QUATERNION))
+        self._trail_plan = [(path, name, _field(p + path, *_STRIPS)) for path, name in L.TRAILS.items()]
+
+    def _style(self, s: L.Scalar) -> tuple[tuple[pa.Field, pa.Array], tuple[pa.Field, pa.Array]]:
+        """The entity's static SeriesLines (names, colours) as two one-row columns; sent with the
+        entity's first samples, so entities that never get data (the estimator's series on the
+        true-state loop) have none."""
         colors, names = s.colors, s.names
         if self.label:
             names = tuple(f"{n} ({self.label})" for n in names)
             if s.path.startswith("timeseries/tracking_error/") and len(colors) == 1:
                 colors = (_VARIANT_COLORS[self.variant_index % len(_VARIANT_COLORS)],)
-        self.stream.log(self.root + s.path, rr.SeriesLines(names=list(names), colors=list(colors)), static=True)
+        e = self.root + s.path
+        packed = [(r << 24) | (g << 16) | (b << 8) | 0xFF for r, g, b in colors]  # rerun's Color: 0xRRGGBBAA
+        return ((_field(e, *_SERIES_NAMES), pa.array([names], _SERIES_NAMES[3])),
+                (_field(e, *_SERIES_COLORS), pa.array([packed], _SERIES_COLORS[3])))
 
     def _send(self, k0: int, k1: int) -> None:
-        S, rec, p = self.S, self.stream, self.root
+        """Rows [k0, k1): every entity's finite samples, in one record batch per set of logged rows
+        (most entities log all rows), which rerun splits into one chunk per entity."""
+        S = self.S
         rows = slice(k0, k1)
         t = S["t"][rows]
+        n = len(t)
         tfin = np.isfinite(t)
-        full_time = _time(t) if tfin.all() else None
-        for s in L.SCALARS:
-            v = s.values(S, rows)
-            ok = np.isfinite(v).all(axis=1) & tfin
-            n = int(ok.sum())
-            if n == 0:
-                continue
+        t_ns = _ns(np.where(tfin, t, 0.0))  # rows with a non-finite time are not logged
+        batches: dict[bytes | None, tuple[np.ndarray, list]] = {}  # rows logged → (mask, [(field, column)])
+        offsets: dict[tuple[int, int], pa.Array] = {}
+
+        def add(path: str, ok: np.ndarray, m: int, cols: list) -> None:
+            key = None if m == n else ok.tobytes()
+            batch = batches.get(key)
+            if batch is None:
+                batch = batches[key] = (ok, [])
+            batch[1].extend(cols)
+            self.samples[path] = self.samples.get(path, 0) + m
+
+        # the time series, all values at once: (values, rows); an entity logs the rows where all its values are finite
+        gather = self._gather
+        V = gather.values(S, rows)
+        ok_all = gather.finite(V) & tfin  # (entities, rows)
+        counts = np.count_nonzero(ok_all, axis=1)
+        styles = []
+        for i in np.flatnonzero(counts):
+            s, j0, k, ok, m = gather.scalars[i], gather.starts[i], int(gather.widths[i]), ok_all[i], int(counts[i])
+            v = V[j0] if k == 1 else V[j0:j0 + k].T  # (rows,) or (rows, k)
+            if m < n:
+                v = v[ok]
+            o = offsets.get((m, k))
+            if o is None:
+                o = offsets[(m, k)] = pa.array(np.arange(0, m * k + 1, k, dtype=np.int32))
             if s.path not in self.samples:
-                self._style(s)
-            if n == len(ok) and full_time is not None:
-                rec.send_columns(p + s.path, indexes=[full_time], columns=rr.Scalars.columns(scalars=v))
-            else:
-                rec.send_columns(p + s.path, indexes=[_time(t[ok])], columns=rr.Scalars.columns(scalars=v[ok]))
-            self.samples[s.path] = self.samples.get(s.path, 0) + n
+                styles.extend(self._style(s))
+            add(s.path, ok, m, [(self._scalar_fields[i],
+                                 pa.ListArray.from_arrays(o, pa.array(np.ascontiguousarray(v).reshape(-1))))])
         # vehicle pose
         pos, rpy = S["position"][rows], S["rpy"][rows]
         ok = np.isfinite(pos).all(axis=1) & np.isfinite(rpy).all(axis=1) & tfin
-        if ok.any():
-            rec.send_columns(p + L.QUADROTOR, indexes=[_time(t[ok])], columns=rr.Transform3D.columns(
-                translation=pos[ok], quaternion=quat_xyzw_from_rpy(rpy[ok])))  # (x, y, z, w) for rerun
-            self.samples[L.QUADROTOR] = self.samples.get(L.QUADROTOR, 0) + int(ok.sum())
-        # trails: segment from the previous sample to this one (the first sample has none)
+        m = int(np.count_nonzero(ok))
+        if m:
+            ft, fq = self._pose_fields
+            add(L.QUADROTOR, ok, m, [(ft, _lists(_vec3(pos[ok]), 1, ft.type)),  # quaternion (x, y, z, w):
+                                     (fq, _lists(_vec4(quat_xyzw_from_rpy(rpy[ok])), 1, fq.type))])
+        # trails: at row k the segment from sample k − 1 to sample k (the first sample has none)
         lo = max(k0 - 1, 0)
-        for path, name in L.TRAILS.items():
+        for path, name, fld in self._trail_plan:
             a = S[name][lo:k1]
-            ta = S["t"][lo:k1]
-            seg = np.stack([a[:-1], a[1:]], axis=1)  # (m, 2, 3)
-            tt = ta[1:]
-            ok = np.isfinite(seg).all(axis=(1, 2)) & np.isfinite(tt)
-            if ok.any():
-                rec.send_columns(p + path, indexes=[_time(tt[ok])], columns=rr.LineStrips3D.columns(strips=seg[ok]))
-                self.samples[path] = self.samples.get(path, 0) + int(ok.sum())
+            seg = np.stack([a[:-1], a[1:]], axis=1)  # (m, 2, 3), the segments ending at rows lo+1 … k1−1
+            ok = np.isfinite(seg).all(axis=(1, 2))
+            if k0 == 0:
+                ok = np.concatenate([[False], ok])
+                seg = np.concatenate([np.zeros((1, 2, 3)), seg])
+            ok &= tfin
+            m = int(np.count_nonzero(ok))
+            if m:
+                add(path, ok, m, [(fld, _lists(_lists(_vec3(seg[ok].reshape(-1, 3)), 2, _POINT3_LIST), 1, fld.type))])
+        rec = self.stream
+        if styles:
+            batch = pa.RecordBatch.from_arrays([a for _, a in styles], schema=pa.schema([f for f, _ in styles]))
+            rr.send_chunks(Chunk.from_record_batch(batch, index=None), recording=rec)
+        for key, (ok, cols) in batches.items():
+            tt = t_ns if key is None else t_ns[ok]
+            batch = pa.RecordBatch.from_arrays([pa.array(tt, pa.duration("ns"))] + [a for _, a in cols],
+                                               schema=pa.schema([_TIME_FIELD] + [f for f, _ in cols]))
+            rr.send_chunks(Chunk.from_record_batch(batch), recording=rec)
         # derived events
         ev = self._sat.feed(t, S["saturated"][rows]) + self._vision.feed(t, S["vision_fused"][rows])
         if ev:
             ev.sort(key=lambda e: e[0])
-            rec.send_columns(p + L.EVENTS, indexes=[_time(np.array([e[0] for e in ev]))],
+            rec.send_columns(self.root + L.EVENTS, indexes=[_time(np.array([e[0] for e in ev]))],
                              columns=rr.TextLog.columns(text=[e[1] for e in ev], level=[e[2] for e in ev]))
 
     def _send_events(self, events) -> None:
@@ -471,6 +593,9 @@ class Session:
     def recorder(self, label: str | None = None, index: int = 0, **kw) -> RerunRecorder:
         if self.labels and label not in self.labels:
             raise ValueError(f"label: expected one of {', '.join(self.labels)}, got {label!r}")
+        o = self.options
+        if "chunk_rows" not in kw and not (o.spawn or o.serve or o.connect):
+            kw.update(chunk_rows=FILE_CHUNK_ROWS, batch_rows=FILE_BATCH_ROWS)  # a file only: batches
         return RerunRecorder(self.stream, label if self.labels else None, variant_index=index, **kw)
 
     def close(self) -> None:

@@ -71,6 +71,47 @@ def test_tracking_error_and_its_norm():
                                [[0.0, -3.0, -4.0]])
 
 
+def _random_series(n, seed):
+    rng = np.random.default_rng(seed)
+    S = {}
+    for k, c in SERIES.items():
+        a = rng.standard_normal((n, c)) * 10.0 ** rng.integers(-3, 4, size=(n, c))
+        a[rng.random((n, c)) < 0.1] = np.nan
+        a[rng.random((n, c)) < 0.02] = np.inf
+        a[rng.random((n, c)) < 0.02] = -0.0
+        S[k] = a[:, 0] if c == 1 else a
+    return S
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gather_is_each_entitys_values_bit_for_bit(seed):
+    """Gather computes all entities' values per (kind, series); each entity's rows must be exactly its
+    Scalar.values (NaN, inf and signed zeros included), in the table's order and widths."""
+    S = _random_series(57, seed)
+    g = L.Gather(L.SCALARS)
+    for rows in (slice(0, 57), slice(13, 40), slice(56, 57)):
+        V = g.values(S, rows)
+        assert V.shape == (sum(1 if s.kind == "norm" else len(s.cols) for s in L.SCALARS), rows.stop - rows.start)
+        for s, j0, k in zip(g.scalars, g.starts, g.widths):
+            want = s.values(S, rows)
+            got = V[j0:j0 + k].T
+            assert got.shape == want.shape, s.path
+            assert got.tobytes() == np.ascontiguousarray(want).tobytes(), s.path
+        ok = g.finite(V)
+        for i, s in enumerate(g.scalars):
+            np.testing.assert_array_equal(ok[i], np.isfinite(s.values(S, rows)).all(axis=1), err_msg=s.path)
+        assert 0 < ok.sum() < ok.size
+
+
+def test_gather_widths_and_starts_tile_the_array():
+    g = L.Gather(L.SCALARS)
+    assert list(g.widths) == [1 if s.kind == "norm" else len(s.cols) for s in L.SCALARS]
+    assert g.starts[0] == 0 and all(g.starts[1:] == g.starts[:-1] + g.widths[:-1])
+    assert g.size == g.starts[-1] + g.widths[-1]
+    with pytest.raises(ValueError, match="kind"):
+        L.Gather([L.scalar("x", "t", (0,), ("x",), ((0, 0, 0),), "", kind="sum")])
+
+
 def test_root_of_labels():
     assert L.root_of(None) == "" and L.root_of("") == ""
     assert L.root_of("full") == "full/"
@@ -128,6 +169,47 @@ def test_saturation_events_debounced():
     assert [round(e[0], 2) for e in starts] == [0.05, 0.30], out
     assert [round(e[0], 2) for e in ends] == [0.19], out  # 0.1 s after the last saturated sample (0.09)
     assert "0.04 s" in ends[0][1], ends
+
+
+class _SaturationReference:
+    """SaturationEvents' rule sample by sample (no shortcut for chunks that are off throughout)."""
+
+    def __init__(self, hold_s=0.1):
+        self.hold_s, self.on_since, self.last_on = hold_s, None, None
+
+    def feed(self, t, sat):
+        out = []
+        for ti, s in zip(t, sat):
+            if not math.isfinite(s):
+                continue
+            if s > 0.5:
+                if self.on_since is None:
+                    self.on_since = float(ti)
+                    out.append((float(ti), "saturation: a motor voltage is at its limit", "WARN"))
+                self.last_on = float(ti)
+            elif self.on_since is not None and ti - self.last_on >= self.hold_s - 1e-9:
+                out.append((float(ti), f"saturation ended after {self.last_on - self.on_since + 0.0:.2f} s", "INFO"))
+                self.on_since = None
+        return out
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 1.0, float("nan")]), min_size=1, max_size=120),
+       st.lists(st.integers(min_value=1, max_value=40), min_size=1, max_size=10))
+def test_saturation_events_equal_the_sample_by_sample_rule(flags, cuts):
+    from viz.recorder import SaturationEvents
+
+    sat = np.array(flags)
+    t = np.arange(len(sat)) * 0.01
+    ev, ref = SaturationEvents(), _SaturationReference()
+    out, want, k = [], [], 0
+    for c in cuts * 20:
+        if k >= len(t):
+            break
+        out += ev.feed(t[k:k + c], sat[k:k + c])
+        want += ref.feed(t[k:k + c], sat[k:k + c])
+        k += c
+    assert out == want
 
 
 def test_vision_dropout_events():
