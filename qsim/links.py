@@ -242,13 +242,7 @@ class Link:
                 if used <= self._cap:
                     load[p0] = used
                     vals = fmt[2](fmt[1](*values)) if fmt[3] else fmt[2](fmt[1](*values, 0.0))[:n]
-                    self._seq += 1
-                    item = (p0, self._seq, mid, -2, nf, (p0, tm, vals, sensor))
-                    fl = self._inflight
-                    if not fl or fl[-1][0] <= p0:
-                        fl.append(item)
-                    else:
-                        bisect.insort(fl, item)
+                    self._push(p0, mid, -2, nf, (p0, tm, vals, sensor))
                     return
                 polls = [p0] * nf
             frames = pack_frames(values)

@@ -522,15 +522,14 @@ class _Estimation:
         S["nees_ekf2"][k0:k1] = _nees(P2, e2)
 
 
-_ORDER = {"imu": 0, "vision": 1}
-_GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # _Estimation._route_links
+_GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # route order; _Estimation._route_links's groups
 _T_MEASURED = operator.itemgetter(1)
 _new_tuple = tuple.__new__
 
 
 def _ROUTE_ORDER(m) -> tuple:
     """IMU samples first (in time order), then vision, then the rest: the estimator predicts before it corrects."""
-    return (_ORDER.get(m.name, 2), m.t_measured)
+    return (_GROUP.get(m.name, 2), m.t_measured)
 
 
 def _attitude_error(est: np.ndarray, true: np.ndarray) -> np.ndarray:

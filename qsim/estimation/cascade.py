@@ -275,15 +275,7 @@ class CascadeEstimator:
                 T = Tp
             # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
             # as it may grow the ring
-            if self._replay:
-                slot = self._ring_next
-                if len(self._hist) < len(self._ring):  # _ring_slot without growing
-                    self._ring_next = slot + 1
-                    slot %= len(self._ring)
-                else:
-                    slot = self._ring_slot()
-            else:
-                slot = -1
+            slot = self._ring_slot() if self._replay else -1
             _kernels.imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
             self._T_prev = T
         elif self._replay:
