@@ -18,7 +18,10 @@ from qsim.params import PARAMETER_SETS, QuadParams, load_params
 __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
-_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links"}
+_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
+                 "controller_settings"}
+# ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
+_CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
 
 
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
@@ -46,6 +49,10 @@ class Scenario:
             rotors start at the hover speed of the plant's parameters.
         plant: ``"mujoco"`` or ``"analytic"``.
         controller: ``"full"`` or ``"simplified"`` (eq. (38) vs (39)).
+        controller_settings: :class:`~qsim.control.ControllerConfig` options (keys
+            ``controller_settings.FIELD``): ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
+            ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
+            ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2).
         params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
         param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
         controller_param_overrides: overrides of the controller's nominal model on top of the plant's.
@@ -91,6 +98,7 @@ class Scenario:
     initial_body_rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
     plant: str = "mujoco"
     controller: str = "full"
+    controller_settings: Mapping[str, Any] = field(default_factory=dict)
     params: str = "paper"
     param_overrides: Mapping[str, Any] = field(default_factory=dict)
     controller_param_overrides: Mapping[str, Any] = field(default_factory=dict)
@@ -197,6 +205,10 @@ class Scenario:
             raise ValueError(f"sensors: expected a table of per-sensor tables, got {self.sensors!r}")
         object.__setattr__(self, "sensors", {k: dict(v) for k, v in self.sensors.items()})
         object.__setattr__(self, "estimator_settings", dict(self.estimator_settings))
+        if not isinstance(self.controller_settings, Mapping):
+            raise ValueError(f"controller_settings: expected a table of controller options, got {self.controller_settings!r}")
+        object.__setattr__(self, "controller_settings", dict(self.controller_settings))
+        self.controller_config()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
@@ -251,6 +263,27 @@ class Scenario:
             check_acquisition(path, c, self.physics_dt)
         return out
 
+    def controller_config(self):
+        """The validated :class:`~qsim.control.ControllerConfig` of this scenario."""
+        from qsim.control import ControllerConfig, ControllerGains
+
+        kw, gains = {}, {}
+        for key, value in self.controller_settings.items():
+            if key.startswith("gains."):
+                gains[key[len("gains."):]] = value
+            elif key in _CONTROLLER_SETTINGS:
+                kw[key] = value
+            else:
+                raise ValueError(f"controller_settings: unknown key {key!r}, expected one of "
+                                 f"{', '.join(_CONTROLLER_SETTINGS)} or gains.FIELD")
+        names = [f.name for f in fields(ControllerGains)]
+        for key in gains:
+            if key not in names:
+                raise ValueError(f"controller_settings: unknown gain {key!r}, expected one of {', '.join(names)}")
+        return ControllerConfig(variant=self.controller, Ts=self.control_dt,
+                                tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
+                                gains=ControllerGains(**gains), **kw)
+
     def estimator_config(self):
         from qsim.estimation import EstimatorConfig
 
@@ -265,6 +298,7 @@ class Scenario:
         names = {f.name for f in fields(self)}
         sensors = {k: dict(v) for k, v in self.sensors.items()}
         est = dict(self.estimator_settings)
+        ctl = dict(self.controller_settings)
         links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
         for key, value in overrides.items():
             if key.startswith("sensors."):
@@ -283,6 +317,8 @@ class Scenario:
                     links[parts[1]] = cur
                 else:
                     raise ValueError(f"--set: expected links.PATH or links.PATH.FIELD, got {key!r}")
+            elif key.startswith("controller_settings."):
+                ctl[key[len("controller_settings."):]] = value
             elif key.startswith("estimator."):
                 est[key[len("estimator."):]] = value
             elif key == "estimator" and isinstance(value, str):
@@ -298,10 +334,12 @@ class Scenario:
             else:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
-                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, sensors.SENSOR.FIELD, estimator.FIELD or links.PATH[.FIELD]"
+                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD "
+                    f"or links.PATH[.FIELD]"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
+        kw["controller_settings"] = ctl
         kw["links"] = links
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
@@ -314,6 +352,7 @@ class Scenario:
         d["variants"] = [[label, dict(ov)] for label, ov in self.variants]
         d["sensors"] = {k: dict(v) for k, v in self.sensors.items()}
         d["estimator_settings"] = dict(self.estimator_settings)
+        d["controller_settings"] = dict(self.controller_settings)
         d["links"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
         return d
 

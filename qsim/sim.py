@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from qsim.control import Backstepping, ControlInput, ControllerConfig
+from qsim.control import Backstepping, ControlInput
 from qsim.control.fused import ROW_WIDTH, make_fused_step
 from qsim.estimation import CascadeEstimator
 from qsim.guidance import PathTracker, ReferenceFilter
@@ -149,9 +149,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
                 body_rates=sc.initial_body_rates)
-    ctrl = Backstepping(ctrl_params, ControllerConfig(variant=sc.controller, Ts=Ts,
-                                                      tilt_limit_rad=math.radians(sc.tilt_limit_deg),
-                                                      precision=sc.precision))
+    ctrl = Backstepping(ctrl_params, sc.controller_config())
     yaw0 = sc.initial_rpy[2]
     tracker = PathTracker.from_start(sc.initial_position, yaw0, sc.waypoints, dzeta0=sc.dzeta0, dpsi0=sc.dpsi0)
     filt = ReferenceFilter(p_w=sc.filter_pole, Ts=Ts, channels=4)

@@ -34,13 +34,13 @@ except ImportError:  # pragma: no cover
 __all__ = ["AVAILABLE", "compiled", "N_CONST", "S_POS", "S_T", "S_PREV", "S_CNT", "SIZE", "ROW_WIDTH"]
 
 # w[0:N_CONST]: constants, in the order of Backstepping's _cp (13), _ca (13), _cr (11), _mix (3), then
-# full and acc_feedforward as 1.0 / 0.0.
-N_CONST = 42
-S_POS = 42  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
-S_T = 51  # held torques T₁, T₂, T₃, valid
-S_PREV = 55  # Ω_d of the previous sample (4), valid
-S_CNT = 60  # steps, tilt_limited_count, lift_clamped_count, saturated_samples, saturated_count (4)
-SIZE = 68
+# full, acc_feedforward and the reaction-aware yaw allocation as 1.0 / 0.0, then _cy (2): I_r/(2d), d.
+N_CONST = 45
+S_POS = 45  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
+S_T = 54  # held torques T₁, T₂, T₃, valid
+S_PREV = 58  # Ω_d of the previous sample (4), valid
+S_CNT = 63  # steps, tilt_limited_count, lift_clamped_count, saturated_samples, saturated_count (4)
+SIZE = 71
 
 
 def _step(w, run_position, run_attitude,
@@ -155,11 +155,18 @@ def _step(w, run_position, run_attitude,
     kap1, kap2, kap3, kap4 = w[30], w[31], w[32], w[33]
     iTs, u_min, u_max = w[34], w[35], w[36]
     i2lb, i4d, i4b = w[37], w[38], w[39]
+    D = T3
+    if w[42] != 0.0 and w[S_PREV + 4] != 0.0:  # reaction-aware yaw allocation (Backstepping.rotor_law)
+        irh, dcoef = w[43], w[44]
+        p1, p2, p3, p4 = w[S_PREV], w[S_PREV + 1], w[S_PREV + 2], w[S_PREV + 3]
+        Dp = dcoef * ((p2 * p2 + p4 * p4) - (p1 * p1 + p3 * p3))
+        beta = irh * iTs / math.sqrt(f * i4b)
+        D = (T3 + beta * Dp) / (1.0 + beta)
     fb = f * i4b
-    w1 = fb - T2 * i2lb - T3 * i4d
-    w2 = fb - T1 * i2lb + T3 * i4d
-    w3 = fb + T2 * i2lb - T3 * i4d
-    w4 = fb + T1 * i2lb + T3 * i4d
+    w1 = fb - T2 * i2lb - D * i4d
+    w2 = fb - T1 * i2lb + D * i4d
+    w3 = fb + T2 * i2lb - D * i4d
+    w4 = fb + T1 * i2lb + D * i4d
     od1 = math.sqrt(w1) if w1 > 0.0 else 0.0
     od2 = math.sqrt(w2) if w2 > 0.0 else 0.0
     od3 = math.sqrt(w3) if w3 > 0.0 else 0.0

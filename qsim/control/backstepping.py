@@ -56,6 +56,7 @@ __all__ = [
 # Same meaning as qsim.plant.analytic.GYRO_SIGNS (a unit test keeps them equal): h = sign · I_r Σ s_i Ω_i e₃.
 GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
 VARIANTS = ("full", "simplified")
+YAW_ALLOCATIONS = ("paper", "reaction")
 IMPLS = ("fast", "python")
 _new_tuple = tuple.__new__
 _S_CNT = _kernels.S_CNT
@@ -108,6 +109,12 @@ class ControllerConfig:
         acc_feedforward: use the reference accelerations ξ̈_d and Ψ̈_d. None (default) means True for
             ``full`` and False for ``simplified`` (the "further simplification" after (39)). The
             simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
+        yaw_allocation: ``"paper"`` (default): the yaw row of the allocation (42) asks the rotors' drag for
+            all of T₃. ``"reaction"``: the yaw balance counts the motors' reaction torque −I_r Σ s_i Ω̇_d,i
+            that the rotor law's Ω̇_d feed-forward produces, so the drag is asked for a low-passed T₃ and
+            the rotors' acceleration supplies the rest at once (derivation in :meth:`Backstepping.rotor_law`
+            and ``qsim/control/yaw_channel.py``). It flies the ``coherent`` set, on which the paper's law
+            diverges at 50 Hz on MuJoCo (README "Parameters").
         precision: ``"float64"`` (Python floats; compiled :meth:`Backstepping.step`) or ``"float32"``:
             inputs, constants and every operation of the law in numpy float32 (Section 8 of the paper; on
             the Python path, about 5x slower than the Python float64 law).
@@ -121,10 +128,14 @@ class ControllerConfig:
     min_lift_fraction: float = 0.05
     acc_feedforward: bool | None = None
     precision: str = "float64"
+    yaw_allocation: str = "paper"
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"ControllerConfig.variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        if self.yaw_allocation not in YAW_ALLOCATIONS:
+            raise ValueError(f"ControllerConfig.yaw_allocation: expected one of {', '.join(YAW_ALLOCATIONS)}, "
+                             f"got {self.yaw_allocation!r}")
         if self.gyro not in GYRO_SIGNS:
             raise ValueError(f"ControllerConfig.gyro: expected one of {', '.join(GYRO_SIGNS)}, got {self.gyro!r}")
         for name, lo, hi, unit in (
@@ -245,16 +256,19 @@ class Backstepping:
         ca = (v.Ix, v.Iy, v.Iz, *v.Kr, GYRO_SIGNS[config.gyro] * r.Ir, *ka, *kb)
         cr = (r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u, *self.kappa, 1.0 / config.Ts, r.u_min, r.u_max)
         mix = (1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b))
+        cy = (r.Ir / (2.0 * r.d), r.d)  # the reaction-aware yaw allocation's constants
+        self._react = config.yaw_allocation == "reaction"
         self._f32 = config.precision == "float32"
         if self._f32:  # every constant a numpy float32 scalar; NumPy ≥ 2 keeps float32 ⊕ Python float in float32
-            cp, ca, cr, mix = (tuple(np.float32(c) for c in group) for group in (cp, ca, cr, mix))
+            cp, ca, cr, mix, cy = (tuple(np.float32(c) for c in group) for group in (cp, ca, cr, mix, cy))
             self._math, self._zero = MATH32, np.float32(0.0)
         else:
             self._math, self._zero = MATH64, 0.0
-        self._cp, self._ca, self._cr, self._mix = cp, ca, cr, mix
+        self._cp, self._ca, self._cr, self._mix, self._cy = cp, ca, cr, mix, cy
         # constants and state of the compiled step (qsim/control/_kernels.py); the counters live here for both paths
         self._w = np.zeros(_kernels.SIZE)
-        self._w[: _kernels.N_CONST] = (*cp, *ca, *cr, *mix, float(self._full), float(self._ff))
+        self._w[: _kernels.N_CONST] = (*cp, *ca, *cr, *mix, float(self._full), float(self._ff), float(self._react),
+                                       *cy)
         self._kern = None
         if impl == "fast" and not self._f32 and _kernels.AVAILABLE:
             self._kern = _kernels.compiled("step")  # compiled or loaded from the cache here, not in the first step
@@ -443,15 +457,34 @@ class Backstepping:
 
     def rotor_law(self, x: ControlInput, pos: PositionOutput, T, omega_d_prev, Ts: float | None = None) -> Command:
         """Allocation (42) corrected (E15) and the rotor loop (40) solved for u (E17). ``Ts``: the rotor
-        loop's period for Ω̇_d (default ``config.Ts``)."""
+        loop's period for Ω̇_d (default ``config.Ts``).
+
+        With ``yaw_allocation="reaction"`` the yaw row of the allocation is asked for D instead of T₃.
+        Derivation: over the next period the frame's yaw torque is the drag torque of the new Ω_d plus
+        the motors' reaction to the rotor acceleration the law commands (Ω̇_d, the backward difference),
+        D + I_r Σ (−s_i)(Ω_d,i − Ω_d,i,prev)/T_s (EQUATIONS.md §0.4; s = (+1, −1, +1, −1)). With
+        Ω_d,i − Ω_d,i,prev ≈ (Ω²_d,i − Ω²_d,i,prev)/(2Ω̄) and Σ (−s_i) Ω²_d,i = D/d from (42):
+        D + c (D − D_prev)/T_s = T₃ with c = I_r/(2 d Ω̄), Ω̄ = √(f/4b) the mean rotor speed and
+        D_prev = d Σ (−s_i) Ω²_d,i,prev the drag torque of the previous Ω_d. Solved:
+        D = (T₃ + β D_prev)/(1 + β), β = c/T_s. The paper's law (D = T₃) leaves the reaction out, which
+        makes it a delayed feedback of the frame's yaw acceleration with gain ≈ c k_b per sample
+        (``qsim/control/yaw_channel.py``); this law removes it. At the first sample (no Ω_d,prev, so
+        Ω̇_d = 0 and no reaction) D = T₃."""
         k0, k1, k2, iku, kap1, kap2, kap3, kap4, iTs, u_min, u_max = self._cr
         if Ts is not None:
             iTs = 1.0 / Ts
         M = self._math
         o1, o2, o3, o4 = x.rotor_speeds
         T1, T2, T3 = T
+        D = T3
+        if self._react and omega_d_prev is not None:
+            irh, dcoef = self._cy
+            p1, p2, p3, p4 = omega_d_prev
+            Dp = dcoef * ((p2 * p2 + p4 * p4) - (p1 * p1 + p3 * p3))
+            beta = irh * iTs / M.sqrt(pos.f * self._mix[2])
+            D = (T3 + beta * Dp) / (1.0 + beta)
         # Allocation, corrected eq. (42) (E15); clip Ω² at 0 before the square root
-        w1, w2, w3, w4 = self.allocate(T, pos.f)
+        w1, w2, w3, w4 = self.allocate((T1, T2, D), pos.f)
         zero = self._zero
         od1 = M.sqrt(w1) if w1 > 0.0 else zero
         od2 = M.sqrt(w2) if w2 > 0.0 else zero
