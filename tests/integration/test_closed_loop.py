@@ -160,12 +160,13 @@ def test_ground_contact_at_speed_is_a_crash():
     assert m["crashed"] and "ground contact" in m["crash_reason"], m
 
 
-def test_coherent_set_fails_once_the_rotor_reaction_torque_is_modelled():
-    """Physics finding (README "Parameters"): with d = I_r k_Ω,2 the yaw drag authority 2 d Ω_h (2.5e-4 N m per
-    rad/s) is smaller than the frame's reaction to rotor acceleration (≈ 4.2e-4 N m per rad/s at the motor's
-    0.13 s time constant), which eq. (10) and the controller ignore. The analytic plant without that reaction
-    flies `point` (EQUATIONS.md §4 case E: Ω ∈ [427.3, 456.8] rad/s); with it (as on MuJoCo) the motors
-    saturate. If the plant or the controller gained the reaction term, this test would tell."""
+def test_coherent_set_fails_with_the_paper_law_once_the_rotor_reaction_torque_is_modelled():
+    """Physics finding (README "Parameters"): the analytic plant without the motors' reaction torque
+    −I_r Σ s_i Ω̇_i flies `point` with the coherent d (EQUATIONS.md §4 case E: Ω ∈ [427.3, 456.8] rad/s);
+    with it (as on MuJoCo) the paper's rotor law turns the backward-difference Ω̇_d feed-forward into a
+    delayed feedback of the yaw acceleration and the loop diverges at 50 Hz until the motors saturate
+    (the mechanism, with its eigenvalue, is tests/integration/test_yaw_channel.py). The reaction-aware yaw
+    allocation flies the same plant."""
     from qsim.plant.analytic import AnalyticPlant
 
     sc = load_scenario("point").with_overrides({"params": "coherent", "plant": "analytic", "duration": 5.0})
@@ -174,3 +175,39 @@ def test_coherent_set_fails_once_the_rotor_reaction_torque_is_modelled():
     lo, hi = ok["rotor_speed_range_radps"]
     assert ok["saturation_fraction"] == 0 and 425 < lo and hi < 458, ok["rotor_speed_range_radps"]
     assert bad["saturation_fraction"] > 0.5, bad["saturation_fraction"]
+    sc_r = sc.with_overrides({"controller_settings.yaw_allocation": "reaction"})
+    fixed = simulate(sc_r, plant=AnalyticPlant(sc.plant_params(), sc.physics_dt, rotor_coupling=True)).metrics
+    assert fixed["saturation_fraction"] == 0 and fixed["position_max_m"] < 0.01, fixed  # tracks; 5 s: not arrived
+
+
+@pytest.mark.parametrize("params", ["coherent", "paper"])
+def test_reaction_yaw_allocation_flies_point_within_the_issue_bounds(params):
+    """Issue 18: with Table 3's gains the reaction-aware yaw allocation flies `point` on MuJoCo for both
+    sets: ends within 1 cm and 0.5°, within 1 cm of the reference, the per-axis bounds of the paper's law
+    on the paper set (case A: (3.5, 2.1, 0.4) mm), and no saturation."""
+    res = simulate(load_scenario("point").with_overrides(
+        {"params": params, "controller_settings.yaw_allocation": "reaction"}))
+    m = res.metrics
+    assert not m["crashed"] and m["saturation_fraction"] == 0, m
+    assert m["final_position_error_m"] < 0.01 and m["final_yaw_error_rad"] < math.radians(0.5), m
+    assert m["position_max_m"] < 0.01, m
+    ax = np.max(np.abs(res["position"] - res["ref_position"]), axis=0)
+    np.testing.assert_array_less(ax, [0.0040, 0.0025, 0.0010])
+    lo, hi = m["rotor_speed_range_radps"]
+    if params == "paper":
+        assert 439.0 < lo and hi < 446.0, (lo, hi)  # as the paper's law (case A: [439.5, 445.3])
+    else:
+        assert 425.0 < lo and hi < 458.0, (lo, hi)  # the analytic model's case E: [427.3, 456.8]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["path", "spiral"])
+def test_reaction_yaw_allocation_flies_path_and_spiral_on_the_coherent_set(name):
+    """On MuJoCo with the estimator and Table 4 noise (the scenarios' defaults): every waypoint, and the
+    motors never saturate (the paper's law saturates them > 95 % of the time on this set)."""
+    sc = load_scenario(name).with_overrides({"params": "coherent", "controller_settings.yaw_allocation": "reaction"})
+    assert sc.estimator
+    m = simulate(sc).metrics
+    assert not m["crashed"], m["crash_reason"]
+    assert m["waypoints_reached"] == m["waypoints_total"], m
+    assert m["saturation_fraction"] == 0, m

@@ -279,3 +279,37 @@ def test_config_and_gain_validation():
     assert g.A_xi1 == (2.0, 2.0, 2.0), f"gains coerced to a float tuple, got {g.A_xi1!r}"
     with pytest.raises(ValueError, match="rotor.d"):
         Backstepping(P.replace(rotor={"d": 0.0}))
+
+
+def test_reaction_yaw_allocation_balances_drag_and_rotor_reaction():
+    """yaw_allocation="reaction": the drag torque of the new Ω_d plus the motors' reaction to the commanded
+    rotor acceleration, d Σ(−s_i)Ω²_d,i − I_r Σ s_i (Ω_d,i − Ω_d,i,prev)/T_s, equals the attitude law's T₃
+    (to the linearisation's second order), and the first sample (no Ω_d,prev) is the paper's allocation."""
+    import math
+
+    from qsim.control import ControllerConfig
+    from qsim.control.backstepping import PositionOutput
+
+    p = load_params("coherent")
+    paper = Backstepping(p, ControllerConfig())
+    react = Backstepping(p, ControllerConfig(yaw_allocation="reaction"))
+    wh = p.hover_speed
+    x = ControlInput((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (wh,) * 4)
+    pos = PositionOutput(p.vehicle.m * p.vehicle.g, 0.0, 0.0, 0.0, 0.0, 0.0, False, False)
+    T = (0.0, 0.0, 2e-3)
+    first_p, first_r = paper.rotor_law(x, pos, T, None), react.rotor_law(x, pos, T, None)
+    assert first_p.omega_d == first_r.omega_d, (first_p.omega_d, first_r.omega_d)
+    prev = (wh,) * 4
+    cmd = react.rotor_law(x, pos, T, prev)
+    s = (1, -1, 1, -1)
+    od = cmd.omega_d
+    drag = p.rotor.d * sum(-si * w * w for si, w in zip(s, od))
+    reaction = -p.rotor.Ir * sum(si * (w - q) for si, w, q in zip(s, od, prev)) / 0.01
+    assert drag + reaction == pytest.approx(T[2], rel=1e-4), (drag, reaction, T[2])
+    # the drag is asked for the low-passed T₃: D = T₃/(1 + β), β = I_r/(2 d Ω̄ T_s)
+    beta = p.rotor.Ir / (2 * p.rotor.d * math.sqrt(pos.f / (4 * p.rotor.b)) * 0.01)
+    assert drag == pytest.approx(T[2] / (1 + beta), rel=1e-4), (drag, T[2] / (1 + beta))
+    # the paper's law asks the drag for all of T₃, and its reaction comes on top
+    cmd_p = paper.rotor_law(x, pos, T, prev)
+    drag_p = p.rotor.d * sum(-si * w * w for si, w in zip(s, cmd_p.omega_d))
+    assert drag_p == pytest.approx(T[2], rel=1e-9), drag_p

@@ -65,6 +65,8 @@ CONFIGS = [
     dict(variant="full", acc_feedforward=False, gyro="paper"),
     dict(variant="simplified", acc_feedforward=True, tilt_limit_rad=0.2),
     dict(variant="full", min_lift_fraction=0.9, Ts=0.002),
+    dict(variant="full", yaw_allocation="reaction"),
+    dict(variant="simplified", yaw_allocation="reaction", Ts=0.002),
 ]
 
 
@@ -93,7 +95,10 @@ def test_compiled_step_is_bit_identical_to_python(cfg):
         assert getattr(fast, name) == getattr(ref_ctl, name), name
     assert fast.steps == 1500
     # the samples must exercise the branches the comparison is about
-    assert min(flags.values()) > 20 and flags["unsaturated"] > 300, f"random samples: too few of a kind: {flags}"
+    # (with the reaction-aware yaw allocation the random jumps of Ω_d between samples become large drag
+    # demands D_prev, so fewer random samples stay unsaturated; 20 still cover that branch)
+    unsat = 20 if cfg.get("yaw_allocation") == "reaction" else 300
+    assert min(flags.values()) > 20 and flags["unsaturated"] > unsat, f"random samples: too few of a kind: {flags}"
     assert fast.tilt_limited_count > 0 and fast.lift_clamped_count > 0 and fast.saturated_samples > 0
 
 
