@@ -13,12 +13,13 @@ import math
 from pathlib import Path
 from typing import Any
 
+from qsim._resources import data_dir
 from qsim.scenario import Scenario
 
 __all__ = ["SCENARIO_DIR", "list_scenarios", "load_scenario", "add_run_args", "scenario_from_args",
            "view_from_args", "run_scenario", "main_for", "SUMMARY_FIELDS"]
 
-SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIO_DIR = data_dir("scenarios")  # the checkout's scenarios/, or the wheel's package data
 
 # field: (unit, description), in the order the table prints them
 SUMMARY_FIELDS = {

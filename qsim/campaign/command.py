@@ -8,7 +8,7 @@ __all__ = ["add_sweep_args", "cmd_sweep"]
 
 
 def add_sweep_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("spec", help="campaign spec (TOML), e.g. campaigns/noise_sweep.toml")
+    ap.add_argument("spec", help="campaign spec (TOML), e.g. campaigns/noise_sweep.toml, or a built-in name such as noise_sweep")
     ap.add_argument("--out", metavar="DIR", help="output folder (default: results/SPEC_NAME)")
     ap.add_argument("--workers", type=int, metavar="N",
                     help="local worker processes (default: all cores; 1 runs in this process)")

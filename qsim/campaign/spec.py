@@ -48,7 +48,7 @@ import numpy as np
 
 from qsim.scenario import Scenario
 
-__all__ = ["CampaignSpec", "Dimension", "Point", "Run", "load_spec", "parse_spec", "run_id", "DEFAULT_METRICS",
+__all__ = ["CampaignSpec", "Dimension", "Point", "Run", "builtin_specs", "load_spec", "parse_spec", "run_id", "DEFAULT_METRICS",
            "DISTRIBUTIONS"]
 
 DEFAULT_METRICS = ("position_rms_m", "position_max_m", "yaw_rms_rad", "final_position_error_m", "crashed")
@@ -160,7 +160,12 @@ def load_spec(path: str | Path, *, seeds: int | None = None, overrides: Mapping[
     or extend the file's."""
     p = Path(path)
     if not p.is_file():
-        raise ValueError(f"spec: expected an existing TOML file, got {str(path)!r}")
+        builtin = builtin_specs()
+        if str(path) in builtin:  # a built-in name (also when installed from a wheel, without the checkout)
+            p = builtin[str(path)]
+        else:
+            raise ValueError(f"spec: expected an existing TOML file or a built-in campaign "
+                             f"({', '.join(sorted(builtin))}), got {str(path)!r}")
     try:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
@@ -171,6 +176,13 @@ def load_spec(path: str | Path, *, seeds: int | None = None, overrides: Mapping[
     if overrides:
         data["overrides"] = {**_flatten("", data.get("overrides", {}) or {}, {}), **dict(overrides)}
     return parse_spec(data, base_dir=p.parent, source=str(p))
+
+
+def builtin_specs() -> dict[str, Path]:
+    """The campaign specs that ship with qsim (``campaigns/*.toml``): name → file."""
+    from qsim._resources import data_dir
+
+    return {f.stem: f for f in sorted(data_dir("campaigns").glob("*.toml"))}
 
 
 def _int(name: str, v: Any, lo: int) -> int:

@@ -36,6 +36,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from qsim._resources import data_dir
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
 from qsim.plant import _kernels
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
@@ -43,7 +44,7 @@ from qsim.rotations import quat_from_rpy, rpy_from_quat, wrap_angle
 
 __all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model", "load_model"]
 
-MODEL_DIR = Path(__file__).resolve().parents[2] / "models"
+MODEL_DIR = data_dir("models")  # the checkout's models/, or the wheel's package data
 DEFAULT_MODEL = MODEL_DIR / "quadrotor.xml"
 SCENE_MODEL = MODEL_DIR / "scene.xml"
 
