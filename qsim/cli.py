@@ -81,14 +81,12 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from qsim.runner import load_scenario, run_scenario, scenario_from_args, view_from_args
+    from qsim.runner import load_scenario, run_exit_code, run_scenario, scenario_from_args, view_from_args
 
     sc = scenario_from_args(load_scenario(args.scenario), args)
     out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet, view=view_from_args(args),
                        profile=args.profile)
-    if any(m["crash_reason"] == "interrupted" for m in out["metrics"].values()):
-        return 130
-    return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0
+    return run_exit_code(sc, out)
 
 
 def _cmd_view(args) -> int:
@@ -176,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from qsim import interrupts
+
+    interrupts.install()  # SIGTERM is handled like Ctrl-C (exit 143)
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
@@ -187,8 +188,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"qsim: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("qsim: interrupted", file=sys.stderr)
-        return 130
+        print("qsim: interrupted" + (" (SIGTERM)" if interrupts.received() else ""), file=sys.stderr)
+        return interrupts.exit_code()
 
 
 if __name__ == "__main__":

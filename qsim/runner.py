@@ -16,7 +16,7 @@ from typing import Any
 from qsim.scenario import Scenario
 
 __all__ = ["SCENARIO_DIR", "list_scenarios", "load_scenario", "add_run_args", "scenario_from_args",
-           "view_from_args", "run_scenario", "main_for", "SUMMARY_FIELDS"]
+           "view_from_args", "run_scenario", "run_exit_code", "main_for", "SUMMARY_FIELDS"]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -256,6 +256,14 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
         failed = [label for label, m in results.items() if m.get("tracking_failed")]
         if sc.variants and failed:
             print(f"first variant whose tracking failed (crash or max error > {sc.tracking_fail_m:g} m): {failed[0]}")
+        elif not sc.variants and failed:
+            print(f"TRACKING FAILED: max tracking error {results[failed[0]]['position_max_m']:.3g} m "
+                  f"> tracking_fail_m = {sc.tracking_fail_m:g} m")
+        if sc.sweep_to_failure and sc.variants:
+            first = next(iter(results))
+            print(f"sweep to failure: exit 0 while the first variant ({first}) flies; the failures above are "
+                  f"the result" if not results[first].get("tracking_failed") else
+                  f"sweep to failure: the first variant ({first}) failed: exit 1")
         if profile:
             for label, m in results.items():
                 pp = m.get("profile_us", {})
@@ -277,6 +285,21 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     if session is not None and session.server is not None:
         _serve_until_interrupted(session, quiet)
     return out
+
+
+def run_exit_code(sc: Scenario, out: dict) -> int:
+    """The exit code of ``qsim run``: 130/143 interrupted (Ctrl-C/SIGTERM), 1 when a run crashed or its
+    tracking failed, else 0. A sweep to failure (``sweep_to_failure``: variants from mild to severe) measures
+    where the loop fails, so its later variants failing is its result: it exits 1 only when its first
+    variant (the baseline) fails."""
+    from qsim import interrupts
+
+    ms = list(out["metrics"].values())
+    if any(m["crash_reason"] == "interrupted" for m in ms):
+        return interrupts.exit_code()
+    if sc.sweep_to_failure and sc.variants:
+        ms = ms[:1]
+    return 1 if any(m["crashed"] or m["tracking_failed"] for m in ms) else 0
 
 
 def _config_key(sc: Scenario) -> str:
@@ -336,6 +359,9 @@ def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
 
     from qsim.cli import _Parser
 
+    from qsim import interrupts
+
+    interrupts.install()
     ap = _Parser(prog=f"python scenarios/{sc.name}.py", description=sc.description)
     add_run_args(ap)
     args = ap.parse_args(argv)
@@ -347,4 +373,9 @@ def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
             raise
         print(f"qsim: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    return 1 if any(m["crashed"] for m in out["metrics"].values()) else 0
+    except KeyboardInterrupt:
+        from qsim import interrupts
+
+        print("qsim: interrupted", file=sys.stderr)
+        return interrupts.exit_code()
+    return run_exit_code(sc, out)

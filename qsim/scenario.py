@@ -79,6 +79,8 @@ class Scenario:
         summary_metrics: the metrics ``qsim run`` prints (all when empty; the JSON summary has all).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
+        sweep_to_failure: the variants go from mild to severe to find where the loop fails (``latency``):
+            later variants failing is the result, so ``qsim run`` exits 1 only when the first one fails.
     """
 
     name: str
@@ -114,6 +116,7 @@ class Scenario:
     tracking_fail_m: float = 0.5
     summary_metrics: tuple[str, ...] = ()
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
+    sweep_to_failure: bool = False
 
     def __post_init__(self) -> None:
         wps = self.waypoints
@@ -187,6 +190,8 @@ class Scenario:
         object.__setattr__(self, "summary_metrics", tuple(self.summary_metrics))
         if self.precision not in ("float64", "float32"):
             raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
+        if not isinstance(self.sweep_to_failure, bool):
+            raise ValueError(f"sweep_to_failure: expected true or false, got {self.sweep_to_failure!r}")
         if not isinstance(self.estimator, bool):
             raise ValueError(f"estimator: expected true or false (on/off), got {self.estimator!r}")
         ns = self.noise_scale

@@ -120,6 +120,14 @@ _UPD0, _UPD1 = COLUMNS["ekf1_innovation"][0], COLUMNS["vision_fused"][1]  # visi
 assert list(SERIES)[:17][-1] == "saturated" and COLUMNS["rotor_speeds"][1] == COLUMNS["ref_position"][0]
 assert _LOOP_END - _TRUTH_END == ROW_WIDTH  # the fused controller step writes reference … saturated
 assert _EST1 - _EST0 == 21 and _UPD1 - _UPD0 == 15  # the layout CascadeEstimator.record writes
+_CMD0 = COLUMNS["u_volts"][0]
+# the columns every finished row must have finite, checked in blocks (one numpy call per CHECK_ROWS rows):
+# (what, first column, end column); the estimates only when the estimator flies
+_FINITE = (("state", 1, _TRUTH_END), ("reference", _TRUTH_END, _CMD0), ("command", _CMD0, _LOOP_END))
+_FINITE_EST = ("estimate", _EST0, _EST0 + 15)  # ζ̂, ζ̇̂, η̂, b̂_ω, b̂_a (not the true biases)
+CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s at 10 ms)
+# MuJoCo warnings after which it reset the simulation (mj_resetData: the state jumps back to qpos0, time to 0)
+_RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -181,6 +189,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     clock = time.perf_counter
     cost = {"plant": 0.0, "sensors": 0.0, "estimator": 0.0, "guidance": 0.0, "controller": 0.0, "recorder": 0.0}
     flushed = 0
+    checked = 0  # rows [0, checked) passed the block check (finite, no MuJoCo warning)
+    warn = _warning_counters(plant)
+    check = _BlockCheck(B, est is not None, warn, plant, Ts)
+    # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
+    clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
+    chunk = n + 1
     if recorder is not None:
         recorder.begin(sc, S, plant_params)
         chunk = max(1, int(recorder.chunk_rows))
@@ -198,6 +212,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 crash = (t, "state is not finite (NaN or inf)")
             elif cos_tilt < 0.0:  # tilt beyond 90°
                 crash = (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
+            elif s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
+                crash = check.reset(t, s.t)
             elif contact is not None:
                 speed = contact()
                 if speed is not None and speed > CRASH_CONTACT_SPEED:
@@ -258,6 +274,13 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             u_held = _advance(plant, Ts - off, motor_link, u_held, t + off)
             if profile:
                 cost["plant"] += clock() - c3
+            if k + 1 - checked >= CHECK_ROWS or k + 1 - flushed >= chunk:  # before a flush: never record a bad row
+                bad = check(checked, k + 1)
+                if bad is not None:  # the verdict names the first bad row of the block: the series ends there
+                    crash, k = bad
+                    checked = k
+                    break
+                checked = k + 1
             if recorder is not None and k + 1 - flushed >= chunk:
                 c4 = clock()
                 if est is not None:
@@ -274,6 +297,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             recorder.end(None)
         raise
     wall = time.perf_counter() - wall0
+    # the rows after the last block check: complete ones (all before a crash row or an interrupt)
+    done_rows = min(k, n) if crash is not None else n
+    if done_rows > checked:
+        bad = check(checked, done_rows)
+        if bad is not None:
+            crash, k = bad
     m = k + 1 if crash is not None and k < n else n
     if est is not None:
         est.fill(flushed, m, S)
@@ -295,6 +324,69 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             recorder.flush(flushed, m, events)
         recorder.end(result)
     return result
+
+
+def _warning_counters(plant):
+    """The MuJoCo plant's warning counters (a live view of ``data.warning.number``), None for other plants."""
+    w = getattr(getattr(plant, "data", None), "warning", None)
+    num = getattr(w, "number", None)
+    return num if isinstance(num, np.ndarray) else None
+
+
+class _BlockCheck:
+    """The verdict on finished rows [k0, k1): None when every state, reference, command (and estimate) value
+    is finite and MuJoCo raised no warning, else ``((t, reason), row)`` for the first bad row (the row the
+    series ends with). One numpy call per block; the rows are checked before they are flushed to a recorder."""
+
+    def __init__(self, B: np.ndarray, estimator: bool, warn, plant, Ts: float) -> None:
+        self.B, self.warn, self.plant, self.Ts = B, warn, plant, Ts
+        self.groups = _FINITE + ((_FINITE_EST,) if estimator else ())
+        self.c1 = _LOOP_END
+        self.est = estimator
+
+    def __call__(self, k0: int, k1: int):
+        B = self.B
+        finite = np.isfinite(B[k0:k1, 1:self.c1]).all()
+        if self.est:
+            finite = finite and np.isfinite(B[k0:k1, _EST0:_EST0 + 15]).all()
+        bad = None
+        if not finite:
+            for what, c0, c1 in self.groups:
+                rows = np.nonzero(~np.isfinite(B[k0:k1, c0:c1]).all(axis=1))[0]
+                if len(rows) and (bad is None or k0 + rows[0] < bad[1]):
+                    bad = ((float(B[k0 + rows[0], 0]), f"{what} is not finite (NaN or inf)"), int(k0 + rows[0]))
+        if self.warn is not None and self.warn.any():
+            w = self._warning(k0, k1)
+            if bad is None or w[1] < bad[1]:
+                bad = w
+        return bad
+
+    def _warning(self, k0: int, k1: int):
+        import mujoco
+
+        raised = {mujoco.mjtWarning(i).name: int(c) for i, c in enumerate(self.warn) if c}
+        text = ", ".join(f"{name} × {c}" for name, c in raised.items())
+        resets = [name for name in raised if name in _RESET_WARNINGS]
+        Ts = self.Ts
+        if resets:  # MuJoCo reset the simulation: its clock restarted then (the loop's clock check missed it
+            # only when that was the period's first physics step)
+            t_reset = min(max(k1 * Ts - float(self.plant.data.time), k0 * Ts), k1 * Ts)
+            row = min(k1 - 1, max(k0, int(math.floor(t_reset / Ts + 1e-9))))
+            return ((t_reset, self._reset_text(text, t_reset)), row)
+        return (((k1 - 1) * Ts, f"MuJoCo warning {text} between t = {k0 * Ts:.2f} and {k1 * Ts:.2f} s"), k1 - 1)
+
+    @staticmethod
+    def _reset_text(text: str, t_reset: float) -> str:
+        return (f"MuJoCo warning {text or 'none counted'} at t = {t_reset:.3f} s: the simulation went unstable "
+                f"(NaN, inf or huge value) and MuJoCo reset it")
+
+    def reset(self, t: float, plant_t: float):
+        """The crash of a row whose plant clock (``plant_t``) fell behind the loop's ``t``: MuJoCo reset."""
+        import mujoco
+
+        w = self.warn if self.warn is not None else ()
+        text = ", ".join(f"{mujoco.mjtWarning(i).name} × {int(c)}" for i, c in enumerate(w) if c)
+        return (t - plant_t, self._reset_text(text, t - plant_t))
 
 
 def _advance(plant, dt: float, link: Link | None, u_held, t0: float):

@@ -25,6 +25,7 @@ SCENARIO = Scenario(
     waypoints=PATH.waypoints,
     duration=PATH.duration,
     estimator=True,
+    sweep_to_failure=True,  # the serial variants fail from some latency on: that is the result (exit 0)
     summary_metrics=("position_rms_m", "position_max_m", "waypoints_reached", "saturation_fraction", "crashed",
                      "tracking_failed", "est_position_rms_m", "imu_held_steps", "wall_time_s"),
     variants=(
