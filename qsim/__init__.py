@@ -1,25 +1,44 @@
-"""qsim: a MuJoCo-based physics-validation testbed for quadrotor control and state estimation."""
+"""qsim: a MuJoCo-based physics-validation testbed for quadrotor control and state estimation.
 
-from qsim.params import ImuMount, QuadParams, RotorParams, VehicleParams, load_params
-from qsim.plant import AnalyticPlant, MujocoPlant, Plant, PlantState, make_plant
-from qsim.scenario import Scenario
+The names below are imported on first use (PEP 562), so ``import qsim`` and ``qsim --help`` / ``qsim list``
+do not import mujoco, numba, scipy or filterpy (``tests/unit/test_imports.py`` holds that).
+"""
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "QuadParams",
-    "VehicleParams",
-    "RotorParams",
-    "ImuMount",
-    "load_params",
-    "AnalyticPlant",
-    "MujocoPlant",
-    "Plant",
-    "PlantState",
-    "make_plant",
-    "Scenario",
-    "simulate",
-]
+# name -> module that defines it
+_LAZY = {
+    "QuadParams": "qsim.params",
+    "VehicleParams": "qsim.params",
+    "RotorParams": "qsim.params",
+    "ImuMount": "qsim.params",
+    "load_params": "qsim.params",
+    "AnalyticPlant": "qsim.plant",
+    "MujocoPlant": "qsim.plant",
+    "Plant": "qsim.plant",
+    "PlantState": "qsim.plant",
+    "make_plant": "qsim.plant",
+    "Scenario": "qsim.scenario",
+}
+
+__all__ = [*_LAZY, "simulate"]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'qsim' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *__all__})
 
 
 def simulate(scenario, *, seed: int = 0, **kwargs):

@@ -11,18 +11,16 @@ Two implementations with one interface (``x`` list of floats, ``P`` (6, 6) array
 ``update(y, r) -> (ν, S, NIS)``, ``snapshot()``/``restore()``):
 
 * :class:`AttitudeEKF`: the hot path, scalar state propagation and numpy only for the covariance;
-* :class:`FilterpyAttitudeEKF`: a ``filterpy.kalman.ExtendedKalmanFilter`` subclass, the reference the
+* :class:`FilterpyAttitudeEKF` (in ``qsim.estimation.reference``, which alone imports filterpy): a
+  ``filterpy.kalman.ExtendedKalmanFilter`` subclass, the reference the
   fast one is tested against (equal to ~1e-12).
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
-from qsim.numerics import MATH32, MATH64, wrap_pi
+from qsim.numerics import MATH32, MATH64
 
 __all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "block_update", "scalars"]
 
@@ -163,70 +161,9 @@ class AttitudeEKF:
         self.x, self.P = list(snap[0]), snap[1].copy()
 
 
-class FilterpyAttitudeEKF(ExtendedKalmanFilter):
-    """EKF1 as a ``filterpy`` ExtendedKalmanFilter: :meth:`predict_x` is the nonlinear f of eq. (49) and
-    sets the analytic Jacobian F and Q before filterpy propagates P; :meth:`update` goes through filterpy's
-    own Joseph-form update with C = [I 0] and a yaw-wrapping residual. Same interface as AttitudeEKF."""
+def __getattr__(name: str):  # the filterpy reference moved to qsim.estimation.reference (imports filterpy)
+    if name == "FilterpyAttitudeEKF":
+        from qsim.estimation.reference import FilterpyAttitudeEKF
 
-    dim = 6
-
-    def __init__(self, As, q_gyro: float, q_bias: float, x0, P0) -> None:
-        super().__init__(dim_x=6, dim_z=3)
-        self._As_m = np.asarray(As, dtype=float)
-        self.q_gyro, self.q_bias = float(q_gyro), float(q_bias)
-        self.x = np.array(x0, dtype=float).reshape(6, 1)
-        self.P = np.array(P0, dtype=float)
-        self._C = np.hstack([np.eye(3), np.zeros((3, 3))])
-
-    # filterpy keeps x as a (6, 1) column; the cascade reads a flat list
-    @property
-    def state(self) -> list[float]:
-        return self.x.ravel().tolist()
-
-    def predict_x(self, u=0) -> None:
-        gyro, T = u
-        x = self.x.ravel()
-        eta, b = x[:3], x[3:]
-        phi, th = eta[0], eta[1]
-        Rri = np.array([[1.0, math.sin(phi) * math.tan(th), math.cos(phi) * math.tan(th)],
-                        [0.0, math.cos(phi), -math.sin(phi)],
-                        [0.0, math.sin(phi) / math.cos(th), math.cos(phi) / math.cos(th)]])
-        w = self._As_m @ (np.asarray(gyro, float) - b)
-        p, q, r = w
-        sf, cf, ct, st = math.sin(phi), math.cos(phi), math.cos(th), math.sin(th)
-        J = np.array([[(cf * q - sf * r) * math.tan(th), (sf * q + cf * r) / ct**2, 0.0],
-                      [-sf * q - cf * r, 0.0, 0.0],
-                      [(cf * q - sf * r) / ct, (sf * q + cf * r) * st / ct**2, 0.0]])
-        M = Rri @ self._As_m
-        F = np.eye(6)
-        F[:3, :3] += T * J
-        F[:3, 3:] = -T * M
-        Bw = np.zeros((6, 6))
-        Bw[:3, :3] = T * M
-        Bw[3:, 3:] = T * np.eye(3)
-        Rw = np.diag([self.q_gyro] * 3 + [self.q_bias] * 3)
-        self.F = F
-        self.Q = Bw @ Rw @ Bw.T
-        self.x = np.concatenate([eta + T * Rri @ w, b]).reshape(6, 1)
-
-    @staticmethod
-    def _residual(z, hx):
-        d = z - hx
-        d[2, 0] = wrap_pi(float(d[2, 0]))
-        return d
-
-    def update(self, y, r: float):  # type: ignore[override]
-        z = np.asarray(y, dtype=float).reshape(3, 1)
-        C = self._C
-        super().update(z, lambda x: C, lambda x: C @ x, R=np.eye(3) * r, residual=self._residual)
-        nu = self.y.ravel()
-        return nu, self.S, float(nu @ self.SI @ nu)
-
-    def predict(self, u, T: float) -> None:  # type: ignore[override]
-        super().predict(u=(u, T))
-
-    def snapshot(self):
-        return (self.x.copy(), self.P.copy())
-
-    def restore(self, snap) -> None:
-        self.x, self.P = snap[0].copy(), snap[1].copy()
+        return FilterpyAttitudeEKF
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -24,9 +24,9 @@ from typing import NamedTuple
 import numpy as np
 
 from qsim.estimation import _kernels
-from qsim.estimation.attitude import AttitudeEKF, FilterpyAttitudeEKF, scalars
+from qsim.estimation.attitude import AttitudeEKF, scalars
 from qsim.estimation.config import EstimatorConfig
-from qsim.estimation.position import FilterpyPositionEKF, PositionEKF, coupling_block
+from qsim.estimation.position import PositionEKF, coupling_block
 from qsim.estimation.transform import accel_transform
 from qsim.numerics import MATH32, MATH64
 from qsim.params import QuadParams
@@ -167,7 +167,9 @@ class CascadeEstimator:
                                     P2, dtype=dt)
         elif self._f32:
             raise ValueError("estimator.impl: 'filterpy' runs in float64 only; use 'fast' with precision float32")
-        else:
+        else:  # the reference: the only path that imports filterpy (and with it scipy.stats)
+            from qsim.estimation.reference import FilterpyAttitudeEKF, FilterpyPositionEKF
+
             self.ekf1 = FilterpyAttitudeEKF(As, c.gyro_noise_std**2, c.gyro_bias_walk_std**2, x1, P1)
             self.ekf2 = FilterpyPositionEKF(As, c.accel_noise_std**2, c.accel_bias_walk_std**2,
                                             c.position_walk_std**2, x2, P2)

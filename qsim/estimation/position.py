@@ -21,7 +21,6 @@ error. Without it (the paper's EKF2) the filter is overconfident by orders of ma
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from qsim.estimation.attitude import block_update, scalars
 from qsim.numerics import MATH64
@@ -150,57 +149,9 @@ class PositionEKF:
         self.x, self.P = list(snap[0]), snap[1].copy()
 
 
-class FilterpyPositionEKF(ExtendedKalmanFilter):
-    """EKF2 as a ``filterpy`` ExtendedKalmanFilter (linear time-varying: F and Q rebuilt each prediction,
-    the measurement Jacobian is C = [0 0 I]). Same interface as :class:`PositionEKF`."""
+def __getattr__(name: str):  # the filterpy reference moved to qsim.estimation.reference (imports filterpy)
+    if name == "FilterpyPositionEKF":
+        from qsim.estimation.reference import FilterpyPositionEKF
 
-    dim = 9
-
-    def __init__(self, As, q_acc: float, q_bias: float, q_pos: float, x0, P0) -> None:
-        super().__init__(dim_x=9, dim_z=3)
-        self._As_m = np.asarray(As, dtype=float)
-        self.q = (float(q_acc), float(q_bias), float(q_pos))
-        self.x = np.array(x0, dtype=float).reshape(9, 1)
-        self.P = np.array(P0, dtype=float)
-        self._C = np.hstack([np.zeros((3, 6)), np.eye(3)])
-
-    @property
-    def state(self) -> list[float]:
-        return self.x.ravel().tolist()
-
-    def predict_x(self, u=0) -> None:
-        a_t, w, Rt, T, Q_extra = u
-        wx, wy, wz = w
-        W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
-        F = np.eye(9)
-        F[:3, :3] -= T * W
-        F[:3, 3:6] = -T * self._As_m
-        F[6:, :3] = T * np.asarray(Rt, float).reshape(3, 3)
-        Bw = np.zeros((9, 9))
-        Bw[:3, :3] = T * self._As_m
-        Bw[3:6, 3:6] = T * np.eye(3)
-        Bw[6:, 6:] = T * np.eye(3)
-        qa, qb, qp = self.q
-        Q = Bw @ np.diag([qa] * 3 + [qb] * 3 + [qp] * 3) @ Bw.T
-        if Q_extra is not None:
-            Q[:3, :3] += np.asarray(Q_extra)
-        self.F, self.Q = F, Q
-        Bu = np.zeros((9, 1))
-        Bu[:3, 0] = T * np.asarray(a_t, float)
-        self.x = F @ self.x + Bu
-
-    def predict(self, a_t, w, Rt, T: float, Q_extra: np.ndarray | None = None) -> None:  # type: ignore[override]
-        super().predict(u=(a_t, w, Rt, T, Q_extra))
-
-    def update(self, y, r: float):  # type: ignore[override]
-        z = np.asarray(y, dtype=float).reshape(3, 1)
-        C = self._C
-        super().update(z, lambda x: C, lambda x: C @ x, R=np.eye(3) * r)
-        nu = self.y.ravel()
-        return nu, self.S, float(nu @ self.SI @ nu)
-
-    def snapshot(self):
-        return (self.x.copy(), self.P.copy())
-
-    def restore(self, snap) -> None:
-        self.x, self.P = snap[0].copy(), snap[1].copy()
+        return FilterpyPositionEKF
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,16 +1,46 @@
-"""Plants: the paper's analytic model and the MuJoCo multibody vehicle, behind one interface."""
+"""Plants: the paper's analytic model and the MuJoCo multibody vehicle, behind one interface.
 
-from qsim.plant.analytic import AnalyticPlant, full_dynamics, simplified_dynamics
-from qsim.plant.base import Plant, PlantState
-from qsim.plant.mujoco_plant import MujocoPlant
+The plant classes are imported on first use (PEP 562): ``qsim.plant.base`` (PlantState, used by the
+sensors and by scenario validation) loads without mujoco or numba.
+"""
+
+from __future__ import annotations
+
+import importlib
 
 __all__ = ["AnalyticPlant", "MujocoPlant", "Plant", "PlantState", "full_dynamics", "simplified_dynamics", "make_plant"]
 
+_LAZY = {
+    "AnalyticPlant": "qsim.plant.analytic",
+    "full_dynamics": "qsim.plant.analytic",
+    "simplified_dynamics": "qsim.plant.analytic",
+    "Plant": "qsim.plant.base",
+    "PlantState": "qsim.plant.base",
+    "MujocoPlant": "qsim.plant.mujoco_plant",
+}
 
-def make_plant(kind: str, params=None, dt: float = 1e-3, **kwargs) -> Plant:
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'qsim.plant' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *__all__})
+
+
+def make_plant(kind: str, params=None, dt: float = 1e-3, **kwargs):
     """``kind`` is ``"mujoco"`` or ``"analytic"``."""
     if kind == "mujoco":
+        from qsim.plant.mujoco_plant import MujocoPlant
+
         return MujocoPlant(params, dt, **kwargs)
     if kind == "analytic":
+        from qsim.plant.analytic import AnalyticPlant
+
         return AnalyticPlant(params, dt, **kwargs)
     raise ValueError(f"plant: expected 'mujoco' or 'analytic', got {kind!r}")

@@ -30,7 +30,6 @@ import numpy as np
 from qsim.params import ImuMount
 from qsim.plant.base import PlantState
 from qsim.rotations import R_t
-from qsim.sensors import _kernels as _k
 from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, in_outage, register,
 )
@@ -81,9 +80,14 @@ class Imu:
         self._wg, self._wa = self._T * c.gyro_bias_walk_std, self._T * c.accel_bias_walk_std
         self._drop_z = dropout_threshold(c.dropout_prob)
         self._noise = NormalBlock(13)  # 3 gyro, 3 accel, 3 + 3 bias steps, 1 dropout draw
-        # biases, noise scales and the last readings in one array (see qsim/sensors/_kernels.py)
+        # biases, noise scales and the last readings in one array (see qsim/sensors/_kernels.py); the kernels
+        # module (numba) is imported here, not with the config, so scenario validation stays light
+        from qsim.sensors import _kernels as _k
+
         self._b = np.zeros(_k.NB)
         self._b[_k.B_SG:_k.B_WA + 1] = (self._sg, self._sa, self._wg, self._wa)
+        self._out = slice(_k.B_OUT, _k.B_OUT + 6)
+        self._sample = _k.imu_sample
         _k.warm()
         self._plant_data = None
         self._no_gyro = np.zeros(3)
@@ -153,8 +157,8 @@ class Imu:
             gyro, adr = self._no_gyro, 0  # no sample: the biases still step
         else:
             gyro, adr = np.array(self.ideal(state)[0:3]), 0
-        code = _k.imu_sample(gyro, adr, state.specific_force_S, nz, i, self._b, self._drop_z, blocked)
+        code = self._sample(gyro, adr, state.specific_force_S, nz, i, self._b, self._drop_z, blocked)
         if not code:
             return None
-        vals = tuple(self._b[_k.B_OUT:_k.B_OUT + 6].tolist())
+        vals = tuple(self._b[self._out].tolist())
         return _new(Measurement, (t, t + self.latency_s, "imu", vals, code == 1))

@@ -1,0 +1,81 @@
+"""What the light commands import: ``qsim --help``, ``qsim list``, ``qsim run --help`` and argument errors load
+none of filterpy, scipy, numba, matplotlib, rerun or mujoco; a run imports neither filterpy nor scipy.stats.
+
+Each case runs in a fresh interpreter (``sys.modules`` of this pytest process is full of everything) and
+reports the top-level packages it ended up with.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# the packages a light command must not load (numpy is allowed: scenario validation uses it)
+HEAVY = ("filterpy", "scipy", "numba", "llvmlite", "matplotlib", "rerun", "mujoco", "tqdm", "dask", "pyarrow")
+
+_PROBE = r"""
+import contextlib, io, json, sys
+from qsim.cli import main
+code = None
+with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    try:
+        code = main(sys.argv[1:])
+    except SystemExit as exc:
+        code = exc.code
+print(json.dumps({"code": code, "modules": sorted(sys.modules)}))
+"""
+
+
+def _modules_after(*argv: str) -> tuple[int, set[str]]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", _PROBE, *argv], capture_output=True, text=True, env=env,
+                         cwd=ROOT, timeout=300)
+    assert out.returncode == 0, f"probe for {argv} failed: {out.stderr[-2000:]}"
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    return res["code"], set(res["modules"])
+
+
+@pytest.mark.parametrize("argv, code", [
+    (("list",), 0),
+    (("--help",), 0),
+    (("run", "--help"), 0),
+    (("sweep", "--help"), 0),
+    (("run", "no_such_scenario"), 2),
+    (("run", "point", "--set", "no_such_key=1"), 2),
+    (("run", "point", "--duration", "-1"), 2),
+])
+def test_light_commands_import_no_heavy_package(argv, code):
+    got, modules = _modules_after(*argv)
+    assert got == code, f"qsim {' '.join(argv)}: exit code {got}, expected {code}"
+    heavy = sorted({m.split(".")[0] for m in modules} & set(HEAVY))
+    assert not heavy, f"qsim {' '.join(argv)} imported {heavy} (expected none of {HEAVY})"
+
+
+def test_import_qsim_is_light_and_names_resolve_lazily():
+    probe = ("import sys, json, qsim; before = sorted(sys.modules); s = qsim.Scenario; "
+             "print(json.dumps([before, s.__module__]))")
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, cwd=ROOT,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, where = json.loads(out.stdout)
+    heavy = sorted({m.split(".")[0] for m in before} & set(HEAVY + ("numpy",)))
+    assert not heavy, f"import qsim imported {heavy}"
+    assert where == "qsim.scenario", f"qsim.Scenario resolved to a class from {where!r}"
+
+
+def test_a_run_with_the_estimator_imports_neither_filterpy_nor_scipy_stats(tmp_path):
+    """The default run path (estimator on, compiled kernels) flies without the filterpy reference."""
+    got, modules = _modules_after("run", "point", "--estimator", "on", "--duration", "0.2", "--quiet")
+    assert got == 0, f"qsim run point exited {got}"
+    bad = sorted(m for m in modules if m.split(".")[0] in ("filterpy", "matplotlib", "rerun")
+                 or m.startswith("scipy.stats"))
+    assert not bad, f"qsim run point imported {bad[:10]}"
+    assert "numba" in modules and "mujoco" in modules, "the probe did not run the compiled MuJoCo loop"
