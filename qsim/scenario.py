@@ -52,7 +52,8 @@ class Scenario:
         controller_settings: :class:`~qsim.control.ControllerConfig` options (keys
             ``controller_settings.FIELD``): ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
             ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
-            ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2).
+            ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
+            ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
         params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
         param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
         controller_param_overrides: overrides of the controller's nominal model on top of the plant's.
@@ -272,19 +273,27 @@ class Scenario:
         """The validated :class:`~qsim.control.ControllerConfig` of this scenario."""
         from qsim.control import ControllerConfig, ControllerGains
 
-        kw, gains = {}, {}
+        kw, gains, yaw = {}, {}, None
         for key, value in self.controller_settings.items():
-            if key.startswith("gains."):
+            if key == "yaw_gains":
+                yaw = _finite_tuple("controller_settings.yaw_gains", value, 2)
+            elif key.startswith("gains."):
                 gains[key[len("gains."):]] = value
             elif key in _CONTROLLER_SETTINGS:
                 kw[key] = value
             else:
                 raise ValueError(f"controller_settings: unknown key {key!r}, expected one of "
-                                 f"{', '.join(_CONTROLLER_SETTINGS)} or gains.FIELD")
+                                 f"{', '.join(_CONTROLLER_SETTINGS)}, yaw_gains or gains.FIELD")
         names = [f.name for f in fields(ControllerGains)]
         for key in gains:
             if key not in names:
                 raise ValueError(f"controller_settings: unknown gain {key!r}, expected one of {', '.join(names)}")
+        if yaw is not None:
+            if "A_eta1" in gains or "A_eta2" in gains:
+                raise ValueError("controller_settings.yaw_gains: expected either yaw_gains or gains.A_eta1/A_eta2, "
+                                 "got both")
+            g0 = ControllerGains()
+            gains["A_eta1"], gains["A_eta2"] = (*g0.A_eta1[:2], yaw[0]), (*g0.A_eta2[:2], yaw[1])
         return ControllerConfig(variant=self.controller, Ts=self.control_dt,
                                 tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
                                 gains=ControllerGains(**gains), **kw)

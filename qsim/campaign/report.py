@@ -187,12 +187,14 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
             ax.legend(fontsize=8)
         else:
             d0 = spec.dimensions[0]
-            xs_all = [v for v in dict.fromkeys(d0.values)]
+            xs_all = list({repr(v): v for v in d0.values}.values())  # unique, in order (lists too)
             numeric = all(_is_number(v) for v in xs_all)
             pos = (lambda v: float(v)) if numeric else (lambda v, _i={repr(v): i for i, v in enumerate(xs_all)}: _i[repr(v)])
             groups: dict[tuple, list] = {}
             for p in spec.points:
-                groups.setdefault(tuple(p.values[1:]), []).append(p)
+                # list values (e.g. controller_settings.yaw_gains) as tuples, so they can key a group
+                gkey = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in p.values[1:])
+                groups.setdefault(gkey, []).append(p)
             recs = {rec["point"]: rec for rec in summary if rec["metric"] == m}
             for gi, (gkey, pts) in enumerate(groups.items()):
                 color = f"C{gi % 10}"

@@ -104,3 +104,19 @@ def test_the_paper_law_diverges_only_above_a_reaction_gain():
     assert max(react) < 1, react
     coh = load_params("coherent")
     assert abs(dominant_eigenvalue(coh, yaw_gains=(2.0, 1.5))) < 1
+
+
+@pytest.mark.slow
+def test_stability_map_campaign_agrees_with_the_predicted_boundary(tmp_path):
+    """campaigns/yaw_stability.toml: 60 MuJoCo runs over d × yaw gains; every outcome (flies / diverges)
+    on the side of the boundary |λ| = 1 the linear model puts it (the script exits 1 on a disagreement)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "campaigns" / "yaw_stability_map.py"
+    spec = importlib.util.spec_from_file_location("yaw_stability_map", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    fig = tmp_path / "map.png"
+    assert mod.main(["--out", str(tmp_path / "ys"), "--workers", "1", "--figure", str(fig)]) == 0
+    assert fig.stat().st_size > 10_000
