@@ -98,7 +98,7 @@ def wxyz_to_xyzw(q) -> np.ndarray:
 def quat_xyzw_from_rpy(rpy: np.ndarray) -> np.ndarray:
     """(n, 3) Z-Y-X angles (Φ, Θ, Ψ) [rad] → (n, 4) unit quaternions of R_t in rerun's (x, y, z, w) order.
 
-    The vectorised form of :func:`qsim.rotations.quat_from_rpy` (which returns (w, x, y, z)).
+    The vectorised form of :func:`qsim.kinematics.quat_from_rpy` (which returns (w, x, y, z)).
     """
     rpy = np.asarray(rpy, dtype=float)
     h = 0.5 * rpy

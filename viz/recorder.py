@@ -303,7 +303,7 @@ class RerunRecorder:
         caps = [g for g in frame if g.kind == "capsule"]
         if caps:
             # rerun's capsule runs from its translation along its local +z; MuJoCo's is centred on pos
-            from qsim.rotations import R_from_quat
+            from qsim.kinematics import R_from_quat
 
             ends = [np.asarray(g.pos_B) - R_from_quat(g.quat_wxyz)[:, 2] * g.size[1] for g in caps]
             rec.log(p + L.FRAME_GEOMS + "/capsules", rr.Capsules3D(

@@ -23,11 +23,11 @@ Gyroscopic term: h = s_g I_r Σ s_i Ω_i e₃ with the measured rotor speeds, s_
 the analytic plant's ``gyro`` option.
 
 The controller's :class:`~qsim.params.QuadParams` is its own nominal model; it may differ from the
-plant's. :meth:`Backstepping.compute` and the law's methods are pure scalar ``math`` on Python floats
-(numpy scalars work but are about 2x slower; use :meth:`ControlInput.from_plant_state`); they are the
-reference. In float64 :meth:`Backstepping.step` runs the same law as one compiled call
-(``qsim/control/_kernels.py``, bit-identical, ≈ 1.2 µs instead of ≈ 5 µs), and
-:func:`qsim.control.fused.make_fused_step` runs the reference filter and the controller of a sample in one.
+plant's. The equations are the compiled functions of :mod:`qsim.control.law` (one per equation); the methods
+``position_law``, ``attitude_law``, ``allocate`` and ``rotor_law`` call them, and :meth:`Backstepping.step` is
+one call of ``law.step``, which chains the same functions. A subclass (or a class-level monkeypatch) that
+overrides one of the four methods makes :meth:`~Backstepping.step` chain the methods in Python instead, so the
+override flies in ``qsim run``; an edit of ``law.py`` changes both.
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from qsim.control import _kernels
-from qsim.numerics import MATH32, MATH64
+from qsim import _jit
+from qsim.control import law
 from qsim.params import QuadParams
 
 __all__ = [
@@ -56,9 +56,9 @@ __all__ = [
 # Same meaning as qsim.plant.analytic.GYRO_SIGNS (a unit test keeps them equal): h = sign · I_r Σ s_i Ω_i e₃.
 GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
 VARIANTS = ("full", "simplified")
-IMPLS = ("fast", "python")
 _new_tuple = tuple.__new__
-_S_CNT = _kernels.S_CNT
+_LAWS = ("position_law", "attitude_law", "allocate", "rotor_law")
+_STOCK = {name: getattr(law, name) for name in _LAWS + ("step",)}  # to see a monkeypatched law module
 
 
 def _gain(default: tuple[float, ...], doc: str):
@@ -108,9 +108,8 @@ class ControllerConfig:
         acc_feedforward: use the reference accelerations ξ̈_d and Ψ̈_d. None (default) means True for
             ``full`` and False for ``simplified`` (the "further simplification" after (39)). The
             simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
-        precision: ``"float64"`` (Python floats; compiled :meth:`Backstepping.step`) or ``"float32"``:
-            inputs, constants and every operation of the law in numpy float32 (Section 8 of the paper; on
-            the Python path, about 5x slower than the Python float64 law).
+        precision: ``"float64"`` or ``"float32"``: inputs, constants and every operation of the law in
+            float32 (Section 8 of the paper), the float32 specialisation of the same compiled functions.
     """
 
     variant: str = "full"
@@ -213,17 +212,11 @@ class Backstepping:
     """The backstepping controller with its nominal model ``params``.
 
     :meth:`compute` is side-effect free; :meth:`step` wraps it, keeps Ω_d of the previous sample for
-    the backward difference Ω̇_d and counts the flags.
-
-    ``impl``: ``"fast"`` (default): :meth:`step` in float64 is one call of the compiled kernel (compiled or
-    loaded from numba's cache here, at construction); ``"python"``: the law's methods (always so in float32
-    or without numba). Both give the same bits.
+    the backward difference Ω̇_d and counts the flags. The laws are :mod:`qsim.control.law`'s functions
+    (see the module docstring for overriding them).
     """
 
-    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig(), *,
-                 impl: str = "fast") -> None:
-        if impl not in IMPLS:
-            raise ValueError(f"Backstepping: impl expected one of {', '.join(IMPLS)}, got {impl!r}")
+    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig()) -> None:
         if not isinstance(params, QuadParams):
             raise ValueError(f"Backstepping: params expected a QuadParams, got {type(params).__name__}")
         if not isinstance(config, ControllerConfig):
@@ -239,37 +232,42 @@ class Backstepping:
         kd = [a1 + a2 for a1, a2 in zip(gn.A_xi1, gn.A_xi2)]  # A_ξ1 + A_ξ2
         ka = [1.0 + a1 * a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]  # eq. (38)
         kb = [a1 + a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]
-        self._full = config.variant == "full"
-        self._ff = self._full if config.acc_feedforward is None else config.acc_feedforward
-        cp = (v.m, v.g, *v.Kt, *kp, *kd, math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g)
-        ca = (v.Ix, v.Iy, v.Iz, *v.Kr, GYRO_SIGNS[config.gyro] * r.Ir, *ka, *kb)
-        cr = (r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u, *self.kappa, 1.0 / config.Ts, r.u_min, r.u_max)
-        mix = (1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b))
+        full = config.variant == "full"
+        ff = full if config.acc_feedforward is None else config.acc_feedforward
         self._f32 = config.precision == "float32"
-        if self._f32:  # every constant a numpy float32 scalar; NumPy ≥ 2 keeps float32 ⊕ Python float in float32
-            cp, ca, cr, mix = (tuple(np.float32(c) for c in group) for group in (cp, ca, cr, mix))
-            self._math, self._zero = MATH32, np.float32(0.0)
-        else:
-            self._math, self._zero = MATH64, 0.0
-        self._cp, self._ca, self._cr, self._mix = cp, ca, cr, mix
-        # constants and state of the compiled step (qsim/control/_kernels.py); the counters live here for both paths
-        self._w = np.zeros(_kernels.SIZE)
-        self._w[: _kernels.N_CONST] = (*cp, *ca, *cr, *mix, float(self._full), float(self._ff))
-        self._kern = None
-        if impl == "fast" and not self._f32 and _kernels.AVAILABLE:
-            self._kern = _kernels.compiled("step")  # compiled or loaded from the cache here, not in the first step
+        self._num = np.float32 if self._f32 else float
+        # constants (layout law.C_*) and the step's state, in the controller's precision; counters in float64
+        self._w = w = np.zeros(law.SIZE, dtype=np.float32 if self._f32 else np.float64)
+        w[law.C_M], w[law.C_G] = v.m, v.g
+        w[law.C_KT:law.C_KT + 3], w[law.C_KP:law.C_KP + 3], w[law.C_KD:law.C_KD + 3] = v.Kt, kp, kd
+        w[law.C_SMAX], w[law.C_FMIN] = math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g
+        w[law.C_I:law.C_I + 3], w[law.C_KR:law.C_KR + 3] = (v.Ix, v.Iy, v.Iz), v.Kr
+        w[law.C_HIR] = GYRO_SIGNS[config.gyro] * r.Ir
+        w[law.C_KA:law.C_KA + 3], w[law.C_KB:law.C_KB + 3] = ka, kb
+        w[law.C_K0], w[law.C_K1], w[law.C_K2], w[law.C_IKU] = r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u
+        w[law.C_KAP:law.C_KAP + 4], w[law.C_ITS] = self.kappa, 1.0 / config.Ts
+        w[law.C_UMIN], w[law.C_UMAX] = r.u_min, r.u_max
+        w[law.C_I2LB], w[law.C_I4D], w[law.C_I4B] = 1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b)
+        w[law.C_FULL], w[law.C_FF] = float(full), float(ff)
+        self._n = np.zeros(law.N_COUNT)
+        stock = (all(getattr(type(self), name) is _METHODS[name] for name in _LAWS)
+                 and all(getattr(law, name) is f for name, f in _STOCK.items()))
+        # compiled or loaded from the cache here, not in the first step
+        self._kern = _jit.entry(law.step, step_signature(w.dtype)) if stock else None
         self.reset()
 
     def reset(self) -> None:
         """Forget Ω_d of the previous sample and the held loop outputs, and zero the counters."""
-        self._w[_kernels.N_CONST:] = 0.0
+        self._w[law.N_CONST:] = 0.0
+        self._n[:] = 0.0
         self._odp: tuple[float, float, float, float] | None = None
-        self._pos: PositionOutput | None = None  # held position-loop outputs (multi-rate)
-        self._T: tuple | None = None  # held attitude-loop torques
+        self._pos: PositionOutput | None = None  # held position-loop outputs (multi-rate), composed path
+        self._T: tuple | None = None  # held attitude-loop torques, composed path
 
     @property
     def impl(self) -> str:
-        """``"fast"`` when :meth:`step` runs the compiled kernel, else ``"python"`` (float32, or no numba)."""
+        """``"fast"`` when :meth:`step` is one call of ``law.step``, ``"python"`` when it chains overridden
+        methods."""
         return "python" if self._kern is None else "fast"
 
     @property
@@ -280,7 +278,7 @@ class Backstepping:
     @omega_d_prev.setter
     def omega_d_prev(self, value) -> None:
         self._odp = None if value is None else tuple(value)
-        w, i = self._w, _kernels.S_PREV
+        w, i = self._w, law.S_PREV
         if value is None:
             w[i:i + 5] = 0.0
         else:
@@ -290,235 +288,107 @@ class Backstepping:
     @property
     def steps(self) -> int:
         """Number of :meth:`step` calls since the last reset."""
-        return int(self._w[_S_CNT])
+        return int(self._n[law.N_STEPS])
 
     @property
     def tilt_limited_count(self) -> int:
         """Position-loop runs whose Φ_d or Θ_d was clipped to the tilt limit."""
-        return int(self._w[_S_CNT + 1])
+        return int(self._n[law.N_TILT])
 
     @property
     def lift_clamped_count(self) -> int:
         """Position-loop runs whose lift was clamped to the minimum."""
-        return int(self._w[_S_CNT + 2])
+        return int(self._n[law.N_LIFT])
 
     @property
     def saturated_samples(self) -> int:
         """Samples with at least one motor voltage clipped."""
-        return int(self._w[_S_CNT + 3])
+        return int(self._n[law.N_SAT])
 
     @property
     def saturated_count(self) -> list[int]:
         """Per motor: samples whose voltage was clipped."""
-        return [int(v) for v in self._w[_S_CNT + 4:_S_CNT + 8]]
+        return [int(v) for v in self._n[law.N_SAT_MOTOR:law.N_SAT_MOTOR + 4]]
 
     def allocate(self, T, f: float) -> tuple[float, float, float, float]:
-        """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: corrected eq. (42), the exact
-        inverse of (8) (E15: last column (4b)⁻¹, not (4d)⁻¹). Not clipped."""
-        i2lb, i4d, i4b = self._mix
-        T1, T2, T3 = T
-        fb = f * i4b
-        return (
-            fb - T2 * i2lb - T3 * i4d,
-            fb - T1 * i2lb + T3 * i4d,
-            fb + T2 * i2lb - T3 * i4d,
-            fb + T1 * i2lb + T3 * i4d,
-        )
+        """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: ``law.allocate``, eq. (42) (E15)."""
+        v = self._num
+        return law.allocate(self._w, v(T[0]), v(T[1]), v(T[2]), v(f))
 
     def compute(self, x: ControlInput, ref: Reference, omega_d_prev=None) -> Command:
         """One sample of the control law (all three loops). ``omega_d_prev``: Ω_d (4,) of the previous
         sample, or None at the first sample (then Ω̇_d = 0)."""
-        if self._f32:
-            x, ref = self._cast(x, ref)
         pos = self.position_law(x, ref)
         T = self.attitude_law(x, ref, pos)
         return self.rotor_law(x, pos, T, omega_d_prev)
 
-    @staticmethod
-    def _cast(x: ControlInput, ref: Reference) -> tuple[ControlInput, Reference]:
-        """Inputs as numpy float32 (precision float32): measurements and references enter the law
-        rounded to single precision, as on the embedded target."""
-        f32 = np.float32
-        x = ControlInput(*(tuple(f32(v) for v in part) for part in x))
-        ref = Reference(tuple(f32(v) for v in ref.pos), tuple(f32(v) for v in ref.vel), tuple(f32(v) for v in ref.acc),
-                        f32(ref.yaw), f32(ref.yaw_rate), f32(ref.yaw_acc))
-        return x, ref
-
     def position_law(self, x: ControlInput, ref: Reference) -> PositionOutput:
-        """Position loop: eq. (28) and the lift and roll/pitch references (33)-(35)."""
-        m, g, ktx, kty, ktz, kpx, kpy, kpz, kdx, kdy, kdz, s_max, f_min = self._cp
-        M = self._math
-        px, py, pz = x.position_W
-        vx, vy, vz = x.velocity_W
-        phi, th, psi = x.rpy
-        xd, yd, zd = ref.pos
-        vxd, vyd, vzd = ref.vel
-        cf, sf = M.cos(phi), M.sin(phi)
-        ct, st = M.cos(th), M.sin(th)
-        cp, sp = M.cos(psi), M.sin(psi)
-
-        # Position law, eq. (28): ν = ξ̈_d − f_ξ + (I₃ + A_ξ2A_ξ1) q_ξ1 + (A_ξ1 + A_ξ2) q̇_ξ1 (E10-E12)
-        nux = kpx * (xd - px) + kdx * (vxd - vx)
-        nuy = kpy * (yd - py) + kdy * (vyd - vy)
-        nuz = kpz * (zd - pz) + kdz * (vzd - vz) + g
-        if self._ff:
-            axd, ayd, azd = ref.acc
-            nux += axd
-            nuy += ayd
-            nuz += azd
-        if self._full:
-            # −f_ξ − G = (1/m) R_t K_t R_tᵀ ξ̇, eq. (16)
-            r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
-            r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
-            r20, r21, r22 = -st, sf * ct, cf * ct
-            dx = ktx * (r00 * vx + r10 * vy + r20 * vz) / m
-            dy = kty * (r01 * vx + r11 * vy + r21 * vz) / m
-            dz = ktz * (r02 * vx + r12 * vy + r22 * vz) / m
-            nux += r00 * dx + r01 * dy + r02 * dz
-            nuy += r10 * dx + r11 * dy + r12 * dz
-            nuz += r20 * dx + r21 * dy + r22 * dz
-
-        # Lift and roll/pitch references, eq. (33)-(35); C_Φd in (35) per E14, Ψ the current yaw
-        den = cf * ct
-        f = m * nuz / den if den > 1e-9 else -1.0
-        lift_clamped = not f >= f_min  # also catches NaN
-        if lift_clamped:
-            f = f_min
-        ux = m * nux / f
-        uy = m * nuy / f
-        tilt_limited = False
-        s = sp * ux - cp * uy
-        if s > s_max:
-            s, tilt_limited = s_max, True
-        elif s < -s_max:
-            s, tilt_limited = -s_max, True
-        phid = M.asin(s)
-        s = (cp * ux + sp * uy) / M.cos(phid)
-        if s > s_max:
-            s, tilt_limited = s_max, True
-        elif s < -s_max:
-            s, tilt_limited = -s_max, True
-        thd = M.asin(s)
-        return PositionOutput(f, phid, thd, ref.yaw, ref.yaw_rate, ref.yaw_acc, tilt_limited, lift_clamped)
+        """Position loop: ``law.position_law``, eq. (28) and the lift and roll/pitch references (33)-(35)."""
+        v = self._num
+        f, phid, thd, tilt, lift = law.position_law(
+            self._w, *(v(a) for a in x.position_W), *(v(a) for a in x.velocity_W), *(v(a) for a in x.rpy),
+            *(v(a) for a in ref.pos), *(v(a) for a in ref.vel), *(v(a) for a in ref.acc))
+        return PositionOutput(f, phid, thd, v(ref.yaw), v(ref.yaw_rate), v(ref.yaw_acc), bool(tilt), bool(lift))
 
     def attitude_law(self, x: ControlInput, ref: Reference, pos: PositionOutput) -> tuple:
-        """Attitude loop, eq. (38) (``full``) or (39) (``simplified``): torques (T₁, T₂, T₃) [N m] for the
-        references of ``pos`` (its Ψ_d, Ψ̇_d, Ψ̈_d; ``ref`` is not used, kept for symmetry)."""
-        Ix, Iy, Iz, krx, kry, krz, hIr, ka1, ka2, ka3, kb1, kb2, kb3 = self._ca
-        M = self._math
-        phi, th, psi = x.rpy
-        dphi, dth, dpsi = x.rpy_rate
-        o1, o2, o3, o4 = x.rotor_speeds
-        phid, thd, psid = pos.phi_d, pos.theta_d, pos.psi_d
-        # e = η̈_d + (I₃ + A_η2A_η1) q_η1 + (A_η1 + A_η2) q̇_η1; η̇_d = η̈_d = 0 for roll and pitch (§0.5);
-        # yaw error not wrapped
-        e1 = ka1 * (phid - phi) - kb1 * dphi
-        e2 = ka2 * (thd - th) - kb2 * dth
-        e3 = ka3 * (psid - psi) + kb3 * (pos.yaw_rate - dpsi)
-        if self._ff:
-            e3 += pos.yaw_acc
-        hz = hIr * (o1 - o2 + o3 - o4)  # h = ±I_r Σ s_i Ω_i e₃ (E6, E8)
-        if self._full:
-            cf, sf = M.cos(phi), M.sin(phi)
-            ct, st = M.cos(th), M.sin(th)
-            # I R_r f_η = −I Ṙ_r η̇ − K_r R_r η̇ − (R_r η̇) × (I R_r η̇ + h), eq. (17) with E2, E8
-            wx = dphi - st * dpsi
-            wy = cf * dth + sf * ct * dpsi
-            wz = -sf * dth + cf * ct * dpsi
-            cx = -ct * dth * dpsi
-            cy = -sf * dphi * dth + (cf * ct * dphi - sf * st * dth) * dpsi
-            cz = -cf * dphi * dth + (-sf * ct * dphi - cf * st * dth) * dpsi
-            Lx, Ly, Lz = Ix * wx, Iy * wy, Iz * wz + hz
-            # T = I R_r (e − f_η) = I (R_r e + Ṙ_r η̇) + K_r ω + ω × (I ω + h),  ω = R_r η̇
-            T1 = Ix * (e1 - st * e3 + cx) + krx * wx + (wy * Lz - wz * Ly)
-            T2 = Iy * (cf * e2 + sf * ct * e3 + cy) + kry * wy + (wz * Lx - wx * Lz)
-            T3 = Iz * (-sf * e2 + cf * ct * e3 + cz) + krz * wz + (wx * Ly - wy * Lx)
-        else:
-            # eq. (39): T = I (e − f_η) = I e + η̇ × (I η̇ + h)
-            Lx, Ly, Lz = Ix * dphi, Iy * dth, Iz * dpsi + hz
-            T1 = Ix * e1 + (dth * Lz - dpsi * Ly)
-            T2 = Iy * e2 + (dpsi * Lx - dphi * Lz)
-            T3 = Iz * e3 + (dphi * Ly - dth * Lx)
-        return (T1, T2, T3)
+        """Attitude loop: ``law.attitude_law``, eq. (38) (``full``) or (39) (``simplified``): torques
+        (T₁, T₂, T₃) [N m] for the references of ``pos`` (``ref`` is not used, kept for symmetry)."""
+        v = self._num
+        return law.attitude_law(self._w, *(v(a) for a in x.rpy), *(v(a) for a in x.rpy_rate),
+                                *(v(a) for a in x.rotor_speeds), v(pos.phi_d), v(pos.theta_d), v(pos.psi_d),
+                                v(pos.yaw_rate), v(pos.yaw_acc))
 
     def rotor_law(self, x: ControlInput, pos: PositionOutput, T, omega_d_prev, Ts: float | None = None) -> Command:
-        """Allocation (42) corrected (E15) and the rotor loop (40) solved for u (E17). ``Ts``: the rotor
-        loop's period for Ω̇_d (default ``config.Ts``)."""
-        k0, k1, k2, iku, kap1, kap2, kap3, kap4, iTs, u_min, u_max = self._cr
-        if Ts is not None:
-            iTs = 1.0 / Ts
-        M = self._math
-        o1, o2, o3, o4 = x.rotor_speeds
-        T1, T2, T3 = T
-        # Allocation, corrected eq. (42) (E15); clip Ω² at 0 before the square root
+        """:meth:`allocate` and ``law.rotor_law``, eq. (40) solved for u (E17). ``Ts``: the rotor loop's period
+        for Ω̇_d (default ``config.Ts``)."""
+        v = self._num
         w1, w2, w3, w4 = self.allocate(T, pos.f)
-        zero = self._zero
-        od1 = M.sqrt(w1) if w1 > 0.0 else zero
-        od2 = M.sqrt(w2) if w2 > 0.0 else zero
-        od3 = M.sqrt(w3) if w3 > 0.0 else zero
-        od4 = M.sqrt(w4) if w4 > 0.0 else zero
-
-        # Rotor law, eq. (40) solved for u_m (E17): u = [Ω̇_d − f_m(Ω) + κ (Ω_d − Ω)] / k_u
-        if omega_d_prev is None:
-            dd1 = dd2 = dd3 = dd4 = zero
-        else:
-            p1, p2, p3, p4 = omega_d_prev
-            dd1, dd2, dd3, dd4 = (od1 - p1) * iTs, (od2 - p2) * iTs, (od3 - p3) * iTs, (od4 - p4) * iTs
-        u1 = (dd1 + k0 + (k1 + k2 * o1) * o1 + kap1 * (od1 - o1)) * iku
-        u2 = (dd2 + k0 + (k1 + k2 * o2) * o2 + kap2 * (od2 - o2)) * iku
-        u3 = (dd3 + k0 + (k1 + k2 * o3) * o3 + kap3 * (od3 - o3)) * iku
-        u4 = (dd4 + k0 + (k1 + k2 * o4) * o4 + kap4 * (od4 - o4)) * iku
-        s1 = not u_min <= u1 <= u_max
-        s2 = not u_min <= u2 <= u_max
-        s3 = not u_min <= u3 <= u_max
-        s4 = not u_min <= u4 <= u_max
-        if s1 or s2 or s3 or s4:
-            u1 = u_min if u1 < u_min else u_max if u1 > u_max else u1
-            u2 = u_min if u2 < u_min else u_max if u2 > u_max else u2
-            u3 = u_min if u3 < u_min else u_max if u3 > u_max else u3
-            u4 = u_min if u4 < u_min else u_max if u4 > u_max else u4
-
-        return Command(
-            (u1, u2, u3, u4), (od1, od2, od3, od4), pos.f, (T1, T2, T3), (pos.phi_d, pos.theta_d, pos.psi_d),
-            pos.tilt_limited, pos.lift_clamped, (s1, s2, s3, s4),
-        )
+        prev = (0.0,) * 4 if omega_d_prev is None else omega_d_prev
+        iTs = self._w[law.C_ITS] if Ts is None else v(1.0 / Ts)
+        u, od, sat = law.rotor_law(self._w, *(v(a) for a in x.rotor_speeds), v(w1), v(w2), v(w3), v(w4),
+                                   omega_d_prev is not None, *(v(a) for a in prev), iTs)
+        return Command(u, od, pos.f, tuple(T), (pos.phi_d, pos.theta_d, pos.psi_d), pos.tilt_limited,
+                       pos.lift_clamped, tuple(bool(s) for s in sat))
 
     def step(self, x: ControlInput, ref: Reference, run_position: bool = True, run_attitude: bool = True) -> Command:
         """One rotor-loop sample with the stored Ω_d of the previous sample; updates it and the counters.
 
         Multi-rate (paper Section 8): ``run_position`` / ``run_attitude`` False hold the position loop's
         outputs (f, Φ_d, Θ_d) and the attitude loop's torques from their last run; the rotor loop (40) runs
-        every call. With both True (default) this is :meth:`compute`.
-
-        In float64 with ``impl="fast"`` one call of the compiled kernel (``qsim/control/_kernels.py``) does
-        all of it, bit-identical to the Python methods (:meth:`_step_python`, the reference)."""
+        every call. With both True (default) this is :meth:`compute`."""
         kern = self._kern
         if kern is None:
-            return self._step_python(x, ref, run_position, run_attitude)
-        r = kern(self._w, run_position, run_attitude, *x.position_W, *x.velocity_W, *x.rpy, *x.rpy_rate,
+            return self._step_composed(x, ref, run_position, run_attitude)
+        r = kern(self._w, self._n, run_position, run_attitude, *x.position_W, *x.velocity_W, *x.rpy, *x.rpy_rate,
                  *x.rotor_speeds, *ref.pos, *ref.vel, *ref.acc, ref.yaw, ref.yaw_rate, ref.yaw_acc)
         self._odp = r[1]
         return _new_tuple(Command, r)
 
-    def _step_python(self, x: ControlInput, ref: Reference, run_position: bool, run_attitude: bool) -> Command:
-        """:meth:`step` in Python: the law's methods in order (float32, and the kernel's reference)."""
-        if self._f32:
-            x, ref = self._cast(x, ref)
-        w = self._w
+    def _step_composed(self, x: ControlInput, ref: Reference, run_position: bool, run_attitude: bool) -> Command:
+        """:meth:`step` chaining the (overridden) methods, with the holds and counters of ``law.step``."""
+        n = self._n
         if run_position or self._pos is None:
             self._pos = pos = self.position_law(x, ref)
-            if pos.tilt_limited:
-                w[_S_CNT + 1] += 1.0
-            if pos.lift_clamped:
-                w[_S_CNT + 2] += 1.0
+            n[law.N_TILT] += pos.tilt_limited
+            n[law.N_LIFT] += pos.lift_clamped
         if run_attitude or self._T is None:
             self._T = self.attitude_law(x, ref, self._pos)
         cmd = self.rotor_law(x, self._pos, self._T, self._odp)
         self._odp = cmd.omega_d
-        w[_S_CNT] += 1.0
-        sat = cmd.saturated
-        if sat[0] or sat[1] or sat[2] or sat[3]:
-            w[_S_CNT + 3] += 1.0
-            for i in range(4):
-                w[_S_CNT + 4 + i] += sat[i]
+        n[law.N_STEPS] += 1.0
+        if any(cmd.saturated):
+            n[law.N_SAT] += 1.0
+            n[law.N_SAT_MOTOR:law.N_SAT_MOTOR + 4] += cmd.saturated
         return cmd
+
+
+_METHODS = {name: getattr(Backstepping, name) for name in _LAWS}  # to see an overriding subclass or monkeypatch
+
+
+def step_signature(dtype) -> tuple:
+    """Argument types of ``law.step`` for constants of ``dtype`` (the inputs are float64, cast on entry)."""
+    from numba import types
+
+    f8 = types.float64
+    return (types.Array(types.float32 if dtype == np.float32 else f8, 1, "C"), types.float64[::1],
+            types.boolean, types.boolean) + (f8,) * 28

@@ -30,7 +30,7 @@ from qsim.estimation.position import FilterpyPositionEKF, PositionEKF, coupling_
 from qsim.estimation.transform import accel_transform
 from qsim.numerics import MATH32, MATH64
 from qsim.params import QuadParams
-from qsim.rotations import R_t
+from qsim.kinematics import R_t
 from qsim.sensors.base import Measurement, check_measurement
 
 __all__ = ["CascadeEstimator", "VisionUpdate", "EstimateOutputs"]

@@ -33,7 +33,7 @@ import reprlib
 
 import numpy as np
 
-from qsim.rotations import wrap_angle
+from qsim.kinematics import wrap_angle
 
 __all__ = ["PathTracker", "prepend_start", "unwrap_yaw"]
 

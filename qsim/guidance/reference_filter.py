@@ -26,31 +26,72 @@ from numbers import Integral
 import numpy as np
 from scipy.linalg import expm
 
-from qsim.control import _kernels
+from qsim import _jit
+from qsim._jit import kernel
 from qsim.control.backstepping import Reference
 
-__all__ = ["ReferenceFilter", "continuous_matrices"]
+__all__ = ["ReferenceFilter", "continuous_matrices", "advance_channel", "channel_outputs"]
 
-IMPLS = ("fast", "python")
 _new_tuple = tuple.__new__
 
 
-def _make_step(rows: tuple[tuple[float, ...], ...], b: tuple[float, ...]):
-    """Build ``step(xs, r)`` with A_d and B_d unrolled as literals.
+# --- the filter's equations, compiled; x: state (channels, N), c = (p_W, p_W², A_d row-major (N × N), B_d (N))
 
-    The unrolled form is 4x faster than a loop over the rows (≈ 2 µs instead of 8 µs for 4 channels,
-    n = 5); ``repr`` of a float round-trips exactly, so the coefficients are A_d and B_d to the bit.
-    The old states are read into locals first, so the in-place row updates do not interfere.
-    """
-    N = len(b)
-    unpack = ", ".join(f"x{j}" for j in range(N))
-    lines = ["def step(xs, r):", "    for x, rc in zip(xs, r):", f"        {unpack}, = x"]
-    for i in reversed(range(N)):
-        terms = [f"{rows[i][j]!r} * x{j}" for j in range(i + 1)] + [f"{b[i]!r} * rc"]
-        lines.append(f"        x[{i}] = " + " + ".join(terms))
-    namespace: dict = {}
-    exec("\n".join(lines), namespace)  # noqa: S102 - the source is built only from float literals above
-    return namespace["step"]
+@kernel
+def advance_channel(x, c, ch, rc):
+    """x[ch] ← A_d x[ch] + B_d r (exact ZOH of the cascade), in place; row sums from left to right over the
+    lower triangle, rows from the last up (row i reads x[ch, :i+1], which rows above i have not written)."""
+    N = x.shape[1]
+    b0 = 2 + N * N
+    for i in range(N - 1, -1, -1):
+        a0 = 2 + i * N
+        acc = c[a0] * x[ch, 0]
+        for j in range(1, i + 1):
+            acc = acc + c[a0 + j] * x[ch, j]
+        x[ch, i] = acc + c[b0 + i] * rc
+
+
+@kernel
+def channel_outputs(x, c, ch):
+    """(y, ẏ, ÿ) of channel ch: y = x_n, ẏ = p_W (x_{n−1} − x_n), ÿ = p_W² (x_{n−2} − 2 x_{n−1} + x_n)."""
+    n = x.shape[1] - 1
+    return (x[ch, n], c[0] * (x[ch, n - 1] - x[ch, n]),
+            c[1] * (x[ch, n - 2] - 2.0 * x[ch, n - 1] + x[ch, n]))
+
+
+@kernel
+def outputs4(x, c):
+    """(y, ẏ, ÿ), one 4-tuple each, of a 4-channel filter."""
+    y0, d0, a0 = channel_outputs(x, c, 0)
+    y1, d1, a1 = channel_outputs(x, c, 1)
+    y2, d2, a2 = channel_outputs(x, c, 2)
+    y3, d3, a3 = channel_outputs(x, c, 3)
+    return (y0, y1, y2, y3), (d0, d1, d2, d3), (a0, a1, a2, a3)
+
+
+@kernel
+def step4(x, c, r0, r1, r2, r3):
+    """Advance the 4 channels with the targets r."""
+    advance_channel(x, c, 0, r0)
+    advance_channel(x, c, 1, r1)
+    advance_channel(x, c, 2, r2)
+    advance_channel(x, c, 3, r3)
+
+
+@kernel
+def reference_step4(x, c, r0, r1, r2, r3):
+    """The outputs in the order of :class:`qsim.control.Reference` (ξ_d, ξ̇_d, ξ̈_d as 3-tuples, then Ψ_d, Ψ̇_d,
+    Ψ̈_d), then advance the state with the target r."""
+    y, yd, ydd = outputs4(x, c)
+    step4(x, c, r0, r1, r2, r3)
+    return (y[0], y[1], y[2]), (yd[0], yd[1], yd[2]), (ydd[0], ydd[1], ydd[2]), y[3], yd[3], ydd[3]
+
+
+def _signatures():
+    from numba import types
+
+    mat, arr, f8 = types.float64[:, ::1], types.float64[::1], types.float64
+    return {"outputs4": (mat, arr), "step4": (mat, arr) + (f8,) * 4, "reference_step4": (mat, arr) + (f8,) * 4}
 
 
 def _positive(name: str, value, unit: str) -> float:
@@ -88,10 +129,9 @@ class ReferenceFilter:
             The response time scales as 1/p_W (50 % at 5.01 s, 99 % at 11.98 s for p_W = 1).
         Ts: sample time [s] (> 0).
         channels: number of channels (integer ≥ 1); 4 for (x, y, z, Ψ).
-        impl: ``"fast"`` (default): with 4 channels and numba, the state is a (4, N) float64 array and
-            :meth:`outputs`, :meth:`step` and :meth:`reference_step` are compiled kernels
-            (``qsim/control/_kernels.py``), bit-identical to ``"python"`` (unrolled Python on lists; any
-            number of channels).
+
+    The state is a (channels, N) float64 array; :meth:`outputs`, :meth:`step` and :meth:`reference_step` are
+    the compiled functions above (with 4 channels one call each; otherwise one per channel).
 
     Attributes:
         A_d (N, N), B_d (N,): the exact ZOH matrices of one channel (read-only numpy copies).
@@ -99,10 +139,7 @@ class ReferenceFilter:
     Every state starts at 0; call :meth:`reset` with the initial reference before use.
     """
 
-    def __init__(self, n: int = 5, gamma: float = 3.0, p_w: float = 1.0, Ts: float = 0.01, channels: int = 4,
-                 *, impl: str = "fast") -> None:
-        if impl not in IMPLS:
-            raise ValueError(f"ReferenceFilter: impl expected one of {', '.join(IMPLS)}, got {impl!r}")
+    def __init__(self, n: int = 5, gamma: float = 3.0, p_w: float = 1.0, Ts: float = 0.01, channels: int = 4) -> None:
         self.n = _count("n", n, 2)
         self.gamma = _positive("gamma", gamma, "-")
         self.p_w = _positive("p_w", p_w, "rad/s")
@@ -119,21 +156,18 @@ class ReferenceFilter:
         A_d.setflags(write=False)
         B_d.setflags(write=False)
         self.A_d, self.B_d = A_d, B_d
-        rows = tuple(tuple(float(a) for a in A_d[i, : i + 1]) for i in range(N))
-        self._step = _make_step(rows, tuple(float(v) for v in B_d))
-        self._fast = impl == "fast" and self.channels == 4 and _kernels.AVAILABLE
-        if self._fast:
-            # compiled or loaded from the cache here, not in the first step
+        self._c = np.concatenate(([self.p_w, self.p_w * self.p_w], A_d.ravel(), B_d))
+        self._x = np.zeros((self.channels, N))
+        self._fast = self.channels == 4
+        if self._fast:  # compiled or loaded from the cache here, not in the first step
+            sig = _signatures() if not _jit.jit_disabled() else {}
             self._k_outputs, self._k_step, self._k_reference_step = (
-                _kernels.compiled(name) for name in ("filter_outputs", "filter_step", "filter_reference_step"))
-            self._c = np.concatenate(([self.p_w, self.p_w * self.p_w], A_d.ravel(), B_d))
-            self._x = np.zeros((self.channels, N))
-        else:
-            self._x = [[0.0] * N for _ in range(self.channels)]
+                _jit.entry(f, sig.get(name)) for name, f in
+                (("outputs4", outputs4), ("step4", step4), ("reference_step4", reference_step4)))
 
     @property
     def impl(self) -> str:
-        """``"fast"`` (compiled kernels on a float64 array) or ``"python"``."""
+        """``"fast"`` (4 channels: one compiled call per method) or ``"python"`` (one call per channel)."""
         return "fast" if self._fast else "python"
 
     def reset(self, r0) -> None:
@@ -144,22 +178,13 @@ class ReferenceFilter:
             vals = []
         if len(vals) != self.channels or not all(math.isfinite(v) for v in vals):
             raise ValueError(f"ReferenceFilter.reset: r0 expected {self.channels} finite numbers, got {r0!r}")
-        N = self.n + 1
-        if self._fast:
-            self._x[:] = np.array(vals)[:, None]
-        else:
-            self._x = [[v] * N for v in vals]
+        self._x[:] = np.array(vals)[:, None]
 
     def outputs(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
         """(y, ẏ, ÿ) of the current state, one float per channel in each tuple."""
         if self._fast:
             return self._k_outputs(self._x, self._c)
-        n, p = self.n, self.p_w
-        p2 = p * p
-        xs = self._x
-        y = tuple(x[n] for x in xs)
-        yd = tuple(p * (x[n - 1] - x[n]) for x in xs)
-        ydd = tuple(p2 * (x[n - 2] - 2.0 * x[n - 1] + x[n]) for x in xs)
+        y, yd, ydd = zip(*(channel_outputs(self._x, self._c, ch) for ch in range(self.channels)))
         return y, yd, ydd
 
     def step(self, r) -> None:
@@ -170,22 +195,17 @@ class ReferenceFilter:
         if self._fast:
             self._k_step(self._x, self._c, r[0], r[1], r[2], r[3])
         else:
-            self._step(self._x, r)
+            for ch in range(self.channels):
+                advance_channel(self._x, self._c, ch, float(r[ch]))
 
     def reference_step(self, r) -> Reference:
         """:meth:`outputs` as a :class:`~qsim.control.Reference` (channels x, y, z, Ψ), then :meth:`step` with
         ``r``: the same as ``Reference.from_filter(self.outputs()); self.step(r)`` in one call.
 
         Not validated (hot path): 4 channels; ``r`` must hold 4 floats."""
-        if self._fast:
-            return _new_tuple(Reference, self._k_reference_step(self._x, self._c, r[0], r[1], r[2], r[3]))
-        ref = Reference.from_filter(self.outputs())
-        self._step(self._x, r)
-        return ref
+        return _new_tuple(Reference, self._k_reference_step(self._x, self._c, r[0], r[1], r[2], r[3]))
 
     @property
     def state(self) -> list[list[float]]:
         """Copy of the state, one list of N = n + 1 floats per channel (index 0 fed by r, index n = y)."""
-        if self._fast:
-            return self._x.tolist()
-        return [list(x) for x in self._x]
+        return self._x.tolist()

@@ -24,7 +24,7 @@ import numpy as np
 
 from qsim.params import SPIN, QuadParams
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
-from qsim.rotations import R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy
+from qsim.kinematics import R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy
 
 __all__ = [
     "full_dynamics",

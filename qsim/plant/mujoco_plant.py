@@ -39,7 +39,7 @@ import numpy as np
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
 from qsim.plant import _kernels
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
-from qsim.rotations import quat_from_rpy, rpy_from_quat, wrap_angle
+from qsim.kinematics import quat_from_rpy, rpy_from_quat, wrap_angle
 
 __all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model", "load_model"]
 

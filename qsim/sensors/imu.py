@@ -29,7 +29,7 @@ import numpy as np
 
 from qsim.params import ImuMount
 from qsim.plant.base import PlantState
-from qsim.rotations import R_t
+from qsim.kinematics import R_t
 from qsim.sensors import _kernels as _k
 from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, in_outage, register,

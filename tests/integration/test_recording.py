@@ -15,7 +15,7 @@ import pytest
 rr = pytest.importorskip("rerun")
 
 from qsim.plant.mujoco_plant import MujocoPlant  # noqa: E402
-from qsim.rotations import R_t  # noqa: E402
+from qsim.kinematics import R_t  # noqa: E402
 from qsim.runner import load_scenario, run_scenario  # noqa: E402
 from qsim.sim import simulate  # noqa: E402
 from viz import layout as L  # noqa: E402

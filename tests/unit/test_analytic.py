@@ -7,7 +7,7 @@ import pytest
 
 from qsim import AnalyticPlant, QuadParams, load_params
 from qsim.plant.analytic import full_dynamics, rotor_forces, simplified_dynamics
-from qsim.rotations import R_r, R_t
+from qsim.kinematics import R_r, R_t
 
 
 def hover_state(p, z=1.0):

@@ -11,7 +11,7 @@ from qsim.estimation import (AttitudeEKF, CascadeEstimator, EstimatorConfig, Fil
 from qsim.estimation.attitude import _blocks
 from qsim.params import QuadParams, load_params
 from qsim.plant.mujoco_plant import MujocoPlant
-from qsim.rotations import R_r_inv, R_t
+from qsim.kinematics import R_r_inv, R_t
 from qsim.sensors import Measurement
 
 I3 = np.eye(3)

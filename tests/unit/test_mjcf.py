@@ -10,7 +10,7 @@ import pytest
 from qsim import MujocoPlant, QuadParams, load_params
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN
 from qsim.plant.mujoco_plant import DEFAULT_MODEL, SCENE_MODEL, load_model
-from qsim.rotations import R_t
+from qsim.kinematics import R_t
 
 
 def composite(model, data):

@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qsim.rotations import R_from_quat, R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy, rpy_from_quat, rpy_from_R, wrap_angle
+from qsim.kinematics import R_from_quat, R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy, rpy_from_quat, rpy_from_R, wrap_angle
 
 angles = st.tuples(
     st.floats(-math.pi + 1e-6, math.pi - 1e-6),

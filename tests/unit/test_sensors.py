@@ -11,7 +11,7 @@ from scipy.stats import chi2
 from qsim.params import QuadParams
 from qsim.plant import AnalyticPlant, MujocoPlant
 from qsim.plant.base import PlantState
-from qsim.rotations import R_t, quat_from_rpy
+from qsim.kinematics import R_t, quat_from_rpy
 from qsim.sensors import (
     DelayLine,
     Imu,

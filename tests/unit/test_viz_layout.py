@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qsim.params import SPIN, QuadParams
-from qsim.rotations import R_t
+from qsim.kinematics import R_t
 from qsim.sim import SERIES
 from viz import layout as L
 from viz.geometry import quat_xyzw_from_rpy, vehicle_geoms, wxyz_to_xyzw

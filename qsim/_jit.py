@@ -1,0 +1,122 @@
+"""The one decorator for qsim's compiled functions: ``kernel`` = numba ``njit(cache=True)``, no fastmath.
+
+Each equation lives in one plain Python function decorated with :func:`kernel`; numba compiles it (and
+inlines it into its callers) and, with ``NUMBA_DISABLE_JIT=1``, the same function runs interpreted. No
+fastmath and no FMA contraction: the IEEE results do not depend on whether a function is compiled.
+
+Cache freshness across files: numba's on-disk cache checks only the source file of the function it compiled,
+not the files of the functions that function calls, so an edit of, say, ``qsim/kinematics.py`` would leave a
+cached controller with the old kinematics. qsim's compiled functions therefore carry one source stamp, the
+hash of every file in :data:`KERNEL_FILES`: an edit of any of them recompiles all of them (a few seconds
+once), and a cached function never runs stale code.
+
+:func:`like` gives a literal the float type of a value, so one function serves float64 and float32
+(numba types a bare literal ``2.0`` as float64 and would promote a float32 expression with it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+
+import numpy as np
+
+__all__ = ["kernel", "like", "entry", "AVAILABLE", "KERNEL_FILES", "jit_disabled"]
+
+_ROOT = os.path.dirname(os.path.abspath(__file__))
+# every file of qsim holding compiled functions (relative to the package)
+KERNEL_FILES = (
+    "_jit.py",
+    "kinematics.py",
+    "control/law.py",
+    "control/fused.py",
+    "guidance/reference_filter.py",
+    "estimation/_kernels.py",
+    "plant/_kernels.py",
+    "sensors/_kernels.py",
+)
+
+try:
+    import numba
+    from numba.core import caching as _caching
+    from numba.extending import overload
+except ImportError:  # pragma: no cover - numba is a dependency
+    numba = None
+
+AVAILABLE = numba is not None
+
+
+def jit_disabled() -> bool:
+    """True when numba runs every kernel as Python (``NUMBA_DISABLE_JIT=1``) or is missing."""
+    return numba is None or bool(numba.config.DISABLE_JIT)
+
+
+def _stamp() -> bytes:
+    h = hashlib.sha256()
+    for rel in KERNEL_FILES:
+        path = os.path.join(_ROOT, rel)
+        h.update(rel.encode())
+        try:
+            with open(path, "rb") as f:
+                h.update(f.read())
+        except OSError:
+            h.update(b"<missing>")
+    return h.digest()
+
+
+if AVAILABLE:
+    def _locator(base):
+        class Locator(base):
+            """``base`` for qsim's files, with one source stamp over all of :data:`KERNEL_FILES`."""
+
+            @classmethod
+            def from_function(cls, py_func, py_file):
+                if not os.path.abspath(py_file).startswith(_ROOT + os.sep):
+                    return None
+                return super().from_function(py_func, py_file)
+
+            def get_source_stamp(self):
+                return _stamp()
+
+        Locator.__name__ = Locator.__qualname__ = "Qsim" + base.__name__
+        return Locator
+
+    _bases = [c for c in _caching.CacheImpl._locator_classes
+              if c.__name__ in ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator")]
+    if not any(c.__name__.startswith("Qsim") for c in _caching.CacheImpl._locator_classes):
+        _caching.CacheImpl._locator_classes[0:0] = [_locator(b) for b in _bases]
+
+    kernel = numba.njit(cache=True, error_model="numpy")
+else:  # pragma: no cover
+    def kernel(func):
+        return func
+
+
+def like(x, value):
+    """``value`` in the float type of ``x`` (float64 for a Python float): a typed literal for dtype-generic
+    kernels. Compiled, it is a constant of that type."""
+    return type(x)(value) if isinstance(x, np.floating) else float(value)
+
+
+if AVAILABLE:
+    @overload(like, inline="always")
+    def _like(x, value):
+        if isinstance(x, numba.types.Float) and x.bitwidth == 32:
+            return lambda x, value: np.float32(value)
+        return lambda x, value: np.float64(value)
+
+
+_ENTRIES: dict = {}
+
+
+def entry(func, signature: tuple):
+    """The compiled entry point of ``func`` for one signature (argument types), compiled or loaded from the
+    cache once per process; calling it skips the dispatcher's type resolution. Interpreted (JIT disabled):
+    ``func`` itself."""
+    if jit_disabled() or not hasattr(func, "compile"):
+        return func
+    key = (func, signature)
+    e = _ENTRIES.get(key)
+    if e is None:
+        e = _ENTRIES[key] = func.compile(signature)
+    return e
