@@ -29,7 +29,6 @@ import numpy as np
 
 from qsim.params import ImuMount
 from qsim.plant.base import PlantState
-from qsim.rotations import R_t
 from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, in_outage, register,
 )
@@ -98,6 +97,8 @@ class Imu:
     def set_mount(self, mount: ImuMount) -> None:
         """Use A_s = R_t(mount.rpy) for the gyro computed from the state."""
         self.mount = mount
+        from qsim.kinematics import R_t  # compiled kinematics: loaded with the first IMU, not with its config
+
         self._AsT = tuple(R_t(mount.rpy).T.ravel().tolist())
 
     def bind(self, plant) -> None:
