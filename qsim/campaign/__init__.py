@@ -41,6 +41,7 @@ class CampaignResult:
     wall_time_s: float
     missing_metrics: list[str] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
+    consistency: list[dict[str, Any]] = field(default_factory=list)  # per point (qsim.campaign.consistency)
 
     @property
     def exit_code(self) -> int:
@@ -53,11 +54,12 @@ def tasks_for(spec: CampaignSpec, runs: list[Run] | None = None):
 
     models: dict[str, Any] = {}
     out = []
+    lags = spec.consistency.lags if spec.consistency is not None else 0
     for run in spec.runs if runs is None else runs:
         sc = spec.scenario_of(run)
         if sc.model not in models:
             models[sc.model] = task_model(sc)
-        out.append(Task(run.index, run.run_id, run.seed, sc, models[sc.model]))
+        out.append(Task(run.index, run.run_id, run.seed, sc, models[sc.model], lags))
     return out
 
 
@@ -95,6 +97,9 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
     from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
     from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
     from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
+
+    if spec.consistency is not None:
+        from qsim.campaign.consistency import save_series
 
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: expected a directory, got the file {str(out)!r}")
@@ -152,6 +157,8 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
                 interrupted = True
                 break
             row = _row(spec, by_index[res["index"]], res)
+            if res.get("series") is not None:  # before the row: a listed row always has its series
+                save_series(out / "series", row["run_id"], res["series"])
             table.append(row)
             ran += 1
             if row["status"] == "error":
@@ -171,8 +178,18 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
     summary = summarize(spec, rows, metrics)
     write_summary_csv(summary, out / "summary.csv")
     figs = write_figures(spec, rows, summary, metrics, out) if figures else []
+    verdicts = []
+    if spec.consistency is not None:
+        from qsim.campaign.consistency import analyze, to_json, write_consistency_figures
+
+        verdicts = analyze(spec, rows, out)
+        (out / "consistency.json").write_text(to_json(verdicts))
+        if figures:
+            figs += write_consistency_figures(spec, verdicts, out)
+        for v in verdicts:
+            v.pop("curves", None)
     result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
-                            missing, figs)
+                            missing, figs, verdicts)
     if not quiet:
         print(format_report(result, format_table(spec, summary)))
     return result
@@ -187,11 +204,16 @@ def format_report(res: CampaignResult, table: str) -> str:
              f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}; failed {res.failed}; "
              f"crashed flights {crashed}" + ("; INTERRUPTED" if res.interrupted else ""),
              table]
+    if res.consistency:
+        from qsim.campaign.consistency import format_verdict
+
+        lines.append(format_verdict(res.consistency))
     if res.missing_metrics:
         lines.append(f"note: no runs reported metric(s) {', '.join(res.missing_metrics)}")
     if res.failed:
         first = next(r for r in res.rows if r.get("status") == "error")
         lines.append(f"first failure (run {first['index']}): {first['error']}")
     lines.append(f"results in {res.out_dir}/ (results.csv, summary.csv"
+                 + (", consistency.json, series/" if res.consistency else "")
                  + (f", {len(res.figures)} figure(s)" if res.figures else "") + ")")
     return "\n".join(lines)

@@ -21,6 +21,10 @@ seeds per point::
     normal = [1.4, 0.05]               # ... or random draws: uniform = [lo, hi], normal = [mean, std],
     count = 5                          #     choice = [a, b, ...], each with a count
 
+A ``[consistency]`` table (``lags``, ``confidence``, ``alpha``) keeps each run's NEES/NIS series and
+reports the time-wise ANEES / ANIS and innovation-whiteness tests per point with a verdict
+(:mod:`qsim.campaign.consistency`).
+
 The points are the Cartesian product of the dimensions (the first dimension varies slowest); the
 runs are the points × seeds, point-major. Every point is validated through
 :meth:`~qsim.scenario.Scenario.with_overrides` before anything runs, so the key list is the
@@ -54,7 +58,7 @@ __all__ = ["CampaignSpec", "Dimension", "Point", "Run", "load_spec", "parse_spec
 DEFAULT_METRICS = ("position_rms_m", "position_max_m", "yaw_rms_rad", "final_position_error_m", "crashed")
 DISTRIBUTIONS = ("values", "uniform", "normal", "choice")
 _TOP_KEYS = ("name", "description", "scenario", "seeds", "root_seed", "seed_mode", "metrics", "overrides",
-             "sweep", "bands")
+             "sweep", "bands", "consistency")
 # keys a campaign controls itself; sweeping them would make no sense or break the run list
 _RESERVED = {"seed": "use 'seeds' (runs per point) and 'root_seed'",
              "variants": "a campaign runs the base scenario; sweep 'controller', 'params', ... instead"}
@@ -119,6 +123,8 @@ class CampaignSpec:
     bands: Mapping[str, Band]
     points: tuple[Point, ...]
     runs: tuple[Run, ...]
+    # [consistency]: keep the runs' NEES/NIS series and report the tests of qsim.campaign.consistency
+    consistency: Any = None
 
     @property
     def swept_keys(self) -> tuple[str, ...]:
@@ -136,6 +142,7 @@ class CampaignSpec:
             "dimensions": [{"key": d.key, "kind": d.kind, "values": list(d.values)} for d in self.dimensions],
             "points": [{"point": p.index, "label": p.label, "values": dict(p.values)} for p in self.points],
             "runs": len(self.runs),
+            "consistency": self.consistency.describe() if self.consistency is not None else None,
         }
 
 
@@ -311,6 +318,11 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
     if not isinstance(bands_in, dict):
         raise ValueError(f"bands: expected a table of metric = {{...}}, got {bands_in!r}")
     bands = {m: _band(m, t) for m, t in bands_in.items()}
+    consistency = None
+    if "consistency" in data:
+        from qsim.campaign.consistency import parse_consistency
+
+        consistency = parse_consistency(data["consistency"])
 
     scenario = _resolve_scenario(scenario_ref, base_dir)
     try:
@@ -347,7 +359,7 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
             seed = seed_ints[r] if seed_mode == "common" else seed_ints[i]
             runs.append(Run(i, p.index, r, seed, run_id(p.scenario, seed, model_sha)))
     return CampaignSpec(name, description, source, scenario_ref, base, overrides, dims, seeds, root_seed,
-                        seed_mode, tuple(metrics), bands, tuple(points), tuple(runs))
+                        seed_mode, tuple(metrics), bands, tuple(points), tuple(runs), consistency)
 
 
 def _model_digests(paths) -> dict[str, str]:

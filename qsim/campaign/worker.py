@@ -37,6 +37,8 @@ class Task:
     scenario: Scenario
     # custom MJCF only: (file name, ((relative name, content), ...)) of the file and what it includes
     model: tuple[str, tuple[tuple[str, bytes], ...]] | None = None
+    # > 0: also return the run's consistency series (qsim.campaign.consistency.run_series) with this many lags
+    series_lags: int = 0
 
 
 def model_bundle(path: str | Path) -> dict[str, bytes]:
@@ -122,7 +124,8 @@ def _traceback_summary(exc: BaseException, frames: int = 4) -> str:
 
 
 def run_task(task: Task) -> dict:
-    """Run one task. Returns ``{"index", "run_id", "seed", "status", "error", "traceback", "metrics"}``;
+    """Run one task. Returns ``{"index", "run_id", "seed", "status", "error", "traceback", "metrics"}`` (and
+    ``"series"``, the consistency series, when the task asks for them);
     ``status`` is ``"ok"`` (also for a crashed flight), ``"error"`` (the run raised) or ``"interrupted"``
     (Ctrl-C reached the run: not a result)."""
     from qsim.sim import simulate
@@ -133,6 +136,10 @@ def run_task(task: Task) -> dict:
         sc = task.scenario
         res = simulate(sc, seed=task.seed, plant=_plant(sc, _model_path(task)))
         row["metrics"] = res.metrics
+        if task.series_lags and sc.estimator:
+            from qsim.campaign.consistency import run_series
+
+            row["series"] = run_series(res.series, task.series_lags, sc.control_dt)
         if res.metrics.get("crash_reason") == "interrupted":
             row["status"] = "interrupted"
     except KeyboardInterrupt:

@@ -33,6 +33,10 @@ class EstimatorConfig(ValidatedConfig):
     accel_bias_walk_std: float = cfg(2e-3, "m/s^3", "nonneg", "√σ_a,b: accelerometer bias drift rate assumed by EKF2")
     position_walk_std: float = cfg(2.5e-3, "m/s", "nonneg", "√σ_v: position process noise v_ζ,n of EKF2")
     vision_position_std: float = cfg(0.02, "m", "positive", "√R_z of EKF2 (σ_ξ, §3.3 recommended reading)")
+    vision_noise_scale: float = cfg(1.0, "", "positive",
+                                    "multiplies both vision stds above (R_z of both EKFs × its square): the "
+                                    "vision noise the filters assume, apart from the sensor's true noise "
+                                    "(sensors.vision.*, noise_scale); 0.25 = over-confident, 4 = under-confident")
     literal_table4_R: bool = cfg(False, "", "bool",
                                  "read R_ω,0, R_a,0 literally as 9e-6·σ (EQUATIONS.md §3.3; the filter then "
                                  "passes vision through)")
@@ -65,11 +69,11 @@ class EstimatorConfig(ValidatedConfig):
     @property
     def R_attitude(self) -> float:
         """R_z of EKF1 per axis [rad²]."""
-        v = self.vision_attitude_std**2
+        v = (self.vision_attitude_std * self.vision_noise_scale)**2
         return 9e-6 * v if self.literal_table4_R else v
 
     @property
     def R_position(self) -> float:
         """R_z of EKF2 per axis [m²]."""
-        v = self.vision_position_std**2
+        v = (self.vision_position_std * self.vision_noise_scale)**2
         return 9e-6 * v if self.literal_table4_R else v

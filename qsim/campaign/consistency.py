@@ -1,0 +1,415 @@
+"""Estimator consistency over Monte-Carlo runs, the textbook way (Bar-Shalom, Li & Kirubarajan,
+*Estimation with Applications to Tracking and Navigation*, 2001, §5.4), for both EKFs of the cascade.
+
+A campaign with a ``[consistency]`` table keeps, per run, the few series these tests need
+(``series/RUN_ID.npz`` in the output folder: NEES per control sample, NIS per vision update and the
+run's innovation autocorrelation; see :func:`run_series`) and reports, per point of the campaign:
+
+1. **Time-wise ANEES** over the N runs: ANEES(k) = (1/N_k) Σ_runs e_kᵀ P_k⁻¹ e_k at every control sample
+   k (N_k: runs still flying at k), against the two-sided band of χ²(n·N_k)/N_k (n = 6 for EKF1,
+   9 for EKF2); the fraction of samples inside.
+2. **Time-wise ANIS** per vision update: the NIS of the runs that fused a vision sample at k, against
+   χ²(3·N_k)/N_k; the fraction of updates inside.
+3. **Whiteness**: per run and innovation component i, the normalised innovation x_k = ν_i,k / √S_ii,k
+   and its time-average autocorrelation ρ̄_i(l) = Σ_k x_k x_{k+l} / √(Σ_k x_k² Σ_k x_{k+l}²) at lags
+   l = 1 … L (counted in vision updates), which is ≈ N(0, 1/K) for K white samples. The verdict uses
+   the mean of ρ̄_i(l) over the N runs against ±z/N·√(Σ_runs 1/K_r) (the runs are independent; z = 1.96
+   at 95 %), the fraction of the 3·L (component, lag) pairs inside. The single-run test (each run's
+   ρ̄_i(l) against ±z/√K) is reported too, but it is weak: a gain off by ×4 moves ρ̄(1) by only ~0.02,
+   inside a single run's ±0.058 at 25 Hz × 45 s.
+
+**Verdict.** When the filter is consistent each sample falls inside its band with the band's
+probability p (0.95), so the count inside is binomial. Samples close in time are correlated (the
+estimation error of EKF2's accelerometer bias lives for tens of seconds), so the count is taken over
+K_eff = K / τ effective samples, τ = 1 + 2 Σ_l ρ_I(l) the integrated autocorrelation time of the
+inside/outside indicator under consistency. It is not estimated from the indicator itself (a filter
+that is off in every turn would lengthen τ and loosen its own threshold) but from the runs' NEES (NIS)
+about their time-wise mean: under consistency the mean of N independent runs has the autocorrelation
+ρ(l) of one run, and the residuals leave out any deviation common to all runs. With the time-wise mean
+≈ Gaussian (a χ²(n·N)/N), the indicator's correlation follows from ρ(l) through the bivariate normal
+(:func:`indicator_correlation`, ≈ 0.55 ρ² for small ρ); ρ(l) is summed up to its first non-positive lag. A test passes when its fraction
+inside is at least the α/6 quantile of Binomial(K_eff, p)/K_eff; the filter pair is consistent when all
+six tests (ANEES, ANIS, whiteness × EKF1, EKF2) pass, so a consistent pair is called inconsistent with
+probability at most α (Bonferroni; ``alpha = 0.01`` by default). The binomial with effective counts is
+an approximation: the thresholds it gives are printed with the fractions.
+
+The run path (:func:`run_series`, called by the worker) needs numpy only; scipy is imported inside
+the analysis functions.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["ConsistencyConfig", "parse_consistency", "run_series", "save_series", "load_series",
+           "autocorrelation", "integrated_time", "analyze_point", "analyze", "format_verdict",
+           "write_consistency_figures", "FILTERS"]
+
+FILTERS = (("ekf1", 6), ("ekf2", 9))  # (name, state dimension n)
+NZ = 3  # vision measurement dimension of each filter (attitude / position)
+
+
+@dataclass(frozen=True)
+class ConsistencyConfig:
+    """The ``[consistency]`` table of a campaign spec."""
+
+    lags: int = 20             # whiteness lags 1 … L (in vision updates)
+    confidence: float = 0.95   # two-sided level of every band
+    alpha: float = 0.01        # family-wise false-alarm level of the verdict (six tests)
+
+    def describe(self) -> dict:
+        return {"lags": self.lags, "confidence": self.confidence, "alpha": self.alpha}
+
+
+def parse_consistency(table: Any) -> ConsistencyConfig:
+    """Validate a ``[consistency]`` table (``true`` = the defaults)."""
+    if table is True:
+        return ConsistencyConfig()
+    if not isinstance(table, dict):
+        raise ValueError(f"consistency: expected a table with lags, confidence, alpha (or true), got {table!r}")
+    unknown = set(table) - {"lags", "confidence", "alpha"}
+    if unknown:
+        raise ValueError(f"consistency: unknown field {sorted(unknown)[0]!r}; expected lags, confidence, alpha")
+    lags = table.get("lags", 20)
+    if isinstance(lags, bool) or not isinstance(lags, int) or not 1 <= lags <= 1000:
+        raise ValueError(f"consistency.lags: expected an integer in [1, 1000], got {lags!r}")
+    out = {"lags": lags}
+    for key, default in (("confidence", 0.95), ("alpha", 0.01)):
+        v = table.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v < 1.0:
+            raise ValueError(f"consistency.{key}: expected a number in (0, 1), got {v!r}")
+        out[key] = float(v)
+    return ConsistencyConfig(**out)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the run path (worker): numpy only
+
+def autocorrelation(x: np.ndarray, lags: int) -> np.ndarray:
+    """Time-average autocorrelation ρ̄(l) = Σ_k x_k x_{k+l} / √(Σ_k x_k² Σ_k x_{k+l}²), l = 1 … ``lags``
+    (sums over the K − l pairs; Bar-Shalom et al. (5.4.2-9) for one run). NaN where undefined."""
+    x = np.asarray(x, dtype=float)
+    out = np.full(lags, np.nan)
+    for l in range(1, min(lags, len(x) - 1) + 1):
+        a, b = x[:-l], x[l:]
+        den = math.sqrt(float(a @ a) * float(b @ b))
+        if den > 0:
+            out[l - 1] = float(a @ b) / den
+    return out
+
+
+def run_series(series: Mapping[str, np.ndarray], lags: int, control_dt: float) -> dict[str, np.ndarray]:
+    """What the consistency tests keep of one run: NEES of both filters per control sample (float32),
+    the rows of the vision updates, NIS per update, and the run's autocorrelation of each normalised
+    innovation component at lags 1 … ``lags`` (computed here, so the innovations need not be kept)."""
+    fused = np.asarray(series["vision_fused"]) == 1.0
+    rows = np.nonzero(fused)[0]
+    out: dict[str, np.ndarray] = {"control_dt": np.float64(control_dt), "vision_rows": rows.astype(np.int32)}
+    for name, _ in FILTERS:
+        out[f"nees_{name}"] = np.asarray(series[f"nees_{name}"], dtype=np.float32)
+        out[f"nis_{name}"] = np.asarray(series[f"{name}_nis"][rows], dtype=np.float32)
+        nu = np.asarray(series[f"{name}_innovation"][rows], dtype=float)
+        sd = np.asarray(series[f"{name}_innovation_std"][rows], dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            x = nu / sd
+        x = x[np.all(np.isfinite(x), axis=1)]
+        out[f"acf_{name}"] = np.stack([autocorrelation(x[:, i], lags) for i in range(NZ)])
+        out[f"acf_count_{name}"] = np.int64(len(x))
+    return out
+
+
+def _file_name(run_id: str) -> str:
+    return f"{run_id}.npz"
+
+
+def save_series(folder: str | Path, run_id: str, arrays: Mapping[str, np.ndarray]) -> Path:
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / _file_name(run_id)
+    tmp = folder / f".{run_id}.tmp.npz"
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_series(folder: str | Path, run_id: str) -> dict[str, np.ndarray] | None:
+    path = Path(folder) / _file_name(run_id)
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+# ---------------------------------------------------------------------------------------------------
+# the analysis (scipy imported lazily)
+
+def pooled_autocorrelation(x: np.ndarray) -> np.ndarray:
+    """ρ(l), l = 0 … n−1, of one series (its mean removed) or of an array (runs, samples) of independent
+    realisations already centred per sample (NaN = missing), their autocovariances pooled."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = (x - np.nanmean(x))[None, :] if len(x) else x[None, :]
+    x = np.where(np.isfinite(x), x, 0.0)
+    n = x.shape[1]
+    if n == 0 or not np.any(x):
+        return np.r_[1.0, np.zeros(max(n - 1, 0))]
+    m = 1 << (2 * n - 1).bit_length()
+    f = np.fft.rfft(x, m, axis=1)
+    acov = np.sum(np.fft.irfft(f * np.conj(f), m, axis=1)[:, :n], axis=0)
+    return acov / acov[0]
+
+
+def _positive_part(rho: np.ndarray) -> np.ndarray:
+    """ρ(1 …) up to (not including) the first non-positive value (the initial positive sequence)."""
+    nonpos = np.nonzero(rho[1:] <= 0)[0]
+    return rho[1:1 + (int(nonpos[0]) if len(nonpos) else len(rho) - 1)]
+
+
+def integrated_time(x: np.ndarray) -> float:
+    """Integrated autocorrelation time τ = 1 + 2 Σ_{l≥1} ρ(l) of a series (or of centred realisations, see
+    :func:`pooled_autocorrelation`), summed up to the first non-positive ρ(l); 1 for a constant series."""
+    rho = pooled_autocorrelation(x)
+    return float(min(1.0 + 2.0 * np.sum(_positive_part(rho)), len(rho) or 1))
+
+
+def indicator_correlation(rho: np.ndarray, p: float) -> np.ndarray:
+    """Correlation of the indicators 1{|X| ≤ c}, 1{|Y| ≤ c} (c: the two-sided ``p`` quantile) of a standard
+    bivariate normal pair with correlation ``rho``: (P(|X| ≤ c, |Y| ≤ c) − p²) / (p (1 − p)), by
+    Gauss–Legendre quadrature of ∫_{−c}^{c} φ(x) P(|Y| ≤ c | x) dx. An even function of rho, ≈ 0.55 ρ²
+    for small ρ at p = 0.95 (the indicator forgets faster than the value)."""
+    from scipy.special import ndtr, ndtri
+
+    c = float(ndtri((1 + p) / 2))
+    r = np.clip(np.asarray(rho, dtype=float), -0.999999, 0.999999)[:, None]
+    u, w = np.polynomial.legendre.leggauss(256)
+    x = c * u[None, :]
+    s = np.sqrt(1 - r**2)
+    inner = ndtr((c - r * x) / s) - ndtr((-c - r * x) / s)
+    joint = np.sum(w * c * np.exp(-0.5 * x**2) / math.sqrt(2 * math.pi) * inner, axis=1)
+    return (joint - p * p) / (p * (1 - p))
+
+
+def _fraction_test(inside: np.ndarray, p: float, alpha_each: float, residuals: np.ndarray | None = None) -> dict:
+    """Fraction inside, the effective count and the binomial threshold of one test. ``residuals``: the
+    runs' values minus their mean over runs (runs, samples), whose pooled autocorrelation gives the
+    correlation time of the time-wise mean under consistency (the mean of N independent runs has the
+    autocorrelation of one run); None = independent samples. Taken from the residuals, not from the
+    time-wise mean itself, so a deviation common to all runs (a turn) does not lengthen τ and loosen
+    the threshold it is tested against."""
+    from scipy.stats import binom
+
+    inside = np.asarray(inside, dtype=bool)
+    k = len(inside)
+    if k == 0:
+        return {"fraction": None, "samples": 0, "effective": 0.0, "tau": None, "needed": None, "passed": False}
+    if residuals is None:
+        tau = 1.0
+    else:  # τ of the indicator 1{inside}, from the correlation of the (≈ Gaussian) time-wise mean
+        rho = _positive_part(pooled_autocorrelation(residuals))
+        tau = float(min(1.0 + 2.0 * np.sum(indicator_correlation(rho, p)), k)) if len(rho) else 1.0
+    k_eff = max(1.0, k / tau)
+    m = max(1, int(round(k_eff)))
+    needed = float(binom.ppf(alpha_each, m, p)) / m
+    frac = float(np.mean(inside))
+    return {"fraction": frac, "samples": k, "effective": k_eff, "tau": tau, "needed": needed,
+            "passed": bool(frac >= needed)}
+
+
+def _stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
+    n = max(len(a) for a in arrays)
+    out = np.full((len(arrays), n), np.nan)
+    for i, a in enumerate(arrays):
+        out[i, :len(a)] = a
+    return out
+
+
+def analyze_point(runs: Sequence[Mapping[str, np.ndarray]], cfg: ConsistencyConfig = ConsistencyConfig(),
+                  keep_curves: bool = True) -> dict[str, Any]:
+    """The three tests for both filters over ``runs`` (outputs of :func:`run_series`) and the verdict.
+    With ``keep_curves`` the result also holds the ANEES/ANIS series, bands and pooled autocorrelations
+    (numpy arrays, for the figures; left out of the JSON)."""
+    from scipy.stats import chi2, norm
+
+    p = cfg.confidence
+    qlo, qhi = (1 - p) / 2, (1 + p) / 2
+    z = float(norm.ppf(qhi))
+    alpha_each = cfg.alpha / (3 * len(FILTERS))
+    out: dict[str, Any] = {"runs": len(runs), "confidence": p, "alpha": cfg.alpha, "lags": cfg.lags,
+                           "tests": {}, "curves": {}}
+    if not runs:
+        out["consistent"] = False
+        return out
+    dt = float(runs[0]["control_dt"])
+    for name, n in FILTERS:
+        curves: dict[str, Any] = {}
+        # 1. ANEES(k)
+        E = _stack([r[f"nees_{name}"].astype(float) for r in runs])
+        Nk = np.sum(np.isfinite(E), axis=0)
+        ok = Nk > 0
+        anees = np.full(E.shape[1], np.nan)
+        anees[ok] = np.nansum(E[:, ok], axis=0) / Nk[ok]
+        lo = np.full(E.shape[1], np.nan)
+        hi = lo.copy()
+        lo[ok] = chi2.ppf(qlo, n * Nk[ok]) / Nk[ok]
+        hi[ok] = chi2.ppf(qhi, n * Nk[ok]) / Nk[ok]
+        inside = (anees[ok] >= lo[ok]) & (anees[ok] <= hi[ok])
+        t_anees = _fraction_test(inside, p, alpha_each, E[:, ok] - anees[ok])
+        t_anees.update(mean=float(np.mean(anees[ok])), expected=float(n),
+                       band_full=[float(chi2.ppf(qlo, n * len(runs)) / len(runs)),
+                                  float(chi2.ppf(qhi, n * len(runs)) / len(runs))],
+                       below=float(np.mean(anees[ok] < lo[ok])), above=float(np.mean(anees[ok] > hi[ok])))
+        curves["anees"] = (np.nonzero(ok)[0] * dt, anees[ok], lo[ok], hi[ok])
+        # 2. ANIS(k) at the vision updates
+        width = max(len(r[f"nees_{name}"]) for r in runs)
+        Nis = np.full((len(runs), width), np.nan)
+        for i, r in enumerate(runs):
+            Nis[i, r["vision_rows"]] = r[f"nis_{name}"]
+        Nk = np.sum(np.isfinite(Nis), axis=0)
+        cols = np.nonzero(Nk > 0)[0]
+        anis = np.nansum(Nis[:, cols], axis=0) / Nk[cols]
+        lo2, hi2 = chi2.ppf(qlo, NZ * Nk[cols]) / Nk[cols], chi2.ppf(qhi, NZ * Nk[cols]) / Nk[cols]
+        inside = (anis >= lo2) & (anis <= hi2)
+        t_anis = _fraction_test(inside, p, alpha_each, Nis[:, cols] - anis)
+        t_anis.update(mean=float(np.mean(anis)) if len(anis) else None, expected=float(NZ),
+                      below=float(np.mean(anis < lo2)) if len(anis) else None,
+                      above=float(np.mean(anis > hi2)) if len(anis) else None)
+        curves["anis"] = (cols * dt, anis, lo2, hi2)
+        # 3. whiteness
+        A = np.stack([r[f"acf_{name}"] for r in runs])           # (N, 3, L)
+        K = np.array([int(r[f"acf_count_{name}"]) for r in runs], dtype=float)
+        good = K > cfg.lags
+        A, K = A[good], K[good]
+        if len(K):
+            pooled = np.mean(A, axis=0)                           # (3, L)
+            half = z * math.sqrt(float(np.sum(1.0 / K))) / len(K)
+            inside = (np.abs(pooled) <= half).ravel()
+            single = float(np.mean(np.abs(A) <= (z / np.sqrt(K))[:, None, None]))
+        else:
+            pooled, half, inside, single = np.full((NZ, cfg.lags), np.nan), float("nan"), np.zeros(0, bool), None
+        t_white = _fraction_test(inside, p, alpha_each)  # sample autocorrelations of white noise: independent
+        t_white.update(band=half, single_run_fraction=single, single_run_band=float(z / math.sqrt(np.mean(K)))
+                       if len(K) else None, rho_lag1=[float(v) for v in pooled[:, 0]],
+                       updates_per_run=float(np.mean(K)) if len(K) else None)
+        curves["acf"] = (pooled, half)
+        out["tests"][name] = {"anees": t_anees, "anis": t_anis, "whiteness": t_white}
+        out["curves"][name] = curves
+    out["consistent"] = all(t["passed"] for f in out["tests"].values() for t in f.values())
+    if not keep_curves:
+        out.pop("curves")
+    return out
+
+
+def analyze(spec, rows: Sequence[dict], out_dir: str | Path) -> list[dict[str, Any]]:
+    """Per point of ``spec``: the consistency of its finished runs (series read from ``out_dir/series``)."""
+    cfg = spec.consistency
+    folder = Path(out_dir) / "series"
+    results = []
+    for p in spec.points:
+        ok = [r for r in rows if r.get("point") == p.index and r.get("status") == "ok"]
+        runs = [s for s in (load_series(folder, r["run_id"]) for r in ok) if s is not None]
+        res = analyze_point(runs, cfg)
+        res.update(point=p.index, label=p.label, missing_series=len(ok) - len(runs))
+        results.append(res)
+    return results
+
+
+_TEST_LABEL = {"anees": "ANEES(k) in χ²({n}N)/N", "anis": "ANIS(k) in χ²(3N)/N", "whiteness": "ρ̄(1…{L}) white"}
+
+
+def format_verdict(results: Sequence[dict]) -> str:
+    if not results:
+        return ""
+    r0 = results[0]
+    lines = [f"consistency (Bar-Shalom §5.4): {r0['confidence']:.0%} two-sided bands; a test passes when its "
+             f"fraction inside ≥ the {r0['alpha'] / 6:.2g} quantile of Binomial(K_eff, {r0['confidence']:g})/K_eff "
+             f"(family-wise false alarm ≤ {r0['alpha']:g})"]
+    for res in results:
+        verdict = "CONSISTENT" if res.get("consistent") else "INCONSISTENT"
+        extra = f", {res['missing_series']} run(s) without series" if res.get("missing_series") else ""
+        lines.append(f"  {res['label']}: {res['runs']} runs{extra} → {verdict}")
+        for name, n in FILTERS:
+            tests = res["tests"].get(name, {})
+            for key, t in tests.items():
+                label = _TEST_LABEL[key].format(n=n, L=res["lags"])
+                if t["fraction"] is None:
+                    lines.append(f"    {name} {label:<22} no samples  FAIL")
+                    continue
+                info = (f"mean {t['mean']:.3g} (expect {t['expected']:g}), below/above {t['below']:.0%}/{t['above']:.0%}"
+                        if key != "whiteness" else
+                        f"band ±{t['band']:.3g}, ρ̄(1) = {', '.join(f'{v:+.3f}' for v in t['rho_lag1'])}; "
+                        f"single runs {t['single_run_fraction']:.0%} inside ±{t['single_run_band']:.3f}")
+                lines.append(f"    {name} {label:<22} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, "
+                             f"K = {t['samples']}, K_eff = {t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}"
+                             f"  [{info}]")
+    return "\n".join(lines)
+
+
+def _slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.=_-]+", "_", label).strip("_") or "base"
+
+
+def write_consistency_figures(spec, results: Sequence[dict], out_dir: str | Path) -> list[Path]:
+    """One PNG per point: ANEES(t), ANIS(t) with their bands and the pooled innovation autocorrelation
+    with its band, for EKF1 (left) and EKF2 (right)."""
+    from matplotlib.figure import Figure
+
+    paths = []
+    for res in results:
+        curves = res.get("curves")
+        if not curves:
+            continue
+        fig = Figure(figsize=(11, 9), layout="constrained")
+        axes = fig.subplots(3, 2)
+        for j, (name, n) in enumerate(FILTERS):
+            c, tests = curves[name], res["tests"][name]
+            t, a, lo, hi = c["anees"]
+            ax = axes[0, j]
+            ax.fill_between(t, lo, hi, color="tab:green", alpha=0.25, lw=0, label=f"χ²({n}N)/N {res['confidence']:.0%}")
+            ax.plot(t, a, color="tab:blue", lw=0.8, label="ANEES(k)")
+            ax.axhline(n, color="k", lw=0.6, ls=":")
+            ax.set_yscale("log")
+            ax.set_title(f"{name.upper()} ANEES over {res['runs']} runs: {tests['anees']['fraction']:.1%} inside "
+                         f"({'pass' if tests['anees']['passed'] else 'FAIL'})", fontsize=9)
+            ax.set_xlabel("t [s]")
+            t2, a2, lo2, hi2 = c["anis"]
+            ax = axes[1, j]
+            ax.fill_between(t2, lo2, hi2, color="tab:green", alpha=0.25, lw=0, step="mid",
+                            label=f"χ²(3N)/N {res['confidence']:.0%}")
+            ax.plot(t2, a2, color="tab:orange", lw=0.6, label="ANIS(k), vision updates")
+            ax.axhline(NZ, color="k", lw=0.6, ls=":")
+            ax.set_yscale("log")
+            ax.set_title(f"{name.upper()} ANIS: {tests['anis']['fraction']:.1%} inside "
+                         f"({'pass' if tests['anis']['passed'] else 'FAIL'})", fontsize=9)
+            ax.set_xlabel("t [s]")
+            pooled, half = c["acf"]
+            ax = axes[2, j]
+            lags = np.arange(1, pooled.shape[1] + 1)
+            for i, lab in enumerate(("roll", "pitch", "yaw") if name == "ekf1" else ("x", "y", "z")):
+                ax.plot(lags, pooled[i], marker="o", ms=3, lw=0.8, label=lab)
+            ax.axhspan(-half, half, color="tab:green", alpha=0.25, lw=0, label=f"±{half:.3g} ({res['confidence']:.0%})")
+            ax.axhline(0, color="k", lw=0.6)
+            ax.set_title(f"{name.upper()} innovation autocorrelation (mean of runs): "
+                         f"{tests['whiteness']['fraction']:.1%} inside ({'pass' if tests['whiteness']['passed'] else 'FAIL'})",
+                         fontsize=9)
+            ax.set_xlabel("lag [vision updates]")
+            for ax in axes[:, j]:
+                ax.grid(alpha=0.3)
+                ax.legend(fontsize=7, loc="best")
+        fig.suptitle(f"{spec.name} — {res['label']}: {'CONSISTENT' if res['consistent'] else 'INCONSISTENT'}",
+                     fontsize=11)
+        path = Path(out_dir) / f"fig_consistency_{_slug(res['label'])}.png"
+        fig.savefig(path, dpi=100)
+        paths.append(path)
+    return paths
+
+
+def to_json(results: Sequence[dict]) -> str:
+    clean = [{k: v for k, v in r.items() if k != "curves"} for r in results]
+    return json.dumps(clean, indent=2, default=float)

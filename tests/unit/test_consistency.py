@@ -1,0 +1,166 @@
+"""The consistency tests of qsim.campaign.consistency on synthetic data with known answers: closed-form
+autocorrelations, the integrated time of an AR(1) series, χ² samples that are consistent by construction
+and the same samples scaled, coloured or biased, which must fail."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from qsim.campaign.consistency import (ConsistencyConfig, analyze_point, autocorrelation, indicator_correlation,
+                                       integrated_time, parse_consistency, run_series)
+
+
+def test_autocorrelation_closed_form():
+    # x = 1, 2, 3: lag 1 pairs (1, 2), (2, 3): 8 / √(5·13); lag 2 pair (1, 3): 3 / √(1·9) = 1
+    r = autocorrelation(np.array([1.0, 2.0, 3.0]), 3)
+    assert r[0] == pytest.approx(8 / math.sqrt(65), rel=1e-12), r
+    assert r[1] == pytest.approx(1.0, rel=1e-12), r
+    assert math.isnan(r[2]), r
+    # an alternating sequence is perfectly anti-correlated at odd lags
+    r = autocorrelation(np.tile([1.0, -1.0], 50), 2)
+    assert r[0] == pytest.approx(-1.0) and r[1] == pytest.approx(1.0), r
+
+
+def test_integrated_time_of_ar1_is_one_plus_phi_over_one_minus_phi():
+    """AR(1) with φ = 0.8: τ = (1 + φ)/(1 − φ) = 9. 200 000 samples: the estimate's relative standard error
+    is about √(2·(2W+1)/n)·... ≈ 3 % with the window this estimator uses, so 15 % is ≥ 4σ."""
+    rng = np.random.default_rng(1)
+    phi, n = 0.8, 200_000
+    x = lfilter([1.0], [1.0, -phi], rng.standard_normal(n))
+    tau = integrated_time(x)
+    assert tau == pytest.approx(9.0, rel=0.15), f"τ = {tau:.2f}, expected 9"
+    assert integrated_time(rng.standard_normal(n)) == pytest.approx(1.0, abs=0.05)
+    assert integrated_time(np.ones(100)) == 1.0
+
+
+def test_indicator_correlation_equals_the_bivariate_normal_rectangle():
+    """Against scipy's bivariate normal CDF (an independent computation, to 1e-5) and the small-ρ limit
+    (a₂²/2)/(p(1−p)) ρ² with a₂ = −2cφ(c), the Hermite-2 coefficient of 1{|z| ≤ c}."""
+    from scipy.stats import multivariate_normal, norm
+
+    c = norm.ppf(0.975)
+    rs = np.array([0.0, 0.2, 0.5, -0.7, 0.9, 0.99])
+    ref = []
+    for r in rs:
+        F = multivariate_normal(cov=[[1, r], [r, 1]]).cdf
+        joint = F([c, c]) - F([-c, c]) - F([c, -c]) + F([-c, -c])
+        ref.append((joint - 0.95**2) / (0.95 * 0.05))
+    got = indicator_correlation(rs, 0.95)
+    assert np.allclose(got, ref, atol=2e-5), (got, ref)
+    a2 = -2 * c * norm.pdf(c)
+    assert indicator_correlation(np.array([0.01]), 0.95)[0] == pytest.approx(a2**2 / 2 / 0.0475 * 1e-4, rel=0.01)
+
+
+def _synthetic_runs(rng, N=50, K=1200, every=4, nees_scale=1.0, nis_scale=1.0, phi=0.0, lags=20):
+    """N runs of K control samples whose NEES are χ²(n)·scale, NIS at every ``every``-th sample χ²(3)·scale,
+    innovations AR(1) with coefficient φ (white for φ = 0) with unit std."""
+    runs = []
+    rows = np.arange(0, K, every)
+    for _ in range(N):
+        series = {"vision_fused": np.zeros(K)}
+        series["vision_fused"][rows] = 1.0
+        for name, n in (("ekf1", 6), ("ekf2", 9)):
+            series[f"nees_{name}"] = rng.chisquare(n, K) * nees_scale
+            nis = np.full(K, np.nan)
+            nis[rows] = rng.chisquare(3, len(rows)) * nis_scale
+            series[f"{name}_nis"] = nis
+            nu = lfilter([math.sqrt(1 - phi**2)], [1.0, -phi], rng.standard_normal((len(rows), 3)), axis=0)
+            full = np.full((K, 3), np.nan)
+            full[rows] = nu * 0.02
+            series[f"{name}_innovation"] = full
+            std = np.full((K, 3), np.nan)
+            std[rows] = 0.02
+            series[f"{name}_innovation_std"] = std
+        runs.append(run_series(series, lags, 0.01))
+    return runs
+
+
+def test_consistent_synthetic_runs_pass_and_scaled_or_coloured_ones_fail():
+    """χ² samples are consistent by construction: the verdict's false-alarm level is 1 % (so this fixed seed
+    passes with probability ≥ 99 % over seeds). NEES and NIS ×2 (covariance half the truth: the issue's
+    'twice as over-confident'), ×0.5, and AR(1) innovations with φ = 0.5 (ρ(l) = 0.5^l: lags 1 … 5 outside the
+    band of the mean of 50 runs of 300 updates, ±1.96/√15000 = ±0.016) must each fail their test; each fraction is far from the
+    threshold (≥ 5 binomial σ), so these fail for practically any seed."""
+    rng = np.random.default_rng(20)
+    cfg = ConsistencyConfig()
+    good = analyze_point(_synthetic_runs(rng), cfg, keep_curves=False)
+    summary = {f: {k: round(t["fraction"], 3) for k, t in ts.items()} for f, ts in good["tests"].items()}
+    assert good["consistent"], f"consistent χ² data called inconsistent: {summary}"
+    for f, ts in good["tests"].items():
+        for k, t in ts.items():
+            assert t["fraction"] >= t["needed"], f"{f} {k}: {t['fraction']:.3f} < {t['needed']:.3f}"
+    # χ²(450)/50 by Wilson–Hilferty, ν(1 − 2/(9ν) ± 1.96 √(2/(9ν)))³/50 (accurate to ~1e-3 at ν = 450)
+    wh = [450 * (1 - 2 / 4050 + z * math.sqrt(2 / 4050))**3 / 50 for z in (-1.959964, 1.959964)]
+    assert good["tests"]["ekf2"]["anees"]["band_full"] == pytest.approx(wh, abs=0.005), wh
+
+    over = analyze_point(_synthetic_runs(rng, nees_scale=2.0, nis_scale=2.0), cfg, keep_curves=False)
+    under = analyze_point(_synthetic_runs(rng, nees_scale=0.5, nis_scale=0.5), cfg, keep_curves=False)
+    for label, res in (("×2", over), ("×0.5", under)):
+        assert not res["consistent"], label
+        for f in ("ekf1", "ekf2"):
+            for k in ("anees", "anis"):
+                t = res["tests"][f][k]
+                assert t["fraction"] < 0.05 and not t["passed"], f"{label} {f} {k}: {t['fraction']:.3f} inside"
+            assert res["tests"][f]["whiteness"]["passed"], f"{label} {f}: white innovations called coloured"
+    coloured = analyze_point(_synthetic_runs(rng, phi=0.5), cfg, keep_curves=False)
+    for f in ("ekf1", "ekf2"):
+        t = coloured["tests"][f]["whiteness"]
+        assert not t["passed"] and t["fraction"] < 0.8, f"{f}: AR(1) φ=0.5 {t['fraction']:.2f} of lags inside"
+        assert coloured["tests"][f]["anees"]["passed"], f
+    assert not coloured["consistent"]
+
+
+def test_time_wise_anees_catches_a_filter_off_in_part_of_the_flight():
+    """Over-confident by ×3 during 20 % of the flight (a turn), consistent elsewhere: the run-mean NEES
+    is (0.8 + 0.2·3)·n = 1.4 n, which the single-sample band of the run mean accepts for EKF2 (12.6 < 19.0)
+    but the time-wise ANEES leaves its band in ≈ 20 % of the samples, below the threshold."""
+    rng = np.random.default_rng(3)
+    runs = _synthetic_runs(rng)
+    K = len(runs[0]["nees_ekf1"])
+    for r in runs:
+        for f in ("ekf1", "ekf2"):
+            a = r[f"nees_{f}"].astype(float)
+            a[int(0.4 * K):int(0.6 * K)] *= 3.0
+            r[f"nees_{f}"] = a.astype(np.float32)
+    res = analyze_point(runs, ConsistencyConfig(), keep_curves=False)
+    for f in ("ekf1", "ekf2"):
+        t = res["tests"][f]["anees"]
+        assert not t["passed"] and 0.7 < t["fraction"] < 0.82 and t["above"] > 0.18, \
+            f"{f}: {t['fraction']:.3f} inside, {t['above']:.3f} above (needed {t['needed']:.3f})"
+
+
+def test_run_series_keeps_nees_nis_at_updates_and_normalises_innovations():
+    K = 9
+    s = {"vision_fused": np.array([0, 1, 0, 0, 1, 0, 0, 1, 1], float)}
+    for name in ("ekf1", "ekf2"):
+        s[f"nees_{name}"] = np.arange(K, dtype=float)
+        s[f"{name}_nis"] = np.where(s["vision_fused"] == 1, np.arange(K) * 10.0, np.nan)
+        nu = np.full((K, 3), np.nan)
+        nu[s["vision_fused"] == 1] = [[1.0, 2.0, 3.0]] * 4
+        nu[8] = [-1.0, 2.0, -3.0]
+        s[f"{name}_innovation"] = nu
+        s[f"{name}_innovation_std"] = np.where(np.isnan(nu), np.nan, 2.0)
+    out = run_series(s, 2, 0.01)
+    assert out["vision_rows"].tolist() == [1, 4, 7, 8]
+    assert out["nis_ekf1"].tolist() == [10.0, 40.0, 70.0, 80.0]
+    assert out["nees_ekf2"].dtype == np.float32 and out["nees_ekf2"].tolist() == list(range(K))
+    assert int(out["acf_count_ekf1"]) == 4
+    # component 0 normalised: 0.5, 0.5, 0.5, -0.5 → lag 1: (0.25 + 0.25 − 0.25)/√(0.75·0.75) = 1/3
+    assert out["acf_ekf1"][0, 0] == pytest.approx(1 / 3) and out["acf_ekf1"][1, 0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"lags": 0}, ["consistency.lags", "[1, 1000]", "0"]),
+    ({"confidence": 1.5}, ["consistency.confidence", "(0, 1)", "1.5"]),
+    ({"alpha": True}, ["consistency.alpha", "True"]),
+    ({"lag": 3}, ["consistency", "unknown field 'lag'"]),
+    ("yes", ["consistency", "expected a table"]),
+])
+def test_bad_consistency_tables_name_the_field(table, words):
+    with pytest.raises(ValueError) as e:
+        parse_consistency(table)
+    for w in words:
+        assert w in str(e.value), (w, str(e.value))
+    assert parse_consistency(True) == ConsistencyConfig()
