@@ -84,6 +84,10 @@ def _cmd_run(args) -> int:
     from qsim.runner import load_scenario, run_scenario, scenario_from_args, view_from_args
 
     sc = scenario_from_args(load_scenario(args.scenario), args)
+    if not args.quiet:
+        from qsim.jitcache import announce_compiles
+
+        announce_compiles()
     out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet, view=view_from_args(args),
                        profile=args.profile)
     if any(m["crash_reason"] == "interrupted" for m in out["metrics"].values()):

@@ -24,7 +24,6 @@ import math
 from numbers import Integral
 
 import numpy as np
-from scipy.linalg import expm
 
 from qsim.control import _kernels
 from qsim.control.backstepping import Reference
@@ -113,6 +112,12 @@ class ReferenceFilter:
         M = np.zeros((N + 1, N + 1))
         M[:N, :N] = A
         M[:N, N] = B
+        # scipy.linalg: imported here, not with the module. It costs a run nothing extra: numba's target
+        # initialisation (the first compiled kernel a process loads) imports scipy.linalg itself (its BLAS
+        # check), so a replacement for expm would save no start-up time and would change A_d, B_d in the last
+        # bits (and with them every series).
+        from scipy.linalg import expm
+
         Md = expm(M * self.Ts)
         A_d = np.tril(Md[:N, :N])  # exactly lower-triangular in exact arithmetic; drop round-off above
         B_d = Md[:N, N].copy()

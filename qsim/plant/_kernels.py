@@ -134,45 +134,23 @@ _CALLBACK = None  # the ctypes function object handed to MuJoCo (kept alive here
 _FAILED = False
 
 
+_SYMBOL = "qsim_mjcb_control_registry"  # the registry's address, resolved by name when the callback is linked
+
+
 def _build_callback():
-    """Compile the callback (once per process: it bakes in the registry's address, so it is not cached)."""
-    from numba import carray, cfunc, types
-    from numba.extending import intrinsic
+    """The compiled callback's ctypes function object, compiled once per install and then loaded from numba's
+    cache (``cfunc(cache=True)``; about 2 s to compile cold, milliseconds to load).
 
-    def pointer_from_address(dtype):
-        """An intrinsic turning an int64 address into a ``dtype*`` (for ``carray``)."""
-        ptr = types.CPointer(dtype)
+    The callback must not bake this process's registry address into its machine code (a cached copy would
+    point at another process's memory). It reads the registry through an external symbol instead: the code
+    declares ``qsim_mjcb_control_registry`` and the JIT linker resolves it, in each process, to the address
+    registered here with ``llvmlite.binding.add_symbol`` before the code is compiled or loaded."""
+    import llvmlite.binding as ll
 
-        def as_pointer(typingctx, addr):
-            def codegen(context, builder, signature, args):
-                return builder.inttoptr(args[0], context.get_value_type(ptr))
-            return ptr(types.int64), codegen
-        return intrinsic(as_pointer)
+    ll.add_symbol(_SYMBOL, int(_REGISTRY.ctypes.data))
+    from qsim.plant import _callback
 
-    as_f64p, as_i64p = pointer_from_address(types.float64), pointer_from_address(types.int64)
-
-    @intrinsic
-    def address(typingctx, ptr):
-        sig = types.int64(types.voidptr)
-
-        def codegen(context, builder, signature, args):
-            return builder.ptrtoint(args[0], context.get_value_type(types.int64))
-        return sig, codegen
-
-    reg_addr, rows, f = int(_REGISTRY.ctypes.data), _ROWS, forces
-
-    @cfunc(types.void(types.voidptr, types.voidptr), error_model="numpy")
-    def control(m, d):
-        reg = carray(as_i64p(reg_addr), (rows, 8))
-        ma, da = address(m), address(d)
-        for i in range(1, reg[0, 0] + 1):
-            if reg[i, 1] == da and reg[i, 0] == ma:
-                f(carray(as_f64p(reg[i, 2]), (11,)), carray(as_f64p(reg[i, 3]), (10,)),
-                  carray(as_f64p(reg[i, 6]), (4,)), carray(as_f64p(reg[i, 7]), (14,)),
-                  carray(as_f64p(reg[i, 4]), (10,)), carray(as_f64p(reg[i, 5]), (4,)))
-                return
-
-    return control.ctypes
+    return _callback.control.ctypes
 
 
 def install_callback():

@@ -79,3 +79,38 @@ def test_a_run_with_the_estimator_imports_neither_filterpy_nor_scipy_stats(tmp_p
                  or m.startswith("scipy.stats"))
     assert not bad, f"qsim run point imported {bad[:10]}"
     assert "numba" in modules and "mujoco" in modules, "the probe did not run the compiled MuJoCo loop"
+
+
+_WARM_PROBE = r"""
+import json, sys
+from numba.core import event
+with event.install_recorder("numba:compile") as rec:
+    from qsim.cli import main
+    code = main(["run", "point", "--estimator", "on", "--duration", "0.2", "--quiet"])
+from qsim.plant import _callback, _kernels
+compiled = sorted({e.data["dispatcher"].py_func.__qualname__ for _, e in rec.buffer if e.is_start})
+print(json.dumps({"code": code, "compiled": compiled, "callback_cache_hits": _callback.control.cache_hits,
+                  "callback_installed": _kernels._CALLBACK is not None}))
+"""
+
+
+@pytest.mark.slow  # the first process fills an empty cache: a cold compile, about 30-60 s
+def test_a_warm_process_compiles_nothing(tmp_path):
+    """numba's cache serves every compiled function, the MuJoCo control callback (a cfunc) included: the
+    second process on the same cache (a fresh NUMBA_CACHE_DIR, so the first one compiles) compiles nothing
+    and loads the callback from the cache. This is what makes a warm ``qsim run`` start without compiling."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+           "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    runs = []
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", _WARM_PROBE], capture_output=True, text=True, env=env, cwd=ROOT,
+                             timeout=900)
+        assert out.returncode == 0, out.stderr[-2000:]
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    cold, warm = runs
+    assert cold["code"] == 0 and warm["code"] == 0, f"exit codes {cold['code']}, {warm['code']}"
+    assert cold["compiled"], "the first process on an empty cache compiled nothing (is the recorder working?)"
+    assert cold["callback_installed"] and cold["callback_cache_hits"] == 0, f"cold process: {cold}"
+    assert warm["compiled"] == [], f"a warm process compiled {warm['compiled']}"
+    assert warm["callback_installed"] and warm["callback_cache_hits"] == 1, \
+        f"the control callback was not loaded from the cache: {warm}"
