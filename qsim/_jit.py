@@ -33,6 +33,7 @@ KERNEL_FILES = (
     "guidance/reference_filter.py",
     "estimation/_kernels.py",
     "plant/_kernels.py",
+    "plant/_aero_kernels.py",
     "sensors/_kernels.py",
 )
 

@@ -354,6 +354,10 @@ CHECKS: dict[str, Callable[..., list[Row]]] = {
     "rotor_torques": check_rotor_torques,
     "free_flight": check_free_flight,
 }
+# the aerodynamic options beyond eq. (10) against their closed forms (qsim/crosscheck_aero.py)
+from qsim.crosscheck_aero import AERO_CHECKS  # noqa: E402
+
+CHECKS.update(AERO_CHECKS)
 
 
 def run_crosscheck(params: QuadParams | None = None, dt: float = 1e-3, only: list[str] | None = None,

@@ -56,6 +56,11 @@ SUMMARY_FIELDS = {
     "float64_diff_position_max_m": ("m", "float32 run: max ‖ζ − ζ(float64)‖ on the same seed"),
     "float64_diff_est_position_max_m": ("m", "float32 run: max ‖ζ̂ − ζ̂(float64)‖"),
     "float64_diff_u_max_V": ("V", "float32 run: max |u − u(float64)|"),
+    # aerodynamics beyond eq. (10) (— when every option is off)
+    "max_wind_speed_mps": ("m/s", "max ‖w‖ of the wind at the vehicle (steady + gust + turbulence)"),
+    "max_airspeed_mps": ("m/s", "max ‖ζ̇ − w‖"),
+    "max_drag_force_N": ("N", "max ‖body drag + rotor drag‖"),
+    "max_thrust_change_N": ("N", "max |Σ_i ΔT_i| from axial inflow and ground effect"),
     "sim_time_s": ("s", "simulated time"),
     "wall_time_s": ("s", "wall-clock time of the loop"),
     "real_time_factor": ("", "sim_time_s / wall_time_s"),
@@ -68,7 +73,7 @@ _OPTIONAL = {
     "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
     "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "link_frames_lost", "link_mixed_sets",
     "link_stale_sets", "imu_held_steps", "float64_diff_position_max_m", "float64_diff_est_position_max_m",
-    "float64_diff_u_max_V",
+    "float64_diff_u_max_V", "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N",
 }
 
 

@@ -19,7 +19,8 @@ __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
 _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
-                 "controller_settings"}
+                 "controller_settings", "wind", "turbulence", "aero"}
+_AERO_TABLES = ("wind", "turbulence", "aero")  # keys wind.FIELD, turbulence.FIELD, aero.FIELD (qsim.plant.aero)
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
 _CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
 
@@ -87,6 +88,16 @@ class Scenario:
         summary_metrics: the metrics ``qsim run`` prints (all when empty; the JSON summary has all).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
+        wind: steady wind, 1 − cos gust and convection speed (keys ``wind.speed = [wx, wy, wz]`` [m/s, K_E],
+            ``wind.gust.amplitude`` [m/s], ``wind.gust.direction``, ``wind.gust.length`` [m],
+            ``wind.gust.onset`` [s], ``wind.convection_speed`` [m/s]); MuJoCo plant; off by default.
+        turbulence: Dryden turbulence (MIL-F-8785C low-altitude forms): ``turbulence.intensity`` σ_u = σ_v
+            [m/s], ``turbulence.altitude`` [m] (length scales and σ_w/σ_u; default 3.048 m = 10 ft), or
+            ``turbulence.sigma`` / ``turbulence.length`` (3 values each); seeded by the run's seed.
+        aero: rotor aerodynamics beyond eq. (8): ``aero.rotor_drag`` and ``aero.axial_inflow`` (multipliers of
+            the scaled RotorPy coefficients, 0 = off, 1 = nominal), ``aero.rotor_radius`` [m], ``aero.k_d``,
+            ``aero.k_z`` (the coefficients themselves). See ``qsim.plant.aero`` and docs/aerodynamics.md.
+        ground_effect: Cheeseman–Bennett thrust increase near the floor (needs ``model = "scene"``).
         sweep_to_failure: the variants go from mild to severe to find where the loop fails (``latency``):
             later variants failing is the result, so ``qsim run`` exits 1 only when the first one fails.
     """
@@ -126,6 +137,10 @@ class Scenario:
     summary_metrics: tuple[str, ...] = ()
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
     sweep_to_failure: bool = False
+    wind: Mapping[str, Any] = field(default_factory=dict)
+    turbulence: Mapping[str, Any] = field(default_factory=dict)
+    aero: Mapping[str, Any] = field(default_factory=dict)
+    ground_effect: bool = False
 
     def __post_init__(self) -> None:
         wps = self.waypoints
@@ -214,6 +229,18 @@ class Scenario:
         if not isinstance(self.controller_settings, Mapping):
             raise ValueError(f"controller_settings: expected a table of controller options, got {self.controller_settings!r}")
         object.__setattr__(self, "controller_settings", dict(self.controller_settings))
+        for name in _AERO_TABLES:
+            table = getattr(self, name)
+            if not isinstance(table, Mapping):
+                raise ValueError(f"{name}: expected a table of {name} settings, got {table!r}")
+            object.__setattr__(self, name, _flat(table))
+        aero = self.aero_settings()
+        if aero.active and self.plant != "mujoco":
+            raise ValueError(f"plant: the wind, turbulence, aero and ground_effect options act in the MuJoCo plant; "
+                             f"expected plant = 'mujoco', got {self.plant!r}")
+        if aero.ground_effect and self.model == "":
+            raise ValueError("ground_effect: expected model = 'scene' (or a model with a floor at z = 0), "
+                             "got the free-space model ''")
         self.controller_config()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
@@ -232,6 +259,12 @@ class Scenario:
 
     def plant_params(self) -> QuadParams:
         return load_params(self.params, dict(self.param_overrides))
+
+    def aero_settings(self):
+        """The validated :class:`~qsim.plant.aero.AeroSettings` (all off unless the scenario sets them)."""
+        from qsim.plant.aero import AeroSettings
+
+        return AeroSettings.from_tables(self.wind, self.turbulence, self.aero, self.ground_effect)
 
     def controller_params(self) -> QuadParams:
         """The controller's nominal model: the plant's parameters with ``controller_param_overrides``."""
@@ -314,6 +347,7 @@ class Scenario:
         est = dict(self.estimator_settings)
         ctl = dict(self.controller_settings)
         links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        aero_tables = {name: dict(getattr(self, name)) for name in _AERO_TABLES}
         for key, value in overrides.items():
             if key.startswith("sensors."):
                 parts = key.split(".")
@@ -331,6 +365,9 @@ class Scenario:
                     links[parts[1]] = cur
                 else:
                     raise ValueError(f"--set: expected links.PATH or links.PATH.FIELD, got {key!r}")
+            elif key.partition(".")[0] in _AERO_TABLES and key.partition(".")[2]:
+                name, _, rest = key.partition(".")
+                aero_tables[name][rest] = value
             elif key.startswith("controller_settings."):
                 ctl[key[len("controller_settings."):]] = value
             elif key.startswith("estimator."):
@@ -348,13 +385,14 @@ class Scenario:
             else:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
-                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD "
-                    f"or links.PATH[.FIELD]"
+                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD, "
+                    f"links.PATH[.FIELD], wind.FIELD, turbulence.FIELD or aero.FIELD"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
         kw["controller_settings"] = ctl
         kw["links"] = links
+        kw.update(aero_tables)
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
         return dataclasses.replace(self, **kw)
@@ -368,7 +406,26 @@ class Scenario:
         d["estimator_settings"] = dict(self.estimator_settings)
         d["controller_settings"] = dict(self.controller_settings)
         d["links"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        # the aerodynamic options only when set: a scenario without them keeps its dict (and campaign run IDs)
+        for name in _AERO_TABLES:
+            if getattr(self, name):
+                d[name] = dict(getattr(self, name))
+            else:
+                d.pop(name)
+        if not self.ground_effect:
+            d.pop("ground_effect")
         return d
+
+
+def _flat(table: Mapping, prefix: str = "") -> dict:
+    """A nested table as dotted keys: {"gust": {"amplitude": 1}} → {"gust.amplitude": 1}."""
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if isinstance(v, Mapping):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _coerce_field(key: str, value: Any, like: Any) -> Any:

@@ -67,6 +67,11 @@ SERIES = {
     "vision_fused": 1,        # 1 when a vision sample was fused at this control sample, else 0
     "nees_ekf1": 1,           # eᵀΣ⁻¹e of EKF1 against the truth (expected value 6 when consistent)
     "nees_ekf2": 1,           # eᵀΣ⁻¹e of EKF2 against the truth (expected value 9)
+    # aerodynamics beyond eq. (10) (qsim.plant.aero; NaN when every option is off)
+    "wind": 3,                # wind velocity at the vehicle [m/s], K_E
+    "airspeed": 1,            # ‖ζ̇ − w‖ [m/s]
+    "drag_force": 3,          # body drag on the air-relative velocity + rotor drag [N], K_E
+    "thrust_change": 1,       # Σ_i (T_i − b Ω_i²) from axial inflow and ground effect [N]
 }
 
 
@@ -121,6 +126,7 @@ assert list(SERIES)[:17][-1] == "saturated" and COLUMNS["rotor_speeds"][1] == CO
 assert _LOOP_END - _TRUTH_END == ROW_WIDTH  # the fused controller step writes reference … saturated
 assert _EST1 - _EST0 == 21 and _UPD1 - _UPD0 == 15  # the layout CascadeEstimator.record writes
 _CMD0 = COLUMNS["u_volts"][0]
+_AERO0, _AERO1 = COLUMNS["wind"][0], COLUMNS["thrust_change"][1]  # the plant's aero_diag row
 # the columns every finished row must have finite, checked in blocks (one numpy call per CHECK_ROWS rows):
 # (what, first column, end column); the estimates only when the estimator flies
 _FINITE = (("state", 1, _TRUTH_END), ("reference", _TRUTH_END, _CMD0), ("command", _CMD0, _LOOP_END))
@@ -131,7 +137,7 @@ _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    block = np.full((n, COLUMNS["nees_ekf2"][1]), np.nan)
+    block = np.full((n, COLUMNS["thrust_change"][1]), np.nan)
     return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in COLUMNS.items()}
 
 
@@ -152,7 +158,11 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     ctrl_params = sc.controller_params()
     if plant is None:
         extra = {"model_path": sc.model_path()} if sc.plant == "mujoco" else {}
+        aero = sc.aero_settings()
+        if aero.active:  # the wind's random stream comes from the run's seed
+            extra.update(aero=aero, seed=int(seed))
         plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
+    aero_diag = getattr(plant, "aero_diag", None)
     contact = getattr(plant, "ground_contact_speed", None)
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
@@ -217,6 +227,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                 if speed is not None and speed > CRASH_CONTACT_SPEED:
                     crash = (t, f"ground contact at {speed:.2f} m/s")
             truth = (t, *truth)
+            if aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
+                B[k, _AERO0:_AERO1] = aero_diag
             if crash is not None:
                 B[k, 0:_TRUTH_END] = truth
                 break
@@ -309,6 +321,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         events.append((crash[0], f"crash: {crash[1]}"))
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
     metrics.update(_estimator_metrics(series, est, sc.control_dt))
+    metrics.update(_aero_metrics(series))
     metrics.update(_link_metrics(est, motor_link))
     if profile:
         periods = max(1, m)
@@ -716,6 +729,20 @@ def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
         "imu_samples_used": int(ce.imu_samples),
     }
     return out
+
+
+def _aero_metrics(S: dict) -> dict:
+    """The disturbance the run saw (None when every aerodynamic option is off)."""
+    def mx(v):
+        v = v[np.isfinite(v)]
+        return float(np.max(v)) if len(v) else None
+
+    return {
+        "max_wind_speed_mps": mx(np.linalg.norm(S["wind"], axis=1)) if len(S["t"]) else None,
+        "max_airspeed_mps": mx(S["airspeed"]),
+        "max_drag_force_N": mx(np.linalg.norm(S["drag_force"], axis=1)) if len(S["t"]) else None,
+        "max_thrust_change_N": mx(np.abs(S["thrust_change"])),
+    }
 
 
 def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float) -> dict:

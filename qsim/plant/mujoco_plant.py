@@ -140,7 +140,7 @@ class MujocoPlant:
     """
 
     def __init__(self, params: QuadParams | None = None, dt: float = 1e-3, model_path: str | Path | None = None,
-                 kernel: str = "callback"):
+                 kernel: str = "callback", aero=None, seed: int = 0):
         self.params = params if params is not None else QuadParams()
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
             raise ValueError(f"MujocoPlant: dt must be a positive number of seconds, got {dt!r}")
@@ -184,6 +184,27 @@ class MujocoPlant:
         if kernel not in KERNELS:
             raise ValueError(f"MujocoPlant.kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
         self.kernel = kernel if _kernels.AVAILABLE else "python"
+        # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on: then every physics step
+        # adds qsim.plant._aero_kernels.aero_forces after eq. (10)'s forces (a Python loop over mj_step; the
+        # in-step callback writes eq. (10)'s forces only)
+        self.aero = aero if aero is not None and aero.active else None
+        self.aero_diag = None
+        if self.aero is not None:
+            from qsim.plant import _aero_kernels
+            from qsim.plant.aero import WindField
+
+            kd, kz = self.aero.coefficients(r.b)
+            from qsim import _jit
+
+            self._aero_f = _aero_kernels.aero_forces
+            self._aero_step = (_jit.entry(_aero_kernels.forces_with_aero, _aero_kernels.signature())
+                               if _kernels.AVAILABLE and not _jit.jit_disabled() else _aero_kernels.forces_with_aero)
+            self._aero_c = np.array([kd, kz, 1.0 if self.aero.ground_effect else 0.0, self.aero.rotor_radius, v.l,
+                                     *v.Kt, r.b], dtype=float)
+            self.aero_diag = np.full(_aero_kernels.DIAG_WIDTH, np.nan)
+            self._wind = WindField(self.aero, self.dt, seed) if self.aero.has_wind else None
+            if kernel == "callback":
+                self.kernel = "numba" if _kernels.AVAILABLE else "python"
         # Stages whose results nothing reads between two state reads are switched off while stepping;
         # both leave the trajectory bit-identical (tested): sensors (evaluated again by ``forward`` when the
         # state is read), and the constraint solver when the model cannot have a constraint at all (no
@@ -224,6 +245,47 @@ class MujocoPlant:
         self._uarr[:] = self._u
         self._u_src = None
         self._fresh = False
+        if self.aero is not None:
+            if self._wind is not None:
+                self._wind.reset()
+            self._wbuf = np.zeros((0 if self._wind is not None else 1, 3))
+            self._wpos = 0
+
+    _WIND_BLOCK = 4096  # wind samples generated at a time
+
+    def _wind_rows(self, n: int):
+        """Rows [k, k + n] of the wind (k = physics steps taken): the samples of the next n steps and the one
+        after; k advances by n. Without wind (rotor drag or ground effect alone) a zero wind."""
+        if self._wind is None:
+            return self._wbuf[np.zeros(n + 1, dtype=np.intp)]
+        if self._wpos + n + 1 > len(self._wbuf):
+            self._wbuf = np.concatenate([self._wbuf[self._wpos:], self._wind.block(max(self._WIND_BLOCK, n + 1))])
+            self._wpos = 0
+        rows = self._wbuf[self._wpos:self._wpos + n + 1]
+        self._wpos += n
+        return rows
+
+    def _wind_now(self):
+        """The wind sample at the current physics step (K_E)."""
+        return self._wind_rows(0)[0]
+
+    def _step_aero(self, n: int) -> None:
+        m, d, mj_step = self.model, self.data, mujoco.mj_step
+        W = self._wind_rows(n)
+        aero, a, diag = self._aero_f, self._aero_c, self.aero_diag
+        qpos, qvel, qfrc = self._qpos, self._qvel, self._qfrc
+        if self.kernel != "python":
+            f, u, c, ctrl = self._aero_step, self._uarr, self._carr, self._ctrl
+            for j in range(n):
+                f(qpos, qvel, u, c, a, W[j], qfrc, ctrl, diag)
+                mj_step(m, d)
+        else:
+            u1, u2, u3, u4 = self._u
+            apply = self._apply_forces
+            for j in range(n):
+                apply(u1, u2, u3, u4)
+                aero(qpos, qvel, a, W[j], qfrc, diag)
+                mj_step(m, d)
 
     @property
     def time(self) -> float:
@@ -281,7 +343,9 @@ class MujocoPlant:
         m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
             m.opt.disableflags = self._flags_now = self._flags_step
-        if self._cb is not None and _get_callback() is self._cb:
+        if self.aero is not None:
+            self._step_aero(n)
+        elif self._cb is not None and _get_callback() is self._cb:
             mj_step(m, d, n)  # the forces are written in MuJoCo's step loop (see _kernels)
         elif self.kernel != "python":
             f, qpos, qvel, u, c, qfrc, ctrl = (_kernels.forces, self._qpos, self._qvel, self._uarr, self._carr,
@@ -307,6 +371,8 @@ class MujocoPlant:
                 self._apply_forces(*self._u)
             elif self._cb is None or _get_callback() is not self._cb:
                 _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
+            if self.aero is not None:
+                self._aero_f(self._qpos, self._qvel, self._aero_c, self._wind_now(), self._qfrc, self.aero_diag)
             mujoco.mj_forward(m, self.data)
             self._fresh = True
 

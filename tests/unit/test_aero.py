@@ -1,0 +1,141 @@
+"""Aerodynamic options beyond eq. (10) (qsim.plant.aero): settings, wind field, closed forms, determinism."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qsim import Scenario
+from qsim.plant.aero import (AeroSettings, WindField, dryden_lengths, dryden_psd, dryden_sigma_ratio, gust_profile,
+                             ground_effect_ratio)
+
+BASE = Scenario(name="t", waypoints=((0.0, 0.0, 0.0, 0.0),), duration=1.0)
+
+
+def test_everything_is_off_by_default():
+    s = BASE.aero_settings()
+    assert not s.active and not s.has_wind, f"default settings are active: {s}"
+    assert "wind" not in BASE.to_dict() and "ground_effect" not in BASE.to_dict(), "unset options leak into to_dict"
+    zero = BASE.with_overrides({"wind.speed": [0, 0, 0], "aero.rotor_drag": 0, "turbulence.intensity": 0.0})
+    assert not zero.aero_settings().active, "explicit zero magnitudes must leave the plant on eq. (10)"
+
+
+@pytest.mark.parametrize("key, value, text", [
+    ("wind.speed", [1, 2], "wind.speed: expected 3 numbers"),
+    ("wind.speed", [100, 0, 0], "wind.speed[0]: expected a number in [-50, 50]"),
+    ("wind.gust.length", 0, "wind.gust.length: expected a number in (0, 10000]"),
+    ("wind.gust.onset", "soon", "wind.gust.onset: expected a number"),
+    ("wind.typo", 1, "wind: unknown key 'typo'"),
+    ("turbulence.intensity", -1, "turbulence.intensity: expected a number in [0, 20]"),
+    ("aero.rotor_drag", -0.5, "aero.rotor_drag: expected a number in [0, 100]"),
+    ("aero.rotor_radius", 0, "aero.rotor_radius: expected a number in (0, 1]"),
+    ("ground_effect", True, "ground_effect: expected model = 'scene'"),
+    ("ground_effect", "yes", "ground_effect: expected true or false"),
+])
+def test_bad_settings_name_the_field(key, value, text):
+    with pytest.raises(ValueError) as exc:
+        BASE.with_overrides({key: value})
+    msg = str(exc.value)
+    assert text in msg and "\n" not in msg, f"--set {key}={value!r}: got {msg!r}, expected it to contain {text!r}"
+
+
+def test_analytic_plant_refuses_the_options():
+    with pytest.raises(ValueError, match="expected plant = 'mujoco'"):
+        BASE.with_overrides({"plant": "analytic", "wind.speed": [1, 0, 0]})
+
+
+def test_nested_and_dotted_keys_agree():
+    a = BASE.with_overrides({"wind.gust.amplitude": 1.5, "wind.gust.length": 3.0}).aero_settings()
+    b = Scenario(name="t", waypoints=((0, 0, 0, 0),), duration=1.0,
+                 wind={"gust": {"amplitude": 1.5, "length": 3.0}}).aero_settings()
+    assert a == b, f"{a} != {b}"
+
+
+def test_coefficients_scaled_from_rotorpy():
+    # k_d = b (k_d/k_η)_HB (R_HB/R): 1.759e-5 × 1.19e-4/5.57e-6 = 3.7580e-4 at R = 0.10 m; half the radius doubles it
+    kd, kz = BASE.with_overrides({"aero.rotor_drag": 1, "aero.axial_inflow": 1}).aero_settings().coefficients(1.759e-5)
+    assert kd == pytest.approx(3.75804e-4, rel=1e-5), f"k_d = {kd}"
+    assert kz == pytest.approx(7.32654e-4, rel=1e-5), f"k_z = {kz}"
+    kd2, _ = BASE.with_overrides({"aero.rotor_drag": 2, "aero.rotor_radius": 0.05}).aero_settings().coefficients(1.759e-5)
+    assert kd2 == pytest.approx(4 * 3.75804e-4, rel=1e-5), f"multiplier 2 at half the radius: k_d = {kd2}"
+
+
+def test_low_altitude_dryden_numbers():
+    # MIL-F-8785C at h = 10 ft: L_u = 10/(0.177 + 0.00823)^1.2 ft = 75.64 ft = 23.05 m; L_w = h; σ_w/σ_u = 0.1852^0.4
+    Lu, Lv, Lw = dryden_lengths(3.048)
+    assert Lu == pytest.approx(23.055, abs=0.005) and Lv == Lu, f"L_u = {Lu}, L_v = {Lv}"
+    assert Lw == pytest.approx(3.048), f"L_w = {Lw}"
+    assert dryden_sigma_ratio(3.048) == pytest.approx(0.5094, abs=1e-4), dryden_sigma_ratio(3.048)
+
+
+def test_dryden_psd_integrates_to_the_variance():
+    f = np.geomspace(1e-6, 1e4, 400001)
+    for lon in (True, False):
+        S = dryden_psd(f, 0.7, 4.0, 2.0, lon)
+        var = float(np.sum(0.5 * (S[1:] + S[:-1]) * np.diff(f)))
+        assert var == pytest.approx(0.49, rel=2e-3), f"∫S df = {var} (longitudinal={lon}), expected σ² = 0.49"
+
+
+def test_gust_shape():
+    A, L, t0, V = 2.0, 4.0, 1.0, 2.0  # lasts L/V = 2 s, peaks at t0 + 1 s
+    g = gust_profile([0.99, 1.0, 1.5, 2.0, 3.0, 3.01], A, L, t0, V)
+    expected = [0.0, 0.0, 1.0, 2.0, 0.0, 0.0]
+    assert np.allclose(g, expected, atol=1e-12), f"gust {g}, expected {expected}"
+
+
+def test_gust_in_the_wind_field():
+    s = BASE.with_overrides({"wind.speed": [1, 0, 0], "wind.gust.amplitude": 3.0, "wind.gust.direction": [0, 2, 0],
+                             "wind.gust.length": 2.0, "wind.gust.onset": 0.5}).aero_settings()
+    W = WindField(s, 0.01, seed=0).block(300)
+    peak = int(np.argmax(W[:, 1]))
+    # V_c = max(|w|, 1) = 1 m/s: the gust lasts 2 s and peaks 1 s after its onset
+    assert peak == 150 and W[peak, 1] == pytest.approx(3.0), f"peak {W[peak, 1]} at sample {peak}"
+    assert np.all(W[:, 0] == 1.0) and np.all(W[:, 2] == 0.0), "the gust must act along its direction only"
+
+
+def test_same_seed_same_wind_any_split():
+    s = BASE.with_overrides({"turbulence.intensity": 0.5, "wind.gust.amplitude": 1.0}).aero_settings()
+    a = WindField(s, 1e-3, seed=3).block(3000)
+    wf = WindField(s, 1e-3, seed=3)
+    b = np.concatenate([wf.block(1), wf.block(999), wf.block(2000)])
+    wf.reset()
+    c = wf.block(3000)
+    d = WindField(s, 1e-3, seed=4).block(3000)
+    assert np.array_equal(a, b) and np.array_equal(a, c), f"max diff {np.max(np.abs(a - b))}, after reset {np.max(np.abs(a - c))}"
+    assert np.min(np.max(np.abs(a - d), axis=0)) > 0.05, "another seed must give another turbulence"
+
+
+def test_dryden_check_detects_a_wrong_spectrum():
+    """The Welch band check must fail for a spectrum with a 30 % longer length scale (its power)."""
+    from qsim.crosscheck_aero import _welch_bands
+
+    s = AeroSettings.from_tables({"convection_speed": 5.0}, {"sigma": [1, 1, 1], "length": [5, 5, 2]}, {}, False)
+    x = WindField(s, 0.01, seed=1).block(2**18)
+    good, _ = _welch_bands(x[:, 1], 100.0, lambda f: dryden_psd(f, 1.0, 5.0, 5.0, False), 0.05, 5.0, 4096)
+    bad, _ = _welch_bands(x[:, 1], 100.0, lambda f: dryden_psd(f, 1.0, 6.5, 5.0, False), 0.05, 5.0, 4096)
+    assert good <= 1.0 < bad, f"band score for the right spectrum {good:.3f} (≤ 1), for L × 1.3 {bad:.3f} (> 1)"
+
+
+def test_ground_effect_closed_form():
+    assert ground_effect_ratio(0.15, 0.1) == pytest.approx(36.0 / 35.0, rel=1e-14)
+    assert ground_effect_ratio(0.05, 0.1) == pytest.approx(4.0 / 3.0, rel=1e-14)
+    assert ground_effect_ratio(0.0, 0.1) == pytest.approx(4.0 / 3.0, rel=1e-14), "below R/2 the ratio is clamped"
+    assert ground_effect_ratio(10.0, 0.1) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_closed_loop_turbulence_is_seeded():
+    from qsim.sim import simulate
+
+    sc = Scenario(name="t", waypoints=((0.3, 0.0, 0.2, 0.0),), duration=2.0, turbulence={"intensity": 0.5},
+                  wind={"speed": [1.0, 0.0, 0.0]})
+    a, b, c = simulate(sc, seed=5), simulate(sc, seed=5), simulate(sc, seed=6)
+    for k in ("position", "wind", "drag_force"):
+        assert np.array_equal(a[k], b[k]), f"{k}: same seed differs by {np.nanmax(np.abs(a[k] - b[k]))}"
+    assert not np.array_equal(a["wind"], c["wind"]), "another seed gave the same wind"
+    # the recorded wind is the wind field's sample at each control instant (physics step 10 k)
+    w = a["wind"]
+    ref = WindField(sc.aero_settings(), 1e-3, seed=5).block(2000)[::10]
+    assert np.array_equal(w, ref), f"recorded wind differs from the field by {np.max(np.abs(w - ref))} m/s"
+    assert a.metrics["max_wind_speed_mps"] == pytest.approx(float(np.max(np.linalg.norm(w, axis=1)))), a.metrics
+    off = simulate(Scenario(name="t", waypoints=((0.3, 0.0, 0.2, 0.0),), duration=2.0), seed=5)
+    assert np.all(np.isnan(off["wind"])) and off.metrics["max_wind_speed_mps"] is None, "off: the aero series are NaN"
