@@ -98,7 +98,9 @@ def _trig(rpy):
 
 
 def _columns(apply, *args) -> np.ndarray:
-    return np.array([apply(*args, *e) for e in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))]).T
+    """The matrix whose columns are ``apply`` of the unit vectors (C-contiguous, as numpy's products expect)."""
+    cols = [apply(*args, *e) for e in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))]
+    return np.array([[cols[j][i] for j in range(3)] for i in range(3)])
 
 
 def R_t(rpy) -> np.ndarray:

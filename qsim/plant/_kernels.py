@@ -1,9 +1,9 @@
-"""Compiled per-physics-step force code for :class:`~qsim.plant.mujoco_plant.MujocoPlant` (numba).
+"""The force and state code of :class:`~qsim.plant.mujoco_plant.MujocoPlant`, compiled (one source).
 
-The scalar-Python ``MujocoPlant._apply_forces`` is the reference; :func:`forces` computes the same
-generalised forces and motor torques from MuJoCo's arrays in place, in about 0.3 µs per call instead of
-~3 µs (the closed loop calls it 11 times per control period). ``tests/unit/test_mjcf.py`` holds the two
-equal. Without numba, ``forces`` is None and the plant uses the Python version.
+:func:`forces` writes the generalised forces and motor torques into MuJoCo's arrays in place, once per physics
+step; :func:`state_vector` reads the plant state out of them. ``MujocoPlant(kernel="python")`` runs the same
+two functions interpreted (``.py_func``). Oracles: ``tests/unit/test_mjcf.py`` (closed forms, the analytic
+plant).
 """
 
 from __future__ import annotations
@@ -13,37 +13,31 @@ import threading
 
 import numpy as np
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a dependency; keep the plant usable without it
-    njit = None
+from qsim import _jit
+from qsim._jit import kernel
+from qsim.kinematics import rpy_of_quat, rr_inv_apply, unit_quat_rt_entries, wrap
 
 __all__ = ["forces", "state_vector", "AVAILABLE", "install_callback", "register", "unregister"]
 
 
-def _forces(qpos, qvel, u, c, qfrc, ctrl):
-    """qfrc_applied (10,) and ctrl (4,) from qpos (11,), qvel (10,), held voltages u (4,) and the
-    constants c = (b, d, l b, I_r, k_u, k_Ω0, k_Ω1, k_Ω2, K_t (3), K_r (3)). Same equations, same order
-    of operations as ``MujocoPlant._apply_forces``."""
+@kernel
+def forces(qpos, qvel, u, c, qfrc, ctrl):
+    """qfrc_applied (10,) and ctrl (4,) from qpos (11,), qvel (10,), held voltages u (4,) and the constants
+    c = (b, d, l b, I_r, k_u, k_Ω0, k_Ω1, k_Ω2, K_t (3), K_r (3)): the plant's forces of eq. (6)-(8) and (10)
+    (with the drag −K_t v_B of E4) and the motor model (EQUATIONS.md §0.3) as MuJoCo's generalised forces."""
     b, d, lb, Ir, ku, k0, k1, k2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
     ktx, kty, ktz, krx, kry, krz = c[8], c[9], c[10], c[11], c[12], c[13]
     vx, vy, vz, p, q, r = qvel[0], qvel[1], qvel[2], qvel[3], qvel[4], qvel[5]
     o1, o2, o3, o4 = qvel[6], qvel[7], qvel[8], qvel[9]
-    qw, qx, qy, qz = qpos[3], qpos[4], qpos[5], qpos[6]
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    # rotation K_H → K_E from the (normalised) quaternion (w, x, y, z)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = unit_quat_rt_entries(qpos[3], qpos[4], qpos[5], qpos[6])
     w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    # body drag F_a = −K_t v_B plus total thrust along z_B (in K_H)
     fx = -ktx * (r00 * vx + r10 * vy + r20 * vz)
     fy = -kty * (r01 * vx + r11 * vy + r21 * vz)
     fz = b * (w1 + w2 + w3 + w4) - ktz * (r02 * vx + r12 * vy + r22 * vz)
     dw1, dw2, dw3, dw4 = d * w1, d * w2, d * w3, d * w4
+    # motor torque frame → rotor, EQUATIONS.md §0.3; k_Ω,0 cannot spin a stopped rotor backwards
     t1 = Ir * (ku * u[0] - k0 - k1 * o1 - k2 * w1) + dw1
     t2 = Ir * (ku * u[1] - k0 - k1 * o2 - k2 * w2) + dw2
     t3 = Ir * (ku * u[2] - k0 - k1 * o3 - k2 * w3) + dw3
@@ -56,12 +50,16 @@ def _forces(qpos, qvel, u, c, qfrc, ctrl):
         t3 = dw3
     if o4 <= 0.0 and t4 < dw4:
         t4 = dw4
+    # force in K_E
     qfrc[0] = r00 * fx + r01 * fy + r02 * fz
     qfrc[1] = r10 * fx + r11 * fy + r12 * fz
     qfrc[2] = r20 * fx + r21 * fy + r22 * fz
+    # thrust moments r_i × f_i e₃ (eq. (8) rows 1-2) and body friction, in K_H
     qfrc[3] = lb * (w4 - w2) - krx * p
     qfrc[4] = lb * (w3 - w1) - kry * q
+    # propeller drag torques −s_i d Ω_i² e₃ act on the rotor bodies: this is their free-joint part ...
     qfrc[5] = dw2 + dw4 - dw1 - dw3 - krz * r
+    # ... and their hinge part (s_i e₃ · (−s_i d Ω_i² e₃))
     qfrc[6] = -dw1
     qfrc[7] = -dw2
     qfrc[8] = -dw3
@@ -72,46 +70,28 @@ def _forces(qpos, qvel, u, c, qfrc, ctrl):
     ctrl[3] = t4
 
 
-def _state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
+@kernel
+def state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
     """The plant state as one vector ``out`` (26,): ζ, ζ̇, (Φ, Θ, Ψ), ω_B, Ω (4), η̇, the accelerometer
     (sensordata[acc_adr:acc_adr + 3]), the quaternion (w, x, y, z); Ψ continuous from ``yaw_prev``.
-    Same equations and operation order as ``MujocoPlant._state_vector_py`` (the reference)."""
+    Returns the continuous Ψ."""
     w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
-    n = w * w + x * x + y * y + z * z
-    s = 2.0 / n
-    r20 = s * (x * z - w * y)
-    r21 = s * (y * z + w * x)
-    r22 = 1 - s * (x * x + y * y)
-    r10 = s * (x * y + w * z)
-    r00 = 1 - s * (y * y + z * z)
-    phi = math.atan2(r21, r22)
-    theta = math.asin(max(-1.0, min(1.0, -r20)))
-    psi = math.atan2(r10, r00)
-    a = np.fmod(psi - yaw_prev + math.pi, 2.0 * math.pi)  # wrap_angle (C fmod, as math.fmod)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    yaw = yaw_prev + (a - math.pi)
+    phi, theta, psi = rpy_of_quat(w, x, y, z)
+    yaw = yaw_prev + wrap(psi - yaw_prev)
     p, q, r = qvel[3], qvel[4], qvel[5]
-    cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
-    tt = math.tan(theta)
     out[0], out[1], out[2] = qpos[0], qpos[1], qpos[2]
     out[3], out[4], out[5] = qvel[0], qvel[1], qvel[2]
     out[6], out[7], out[8] = phi, theta, yaw
     out[9], out[10], out[11] = p, q, r
     out[12], out[13], out[14], out[15] = qvel[6], qvel[7], qvel[8], qvel[9]
-    # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
-    out[16] = p + sf * tt * q + cf * tt * r
-    out[17] = cf * q - sf * r
-    out[18] = (sf * q + cf * r) / ct
+    # η̇ = R_r⁻¹ ω (eq. (4) with E1)
+    out[16], out[17], out[18] = rr_inv_apply(math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta), p, q, r)
     out[19], out[20], out[21] = sens[acc_adr], sens[acc_adr + 1], sens[acc_adr + 2]
     out[22], out[23], out[24], out[25] = w, x, y, z
     return yaw
 
 
-# error_model="numpy": no ZeroDivision checks; fastmath off: IEEE semantics, the same rounding as Python
-forces = njit(cache=True, error_model="numpy")(_forces) if njit is not None else None
-state_vector = njit(cache=True, error_model="numpy")(_state_vector) if njit is not None else None
-AVAILABLE = forces is not None
+AVAILABLE = _jit.AVAILABLE
 
 
 # --------------------------------------------------------------------------------------------------

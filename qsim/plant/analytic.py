@@ -24,7 +24,9 @@ import numpy as np
 
 from qsim.params import SPIN, QuadParams
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
-from qsim.kinematics import R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy
+from qsim.kinematics import (
+    R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy, rr_apply, rr_dot_apply, rr_inv_apply, rt_entries,
+)
 
 __all__ = [
     "full_dynamics",
@@ -105,10 +107,7 @@ def full_dynamics(x, u, p: QuadParams, *, gyro: str = "physical", rotor_coupling
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(th), math.sin(th)
     cp, sp = math.cos(psi), math.sin(psi)
-    # R_t, eq. (1)
-    r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
-    r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
-    r20, r21, r22 = -st, sf * ct, cf * ct
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt_entries(cf, sf, ct, st, cp, sp)  # R_t, eq. (1)
     # eq. (8)
     w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
     f = c.b * (w1 + w2 + w3 + w4)
@@ -124,10 +123,7 @@ def full_dynamics(x, u, p: QuadParams, *, gyro: str = "physical", rotor_coupling
     ax = (r00 * Fx + r01 * Fy + r02 * Fz) * im
     ay = (r10 * Fx + r11 * Fy + r12 * Fz) * im
     az = (r20 * Fx + r21 * Fy + r22 * Fz) * im - c.g
-    # ω = R_r η̇, eq. (2)-(3)
-    wx = dphi - st * dpsi
-    wy = cf * dth + sf * ct * dpsi
-    wz = -sf * dth + cf * ct * dpsi
+    wx, wy, wz = rr_apply(cf, sf, ct, st, dphi, dth, dpsi)  # ω = R_r η̇, eq. (2)-(3)
     hz = hs * c.Ir * (o1 - o2 + o3 - o4)  # h = ±I_r Σ s_i Ω_i e₃ (E6, E8)
     Lx, Ly, Lz = c.Ix * wx, c.Iy * wy, c.Iz * wz + hz
     mx = T1 - c.Krx * wx - (wy * Lz - wz * Ly)
@@ -142,14 +138,9 @@ def full_dynamics(x, u, p: QuadParams, *, gyro: str = "physical", rotor_coupling
         a1, a2, a3, a4 = a1 - dwz, a2 + dwz, a3 - dwz, a4 + dwz
     else:
         dwz = mz / c.Iz
-    # η̈ = R_r⁻¹ (ω̇ − Ṙ_r η̇); Ṙ_r η̇ from EQUATIONS.md §2.2 (E2)
-    ex = dwx + ct * dth * dpsi
-    ey = dwy - (-sf * dphi * dth + (cf * ct * dphi - sf * st * dth) * dpsi)
-    ez = dwz - (-cf * dphi * dth + (-sf * ct * dphi - cf * st * dth) * dpsi)
-    tt = st / ct
-    ddphi = ex + sf * tt * ey + cf * tt * ez  # R_r⁻¹ with entry (1,3) = C_Φ T_Θ (E1)
-    ddth = cf * ey - sf * ez
-    ddpsi = (sf * ey + cf * ez) / ct
+    # η̈ = R_r⁻¹ (ω̇ − Ṙ_r η̇) (E2 for Ṙ_r η̇, E1 for R_r⁻¹)
+    cx, cy, cz = rr_dot_apply(cf, sf, ct, st, dphi, dth, dphi, dth, dpsi)
+    ddphi, ddth, ddpsi = rr_inv_apply(cf, sf, ct, st / ct, dwx - cx, dwy - cy, dwz - cz)
     return np.array((vx, vy, vz, ax, ay, az, dphi, dth, dpsi, ddphi, ddth, ddpsi, a1, a2, a3, a4))
 
 

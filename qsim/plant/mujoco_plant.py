@@ -11,14 +11,13 @@ Every physics step, from MuJoCo's own state, the plant writes:
 
 The gyroscopic effect is never added: it comes from MuJoCo's dynamics of the spinning rotor bodies.
 
-The force code is the numba kernel ``qsim.plant._kernels.forces``, or the scalar-Python reference
-``_apply_forces`` (``kernel="python"``), both on cached views of MuJoCo's arrays. Per-call overhead, not
-arithmetic, dominates here (see PERFORMANCE-NOTES.md). With ``kernel="callback"`` (the default) the kernel
-runs inside MuJoCo's own step loop as its control callback, and :meth:`MujocoPlant.step` is a single
-``mj_step(model, data, nstep)``: no Python per physics step (about 25 µs per 10 ms instead of 33 µs with
-``kernel="numba"``, the kernel called from a Python loop). The callback is process-global but acts only on
-the plants registered with it (see ``_kernels``); when another control callback is installed the plant
-uses the Python loop. All three give bit-identical trajectories (tested). Free-joint generalised forces:
+The force code is ``qsim.plant._kernels.forces`` (one source) on cached views of MuJoCo's arrays: with
+``kernel="callback"`` (the default) it runs inside MuJoCo's own step loop as its control callback, and
+:meth:`MujocoPlant.step` is a single ``mj_step(model, data, nstep)``; ``kernel="numba"`` calls it compiled
+from a Python loop, ``kernel="python"`` runs the same function interpreted. The callback is process-global
+but acts only on the plants registered with it (see ``_kernels``); when another control callback is
+installed the plant uses the Python loop. All three give bit-identical trajectories (tested); the costs are
+in docs/performance.md. Free-joint generalised forces:
 translational part in K_E at the frame origin (the CoG), rotational part in K_H.
 
 While stepping, the plant switches off the stages nothing reads between two state reads: the sensors
@@ -38,9 +37,10 @@ import numpy as np
 
 from qsim._resources import data_dir
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
+from qsim import _jit
 from qsim.plant import _kernels
 from qsim.plant.base import PlantState, check_reset_args, steps_per_interval
-from qsim.kinematics import quat_from_rpy, rpy_from_quat, wrap_angle
+from qsim.kinematics import quat_from_rpy
 
 __all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model", "load_model"]
 
@@ -183,7 +183,11 @@ class MujocoPlant:
         self._uarr = np.zeros(4)
         if kernel not in KERNELS:
             raise ValueError(f"MujocoPlant.kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
-        self.kernel = kernel if _kernels.AVAILABLE else "python"
+        self.kernel = kernel if _kernels.AVAILABLE and not _jit.jit_disabled() else "python"
+        interpreted = self.kernel == "python"
+        self._forces = getattr(_kernels.forces, "py_func", _kernels.forces) if interpreted else _kernels.forces
+        self._state_vector = (getattr(_kernels.state_vector, "py_func", _kernels.state_vector) if interpreted
+                              else _kernels.state_vector)
         # Stages whose results nothing reads between two state reads are switched off while stepping;
         # both leave the trajectory bit-identical (tested): sensors (evaluated again by ``forward`` when the
         # state is read), and the constraint solver when the model cannot have a constraint at all (no
@@ -229,52 +233,6 @@ class MujocoPlant:
     def time(self) -> float:
         return float(self.data.time)
 
-    def _apply_forces(self, u1: float, u2: float, u3: float, u4: float) -> None:
-        b, d, lb, Ir, ku, k0, k1, k2, ktx, kty, ktz, krx, kry, krz = self._c
-        vx, vy, vz, p, q, r, o1, o2, o3, o4 = self._qvel.tolist()
-        qw, qx, qy, qz = self._qpos[3:7].tolist()
-        # rotation K_H → K_E from the unit quaternion (w, x, y, z)
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r01 = 2.0 * (qx * qy - qw * qz)
-        r02 = 2.0 * (qx * qz + qw * qy)
-        r10 = 2.0 * (qx * qy + qw * qz)
-        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r12 = 2.0 * (qy * qz - qw * qx)
-        r20 = 2.0 * (qx * qz - qw * qy)
-        r21 = 2.0 * (qy * qz + qw * qx)
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
-        # body drag F_a = −K_t v_B plus total thrust along z_B, then to K_E
-        fx = -ktx * (r00 * vx + r10 * vy + r20 * vz)
-        fy = -kty * (r01 * vx + r11 * vy + r21 * vz)
-        fz = b * (w1 + w2 + w3 + w4) - ktz * (r02 * vx + r12 * vy + r22 * vz)
-        dw1, dw2, dw3, dw4 = d * w1, d * w2, d * w3, d * w4
-        # motor torque frame → rotor, EQUATIONS.md §0.3; k_Ω,0 cannot spin a stopped rotor backwards
-        t1 = Ir * (ku * u1 - k0 - k1 * o1 - k2 * w1) + dw1
-        t2 = Ir * (ku * u2 - k0 - k1 * o2 - k2 * w2) + dw2
-        t3 = Ir * (ku * u3 - k0 - k1 * o3 - k2 * w3) + dw3
-        t4 = Ir * (ku * u4 - k0 - k1 * o4 - k2 * w4) + dw4
-        if o1 <= 0.0 and t1 < dw1:
-            t1 = dw1
-        if o2 <= 0.0 and t2 < dw2:
-            t2 = dw2
-        if o3 <= 0.0 and t3 < dw3:
-            t3 = dw3
-        if o4 <= 0.0 and t4 < dw4:
-            t4 = dw4
-        self._qfrc[:] = (
-            r00 * fx + r01 * fy + r02 * fz,
-            r10 * fx + r11 * fy + r12 * fz,
-            r20 * fx + r21 * fy + r22 * fz,
-            # thrust moments r_i × f_i e₃ (eq. (8) rows 1-2) and body friction, in K_H
-            lb * (w4 - w2) - krx * p,
-            lb * (w3 - w1) - kry * q,
-            # propeller drag torques −s_i d Ω_i² e₃ act on the rotor bodies: this is their free-joint part
-            dw2 + dw4 - dw1 - dw3 - krz * r,
-            -dw1, -dw2, -dw3, -dw4,  # ... and their hinge part (s_i e₃ · (−s_i d Ω_i² e₃))
-        )
-        self._ctrl[:] = (t1, t2, t3, t4)
-
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
         self.hold(u_volts)
@@ -283,17 +241,11 @@ class MujocoPlant:
             m.opt.disableflags = self._flags_now = self._flags_step
         if self._cb is not None and _get_callback() is self._cb:
             mj_step(m, d, n)  # the forces are written in MuJoCo's step loop (see _kernels)
-        elif self.kernel != "python":
-            f, qpos, qvel, u, c, qfrc, ctrl = (_kernels.forces, self._qpos, self._qvel, self._uarr, self._carr,
+        else:
+            f, qpos, qvel, u, c, qfrc, ctrl = (self._forces, self._qpos, self._qvel, self._uarr, self._carr,
                                                self._qfrc, self._ctrl)
             for _ in range(n):
                 f(qpos, qvel, u, c, qfrc, ctrl)
-                mj_step(m, d)
-        else:
-            u1, u2, u3, u4 = self._u
-            apply = self._apply_forces
-            for _ in range(n):
-                apply(u1, u2, u3, u4)
                 mj_step(m, d)
         self._fresh = False
 
@@ -303,10 +255,8 @@ class MujocoPlant:
             m = self.model
             if self._flags_now != self._flags_fwd:
                 m.opt.disableflags = self._flags_now = self._flags_fwd
-            if self.kernel == "python":
-                self._apply_forces(*self._u)
-            elif self._cb is None or _get_callback() is not self._cb:
-                _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
+            if self._cb is None or _get_callback() is not self._cb:
+                self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
             mujoco.mj_forward(m, self.data)
             self._fresh = True
 
@@ -333,29 +283,8 @@ class MujocoPlant:
     def state(self) -> PlantState:
         self.forward()
         v = np.empty(26)
-        if self.kernel == "python":
-            self._yaw = self._state_vector_py(v)
-        else:
-            self._yaw = _kernels.state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v)
+        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v))
         return PlantState.from_vector(float(self.data.time), v)
-
-    def _state_vector_py(self, out: np.ndarray) -> float:
-        """The reference for ``_kernels.state_vector``: the state as one vector (layout of
-        :meth:`PlantState.from_vector`); returns the continuous yaw."""
-        qp = self._qpos[0:7].tolist()
-        qv = self._qvel.tolist()
-        quat = qp[3:7]
-        phi, theta, psi = rpy_from_quat(quat)
-        yaw = self._yaw + wrap_angle(psi - self._yaw)  # continuous yaw
-        p, q, r = qv[3:6]
-        cf, sf, ct = math.cos(phi), math.sin(phi), math.cos(theta)
-        tt = math.tan(theta)
-        a = self._acc_adr
-        out[:] = (*qp[0:3], *qv[0:3], phi, theta, yaw, p, q, r, *qv[6:10],
-                  # η̇ = R_r⁻¹ ω with the corrected entry (1,3) = C_Φ T_Θ (E1)
-                  p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct,
-                  *self._sensordata[a:a + 3].tolist(), *quat)
-        return yaw
 
     def ground_contact_speed(self) -> float | None:
         """Speed [m/s] of the frame while any of its geoms touches another body (a floor), else None.

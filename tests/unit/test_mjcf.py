@@ -105,7 +105,7 @@ def test_generalised_forces_equal_mj_applyFT_on_the_rotor_bodies():
                 body_rates=(0.3, -0.2, 0.5), rotor_speeds=om)
     u = [17.0, 17.5, 16.8, 17.3]
     plant.hold(u)  # with the default kernel ("callback") every forward pass recomputes the forces from the held u
-    plant._apply_forces(*u)
+    plant._forces(plant._qpos, plant._qvel, plant._uarr, plant._carr, plant._qfrc, plant._ctrl)
     m, d = plant.model, plant.data
     mujoco.mj_forward(m, d)
     qfrc = np.zeros(m.nv)
@@ -187,33 +187,17 @@ def _fly(plant, us, read_state=True):
     return states
 
 
-def test_numba_force_kernel_equals_the_python_reference():
-    """The compiled per-step force code and the scalar-Python ``_apply_forces`` from the same state: the same
-    generalised forces and motor torques (IEEE arithmetic, same operation order: bit-identical), and 300
-    control periods of flight end in the same state, whether the kernel runs in a Python loop around
-    ``mj_step`` ("numba") or inside MuJoCo's step loop as its control callback ("callback", the default),
-    in free space and with the floor."""
-    from qsim.plant import _kernels
+def test_the_three_stepping_modes_fly_the_same_trajectory():
+    """The force function inside MuJoCo's step loop ("callback", the default), called compiled from a Python
+    loop ("numba") and interpreted ("python", the same source run as Python): 300 control periods of flight end
+    in the same state, in free space and with the floor (IEEE arithmetic without fastmath: bit-identical)."""
     from qsim.plant.mujoco_plant import SCENE_MODEL, MujocoPlant
 
-    if not _kernels.AVAILABLE:
-        pytest.skip("numba is not installed: the plant uses the Python force code")
-    a, b = MujocoPlant(kernel="numba"), MujocoPlant(kernel="python")
-    assert a.kernel == "numba" and b.kernel == "python"
-    for p in (a, b):
-        p.reset(position=(0, 0, 1), rpy=(0.2, -0.1, 0.3), velocity=(0.5, 0.1, -0.2), body_rates=(1, 2, -1),
-                rotor_speeds=(430.0, 0.0, 450.0, 440.0))
-    u = [17.5, 0.0, 18.0, 17.0]
-    a.hold(u)
-    b.hold(u)
-    _kernels.forces(a._qpos, a._qvel, a._uarr, a._carr, a._qfrc, a._ctrl)
-    b._apply_forces(*b._u)
-    assert np.array_equal(a.data.qfrc_applied, b.data.qfrc_applied) and np.array_equal(a.data.ctrl, b.data.ctrl)
     rng = np.random.default_rng(5)
     us = [tuple(17.2 + rng.uniform(-3.0, 3.0, 4)) for _ in range(300)]
     for model in (None, SCENE_MODEL):
         plants = {k: MujocoPlant(kernel=k, model_path=model) for k in ("callback", "numba", "python")}
-        assert plants["callback"].kernel == "callback"
+        assert plants["callback"].kernel == "callback" and plants["python"].kernel == "python"
         runs = {k: _fly(p, us) for k, p in plants.items()}
         for k in ("numba", "python"):
             for sa, sb in zip(runs["callback"], runs[k]):
@@ -222,29 +206,31 @@ def test_numba_force_kernel_equals_the_python_reference():
                     assert np.array_equal(getattr(sa, f), getattr(sb, f)), (model, k, sa.t, f)
 
 
-def test_state_vector_kernel_equals_the_python_reference():
-    """``_kernels.state_vector`` (the state read of the compiled kernels) against the plant's Python
-    reference on random attitudes, rates and previous yaws (continuity branch): bit-identical."""
+def test_state_vector_against_the_reset_pose_and_the_euler_rate_relation():
+    """``_kernels.state_vector`` on random poses: the angles of the reset (through MuJoCo's quaternion) within
+    1e-12, ω_B as set, R_r(η) η̇ = ω_B (so η̇ = R_r⁻¹ ω with the E1 entry), the accelerometer as MuJoCo's sensor,
+    and the yaw on the branch nearest the previous yaw."""
+    from qsim.kinematics import R_r
     from qsim.plant import _kernels
     from qsim.plant.mujoco_plant import MujocoPlant
 
-    if not _kernels.AVAILABLE:
-        pytest.skip("numba is not installed")
     plant = MujocoPlant()
     rng = np.random.default_rng(11)
-    for _ in range(500):
-        plant.reset(position=rng.normal(size=3), rpy=(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5),
-                                                      rng.uniform(-3.1, 3.1)),
-                    velocity=rng.normal(size=3), body_rates=3.0 * rng.normal(size=3))
+    for _ in range(300):
+        rpy = (rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-3.1, 3.1))
+        w = 3.0 * rng.normal(size=3)
+        plant.reset(position=rng.normal(size=3), rpy=rpy, velocity=rng.normal(size=3), body_rates=w)
         plant.forward()
         yaw_prev = rng.uniform(-30.0, 30.0)
-        a, b = np.empty(26), np.empty(26)
-        plant._yaw = yaw_prev
-        ya = _kernels.state_vector(plant._qpos, plant._qvel, plant._sensordata, plant._acc_adr, yaw_prev, a)
-        plant._yaw = yaw_prev
-        yb = plant._state_vector_py(b)
-        assert ya == yb and np.array_equal(a, b)
-        assert abs(ya - yaw_prev) <= math.pi  # continuous yaw: the nearest branch to the previous one
+        v = np.empty(26)
+        yaw = _kernels.state_vector(plant._qpos, plant._qvel, plant._sensordata, plant._acc_adr, yaw_prev, v)
+        assert np.allclose(v[6:8], rpy[:2], atol=1e-12, rtol=0), (v[6:8], rpy)
+        k = (yaw - rpy[2]) / (2 * math.pi)
+        assert abs(k - round(k)) < 1e-11 and abs(yaw - yaw_prev) <= math.pi, (yaw, rpy[2], yaw_prev)
+        assert v[8] == yaw and np.array_equal(v[9:12], plant._qvel[3:6]) and np.allclose(v[9:12], w, atol=1e-12)
+        err = np.max(np.abs(R_r(v[6:9]) @ v[16:19] - w))
+        assert err < 1e-9 * (1 + np.max(np.abs(v[16:19]))), f"R_r η̇ − ω = {err:.3g}"
+        assert np.array_equal(v[19:22], plant._sensordata[plant._acc_adr:plant._acc_adr + 3])
 
 
 def test_stages_switched_off_while_stepping_leave_the_trajectory_unchanged():
