@@ -3,6 +3,8 @@ EQUATIONS.md §2.5), and the controller's step that chains them.
 
     position_law: eq. (28), (16) and the lift / roll-pitch references (33)-(35)   (E10-E12, E14)
     attitude_law: eq. (38) with f_η of (17) (``full``) or eq. (39) (``simplified``) (E2, E6, E8)
+    yaw_drag_demand: the yaw torque (42) asks of the drag: T₃, or with the reaction-aware allocation T₃ less
+                  the motors' reaction to the commanded rotor acceleration (issue 18)
     allocate:     eq. (42) corrected, the exact inverse of (8)                     (E15)
     rotor_law:    eq. (40) solved for the voltages, κ of (43)                      (E17)
     step:         the four in order, with the multi-rate holds and the counters
@@ -24,7 +26,8 @@ import math
 from qsim._jit import kernel, like
 from qsim.kinematics import rr_apply, rr_dot_apply, rt_entries
 
-__all__ = ["position_law", "attitude_law", "allocate", "rotor_law", "step", "N_CONST", "SIZE", "N_COUNT"]
+__all__ = ["position_law", "attitude_law", "yaw_drag_demand", "allocate", "rotor_law", "step", "N_CONST", "SIZE",
+           "N_COUNT"]
 
 # --- constants, c[0:N_CONST]
 C_M, C_G = 0, 1  # m [kg], g [m/s²]
@@ -45,12 +48,14 @@ C_ITS = 34  # 1 / T_s
 C_UMIN, C_UMAX = 35, 36  # voltage limits [V]
 C_I2LB, C_I4D, C_I4B = 37, 38, 39  # 1/(2 l b), 1/(4 d), 1/(4 b) of eq. (42)
 C_FULL, C_FF = 40, 41  # 1.0 for the full variant; 1.0 with the reference-acceleration feed-forward
-N_CONST = 42
+C_REACT = 42  # 1.0 for the reaction-aware yaw allocation (ControllerConfig.yaw_allocation = "reaction")
+C_IRH, C_D = 43, 44  # I_r / (2 d) [s² / rad], d [N m s²/rad²], for it
+N_CONST = 45
 # --- state of the step, after the constants
-S_POS = 42  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
-S_T = 51  # held torques T₁, T₂, T₃, valid
-S_PREV = 55  # Ω_d of the previous sample (4), valid
-SIZE = 60
+S_POS = 45  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
+S_T = 54  # held torques T₁, T₂, T₃, valid
+S_PREV = 58  # Ω_d of the previous sample (4), valid
+SIZE = 63
 # --- counters n (float64): steps, tilt_limited, lift_clamped, saturated samples, saturated per motor (4)
 N_STEPS, N_TILT, N_LIFT, N_SAT, N_SAT_MOTOR = 0, 1, 2, 3, 4
 N_COUNT = 8
@@ -143,6 +148,27 @@ def attitude_law(c, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, phid, thd, ps
 
 
 @kernel
+def yaw_drag_demand(c, T3, f, has_prev, p1, p2, p3, p4, iTs):
+    """The yaw torque D [N m] the allocation (42) asks of the rotors' drag for the attitude law's T₃.
+
+    The paper's law: D = T₃. The reaction-aware law (``C_REACT``; derivation in EQUATIONS.md §0.4 terms):
+    over the next period the frame's yaw torque is the drag of the new Ω_d plus the motors' reaction to the
+    rotor acceleration the rotor law (40) commands through its backward difference Ω̇_d,
+    D + I_r Σ (−s_i)(Ω_d,i − Ω_d,i,prev)/T_s with s = (+1, −1, +1, −1). With
+    Ω_d,i − Ω_d,i,prev ≈ (Ω²_d,i − Ω²_d,i,prev)/(2Ω̄) and Σ (−s_i) Ω²_d,i = D/d from (42) the balance
+    D + c (D − D_prev)/T_s = T₃ holds with c = I_r/(2 d Ω̄), Ω̄ = √(f/4b) the mean rotor speed and
+    D_prev = d Σ (−s_i) Ω²_d,i,prev the drag torque of the previous Ω_d; so D = (T₃ + β D_prev)/(1 + β),
+    β = c/T_s. The paper's law leaves the reaction out, which makes the Ω̇_d feed-forward a delayed feedback
+    of the frame's yaw acceleration; with the coherent d it diverges at 50 Hz (``qsim/control/yaw_channel.py``).
+    Without a previous sample (Ω̇_d = 0, no reaction) D = T₃."""
+    if c[C_REACT] == 0.0 or not has_prev:
+        return T3
+    Dp = c[C_D] * ((p2 * p2 + p4 * p4) - (p1 * p1 + p3 * p3))
+    beta = c[C_IRH] * iTs / math.sqrt(f * c[C_I4B])
+    return (T3 + beta * Dp) / (like(beta, 1.0) + beta)
+
+
+@kernel
 def allocate(c, T1, T2, T3, f):
     """Ω²_d (4) [rad²/s²] for torques T and lift f: eq. (42) corrected to the exact inverse of (8) (E15: the
     last column is (4b)⁻¹, not (4d)⁻¹). Not clipped."""
@@ -219,7 +245,9 @@ def step(w, n, run_position, run_attitude, px, py, pz, vx, vy, vz, phi, th, psi,
                                   w[S_POS + 3], w[S_POS + 4], w[S_POS + 5])
         w[S_T], w[S_T + 1], w[S_T + 2], w[S_T + 3] = T1, T2, T3, one
     T1, T2, T3 = w[S_T], w[S_T + 1], w[S_T + 2]
-    w1, w2, w3, w4 = allocate(w, T1, T2, T3, f)
+    D = yaw_drag_demand(w, T3, f, w[S_PREV + 4] != 0.0, w[S_PREV], w[S_PREV + 1], w[S_PREV + 2], w[S_PREV + 3],
+                        w[C_ITS])
+    w1, w2, w3, w4 = allocate(w, T1, T2, D, f)
     u, od, sat = rotor_law(w, o1, o2, o3, o4, w1, w2, w3, w4, w[S_PREV + 4] != 0.0,
                            w[S_PREV], w[S_PREV + 1], w[S_PREV + 2], w[S_PREV + 3], w[C_ITS])
     if sat[0] or sat[1] or sat[2] or sat[3]:
