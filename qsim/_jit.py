@@ -7,8 +7,9 @@ fastmath and no FMA contraction: the IEEE results do not depend on whether a fun
 Cache freshness across files: numba's on-disk cache checks only the source file of the function it compiled,
 not the files of the functions that function calls, so an edit of, say, ``qsim/kinematics.py`` would leave a
 cached controller with the old kinematics. qsim's compiled functions therefore carry one source stamp, the
-hash of every file in :data:`KERNEL_FILES`: an edit of any of them recompiles all of them (a few seconds
-once), and a cached function never runs stale code.
+hash of every file in :data:`KERNEL_FILES` (and of its own file): an edit of any of them recompiles all of
+them (once), and a cached function never runs stale code. A new file with compiled functions that others call
+belongs in that list (``tests/unit/test_single_source.py`` checks it).
 
 :func:`like` gives a literal the float type of a value, so one function serves float64 and float32
 (numba types a bare literal ``2.0`` as float64 and would promote a float32 expression with it).
@@ -28,11 +29,13 @@ _ROOT = os.path.dirname(os.path.abspath(__file__))
 KERNEL_FILES = (
     "_jit.py",
     "kinematics.py",
+    "control/layout.py",
     "control/law.py",
     "control/fused.py",
     "guidance/reference_filter.py",
     "estimation/_kernels.py",
     "plant/_kernels.py",
+    "plant/_callback.py",
     "sensors/_kernels.py",
 )
 
@@ -76,7 +79,7 @@ if AVAILABLE:
                 return super().from_function(py_func, py_file)
 
             def get_source_stamp(self):
-                return _stamp()
+                return _stamp() + super().get_source_stamp()  # its own file too, listed or not
 
         Locator.__name__ = Locator.__qualname__ = "Qsim" + base.__name__
         return Locator

@@ -1,6 +1,5 @@
 """Controllers: the backstepping cascade of Section 4.2 (position, attitude, allocation, rotors)."""
 
-from qsim.control import law
 from qsim.control.backstepping import (
     Backstepping,
     Command,

@@ -38,8 +38,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from qsim import _jit
-from qsim.control import law
+from qsim.control import layout as L
 from qsim.params import QuadParams
 
 __all__ = [
@@ -59,7 +58,6 @@ VARIANTS = ("full", "simplified")
 YAW_ALLOCATIONS = ("paper", "reaction")
 _new_tuple = tuple.__new__
 _LAWS = ("position_law", "attitude_law", "allocate", "rotor_law")
-_STOCK = {name: getattr(law, name) for name in _LAWS + ("step",)}  # to see a monkeypatched law module
 
 
 def _gain(default: tuple[float, ...], doc: str):
@@ -247,30 +245,33 @@ class Backstepping:
         self._f32 = config.precision == "float32"
         self._num = np.float32 if self._f32 else float
         # constants (layout law.C_*) and the step's state, in the controller's precision; counters in float64
-        self._w = w = np.zeros(law.SIZE, dtype=np.float32 if self._f32 else np.float64)
-        w[law.C_M], w[law.C_G] = v.m, v.g
-        w[law.C_KT:law.C_KT + 3], w[law.C_KP:law.C_KP + 3], w[law.C_KD:law.C_KD + 3] = v.Kt, kp, kd
-        w[law.C_SMAX], w[law.C_FMIN] = math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g
-        w[law.C_I:law.C_I + 3], w[law.C_KR:law.C_KR + 3] = (v.Ix, v.Iy, v.Iz), v.Kr
-        w[law.C_HIR] = GYRO_SIGNS[config.gyro] * r.Ir
-        w[law.C_KA:law.C_KA + 3], w[law.C_KB:law.C_KB + 3] = ka, kb
-        w[law.C_K0], w[law.C_K1], w[law.C_K2], w[law.C_IKU] = r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u
-        w[law.C_KAP:law.C_KAP + 4], w[law.C_ITS] = self.kappa, 1.0 / config.Ts
-        w[law.C_UMIN], w[law.C_UMAX] = r.u_min, r.u_max
-        w[law.C_I2LB], w[law.C_I4D], w[law.C_I4B] = 1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b)
-        w[law.C_FULL], w[law.C_FF] = float(full), float(ff)
-        w[law.C_REACT] = float(config.yaw_allocation == "reaction")
-        w[law.C_IRH], w[law.C_D] = r.Ir / (2.0 * r.d), r.d
-        self._n = np.zeros(law.N_COUNT)
+        self._w = w = np.zeros(L.SIZE, dtype=np.float32 if self._f32 else np.float64)
+        w[L.C_M], w[L.C_G] = v.m, v.g
+        w[L.C_KT:L.C_KT + 3], w[L.C_KP:L.C_KP + 3], w[L.C_KD:L.C_KD + 3] = v.Kt, kp, kd
+        w[L.C_SMAX], w[L.C_FMIN] = math.sin(config.tilt_limit_rad), config.min_lift_fraction * v.m * v.g
+        w[L.C_I:L.C_I + 3], w[L.C_KR:L.C_KR + 3] = (v.Ix, v.Iy, v.Iz), v.Kr
+        w[L.C_HIR] = GYRO_SIGNS[config.gyro] * r.Ir
+        w[L.C_KA:L.C_KA + 3], w[L.C_KB:L.C_KB + 3] = ka, kb
+        w[L.C_K0], w[L.C_K1], w[L.C_K2], w[L.C_IKU] = r.k_omega0, r.k_omega1, r.k_omega2, 1.0 / r.k_u
+        w[L.C_KAP:L.C_KAP + 4], w[L.C_ITS] = self.kappa, 1.0 / config.Ts
+        w[L.C_UMIN], w[L.C_UMAX] = r.u_min, r.u_max
+        w[L.C_I2LB], w[L.C_I4D], w[L.C_I4B] = 1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b)
+        w[L.C_FULL], w[L.C_FF] = float(full), float(ff)
+        w[L.C_REACT] = float(config.yaw_allocation == "reaction")
+        w[L.C_IRH], w[L.C_D] = r.Ir / (2.0 * r.d), r.d
+        self._n = np.zeros(L.N_COUNT)
+        law = _law()
+        from qsim import _jit
+
         stock = (all(getattr(type(self), name) is _METHODS[name] for name in _LAWS)
-                 and all(getattr(law, name) is f for name, f in _STOCK.items()))
+                 and all(getattr(law, name) is f for name, f in law.STOCK.items()))
         # compiled or loaded from the cache here, not in the first step
         self._kern = _jit.entry(law.step, step_signature(w.dtype)) if stock else None
         self.reset()
 
     def reset(self) -> None:
         """Forget Ω_d of the previous sample and the held loop outputs, and zero the counters."""
-        self._w[law.N_CONST:] = 0.0
+        self._w[L.N_CONST:] = 0.0
         self._n[:] = 0.0
         self._odp: tuple[float, float, float, float] | None = None
         self._pos: PositionOutput | None = None  # held position-loop outputs (multi-rate), composed path
@@ -290,7 +291,7 @@ class Backstepping:
     @omega_d_prev.setter
     def omega_d_prev(self, value) -> None:
         self._odp = None if value is None else tuple(value)
-        w, i = self._w, law.S_PREV
+        w, i = self._w, L.S_PREV
         if value is None:
             w[i:i + 5] = 0.0
         else:
@@ -300,30 +301,31 @@ class Backstepping:
     @property
     def steps(self) -> int:
         """Number of :meth:`step` calls since the last reset."""
-        return int(self._n[law.N_STEPS])
+        return int(self._n[L.N_STEPS])
 
     @property
     def tilt_limited_count(self) -> int:
         """Position-loop runs whose Φ_d or Θ_d was clipped to the tilt limit."""
-        return int(self._n[law.N_TILT])
+        return int(self._n[L.N_TILT])
 
     @property
     def lift_clamped_count(self) -> int:
         """Position-loop runs whose lift was clamped to the minimum."""
-        return int(self._n[law.N_LIFT])
+        return int(self._n[L.N_LIFT])
 
     @property
     def saturated_samples(self) -> int:
         """Samples with at least one motor voltage clipped."""
-        return int(self._n[law.N_SAT])
+        return int(self._n[L.N_SAT])
 
     @property
     def saturated_count(self) -> list[int]:
         """Per motor: samples whose voltage was clipped."""
-        return [int(v) for v in self._n[law.N_SAT_MOTOR:law.N_SAT_MOTOR + 4]]
+        return [int(v) for v in self._n[L.N_SAT_MOTOR:L.N_SAT_MOTOR + 4]]
 
     def allocate(self, T, f: float) -> tuple[float, float, float, float]:
         """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: ``law.allocate``, eq. (42) (E15)."""
+        law = _law()
         v = self._num
         return law.allocate(self._w, v(T[0]), v(T[1]), v(T[2]), v(f))
 
@@ -336,6 +338,7 @@ class Backstepping:
 
     def position_law(self, x: ControlInput, ref: Reference) -> PositionOutput:
         """Position loop: ``law.position_law``, eq. (28) and the lift and roll/pitch references (33)-(35)."""
+        law = _law()
         v = self._num
         f, phid, thd, tilt, lift = law.position_law(
             self._w, *(v(a) for a in x.position_W), *(v(a) for a in x.velocity_W), *(v(a) for a in x.rpy),
@@ -345,6 +348,7 @@ class Backstepping:
     def attitude_law(self, x: ControlInput, ref: Reference, pos: PositionOutput) -> tuple:
         """Attitude loop: ``law.attitude_law``, eq. (38) (``full``) or (39) (``simplified``): torques
         (T₁, T₂, T₃) [N m] for the references of ``pos`` (``ref`` is not used, kept for symmetry)."""
+        law = _law()
         v = self._num
         return law.attitude_law(self._w, *(v(a) for a in x.rpy), *(v(a) for a in x.rpy_rate),
                                 *(v(a) for a in x.rotor_speeds), v(pos.phi_d), v(pos.theta_d), v(pos.psi_d),
@@ -354,9 +358,10 @@ class Backstepping:
         """``law.yaw_drag_demand`` (T₃, or T₃ less the rotors' reaction with ``yaw_allocation="reaction"``),
         :meth:`allocate` and ``law.rotor_law``, eq. (40) solved for u (E17). ``Ts``: the rotor loop's period
         for Ω̇_d (default ``config.Ts``)."""
+        law = _law()
         v = self._num
         prev = (0.0,) * 4 if omega_d_prev is None else omega_d_prev
-        iTs = self._w[law.C_ITS] if Ts is None else v(1.0 / Ts)
+        iTs = self._w[L.C_ITS] if Ts is None else v(1.0 / Ts)
         D = law.yaw_drag_demand(self._w, v(T[2]), v(pos.f), omega_d_prev is not None, *(v(a) for a in prev), iTs)
         w1, w2, w3, w4 = self.allocate((T[0], T[1], D), pos.f)
         u, od, sat = law.rotor_law(self._w, *(v(a) for a in x.rotor_speeds), v(w1), v(w2), v(w3), v(w4),
@@ -383,20 +388,27 @@ class Backstepping:
         n = self._n
         if run_position or self._pos is None:
             self._pos = pos = self.position_law(x, ref)
-            n[law.N_TILT] += pos.tilt_limited
-            n[law.N_LIFT] += pos.lift_clamped
+            n[L.N_TILT] += pos.tilt_limited
+            n[L.N_LIFT] += pos.lift_clamped
         if run_attitude or self._T is None:
             self._T = self.attitude_law(x, ref, self._pos)
         cmd = self.rotor_law(x, self._pos, self._T, self._odp)
         self._odp = cmd.omega_d
-        n[law.N_STEPS] += 1.0
+        n[L.N_STEPS] += 1.0
         if any(cmd.saturated):
-            n[law.N_SAT] += 1.0
-            n[law.N_SAT_MOTOR:law.N_SAT_MOTOR + 4] += cmd.saturated
+            n[L.N_SAT] += 1.0
+            n[L.N_SAT_MOTOR:L.N_SAT_MOTOR + 4] += cmd.saturated
         return cmd
 
 
-_METHODS = {name: getattr(Backstepping, name) for name in _LAWS}  # to see an overriding subclass or monkeypatch
+_METHODS = {name: getattr(Backstepping, name) for name in _LAWS}
+
+
+def _law():
+    """The compiled law module (imported on first use: configuration code does not load numba)."""
+    from qsim.control import law
+
+    return law  # to see an overriding subclass or monkeypatch
 
 
 def step_signature(dtype) -> tuple:

@@ -25,40 +25,11 @@ import math
 
 from qsim._jit import kernel, like
 from qsim.kinematics import rr_apply, rr_dot_apply, rt_entries
+from qsim.control.layout import *  # noqa: F401,F403 - the named indices (C_*, S_*, N_*) the kernels use
 
 __all__ = ["position_law", "attitude_law", "yaw_drag_demand", "allocate", "rotor_law", "step", "N_CONST", "SIZE",
            "N_COUNT"]
 
-# --- constants, c[0:N_CONST]
-C_M, C_G = 0, 1  # m [kg], g [m/s²]
-C_KT = 2  # K_t diagonal (3) [N s/m]
-C_KP = 5  # I₃ + A_ξ2 A_ξ1 diagonal (3), eq. (28)
-C_KD = 8  # A_ξ1 + A_ξ2 diagonal (3)
-C_SMAX = 11  # sin(tilt limit)
-C_FMIN = 12  # minimum lift [N]
-C_I = 13  # I_x, I_y, I_z [kg m²]
-C_KR = 16  # K_r diagonal (3) [N m s]
-C_HIR = 19  # s_g I_r [kg m²] (sign of h, E6)
-C_KA = 20  # I₃ + A_η2 A_η1 diagonal (3), eq. (38)
-C_KB = 23  # A_η1 + A_η2 diagonal (3)
-C_K0, C_K1, C_K2 = 26, 27, 28  # k_Ω0, k_Ω1, k_Ω2 of the rotor model
-C_IKU = 29  # 1 / k_u
-C_KAP = 30  # κ_i (4), eq. (43) with E17
-C_ITS = 34  # 1 / T_s
-C_UMIN, C_UMAX = 35, 36  # voltage limits [V]
-C_I2LB, C_I4D, C_I4B = 37, 38, 39  # 1/(2 l b), 1/(4 d), 1/(4 b) of eq. (42)
-C_FULL, C_FF = 40, 41  # 1.0 for the full variant; 1.0 with the reference-acceleration feed-forward
-C_REACT = 42  # 1.0 for the reaction-aware yaw allocation (ControllerConfig.yaw_allocation = "reaction")
-C_IRH, C_D = 43, 44  # I_r / (2 d) [s² / rad], d [N m s²/rad²], for it
-N_CONST = 45
-# --- state of the step, after the constants
-S_POS = 45  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
-S_T = 54  # held torques T₁, T₂, T₃, valid
-S_PREV = 58  # Ω_d of the previous sample (4), valid
-SIZE = 63
-# --- counters n (float64): steps, tilt_limited, lift_clamped, saturated samples, saturated per motor (4)
-N_STEPS, N_TILT, N_LIFT, N_SAT, N_SAT_MOTOR = 0, 1, 2, 3, 4
-N_COUNT = 8
 
 
 @kernel
@@ -258,3 +229,7 @@ def step(w, n, run_position, run_attitude, px, py, pz, vx, vy, vz, phi, th, psi,
     w[S_PREV], w[S_PREV + 1], w[S_PREV + 2], w[S_PREV + 3], w[S_PREV + 4] = od[0], od[1], od[2], od[3], one
     n[N_STEPS] += 1.0
     return u, od, f, (T1, T2, T3), (phid, thd, w[S_POS + 3]), w[S_POS + 6] != 0.0, w[S_POS + 7] != 0.0, sat
+
+
+# the functions as defined here: Backstepping chains its methods in Python when one of these was replaced
+STOCK = {f.__name__: f for f in (position_law, attitude_law, yaw_drag_demand, allocate, rotor_law, step)}
