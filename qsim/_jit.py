@@ -33,6 +33,7 @@ KERNEL_FILES = (
     "guidance/reference_filter.py",
     "estimation/_kernels.py",
     "plant/_kernels.py",
+    "plant/_callback.py",  # the MuJoCo control callback (a cfunc calling plant/_kernels.forces)
     "sensors/_kernels.py",
 )
 

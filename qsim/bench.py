@@ -16,7 +16,7 @@ from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
 __all__ = ["bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
-           "run_bench", "format_bench", "format_campaign"]
+           "bench_startup", "run_bench", "format_bench", "format_campaign", "format_startup"]
 
 
 def _best(fn, repeats: int) -> float:
@@ -152,7 +152,10 @@ def bench_record(seconds: float = 30.0, repeats: int = 3, scenario: str = "path"
 
 
 def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
-              campaign: bool = False) -> dict:
+              campaign: bool = False, startup: bool = True, loops: bool = True) -> dict:
+    if not loops:  # --startup-only
+        return {"machine": {"python": platform.python_version(), "mujoco": mujoco.__version__,
+                            "cpu": platform.processor()}, "startup": bench_startup(repeats)}
     res = {
         "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
         "physics": bench_physics(seconds, repeats),
@@ -160,6 +163,8 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
         "full_stack": bench_full_stack(max(5.0, 5 * seconds), repeats),
         "full_stack_can": bench_full_stack(max(5.0, 5 * seconds), repeats, links="can"),
     }
+    if startup:
+        res["startup"] = bench_startup(repeats)
     if record:
         res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
     if campaign:
@@ -168,7 +173,9 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
 
 
 def format_bench(res: dict) -> str:
-    ph = res["physics"]
+    ph = res.get("physics")
+    if ph is None:  # --startup-only
+        return format_startup(res["startup"])
     lines = [
         f"physics only (step {ph['physics_step_s'] * 1e3:g} ms, {ph['simulated_s']:g} s simulated, best of repeats)",
         f"  bare mj_step loop       {ph['bare_mj_step_us']:8.2f} µs/step",
@@ -196,6 +203,8 @@ def format_bench(res: dict) -> str:
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
+    if res.get("startup"):
+        lines.append(format_startup(res["startup"]))
     rc = res.get("record")
     if rc:
         lines += [
@@ -272,4 +281,104 @@ def format_campaign(c: dict) -> str:
         f"{c['simulation_ms_per_run']:.1f} ms of simulation)",
         f"  pool start, 2 workers   {c['pool_start_s']:8.2f} s        (spawn, import, model load "
         f"{c['model_load_ms']:.1f} ms; once per campaign)",
+    ])
+
+
+# --------------------------------------------------------------------------------------------------
+# Start-up: what a user waits for besides the flight. Each figure is a fresh interpreter's wall time
+# (best of repeats, the commands interleaved so a busy spell hits them alike), warm numba cache.
+
+_QSIM = "import sys; from qsim.cli import main; sys.exit(main())"  # what the ``qsim`` console script runs
+# numba's fixed cost with a warm cache: the imports plus numba's target initialisation on loading the
+# first cached kernel (it imports scipy.linalg for its BLAS check); qsim cannot go below this floor
+_NUMBA_FLOOR = ("import numpy as np, mujoco, numba; from qsim.plant._kernels import forces; "
+                "forces(np.zeros(11), np.zeros(10), np.zeros(4), np.zeros(14), np.zeros(10), np.zeros(4))")
+
+
+def _wall(cmd: list[str], env: dict) -> tuple[float, str, str]:
+    import subprocess
+
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    wall = time.perf_counter() - t0
+    if out.returncode != 0:
+        raise RuntimeError(f"bench: {' '.join(cmd[-3:])} exited {out.returncode}: {out.stderr.strip()[-500:]}")
+    return wall, out.stdout, out.stderr
+
+
+def bench_startup(repeats: int = 5) -> dict:
+    """Start-up with a warm cache, in fresh processes: ``qsim list`` against ``python -c "import numpy,
+    mujoco"``, and the start-up of ``qsim run point`` (its wall time minus the loop's ``wall_time_s``: process
+    start to the first physics step, plus writing the summary and exit) against ``python -c "import numpy,
+    mujoco, numba"``; targets ≤ 1.5 × each. Also numba's floor (those imports and loading one cached kernel)
+    and the ratio start-up / flight for ``point``. A warm-up run first fills the cache if it is cold, and
+    says so (``warmup_compiled``), so no compile lands inside a measurement."""
+    import json
+    import os
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    py = sys.executable
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = str(Path(tmp) / "point.json")
+        run = [py, "-c", _QSIM, "run", "point", "--summary", summary]
+        cmds = {
+            "import_numpy_mujoco_s": [py, "-c", "import numpy, mujoco"],
+            "qsim_list_s": [py, "-c", _QSIM, "list"],
+            "import_numpy_mujoco_numba_s": [py, "-c", "import numpy, mujoco, numba"],
+            "numba_floor_s": [py, "-c", _NUMBA_FLOOR],
+            "qsim_run_point_s": run,
+        }
+        t0 = time.perf_counter()  # the warm-up: compiles only on a cold cache (the note goes to stderr)
+        _, _, err = _wall([py, "-c", _QSIM, "run", "point", "--estimator", "on", "--duration", "0.5"], env)
+        _wall(cmds["numba_floor_s"], env)
+        warmup_s = time.perf_counter() - t0
+        best = {k: float("inf") for k in cmds}
+        flight = float("inf")
+        for _ in range(max(1, repeats)):
+            for key, cmd in cmds.items():
+                wall, _, _ = _wall(cmd, env)
+                if key == "qsim_run_point_s":
+                    loop = json.loads(Path(summary).read_text())["metrics"]["point"]["wall_time_s"]
+                    if wall - loop < best.get("run_point_startup_s", float("inf")):
+                        best["run_point_startup_s"], flight = wall - loop, loop
+                best[key] = min(best[key], wall)
+    res = dict(best)
+    res.update({
+        "repeats": max(1, repeats),
+        "warmup_s": warmup_s,
+        "warmup_compiled": "compiling kernels" in err,
+        "run_point_flight_s": flight,
+        "startup_over_flight": best["run_point_startup_s"] / flight,
+        "list_ratio": best["qsim_list_s"] / best["import_numpy_mujoco_s"],
+        "run_startup_ratio": best["run_point_startup_s"] / best["import_numpy_mujoco_numba_s"],
+        "numba_floor_ratio": best["numba_floor_s"] / best["import_numpy_mujoco_numba_s"],
+        "target_ratio_max": 1.5,
+    })
+    return res
+
+
+def format_startup(st: dict) -> str:
+    def verdict(ratio: float) -> str:
+        return "met" if ratio <= st["target_ratio_max"] else "MISSED"
+
+    note = (f"; the warm-up compiled the kernels first ({st['warmup_s']:.0f} s, once per install)"
+            if st["warmup_compiled"] else "")
+    return "\n".join([
+        f"start-up (fresh processes, warm numba cache, best of {st['repeats']}{note})",
+        f"  python -c 'import numpy, mujoco'         {st['import_numpy_mujoco_s']:6.2f} s",
+        f"  qsim list                                {st['qsim_list_s']:6.2f} s   ratio {st['list_ratio']:.2f} "
+        f"(target ≤ {st['target_ratio_max']:g}: {verdict(st['list_ratio'])})",
+        f"  python -c 'import numpy, mujoco, numba'  {st['import_numpy_mujoco_numba_s']:6.2f} s",
+        f"  qsim run point: start-up                 {st['run_point_startup_s']:6.2f} s   ratio "
+        f"{st['run_startup_ratio']:.2f} (target ≤ {st['target_ratio_max']:g}: {verdict(st['run_startup_ratio'])}); "
+        f"wall {st['qsim_run_point_s']:.2f} s",
+        f"  qsim run point: flight (wall_time_s)     {st['run_point_flight_s']:6.2f} s   start-up / flight "
+        f"{st['startup_over_flight']:.2f}",
+        f"  numba floor (imports + first cached kernel) {st['numba_floor_s']:5.2f} s   ratio "
+        f"{st['numba_floor_ratio']:.2f} to the numba imports: numba's own share of the start-up",
     ])

@@ -72,7 +72,10 @@ def _cmd_bench(args) -> int:
 
     if args.seconds <= 0:
         raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
-    res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign)
+    if args.no_startup and args.startup_only:
+        raise ValueError("--no-startup: expected at most one of --no-startup and --startup-only, got both")
+    res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign,
+                    startup=not args.no_startup, loops=not args.startup_only)
     print(format_bench(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
@@ -173,6 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also measure what a rerun recording (--record) adds to a run's wall time, and its file size")
     b.add_argument("--campaign", action="store_true",
                    help="add campaign throughput: runs/s with 1 and 2 workers, speed-up, per-run overhead")
+    b.add_argument("--no-startup", action="store_true",
+                   help="leave out the start-up figures (fresh processes for qsim list and qsim run point)")
+    b.add_argument("--startup-only", action="store_true",
+                   help="only the start-up figures (qsim list and qsim run point in fresh processes, warm cache)")
     b.set_defaults(func=_cmd_bench)
     return ap
 

@@ -61,9 +61,25 @@ def test_crosscheck_exits_1_when_a_row_fails(monkeypatch, capsys):
 
 def test_bench_writes_json(tmp_path):
     out = tmp_path / "bench.json"
-    r = run("bench", "--seconds", "0.05", "--repeats", "1", "--json", str(out))
+    r = run("bench", "--seconds", "0.05", "--repeats", "1", "--no-startup", "--json", str(out))
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
+    assert "startup" not in data, "--no-startup still measured the start-up"
     ph = data["physics"]
     assert ph["bare_mj_step_us"] > 0 and ph["plant_step_us"] > 0
     assert ph["plant_overhead_ratio"] == pytest.approx(ph["plant_step_us"] / ph["bare_mj_step_us"])
+
+
+@pytest.mark.slow  # about ten fresh interpreters, each importing mujoco (and numba)
+def test_bench_startup_figures(tmp_path):
+    out = tmp_path / "bench.json"
+    r = run("bench", "--startup-only", "--repeats", "1", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert "physics" not in data, "--startup-only measured the loops too"
+    st = data["startup"]  # fresh processes: the run's start-up is its wall time minus the loop's
+    assert 0 < st["run_point_startup_s"] < st["qsim_run_point_s"], st
+    assert st["run_point_startup_s"] + st["run_point_flight_s"] <= st["qsim_run_point_s"] + 1e-9, st
+    assert st["run_startup_ratio"] == pytest.approx(st["run_point_startup_s"] / st["import_numpy_mujoco_numba_s"])
+    assert st["list_ratio"] == pytest.approx(st["qsim_list_s"] / st["import_numpy_mujoco_s"])
+    assert "start-up" in r.stdout and "qsim list" in r.stdout, r.stdout[-2000:]
