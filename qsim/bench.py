@@ -7,6 +7,8 @@ every comparison is a ratio of two figures taken in the same run.
 from __future__ import annotations
 
 import copy
+import datetime
+import os
 import platform
 import time
 
@@ -15,8 +17,77 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
+__all__ = ["machine_facts", "check_targets", "bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
            "run_bench", "format_bench", "format_campaign"]
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_facts() -> dict:
+    """What a figure needs to be read later: when and where it was measured (CPU model, cores, the load
+    on them, mujoco/numpy/numba/python versions)."""
+    import numpy
+
+    try:
+        import numba
+        numba_version = numba.__version__
+    except ImportError:  # the loop falls back to the Python kernels
+        numba_version = None
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"),
+        "cpu": _cpu_model(), "cores": os.cpu_count(), "load_avg_1_5_15min": load,
+        "mujoco": mujoco.__version__, "numpy": numpy.__version__, "numba": numba_version,
+        "python": platform.python_version(), "platform": platform.platform(),
+    }
+
+
+def format_machine(m: dict) -> str:
+    load = m.get("load_avg_1_5_15min")
+    load_txt = f", load {load[0]:g}/{load[1]:g}/{load[2]:g} (1/5/15 min)" if load else ""
+    return (f"measured {m['date_utc']} UTC on {m['cpu']}, {m['cores']} cores{load_txt}; mujoco {m['mujoco']}, "
+            f"numpy {m['numpy']}, numba {m['numba']}, python {m['python']}")
+
+
+# (section, value key, target key, "max" | "min", what): each target qsim bench reports as met or missed
+_TARGETS = (
+    ("physics", "plant_overhead_ratio", "target_ratio_max", "max", "MujocoPlant.step / bare mj_step"),
+    ("full_stack", "real_time_factor", "target_real_time_factor", "min", "full stack real-time factor"),
+    ("full_stack_can", "real_time_factor", "target_real_time_factor", "min", "full stack over CAN real-time factor"),
+    ("record", "record_overhead_ratio", "target_ratio_max", "max", "recorded / plain wall time"),
+    ("campaign", "speedup_2_vs_1", "target_speedup_min", "min", "campaign speed-up, 2 vs 1 worker"),
+)
+
+
+def check_targets(res: dict) -> list[dict]:
+    """Every target of the sections present in ``res``: value, target and whether it was met."""
+    out = []
+    for section, key, tkey, kind, what in _TARGETS:
+        sec = res.get(section)
+        if not sec or key not in sec or tkey not in sec:
+            continue
+        v, target = float(sec[key]), float(sec[tkey])
+        met = v <= target if kind == "max" else v >= target
+        out.append({"name": f"{section}.{key}", "what": what, "value": v, "target": target,
+                    "kind": kind, "met": bool(met)})
+    return out
+
+
+def _mark(sec: dict, key: str, tkey: str, kind: str) -> str:
+    met = sec[key] <= sec[tkey] if kind == "max" else sec[key] >= sec[tkey]
+    return "met" if met else "MISSED"
 
 
 def _best(fn, repeats: int) -> float:
@@ -154,7 +225,7 @@ def bench_record(seconds: float = 30.0, repeats: int = 3, scenario: str = "path"
 def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
               campaign: bool = False) -> dict:
     res = {
-        "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
+        "machine": machine_facts(),
         "physics": bench_physics(seconds, repeats),
         "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), repeats),
         "full_stack": bench_full_stack(max(5.0, 5 * seconds), repeats),
@@ -164,16 +235,18 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
         res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
     if campaign:
         res["campaign"] = bench_campaign(max(2.0, seconds))
+    res["targets"] = check_targets(res)
     return res
 
 
 def format_bench(res: dict) -> str:
     ph = res["physics"]
-    lines = [
+    lines = [format_machine(res["machine"])] if "machine" in res else []
+    lines += [
         f"physics only (step {ph['physics_step_s'] * 1e3:g} ms, {ph['simulated_s']:g} s simulated, best of repeats)",
         f"  bare mj_step loop       {ph['bare_mj_step_us']:8.2f} µs/step",
         f"  MujocoPlant.step        {ph['plant_step_us']:8.2f} µs/step   ({ph['plant_real_time_factor']:.0f}× real time)",
-        f"  ratio plant / bare      {ph['plant_overhead_ratio']:8.2f}        (target ≤ {ph['target_ratio_max']:g})",
+        f"  ratio plant / bare      {ph['plant_overhead_ratio']:8.2f}        (target ≤ {ph['target_ratio_max']:g}: {_mark(ph, 'plant_overhead_ratio', 'target_ratio_max', 'max')})",
     ]
     cl = res.get("closed_loop")
     if cl:
@@ -192,7 +265,7 @@ def format_bench(res: dict) -> str:
         lines += [
             f"full stack, {fs.get('links', 'direct')} links ({fs['scenario']}, {fs['simulated_s']:g} s: MuJoCo 1 kHz, "
             "IMU 100 Hz, vision 25 Hz, EKF1 + EKF2, control 100 Hz)",
-            f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×)",
+            f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×: {_mark(fs, 'real_time_factor', 'target_real_time_factor', 'min')})",
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
@@ -201,11 +274,16 @@ def format_bench(res: dict) -> str:
         lines += [
             f"recording (--record, {rc['scenario']}, {rc['simulated_s']:g} s, best of repeats)",
             f"  without / with          {rc['plain_wall_s']:8.3f} s / {rc['recorded_wall_s']:.3f} s",
-            f"  ratio recorded / plain  {rc['record_overhead_ratio']:8.2f}        (target ≤ {rc['target_ratio_max']:g})",
+            f"  ratio recorded / plain  {rc['record_overhead_ratio']:8.2f}        (target ≤ {rc['target_ratio_max']:g}: {_mark(rc, 'record_overhead_ratio', 'target_ratio_max', 'max')})",
             f"  .rrd size               {rc['rrd_MB_per_simulated_minute']:8.2f} MB per simulated minute",
         ]
     if res.get("campaign"):
         lines.append(format_campaign(res["campaign"]))
+    targets = res.get("targets")
+    if targets:
+        missed = [x["what"] for x in targets if not x["met"]]
+        lines.append(f"targets: {len(targets) - len(missed)} of {len(targets)} met"
+                     + (f"; missed: {', '.join(missed)}" if missed else ""))
     return "\n".join(lines)
 
 
@@ -266,7 +344,8 @@ def format_campaign(c: dict) -> str:
         f"  in this process         {c['in_process_runs_per_s']:8.1f} runs/s",
         f"  1 worker                {c['one_worker_runs_per_s']:8.1f} runs/s",
         f"  2 workers               {c['two_workers_runs_per_s']:8.1f} runs/s   speed-up "
-        f"{c['speedup_2_vs_1']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores; simulation "
+        f"{c['speedup_2_vs_1']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores: "
+        f"{_mark(c, 'speedup_2_vs_1', 'target_speedup_min', 'min')}; simulation "
         f"{c['simulation_ms_per_run_2_workers']:.1f} ms/run vs {c['simulation_ms_per_run']:.1f} with 1)",
         f"  per-run overhead        {c['per_run_overhead_ms']:8.2f} ms       (1 worker, beyond "
         f"{c['simulation_ms_per_run']:.1f} ms of simulation)",
