@@ -1,12 +1,13 @@
 """Report figures (``--plots DIR``) that mirror the paper's, one PNG per figure, headless (Agg).
 
     fig3_position_attitude[_<variant>].png  ζ vs ζ_d and the waypoint target; η vs (Φ_d, Θ_d, Ψ_d)  (Fig. 3)
-    fig4_motors[_<variant>].png             motor voltages u_i and rotor speeds Ω_i (with Ω_i,d)        (Fig. 4)
+    fig4_motors[_<variant>].png             per motor: u_i and Ω_i (with Ω_i,d), raw under a 0.5 s mean (Fig. 4)
     fig5_tracking_errors.png                ζ − ζ_d and Ψ − Ψ_d of each variant (compare: full vs simplified) (Fig. 5)
     fig6_path3d.png                         3-D path of each variant with the reference and waypoints  (Fig. 6 / 9)
     estimate_vs_truth[_<variant>].png       ζ̂, η̂ ± 3σ against ζ, η, when the estimator series are finite
+    estimation_consistency[_<variant>].png  ζ̂ − ζ, η̂ − η per axis in their ±3σ bands; NEES of EKF2/EKF1 vs χ²
 
-Every figure is FIG_SIZE_PX pixels. A figure that cannot be drawn from the runs (Fig. 5 without
+Every figure is FIG_SIZE_PX pixels (the consistency figure 20 % taller). A figure that cannot be drawn from the runs (Fig. 5 without
 variants, the estimate without an estimator) is skipped with the reason in the returned dict.
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_figures", "FIG_SIZE_PX", "DPI"]
+__all__ = ["write_figures", "moving_mean", "FIG_SIZE_PX", "DPI"]
 
 DPI = 100
 FIG_SIZE_PX = (1200, 900)  # width, height
@@ -72,22 +73,131 @@ def fig_position_attitude(res, title: str):
     return fig
 
 
+def moving_mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving mean over ``n`` samples (odd; shorter at the ends), NaN samples left out of each
+    window (a window with none finite is NaN)."""
+    x = np.asarray(x, dtype=float)
+    n = max(1, int(n) | 1)
+    ok = np.isfinite(x)
+    c = np.concatenate(([0.0], np.cumsum(np.where(ok, x, 0.0))))
+    k = np.concatenate(([0], np.cumsum(ok)))
+    i = np.arange(len(x))
+    lo, hi = np.clip(i - n // 2, 0, len(x)), np.clip(i + n // 2 + 1, 0, len(x))
+    cnt = k[hi] - k[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
+
+
+MEAN_WINDOW_S = 0.5  # moving mean of the noisy motor traces
+
+
 def fig_motors(res, title: str):
+    """One row per motor: u_i (left) and Ω_i with Ω_i,d (right), each as a light raw trace under its
+    0.5 s moving mean, so four noisy traces do not paint one block of colour. Rows share their y-axes."""
     plt = _plt()
     S = res.series
     t = S["t"]
-    fig, ax = plt.subplots(2, 1, figsize=_FIGSIZE, sharex=True, layout="constrained")
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.01
+    n = int(round(MEAN_WINDOW_S / dt))
+    fig, ax = plt.subplots(4, 2, figsize=_FIGSIZE, sharex=True, sharey="col", layout="constrained")
+    sat = S["saturated"].reshape(len(t), -1).any(axis=1) if "saturated" in S else None
     for i in range(4):
-        ax[0].plot(t, S["u_volts"][:, i], color=_ROT[i], lw=1.2, label=f"u{i + 1}")
-        ax[1].plot(t, S["omega_d"][:, i], color=_ROT[i], ls="--", lw=0.9, label=f"Ω{i + 1},d")
-        ax[1].plot(t, S["rotor_speeds"][:, i], color=_ROT[i], lw=1.4, label=f"Ω{i + 1}")
-    ax[0].set_ylabel("motor voltage u [V]")
-    ax[1].set_ylabel("rotor speed Ω [rad/s]")
-    ax[1].set_xlabel("t [s]")
-    for a in ax:
+        c = _ROT[i]
+        u = S["u_volts"][:, i]
+        ax[i, 0].plot(t, u, color=c, lw=0.5, alpha=0.3)
+        ax[i, 0].plot(t, moving_mean(u, n), color=c, lw=1.6)
+        ax[i, 0].set_ylabel(f"u{i + 1} [V]")
+        w = S["rotor_speeds"][:, i]
+        ax[i, 1].plot(t, w, color=c, lw=0.5, alpha=0.3)
+        ax[i, 1].plot(t, moving_mean(S["omega_d"][:, i], n), color="k", ls="--", lw=1.0)
+        ax[i, 1].plot(t, moving_mean(w, n), color=c, lw=1.6)
+        ax[i, 1].set_ylabel(f"Ω{i + 1} [rad/s]")
+    for a in ax.flat:
         a.grid(alpha=0.3)
-        a.legend(loc="best", fontsize=8, ncol=4)
-    fig.suptitle(f"Motor inputs and rotor speeds (cf. paper Fig. 4) — {title}")
+    ax[3, 0].set_xlabel("t [s]")
+    ax[3, 1].set_xlabel("t [s]")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color="0.4", lw=0.5, alpha=0.5, label="raw (every control sample)"),
+               Line2D([], [], color="0.4", lw=1.6, label=f"moving mean over {MEAN_WINDOW_S:g} s"),
+               Line2D([], [], color="k", ls="--", lw=1.0, label="Ω_i,d (commanded), moving mean")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
+    extra = f", saturated in {100 * float(np.mean(sat)):.1f} % of samples" if sat is not None and len(t) else ""
+    fig.suptitle(f"Motor voltages and rotor speeds per motor (cf. paper Fig. 4) — {title}{extra}")
+    return fig
+
+
+def _chi2_band(dof: int, p: float = 0.95) -> tuple[float, float]:
+    from scipy.stats import chi2
+
+    return float(chi2.ppf((1 - p) / 2, dof)), float(chi2.ppf((1 + p) / 2, dof))
+
+
+def fig_consistency(res, title: str):
+    """What an estimation engineer looks at first: the estimate error of each axis against its ±3σ
+    band (EKF2 position, EKF1 attitude), and each filter's NEES against its χ² 95 % band.
+
+    The per-sample NEES of a consistent filter is χ²(n) (n = 9 for EKF2, 6 for EKF1), so about 95 % of
+    the samples lie in the band; the moving mean shows a drift, the legend the fraction inside. Each
+    error panel gives the fraction of samples inside ±3σ (99.7 % for a consistent Gaussian error).
+    """
+    plt = _plt()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    S = res.series
+    t = S["t"]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.01
+    fig, ax = plt.subplots(4, 2, figsize=(FIG_SIZE_PX[0] / DPI, 1.2 * FIG_SIZE_PX[1] / DPI), sharex=True,
+                           layout="constrained")
+    cols = (("EKF2 position", "est_position", "position", "ekf2_std", 6, 1e3, "mm", "xyz", "nees_ekf2", 9),
+            ("EKF1 attitude", "est_rpy", "rpy", "ekf1_std", 0, 1e3, "mrad", ("Φ", "Θ", "Ψ"), "nees_ekf1", 6))
+    for j, (name, est_key, true_key, std_key, off, scale, unit, axes, nees_key, dof) in enumerate(cols):
+        for i, a in enumerate(axes):
+            e = S[est_key][:, i] - S[true_key][:, i]
+            if j == 1:  # yaw error wrapped into [−π, π)
+                e = (e + np.pi) % (2 * np.pi) - np.pi
+            e = e * scale
+            s3 = 3 * S[std_key][:, off + i] * scale
+            ok = np.isfinite(e) & np.isfinite(s3)
+            inside = float(np.mean(np.abs(e[ok]) <= s3[ok])) if ok.any() else float("nan")
+            ax[i, j].fill_between(t, -s3, s3, color=_C["band"], alpha=0.55, lw=0)
+            ax[i, j].plot(t, e, color=_C["estimate"], lw=0.7)
+            ax[i, j].axhline(0.0, color="k", lw=0.6)
+            ax[i, j].set_ylabel(f"{name.split()[1]} {a}: error [{unit}]")
+            head = f"{name}, " if i == 0 else ""
+            ax[i, j].set_title(f"{head}{a}: {100 * inside:.1f} % of samples inside ±3σ (99.7 % if consistent)",
+                               fontsize=9)
+            if ok.any():  # the steady band, not the first seconds' wide prior, sets the scale
+                later = t >= t[0] + 0.1 * (t[-1] - t[0])
+                lim = 1.25 * max(float(np.percentile(np.abs(e[ok]), 99.9)),
+                                 float(np.percentile(s3[ok & later], 99)) if (ok & later).any() else 0.0)
+                if lim > 0:
+                    ax[i, j].set_ylim(-lim, lim)
+        nees = S[nees_key]
+        lo, hi = _chi2_band(dof)
+        ok = np.isfinite(nees)
+        inside = float(np.mean((nees[ok] >= lo) & (nees[ok] <= hi))) if ok.any() else float("nan")
+        a = ax[3, j]
+        a.axhspan(lo, hi, color="tab:green", alpha=0.15, lw=0)
+        a.plot(t, nees, color="0.5", lw=0.4, alpha=0.5)
+        a.plot(t, moving_mean(nees, int(round(2.0 / dt))), color="tab:green", lw=1.6)
+        a.axhline(dof, color="tab:green", ls="--", lw=1.0)
+        a.set_yscale("log")
+        a.set_ylabel(f"NEES {name.split()[0]} ({dof} states)")
+        a.set_title(f"{100 * inside:.1f} % in the χ²({dof}) 95 % band [{lo:.2f}, {hi:.2f}]; "
+                    f"mean {np.mean(nees[ok]) if ok.any() else float('nan'):.2f} ({dof} expected)", fontsize=9)
+        a.set_xlabel("t [s]")
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+    handles = [Line2D([], [], color=_C["estimate"], lw=1.0, label="estimate − truth"),
+               Patch(color=_C["band"], alpha=0.55, label="± 3σ (the filter's own covariance)"),
+               Line2D([], [], color="0.5", lw=0.6, label="NEES per sample"),
+               Line2D([], [], color="tab:green", lw=1.6, label="NEES, 2 s moving mean"),
+               Patch(color="tab:green", alpha=0.15, label="χ²(n) 95 % band of one sample"),
+               Line2D([], [], color="tab:green", ls="--", lw=1.0, label="n (expected mean)")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
+    fig.suptitle(f"Estimation consistency: errors against ±3σ, NEES against χ² — {title}")
     return fig
 
 
@@ -183,9 +293,11 @@ def write_figures(runs: dict, out_dir: str | Path, name: str | None = None) -> d
         S = res.series
         if _finite_rows(S, "est_position", "ekf2_std", "est_rpy", "ekf1_std").any():
             _save(fig_estimate(res, sub), out / f"estimate_vs_truth{sfx}.png", files)
+            _save(fig_consistency(res, sub), out / f"estimation_consistency{sfx}.png", files)
         else:
-            skipped[f"estimate_vs_truth{sfx}.png"] = ("the estimator series are all NaN (this loop ran on the "
-                                                      "true state)")
+            why = "the estimator series are all NaN (this loop ran on the true state)"
+            skipped[f"estimate_vs_truth{sfx}.png"] = why
+            skipped[f"estimation_consistency{sfx}.png"] = why
     if many:
         _save(fig_tracking_errors(runs, title), out / "fig5_tracking_errors.png", files)
     else:

@@ -157,73 +157,129 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+FIGSIZE_IN, FIG_DPI = (9.0, 5.6), 120  # 1080 × 672 px
+
+
+def _is_bool_metric(ok_rows: Sequence[dict], m: str) -> bool:
+    vals = [r.get(m) for r in ok_rows if r.get(m) is not None]
+    return bool(vals) and all(isinstance(v, bool) for v in vals)
+
+
 def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: Sequence[str],
-                  out_dir: str | Path) -> list[Path]:
+                  out_dir: str | Path, skipped: dict[str, str] | None = None) -> list[Path]:
     """One PNG per metric: metric vs the first swept key (one series per combination of the others;
-    runs as dots, mean ± std, 2.5–97.5 % band), or a histogram when nothing is swept."""
+    runs as dots, mean ± std, 2.5–97.5 % band), or a histogram when nothing is swept. A yes/no metric
+    (``crashed``) is drawn as the fraction of runs. Axes carry names and units
+    (:mod:`qsim.campaign.labels`). A metric that is the same in every run (no crash anywhere) gets no
+    figure: its reason goes into ``skipped`` (figure name → why) when given; the table still lists it."""
     from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
+
+    from qsim.campaign.labels import key_axis, metric_axis, metric_name
 
     out_dir = Path(out_dir)
     paths = []
+    skipped = {} if skipped is None else skipped
     ok = [r for r in rows if r.get("status") == "ok"]
     for m in metrics:
+        fname = f"fig_{m}.png"
+        values = [v for v in (_scalar(r.get(m)) for r in ok) if v is not None]
+        if not values:
+            skipped[fname] = f"no run has a value of {m}"
+            continue
+        if min(values) == max(values):
+            skipped[fname] = f"every run has {m} = {_g(values[0])}: nothing to draw"
+            continue
+        is_bool = _is_bool_metric(ok, m)
         band = _band_for(spec, m)
-        fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+        if is_bool:
+            ylabel, scale = f"fraction of runs: {metric_name(m)}", 1.0
+        else:
+            ylabel, scale = metric_axis(m, values + ([band.lo, band.hi] if band else []))
+        fig = Figure(figsize=FIGSIZE_IN, layout="constrained")
         ax = fig.add_subplot()
         if not spec.dimensions:
-            x = np.array([v for v in (_scalar(r.get(m)) for r in ok) if v is not None])
-            if len(x) == 0:
-                continue
-            ax.hist(x, bins=max(5, min(40, int(math.sqrt(len(x))) * 2)), color="tab:blue", alpha=0.75)
-            lo, hi = np.percentile(x, [2.5, 97.5])
-            ax.axvline(float(np.mean(x)), color="k", lw=1.5, label=f"mean {_g(float(np.mean(x)))}")
-            ax.axvspan(lo, hi, color="tab:blue", alpha=0.12, label="2.5–97.5 % of runs")
-            if band:
-                ax.axvline(band.lo, color="tab:green", ls="--", lw=1.5, label=band.label)
-                ax.axvline(band.hi, color="tab:green", ls="--", lw=1.5)
-            ax.set_xlabel(m)
-            ax.set_ylabel("runs")
-            ax.set_title(f"{spec.name}: {m} over {len(x)} runs")
-            ax.legend(fontsize=8)
+            x = np.array(values) * scale
+            if is_bool:
+                frac = float(np.mean(x))
+                ax.bar([0, 1], [1 - frac, frac], color=["tab:blue", "tab:red"], width=0.6)
+                ax.set_xticks([0, 1], ["no", "yes"])
+                ax.set_xlabel(metric_name(m))
+                ax.set_ylabel("fraction of runs")
+                ax.set_ylim(0, 1.05)
+            else:
+                ax.hist(x, bins=max(5, min(40, int(math.sqrt(len(x))) * 2)), color="tab:blue", alpha=0.75)
+                lo, hi = np.percentile(x, [2.5, 97.5])
+                ax.axvline(float(np.mean(x)), color="k", lw=1.5, label=f"mean {_g(float(np.mean(x)))}")
+                ax.axvspan(lo, hi, color="tab:blue", alpha=0.12, label="2.5–97.5 % of runs")
+                if band:
+                    ax.axvline(band.lo * scale, color="tab:green", ls="--", lw=1.5, label=band.label)
+                    ax.axvline(band.hi * scale, color="tab:green", ls="--", lw=1.5)
+                ax.set_xlabel(ylabel)
+                ax.set_ylabel("runs")
+                ax.legend(fontsize=9)
+            ax.set_title(f"{spec.name}: {metric_name(m)}, {len(x)} runs", fontsize=11)
         else:
             d0 = spec.dimensions[0]
             xs_all = [v for v in dict.fromkeys(d0.values)]
             numeric = all(_is_number(v) for v in xs_all)
-            pos = (lambda v: float(v)) if numeric else (lambda v, _i={repr(v): i for i, v in enumerate(xs_all)}: _i[repr(v)])
+            xlabel, xscale = key_axis(d0.key, xs_all if numeric else ())
+            pos = ((lambda v: float(v) * xscale) if numeric else
+                   (lambda v, _i={repr(v): i for i, v in enumerate(xs_all)}: _i[repr(v)]))
             groups: dict[tuple, list] = {}
             for p in spec.points:
                 groups.setdefault(tuple(p.values[1:]), []).append(p)
             recs = {rec["point"]: rec for rec in summary if rec["metric"] == m}
+            span = (max(pos(v) for v in xs_all) - min(pos(v) for v in xs_all)) if len(xs_all) > 1 else 1.0
+            ng = len(groups)
             for gi, (gkey, pts) in enumerate(groups.items()):
                 color = f"C{gi % 10}"
-                label = ", ".join(f"{k}={v}" for k, v in gkey) or None
-                px = [pos(p.values[0][1]) for p in pts]
-                for p, x0 in zip(pts, px):
-                    ys = [v for v in (_scalar(r.get(m)) for r in ok if r.get("point") == p.index) if v is not None]
-                    ax.scatter([x0] * len(ys), ys, s=8, color=color, alpha=0.35, lw=0)
+                label = ", ".join(f"{key_axis(k)[0].split(' [')[0]} = {v}" for k, v in gkey) or None
+                # side by side when several series share the x positions (dots and bars stay apart)
+                shift = (gi - (ng - 1) / 2) * 0.012 * span * (1 if numeric else 10)
+                px = [pos(p.values[0][1]) + shift for p in pts]
                 order = np.argsort(px)
                 xs = np.array(px)[order]
                 rs = [recs[pts[i].index] for i in order]
-                mean = np.array([np.nan if r["mean"] is None else r["mean"] for r in rs])
-                std = np.array([np.nan if r["std"] is None else r["std"] for r in rs])
-                ax.errorbar(xs, mean, yerr=std, color=color, marker="o", ms=4, capsize=3, label=label,
-                            linestyle="-" if numeric else "none")  # no line between categories
-                lo = np.array([np.nan if r["p2_5"] is None else r["p2_5"] for r in rs])
-                hi = np.array([np.nan if r["p97_5"] is None else r["p97_5"] for r in rs])
+                mean = np.array([np.nan if r["mean"] is None else r["mean"] for r in rs]) * scale
+                if is_bool:
+                    n = np.array([r["n"] for r in rs], dtype=float)
+                    ax.plot(xs, mean, color=color, marker="o", ms=6, label=label,
+                            linestyle="-" if numeric else "none")
+                    for x0, f, k in zip(xs, mean, n):
+                        ax.annotate(f"{int(round(f * k))}/{int(k)}", (x0, f), textcoords="offset points",
+                                    xytext=(0, 7), ha="center", fontsize=8, color=color)
+                    continue
+                for p, x0 in zip(pts, px):
+                    ys = [v * scale for v in (_scalar(r.get(m)) for r in ok if r.get("point") == p.index)
+                          if v is not None]
+                    jit = 0.006 * span * (1 if numeric else 10)  # spread the dots beside their mean marker
+                    ax.scatter(x0 + np.linspace(-jit, jit, len(ys)) if len(ys) > 1 else [x0] * len(ys), ys, s=14,
+                               color=color, alpha=0.45, lw=0, zorder=3)
+                std = np.array([np.nan if r["std"] is None else r["std"] for r in rs]) * scale
+                ax.errorbar(xs, mean, yerr=std, color=color, marker="o", ms=5, capsize=4, label=label,
+                            linestyle="-" if numeric else "none", zorder=2)  # no line between categories
+                lo = np.array([np.nan if r["p2_5"] is None else r["p2_5"] for r in rs]) * scale
+                hi = np.array([np.nan if r["p97_5"] is None else r["p97_5"] for r in rs]) * scale
                 if numeric and len(xs) > 1:
                     ax.fill_between(xs, lo, hi, color=color, alpha=0.12, lw=0)
-            if band:
-                ax.axhline(band.lo, color="tab:green", ls="--", lw=1.5, label=band.label)
-                ax.axhline(band.hi, color="tab:green", ls="--", lw=1.5)
+            if band and not is_bool:
+                ax.axhline(band.lo * scale, color="tab:green", ls="--", lw=1.5, label=band.label)
+                ax.axhline(band.hi * scale, color="tab:green", ls="--", lw=1.5)
+            if is_bool:
+                ax.set_ylim(-0.05, 1.12)
+            elif min(values) > 0 and max(values) / min(values) > 100:  # orders of magnitude apart (a failing point)
+                ax.set_yscale("log")
             if not numeric:
                 ax.set_xticks(range(len(xs_all)), [str(v) for v in xs_all])
-            ax.set_xlabel(d0.key)
-            ax.set_ylabel(m)
-            ax.set_title(f"{spec.name}: {m} (mean ± std, band 2.5–97.5 %, dots: runs)", fontsize=9)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            what = ("fraction of runs per point (count above each point)" if is_bool else
+                    "mean ± std per point, shaded 2.5–97.5 % of runs, dots: runs")
+            ax.set_title(f"{spec.name}: {metric_name(m)}\n{what}", fontsize=10)
             if any(label for label in ax.get_legend_handles_labels()[1]):
-                ax.legend(fontsize=8)
+                ax.legend(fontsize=9, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes, off the data
         ax.grid(alpha=0.3)
-        path = out_dir / f"fig_{m}.png"
-        fig.savefig(path, dpi=110)
+        path = out_dir / fname
+        fig.savefig(path, dpi=FIG_DPI)
         paths.append(path)
     return paths

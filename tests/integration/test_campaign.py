@@ -172,7 +172,8 @@ def test_cli_sweep_writes_table_summary_and_figures(tmp_path):
 
 
 def test_monte_carlo_without_sweep_gives_a_histogram(tmp_path):
-    spec = parse_spec({"scenario": "point", "seeds": 3, "overrides": {"duration": 1.0},
+    # on the estimator, so the seeds differ (identical runs get no figure: nothing to draw)
+    spec = parse_spec({"scenario": "point", "seeds": 3, "overrides": {"duration": 1.0, "estimator": True},
                        "metrics": ["position_rms_m"], "bands": {"position_rms_m": {"interval": [0.0, 1.0]}}})
     res = run_campaign(spec, tmp_path, workers=1, quiet=True)
     assert [p.name for p in res.figures] == ["fig_position_rms_m.png"], res.figures
