@@ -8,7 +8,7 @@ out. The packages are found at build time, so a new subpackage of ``qsim`` or ``
 
 from setuptools import find_packages, setup
 
-DATA = {"models": ["*.xml"], "scenarios": ["*.py"], "campaigns": ["*.toml"]}
+DATA = {"models": ["*.xml"], "scenarios": ["*.py"], "campaigns": ["*.toml", "*.py"]}  # campaigns: specs, scripts they name
 
 packages = find_packages(include=["qsim", "qsim.*", "viz", "viz.*"])
 package_dir = {"": "."}
