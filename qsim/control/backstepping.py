@@ -56,6 +56,7 @@ __all__ = [
 # Same meaning as qsim.plant.analytic.GYRO_SIGNS (a unit test keeps them equal): h = sign · I_r Σ s_i Ω_i e₃.
 GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
 VARIANTS = ("full", "simplified")
+YAW_ALLOCATIONS = ("paper", "reaction")
 _new_tuple = tuple.__new__
 _LAWS = ("position_law", "attitude_law", "allocate", "rotor_law")
 _STOCK = {name: getattr(law, name) for name in _LAWS + ("step",)}  # to see a monkeypatched law module
@@ -110,6 +111,11 @@ class ControllerConfig:
             simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
         precision: ``"float64"`` or ``"float32"``: inputs, constants and every operation of the law in
             float32 (Section 8 of the paper), the float32 specialisation of the same compiled functions.
+        yaw_allocation: ``"paper"`` (default): the yaw row of the allocation (42) asks the rotors' drag for
+            all of T₃. ``"reaction"``: the yaw balance counts the motors' reaction torque −I_r Σ s_i Ω̇_d,i
+            that the rotor law's Ω̇_d feed-forward produces, so the drag is asked for a low-passed T₃ and the
+            rotors' acceleration supplies the rest at once (``law.yaw_drag_demand``). It flies the
+            ``coherent`` set, on which the paper's law diverges at 50 Hz on MuJoCo (docs/parameters.md).
     """
 
     variant: str = "full"
@@ -120,10 +126,14 @@ class ControllerConfig:
     min_lift_fraction: float = 0.05
     acc_feedforward: bool | None = None
     precision: str = "float64"
+    yaw_allocation: str = "paper"
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"ControllerConfig.variant: expected one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        if self.yaw_allocation not in YAW_ALLOCATIONS:
+            raise ValueError(f"ControllerConfig.yaw_allocation: expected one of {', '.join(YAW_ALLOCATIONS)}, "
+                             f"got {self.yaw_allocation!r}")
         if self.gyro not in GYRO_SIGNS:
             raise ValueError(f"ControllerConfig.gyro: expected one of {', '.join(GYRO_SIGNS)}, got {self.gyro!r}")
         for name, lo, hi, unit in (
@@ -249,6 +259,8 @@ class Backstepping:
         w[law.C_UMIN], w[law.C_UMAX] = r.u_min, r.u_max
         w[law.C_I2LB], w[law.C_I4D], w[law.C_I4B] = 1.0 / (2.0 * v.l * r.b), 1.0 / (4.0 * r.d), 1.0 / (4.0 * r.b)
         w[law.C_FULL], w[law.C_FF] = float(full), float(ff)
+        w[law.C_REACT] = float(config.yaw_allocation == "reaction")
+        w[law.C_IRH], w[law.C_D] = r.Ir / (2.0 * r.d), r.d
         self._n = np.zeros(law.N_COUNT)
         stock = (all(getattr(type(self), name) is _METHODS[name] for name in _LAWS)
                  and all(getattr(law, name) is f for name, f in _STOCK.items()))
@@ -339,12 +351,14 @@ class Backstepping:
                                 v(pos.yaw_rate), v(pos.yaw_acc))
 
     def rotor_law(self, x: ControlInput, pos: PositionOutput, T, omega_d_prev, Ts: float | None = None) -> Command:
-        """:meth:`allocate` and ``law.rotor_law``, eq. (40) solved for u (E17). ``Ts``: the rotor loop's period
+        """``law.yaw_drag_demand`` (T₃, or T₃ less the rotors' reaction with ``yaw_allocation="reaction"``),
+        :meth:`allocate` and ``law.rotor_law``, eq. (40) solved for u (E17). ``Ts``: the rotor loop's period
         for Ω̇_d (default ``config.Ts``)."""
         v = self._num
-        w1, w2, w3, w4 = self.allocate(T, pos.f)
         prev = (0.0,) * 4 if omega_d_prev is None else omega_d_prev
         iTs = self._w[law.C_ITS] if Ts is None else v(1.0 / Ts)
+        D = law.yaw_drag_demand(self._w, v(T[2]), v(pos.f), omega_d_prev is not None, *(v(a) for a in prev), iTs)
+        w1, w2, w3, w4 = self.allocate((T[0], T[1], D), pos.f)
         u, od, sat = law.rotor_law(self._w, *(v(a) for a in x.rotor_speeds), v(w1), v(w2), v(w3), v(w4),
                                    omega_d_prev is not None, *(v(a) for a in prev), iTs)
         return Command(u, od, pos.f, tuple(T), (pos.phi_d, pos.theta_d, pos.psi_d), pos.tilt_limited,
