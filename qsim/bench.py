@@ -7,6 +7,8 @@ every comparison is a ratio of two figures taken in the same run.
 from __future__ import annotations
 
 import copy
+import datetime
+import os
 import platform
 import time
 
@@ -15,8 +17,79 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
-           "run_bench", "format_bench", "format_campaign"]
+__all__ = ["machine_facts", "check_targets", "bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
+           "bench_startup", "run_bench", "format_bench", "format_campaign", "format_startup"]
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_facts() -> dict:
+    """What a figure needs to be read later: when and where it was measured (CPU model, cores, the load
+    on them, mujoco/numpy/numba/python versions)."""
+    import numpy
+
+    try:
+        import numba
+        numba_version = numba.__version__
+    except ImportError:  # the loop falls back to the Python kernels
+        numba_version = None
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"),
+        "cpu": _cpu_model(), "cores": os.cpu_count(), "load_avg_1_5_15min": load,
+        "mujoco": mujoco.__version__, "numpy": numpy.__version__, "numba": numba_version,
+        "python": platform.python_version(), "platform": platform.platform(),
+    }
+
+
+def format_machine(m: dict) -> str:
+    load = m.get("load_avg_1_5_15min")
+    load_txt = f", load {load[0]:g}/{load[1]:g}/{load[2]:g} (1/5/15 min)" if load else ""
+    return (f"measured {m['date_utc']} UTC on {m['cpu']}, {m['cores']} cores{load_txt}; mujoco {m['mujoco']}, "
+            f"numpy {m['numpy']}, numba {m['numba']}, python {m['python']}")
+
+
+# (section, value key, target key, "max" | "min", what): each target qsim bench reports as met or missed
+_TARGETS = (
+    ("physics", "plant_overhead_ratio", "target_ratio_max", "max", "MujocoPlant.step / bare mj_step"),
+    ("full_stack", "real_time_factor", "target_real_time_factor", "min", "full stack real-time factor"),
+    ("full_stack_can", "real_time_factor", "target_real_time_factor", "min", "full stack over CAN real-time factor"),
+    ("record", "record_overhead_ratio", "target_ratio_max", "max", "recorded / plain wall time"),
+    ("campaign", "speedup_2_vs_1", "target_speedup_min", "min", "campaign speed-up, 2 vs 1 worker"),
+    ("startup", "list_ratio", "target_ratio_max", "max", "qsim list / import numpy, mujoco"),
+    ("startup", "run_startup_ratio", "target_ratio_max", "max", "qsim run point start-up / import numpy, mujoco, numba"),
+)
+
+
+def check_targets(res: dict) -> list[dict]:
+    """Every target of the sections present in ``res``: value, target and whether it was met."""
+    out = []
+    for section, key, tkey, kind, what in _TARGETS:
+        sec = res.get(section)
+        if not sec or key not in sec or tkey not in sec:
+            continue
+        v, target = float(sec[key]), float(sec[tkey])
+        met = v <= target if kind == "max" else v >= target
+        out.append({"name": f"{section}.{key}", "what": what, "value": v, "target": target,
+                    "kind": kind, "met": bool(met)})
+    return out
+
+
+def _mark(sec: dict, key: str, tkey: str, kind: str) -> str:
+    met = sec[key] <= sec[tkey] if kind == "max" else sec[key] >= sec[tkey]
+    return "met" if met else "MISSED"
 
 
 def _best(fn, repeats: int) -> float:
@@ -152,28 +225,38 @@ def bench_record(seconds: float = 30.0, repeats: int = 3, scenario: str = "path"
 
 
 def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
-              campaign: bool = False) -> dict:
+              campaign: bool = False, startup: bool = True, loops: bool = True) -> dict:
+    if not loops:  # --startup-only
+        res = {"machine": machine_facts(), "startup": bench_startup(repeats)}
+        res["targets"] = check_targets(res)
+        return res
     res = {
-        "machine": {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpu": platform.processor()},
+        "machine": machine_facts(),
         "physics": bench_physics(seconds, repeats),
         "closed_loop": bench_closed_loop(max(5.0, 5 * seconds), repeats),
         "full_stack": bench_full_stack(max(5.0, 5 * seconds), repeats),
         "full_stack_can": bench_full_stack(max(5.0, 5 * seconds), repeats, links="can"),
     }
+    if startup:
+        res["startup"] = bench_startup(repeats)
     if record:
         res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
     if campaign:
         res["campaign"] = bench_campaign(max(2.0, seconds))
+    res["targets"] = check_targets(res)
     return res
 
 
 def format_bench(res: dict) -> str:
-    ph = res["physics"]
-    lines = [
+    lines = [format_machine(res["machine"])] if "machine" in res else []
+    ph = res.get("physics")
+    if ph is None:  # --startup-only
+        return "\n".join(lines + [format_startup(res["startup"]), _format_targets(res)])
+    lines += [
         f"physics only (step {ph['physics_step_s'] * 1e3:g} ms, {ph['simulated_s']:g} s simulated, best of repeats)",
         f"  bare mj_step loop       {ph['bare_mj_step_us']:8.2f} µs/step",
         f"  MujocoPlant.step        {ph['plant_step_us']:8.2f} µs/step   ({ph['plant_real_time_factor']:.0f}× real time)",
-        f"  ratio plant / bare      {ph['plant_overhead_ratio']:8.2f}        (target ≤ {ph['target_ratio_max']:g})",
+        f"  ratio plant / bare      {ph['plant_overhead_ratio']:8.2f}        (target ≤ {ph['target_ratio_max']:g}: {_mark(ph, 'plant_overhead_ratio', 'target_ratio_max', 'max')})",
     ]
     cl = res.get("closed_loop")
     if cl:
@@ -192,21 +275,33 @@ def format_bench(res: dict) -> str:
         lines += [
             f"full stack, {fs.get('links', 'direct')} links ({fs['scenario']}, {fs['simulated_s']:g} s: MuJoCo 1 kHz, "
             "IMU 100 Hz, vision 25 Hz, EKF1 + EKF2, control 100 Hz)",
-            f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×)",
+            f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×: {_mark(fs, 'real_time_factor', 'target_real_time_factor', 'min')})",
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
+    if res.get("startup"):
+        lines.append(format_startup(res["startup"]))
     rc = res.get("record")
     if rc:
         lines += [
             f"recording (--record, {rc['scenario']}, {rc['simulated_s']:g} s, best of repeats)",
             f"  without / with          {rc['plain_wall_s']:8.3f} s / {rc['recorded_wall_s']:.3f} s",
-            f"  ratio recorded / plain  {rc['record_overhead_ratio']:8.2f}        (target ≤ {rc['target_ratio_max']:g})",
+            f"  ratio recorded / plain  {rc['record_overhead_ratio']:8.2f}        (target ≤ {rc['target_ratio_max']:g}: {_mark(rc, 'record_overhead_ratio', 'target_ratio_max', 'max')})",
             f"  .rrd size               {rc['rrd_MB_per_simulated_minute']:8.2f} MB per simulated minute",
         ]
     if res.get("campaign"):
         lines.append(format_campaign(res["campaign"]))
-    return "\n".join(lines)
+    lines.append(_format_targets(res))
+    return "\n".join(line for line in lines if line)
+
+
+def _format_targets(res: dict) -> str:
+    targets = res.get("targets")
+    if not targets:
+        return ""
+    missed = [x["what"] for x in targets if not x["met"]]
+    return (f"targets: {len(targets) - len(missed)} of {len(targets)} met"
+            + (f"; missed: {', '.join(missed)}" if missed else ""))
 
 
 def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2) -> dict:
@@ -266,10 +361,111 @@ def format_campaign(c: dict) -> str:
         f"  in this process         {c['in_process_runs_per_s']:8.1f} runs/s",
         f"  1 worker                {c['one_worker_runs_per_s']:8.1f} runs/s",
         f"  2 workers               {c['two_workers_runs_per_s']:8.1f} runs/s   speed-up "
-        f"{c['speedup_2_vs_1']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores; simulation "
+        f"{c['speedup_2_vs_1']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores: "
+        f"{_mark(c, 'speedup_2_vs_1', 'target_speedup_min', 'min')}; simulation "
         f"{c['simulation_ms_per_run_2_workers']:.1f} ms/run vs {c['simulation_ms_per_run']:.1f} with 1)",
         f"  per-run overhead        {c['per_run_overhead_ms']:8.2f} ms       (1 worker, beyond "
         f"{c['simulation_ms_per_run']:.1f} ms of simulation)",
         f"  pool start, 2 workers   {c['pool_start_s']:8.2f} s        (spawn, import, model load "
         f"{c['model_load_ms']:.1f} ms; once per campaign)",
+    ])
+
+
+# --------------------------------------------------------------------------------------------------
+# Start-up: what a user waits for besides the flight. Each figure is a fresh interpreter's wall time
+# (best of repeats, the commands interleaved so a busy spell hits them alike), warm numba cache.
+
+_QSIM = "import sys; from qsim.cli import main; sys.exit(main())"  # what the ``qsim`` console script runs
+# numba's fixed cost with a warm cache: the imports plus numba's target initialisation on loading the
+# first cached kernel (it imports scipy.linalg for its BLAS check); qsim cannot go below this floor
+_NUMBA_FLOOR = ("import numpy as np, mujoco, numba; from qsim.plant._kernels import forces; "
+                "forces(np.zeros(11), np.zeros(10), np.zeros(4), np.zeros(14), np.zeros(10), np.zeros(4))")
+
+
+def _wall(cmd: list[str], env: dict) -> tuple[float, str, str]:
+    import subprocess
+
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    wall = time.perf_counter() - t0
+    if out.returncode != 0:
+        raise RuntimeError(f"bench: {' '.join(cmd[-3:])} exited {out.returncode}: {out.stderr.strip()[-500:]}")
+    return wall, out.stdout, out.stderr
+
+
+def bench_startup(repeats: int = 5) -> dict:
+    """Start-up with a warm cache, in fresh processes: ``qsim list`` against ``python -c "import numpy,
+    mujoco"``, and the start-up of ``qsim run point`` (its wall time minus the loop's ``wall_time_s``: process
+    start to the first physics step, plus writing the summary and exit) against ``python -c "import numpy,
+    mujoco, numba"``; targets ≤ 1.5 × each. Also numba's floor (those imports and loading one cached kernel)
+    and the ratio start-up / flight for ``point``. A warm-up run first fills the cache if it is cold, and
+    says so (``warmup_compiled``), so no compile lands inside a measurement."""
+    import json
+    import os
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    py = sys.executable
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = str(Path(tmp) / "point.json")
+        run = [py, "-c", _QSIM, "run", "point", "--summary", summary]
+        cmds = {
+            "import_numpy_mujoco_s": [py, "-c", "import numpy, mujoco"],
+            "qsim_list_s": [py, "-c", _QSIM, "list"],
+            "import_numpy_mujoco_numba_s": [py, "-c", "import numpy, mujoco, numba"],
+            "numba_floor_s": [py, "-c", _NUMBA_FLOOR],
+            "qsim_run_point_s": run,
+        }
+        t0 = time.perf_counter()  # the warm-up: compiles only on a cold cache (the note goes to stderr)
+        _, _, err = _wall([py, "-c", _QSIM, "run", "point", "--estimator", "on", "--duration", "0.5"], env)
+        _wall(cmds["numba_floor_s"], env)
+        warmup_s = time.perf_counter() - t0
+        best = {k: float("inf") for k in cmds}
+        flight = float("inf")
+        for _ in range(max(1, repeats)):
+            for key, cmd in cmds.items():
+                wall, _, _ = _wall(cmd, env)
+                if key == "qsim_run_point_s":
+                    loop = json.loads(Path(summary).read_text())["metrics"]["point"]["wall_time_s"]
+                    if wall - loop < best.get("run_point_startup_s", float("inf")):
+                        best["run_point_startup_s"], flight = wall - loop, loop
+                best[key] = min(best[key], wall)
+    res = dict(best)
+    res.update({
+        "repeats": max(1, repeats),
+        "warmup_s": warmup_s,
+        "warmup_compiled": "compiling kernels" in err,
+        "run_point_flight_s": flight,
+        "startup_over_flight": best["run_point_startup_s"] / flight,
+        "list_ratio": best["qsim_list_s"] / best["import_numpy_mujoco_s"],
+        "run_startup_ratio": best["run_point_startup_s"] / best["import_numpy_mujoco_numba_s"],
+        "numba_floor_ratio": best["numba_floor_s"] / best["import_numpy_mujoco_numba_s"],
+        "target_ratio_max": 1.5,
+    })
+    return res
+
+
+def format_startup(st: dict) -> str:
+    def verdict(ratio: float) -> str:
+        return "met" if ratio <= st["target_ratio_max"] else "MISSED"
+
+    note = (f"; the warm-up compiled the kernels first ({st['warmup_s']:.0f} s, once per install)"
+            if st["warmup_compiled"] else "")
+    return "\n".join([
+        f"start-up (fresh processes, warm numba cache, best of {st['repeats']}{note})",
+        f"  python -c 'import numpy, mujoco'         {st['import_numpy_mujoco_s']:6.2f} s",
+        f"  qsim list                                {st['qsim_list_s']:6.2f} s   ratio {st['list_ratio']:.2f} "
+        f"(target ≤ {st['target_ratio_max']:g}: {verdict(st['list_ratio'])})",
+        f"  python -c 'import numpy, mujoco, numba'  {st['import_numpy_mujoco_numba_s']:6.2f} s",
+        f"  qsim run point: start-up                 {st['run_point_startup_s']:6.2f} s   ratio "
+        f"{st['run_startup_ratio']:.2f} (target ≤ {st['target_ratio_max']:g}: {verdict(st['run_startup_ratio'])}); "
+        f"wall {st['qsim_run_point_s']:.2f} s",
+        f"  qsim run point: flight (wall_time_s)     {st['run_point_flight_s']:6.2f} s   start-up / flight "
+        f"{st['startup_over_flight']:.2f}",
+        f"  numba floor (imports + first cached kernel) {st['numba_floor_s']:5.2f} s   ratio "
+        f"{st['numba_floor_ratio']:.2f} to the numba imports: numba's own share of the start-up",
     ])

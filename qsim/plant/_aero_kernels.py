@@ -138,6 +138,12 @@ def forces_with_aero(qpos, qvel, u, c, a, w, qfrc, ctrl, diag):
     aero_forces(qpos, qvel, a, w, qfrc, diag)
 
 
+def forces_with_aero_py(qpos, qvel, u, c, a, w, qfrc, ctrl, diag):
+    """:func:`forces_with_aero` interpreted (the plant's ``kernel="python"`` and ``NUMBA_DISABLE_JIT=1``)."""
+    getattr(_forces, "py_func", _forces)(qpos, qvel, u, c, qfrc, ctrl)
+    getattr(aero_forces, "py_func", aero_forces)(qpos, qvel, a, w, qfrc, diag)
+
+
 def signature():
     """The argument types of :func:`forces_with_aero` (for ``qsim._jit.entry``)."""
     from numba import types
