@@ -29,7 +29,8 @@ def test_all_effects_are_covered(rows):
     _, rs = rows
     effects = {r.effect for r in rs}
     for e in ("hover", "motor step", "translational drag", "rotational drag", "gyroscopic", "rotor torques (8)",
-              "free flight 3 s", "rotor coupling (not in (10))", "simplified model (12)"):
+              "free flight 3 s", "rotor coupling (not in (10))", "simplified model (12)",
+              "wind (body drag)", "rotor drag", "axial inflow", "ground effect", "Dryden turbulence"):
         assert e in effects, f"missing effect row {e!r}"
 
 
