@@ -32,6 +32,7 @@ override flies in ``qsim run``; an edit of ``law.py`` changes both.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple, Sequence
@@ -399,6 +400,7 @@ class Backstepping:
 _METHODS = {name: getattr(Backstepping, name) for name in _LAWS}  # to see an overriding subclass or monkeypatch
 
 
+@functools.lru_cache(maxsize=4)  # once per process and dtype: building numba types costs ~1 ms per run of a campaign
 def step_signature(dtype) -> tuple:
     """Argument types of ``law.step`` for constants of ``dtype`` (the inputs are float64, cast on entry)."""
     from numba import types

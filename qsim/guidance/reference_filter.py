@@ -20,6 +20,7 @@ Yaw must be fed as a continuous (unwrapped) angle; the path tracker provides one
 
 from __future__ import annotations
 
+import functools
 import math
 from numbers import Integral
 
@@ -29,7 +30,7 @@ from qsim import _jit
 from qsim._jit import kernel
 from qsim.control.backstepping import Reference
 
-__all__ = ["ReferenceFilter", "continuous_matrices", "advance_channel", "channel_outputs"]
+__all__ = ["ReferenceFilter", "continuous_matrices", "zoh_matrices", "advance_channel", "channel_outputs"]
 
 _new_tuple = tuple.__new__
 
@@ -86,6 +87,7 @@ def reference_step4(x, c, r0, r1, r2, r3):
     return (y[0], y[1], y[2]), (yd[0], yd[1], yd[2]), (ydd[0], ydd[1], ydd[2]), y[3], yd[3], ydd[3]
 
 
+@functools.lru_cache(maxsize=1)  # once per process: building numba types costs ~1 ms per run of a campaign
 def _signatures():
     from numba import types
 
@@ -118,6 +120,33 @@ def continuous_matrices(n: int, gamma: float, p_w: float) -> tuple[np.ndarray, n
     return A, B
 
 
+@functools.lru_cache(maxsize=64)
+def zoh_matrices(n: int, gamma: float, p_w: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A_d, B_d) of one channel, ``[[A_d, B_d], [0, 1]] = expm([[A, B], [0, 0]] T_s)`` (read-only arrays).
+
+    Computed once per process and parameter set: every run of a campaign builds a filter, and expm's BLAS
+    calls wake OpenBLAS threads that then spin for milliseconds on the other core (measured: about as much
+    CPU as the run itself, in the process that runs them).
+    """
+    N = n + 1
+    A, B = continuous_matrices(n, gamma, p_w)
+    M = np.zeros((N + 1, N + 1))
+    M[:N, :N] = A
+    M[:N, N] = B
+    # scipy.linalg: imported here, not with the module. It costs a run nothing extra: numba's target
+    # initialisation (the first compiled kernel a process loads) imports scipy.linalg itself (its BLAS
+    # check), so a replacement for expm would save no start-up time and would change A_d, B_d in the last
+    # bits (and with them every series).
+    from scipy.linalg import expm
+
+    Md = expm(M * Ts)
+    A_d = np.tril(Md[:N, :N])  # exactly lower-triangular in exact arithmetic; drop round-off above
+    B_d = Md[:N, N].copy()
+    A_d.setflags(write=False)
+    B_d.setflags(write=False)
+    return A_d, B_d
+
+
 class ReferenceFilter:
     """``channels`` independent copies of W(s), advanced at a fixed sample time.
 
@@ -145,21 +174,7 @@ class ReferenceFilter:
         self.Ts = _positive("Ts", Ts, "s")
         self.channels = _count("channels", channels, 1)
         N = self.n + 1
-        A, B = continuous_matrices(self.n, self.gamma, self.p_w)
-        M = np.zeros((N + 1, N + 1))
-        M[:N, :N] = A
-        M[:N, N] = B
-        # scipy.linalg: imported here, not with the module. It costs a run nothing extra: numba's target
-        # initialisation (the first compiled kernel a process loads) imports scipy.linalg itself (its BLAS
-        # check), so a replacement for expm would save no start-up time and would change A_d, B_d in the last
-        # bits (and with them every series).
-        from scipy.linalg import expm
-
-        Md = expm(M * self.Ts)
-        A_d = np.tril(Md[:N, :N])  # exactly lower-triangular in exact arithmetic; drop round-off above
-        B_d = Md[:N, N].copy()
-        A_d.setflags(write=False)
-        B_d.setflags(write=False)
+        A_d, B_d = zoh_matrices(self.n, self.gamma, self.p_w, self.Ts)
         self.A_d, self.B_d = A_d, B_d
         self._c = np.concatenate(([self.p_w, self.p_w * self.p_w], A_d.ravel(), B_d))
         self._x = np.zeros((self.channels, N))
