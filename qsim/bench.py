@@ -67,7 +67,9 @@ _TARGETS = (
     ("full_stack", "real_time_factor", "target_real_time_factor", "min", "full stack real-time factor"),
     ("full_stack_can", "real_time_factor", "target_real_time_factor", "min", "full stack over CAN real-time factor"),
     ("record", "record_overhead_ratio", "target_ratio_max", "max", "recorded / plain wall time"),
-    ("campaign", "speedup_2_vs_1", "target_speedup_min", "min", "campaign speed-up, 2 vs 1 worker"),
+    ("campaign", "speedup_2_vs_in_process", "target_speedup_min", "min", "campaign speed-up, 2 workers vs in-process"),
+    ("campaign.montecarlo_path", "speedup_2_vs_in_process", "target_speedup_min", "min",
+     "montecarlo_path speed-up, 2 workers vs in-process"),
     ("startup", "list_ratio", "target_ratio_max", "max", "qsim list / import numpy, mujoco"),
     ("startup", "run_startup_ratio", "target_ratio_max", "max", "qsim run point start-up / import numpy, mujoco, numba"),
 )
@@ -77,7 +79,9 @@ def check_targets(res: dict) -> list[dict]:
     """Every target of the sections present in ``res``: value, target and whether it was met."""
     out = []
     for section, key, tkey, kind, what in _TARGETS:
-        sec = res.get(section)
+        sec = res
+        for part in section.split("."):  # "campaign.montecarlo_path": a section inside a section
+            sec = sec.get(part) if isinstance(sec, dict) else None
         if not sec or key not in sec or tkey not in sec:
             continue
         v, target = float(sec[key]), float(sec[tkey])
@@ -251,7 +255,9 @@ def format_bench(res: dict) -> str:
     lines = [format_machine(res["machine"])] if "machine" in res else []
     ph = res.get("physics")
     if ph is None:  # --startup-only
-        return "\n".join(lines + [format_startup(res["startup"]), _format_targets(res)])
+        lines += [format_startup(res["startup"])] if res.get("startup") else []
+        lines += [format_campaign(res["campaign"])] if res.get("campaign") else []
+        return "\n".join(lines + [_format_targets(res)])
     lines += [
         f"physics only (step {ph['physics_step_s'] * 1e3:g} ms, {ph['simulated_s']:g} s simulated, best of repeats)",
         f"  bare mj_step loop       {ph['bare_mj_step_us']:8.2f} µs/step",
@@ -304,9 +310,12 @@ def _format_targets(res: dict) -> str:
             + (f"; missed: {', '.join(missed)}" if missed else ""))
 
 
-def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2) -> dict:
+def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, montecarlo: bool = True) -> dict:
     """Campaign throughput: runs per second of the ``point`` scenario (``seconds`` simulated per run) in
-    this process, on a warm pool of 1 worker and of 2 workers, and their ratio (target ≥ 1.8 on 2 cores).
+    this process (the baseline a user has without workers: the runs one after another), on a warm pool of
+    1 worker and of 2 workers; the speed-up of 2 workers over the in-process loop (target ≥ 1.8 on 2 cores)
+    and over 1 worker. ``montecarlo``: also the built-in ``montecarlo_path`` campaign (100 runs of the
+    45 s ``path`` flight with the EKFs) in this process and on a fresh 2-worker pool, once each.
 
     Overheads: ``per_run_overhead_ms`` is what a run costs a 1-worker pool beyond its simulation
     (pickling, IPC, plant lookup, the results row); ``pool_start_s`` is spawning 2 workers until each has
@@ -314,37 +323,44 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2) -> di
     """
     import tempfile
 
-    from qsim.campaign import parse_spec, run_campaign
+    from qsim.campaign import load_spec, parse_spec, run_campaign
     from qsim.campaign.backends import default_workers, make_pool
     from qsim.campaign.worker import worker_info
 
     spec = parse_spec({"name": "bench", "scenario": "point", "seeds": int(runs),
                        "overrides": {"duration": float(seconds)}, "metrics": ["position_rms_m"]})
 
-    def rate(workers: int | None, pool=None) -> tuple[float, float]:
+    def rate(workers: int | None, pool=None, sp=spec, reps=repeats) -> tuple[float, float]:
         best, sim = 0.0, 0.0
-        for _ in range(repeats):
+        for _ in range(reps):
             with tempfile.TemporaryDirectory() as out:
-                res = run_campaign(spec, out, workers=workers or 1, pool=pool, quiet=True, figures=False)
+                res = run_campaign(sp, out, workers=workers or 1, pool=pool, quiet=True, figures=False)
             if res.ran / res.wall_time_s > best:
                 best = res.ran / res.wall_time_s
                 sim = sum(r["wall_time_s"] for r in res.rows) / len(res.rows)
         return best, sim
 
+    warm = parse_spec({"name": "warm", "scenario": "point", "seeds": 4, "overrides": {"duration": 0.1},
+                       "metrics": ["position_rms_m"]})
+    rate(1, sp=warm, reps=1)  # warm-up: this process's plant and kernels
     in_process, sim_s = rate(1)
     t0 = time.perf_counter()
     pool2 = make_pool(2)
     infos = [f.result() for f in [pool2.submit(worker_info) for _ in range(2)]]
     pool_start = time.perf_counter() - t0
+    # warm pools: each worker has loaded numba's kernels (≈ 2 s, once per worker) before the timed runs
+    rate(None, pool2, sp=warm, reps=1)
     with make_pool(1) as pool1:
         pool1.submit(worker_info).result()
+        rate(None, pool1, sp=warm, reps=1)
         one, sim_1 = rate(None, pool1)
     with pool2:
         two, sim_2 = rate(None, pool2)
-    return {
+    out = {
         "scenario": "point", "simulated_s": seconds, "runs": runs, "cores": default_workers(),
         "in_process_runs_per_s": in_process, "one_worker_runs_per_s": one, "two_workers_runs_per_s": two,
-        "speedup_2_vs_1": two / one, "target_speedup_min": 1.8,
+        "speedup_2_vs_in_process": two / in_process, "speedup_2_vs_1": two / one, "target_speedup_min": 1.8,
+        "simulation_ms_per_run_in_process": sim_s * 1e3,
         "simulation_ms_per_run": sim_1 * 1e3,
         # with 2 workers: above the 1-worker figure when the cores are shared with something else
         "simulation_ms_per_run_2_workers": sim_2 * 1e3,
@@ -352,23 +368,45 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2) -> di
         "pool_start_s": pool_start,
         "model_load_ms": max(i["model_load_s"] for i in infos) * 1e3,
     }
+    if montecarlo:
+        mc = load_spec("montecarlo_path")
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()  # wall time as a user sees it: the whole campaign, pool start included
+            run_campaign(mc, tmp + "/a", workers=1, quiet=True, figures=False)
+            t_in = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            res = run_campaign(mc, tmp + "/b", workers=2, quiet=True, figures=False)
+            t_two = time.perf_counter() - t0
+        out["montecarlo_path"] = {"runs": res.ran, "in_process_s": t_in, "two_workers_s": t_two,
+                                  "speedup_2_vs_in_process": t_in / t_two, "target_speedup_min": 1.8}
+    return out
 
 
 def format_campaign(c: dict) -> str:
-    return "\n".join([
+    lines = [
         f"campaign ({c['scenario']}, {c['simulated_s']:g} s simulated per run, {c['runs']} runs, warm pools, "
         f"{c['cores']} cores here)",
-        f"  in this process         {c['in_process_runs_per_s']:8.1f} runs/s",
+        f"  in this process         {c['in_process_runs_per_s']:8.1f} runs/s   (simulation "
+        f"{c['simulation_ms_per_run_in_process']:.1f} ms/run)",
         f"  1 worker                {c['one_worker_runs_per_s']:8.1f} runs/s",
-        f"  2 workers               {c['two_workers_runs_per_s']:8.1f} runs/s   speed-up "
-        f"{c['speedup_2_vs_1']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores: "
-        f"{_mark(c, 'speedup_2_vs_1', 'target_speedup_min', 'min')}; simulation "
-        f"{c['simulation_ms_per_run_2_workers']:.1f} ms/run vs {c['simulation_ms_per_run']:.1f} with 1)",
+        f"  2 workers               {c['two_workers_runs_per_s']:8.1f} runs/s   speed-up over this process "
+        f"{c['speedup_2_vs_in_process']:.2f}× (target ≥ {c['target_speedup_min']:g} on 2 cores: "
+        f"{_mark(c, 'speedup_2_vs_in_process', 'target_speedup_min', 'min')}); over 1 worker "
+        f"{c['speedup_2_vs_1']:.2f}× (simulation {c['simulation_ms_per_run_2_workers']:.1f} ms/run vs "
+        f"{c['simulation_ms_per_run']:.1f} with 1)",
         f"  per-run overhead        {c['per_run_overhead_ms']:8.2f} ms       (1 worker, beyond "
         f"{c['simulation_ms_per_run']:.1f} ms of simulation)",
         f"  pool start, 2 workers   {c['pool_start_s']:8.2f} s        (spawn, import, model load "
         f"{c['model_load_ms']:.1f} ms; once per campaign)",
-    ])
+    ]
+    mc = c.get("montecarlo_path")
+    if mc:
+        lines.append(
+            f"  montecarlo_path ({mc['runs']} runs, whole campaign): {mc['in_process_s']:.1f} s in this process, "
+            f"{mc['two_workers_s']:.1f} s on 2 workers (pool start included): speed-up "
+            f"{mc['speedup_2_vs_in_process']:.2f}× (target ≥ {mc['target_speedup_min']:g}: "
+            f"{_mark(mc, 'speedup_2_vs_in_process', 'target_speedup_min', 'min')})")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------------------

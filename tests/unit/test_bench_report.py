@@ -21,7 +21,8 @@ def _res(plant_ratio, rtf, speedup=None):
     if speedup is not None:
         res["campaign"] = {"scenario": "point", "simulated_s": 2.0, "runs": 40, "cores": 2, "in_process_runs_per_s": 5.0,
                            "one_worker_runs_per_s": 5.0, "two_workers_runs_per_s": 5.0 * speedup,
-                           "speedup_2_vs_1": speedup, "target_speedup_min": 1.8, "simulation_ms_per_run": 100.0,
+                           "speedup_2_vs_1": speedup, "speedup_2_vs_in_process": speedup, "target_speedup_min": 1.8,
+                           "simulation_ms_per_run": 100.0, "simulation_ms_per_run_in_process": 100.0,
                            "simulation_ms_per_run_2_workers": 110.0, "per_run_overhead_ms": 2.0, "pool_start_s": 3.0,
                            "model_load_ms": 5.0}
     res["targets"] = check_targets(res)
@@ -45,7 +46,7 @@ def test_targets_met_and_missed():
     good = _res(0.8, 150.0, speedup=1.9)
     assert [(t["name"], t["met"]) for t in good["targets"]] == [
         ("physics.plant_overhead_ratio", True), ("full_stack.real_time_factor", True),
-        ("campaign.speedup_2_vs_1", True)], good["targets"]
+        ("campaign.speedup_2_vs_in_process", True)], good["targets"]
     text = format_bench(good)
     assert "MISSED" not in text and text.count(": met") == 3 and "targets: 3 of 3 met" in text, text
 
@@ -56,3 +57,28 @@ def test_targets_met_and_missed():
     # the bounds themselves count as met
     edge = _res(3.0, 100.0, speedup=1.8)
     assert all(t["met"] for t in edge["targets"]), edge["targets"]
+
+
+def _startup(list_s, run_startup_s):
+    return {"import_numpy_mujoco_s": 0.5, "qsim_list_s": list_s, "import_numpy_mujoco_numba_s": 0.7,
+            "numba_floor_s": 1.2, "qsim_run_point_s": run_startup_s + 0.8, "run_point_startup_s": run_startup_s,
+            "run_point_flight_s": 0.8, "repeats": 3, "warmup_s": 2.0, "warmup_compiled": False,
+            "startup_over_flight": run_startup_s / 0.8, "list_ratio": list_s / 0.5,
+            "run_startup_ratio": run_startup_s / 0.7, "numba_floor_ratio": 1.2 / 0.7, "target_ratio_max": 1.5}
+
+
+def test_startup_targets_met_and_missed():
+    """qsim list against 1.5 × (import numpy, mujoco) = 0.75 s; the run's start-up against 1.5 × 0.7 s = 1.05 s;
+    a Monte-Carlo section nested in the campaign one is checked too."""
+    res = {"startup": _startup(0.6, 1.2)}
+    res["campaign"] = _res(0.8, 150.0, speedup=1.9)["campaign"]
+    res["campaign"]["montecarlo_path"] = {"runs": 100, "in_process_s": 50.0, "two_workers_s": 30.0,
+                                          "speedup_2_vs_in_process": 50.0 / 30.0, "target_speedup_min": 1.8}
+    verdicts = {t["name"]: t["met"] for t in check_targets(res)}
+    assert verdicts == {"startup.list_ratio": True, "startup.run_startup_ratio": False,
+                        "campaign.speedup_2_vs_in_process": True,
+                        "campaign.montecarlo_path.speedup_2_vs_in_process": False}, verdicts
+    res["targets"] = check_targets(res)
+    text = format_bench(res)
+    assert "ratio 1.20 (target ≤ 1.5: met)" in text and "ratio 1.71 (target ≤ 1.5: MISSED)" in text, text
+    assert "start-up / flight 1.50" in text and "speed-up 1.67× (target ≥ 1.8: MISSED)" in text, text
