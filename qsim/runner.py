@@ -56,6 +56,20 @@ SUMMARY_FIELDS = {
     "float64_diff_position_max_m": ("m", "float32 run: max ‖ζ − ζ(float64)‖ on the same seed"),
     "float64_diff_est_position_max_m": ("m", "float32 run: max ‖ζ̂ − ζ̂(float64)‖"),
     "float64_diff_u_max_V": ("V", "float32 run: max |u − u(float64)|"),
+    # faults (— without faults; see docs/faults.md)
+    "fault_onset_s": ("s", "earliest fault onset"),
+    "fault_exceeded_after_s": ("s", "from the onset until ‖ζ − ζ_d‖ first exceeds faults.threshold_m (—: never)"),
+    "fault_outcome": ("", "held (never exceeded), recovered (back within the threshold), degraded, crashed"),
+    "fault_max_error_after_m": ("m", "max ‖ζ − ζ_d‖ after the onset"),
+    "fault_recovered_after_s": ("s", "from the onset until the error is back within the threshold for good"),
+    "battery_hover_lost_s": ("s", "first time the pack voltage fell below the hover voltage"),
+    "battery_final_soc": ("", "pack state of charge at the end"),
+    "battery_min_voltage_V": ("V", "lowest pack terminal voltage"),
+    "battery_charge_Ah": ("Ah", "charge drawn from the pack"),
+    "vision_gated": ("", "vision samples rejected by the χ² innovation gate"),
+    "vision_outliers": ("", "vision outliers injected"),
+    "vision_latency_spikes": ("", "vision samples delayed by a latency spike"),
+    "imu_saturated_samples": ("", "IMU samples with a reading clipped at its range"),
     "sim_time_s": ("s", "simulated time"),
     "wall_time_s": ("s", "wall-clock time of the loop"),
     "real_time_factor": ("", "sim_time_s / wall_time_s"),
@@ -68,7 +82,9 @@ _OPTIONAL = {
     "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
     "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "link_frames_lost", "link_mixed_sets",
     "link_stale_sets", "imu_held_steps", "float64_diff_position_max_m", "float64_diff_est_position_max_m",
-    "float64_diff_u_max_V",
+    "float64_diff_u_max_V", "fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
+    "fault_recovered_after_s", "battery_hover_lost_s", "battery_final_soc", "battery_min_voltage_V",
+    "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
 }
 
 

@@ -19,7 +19,7 @@ __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
 _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
-                 "controller_settings"}
+                 "controller_settings", "faults"}
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
 _CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
 
@@ -87,6 +87,9 @@ class Scenario:
         summary_metrics: the metrics ``qsim run`` prints (all when empty; the JSON summary has all).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
+        faults: faults injected at a time (keys ``faults.GROUP.FIELD``; groups motor, battery, payload,
+            imbalance, imu, vision, and ``faults.threshold_m``; see :mod:`qsim.faults` and docs/faults.md).
+            Empty = none (the bare plant and sensors, no per-step cost).
         sweep_to_failure: the variants go from mild to severe to find where the loop fails (``latency``):
             later variants failing is the result, so ``qsim run`` exits 1 only when the first one fails.
     """
@@ -126,6 +129,7 @@ class Scenario:
     summary_metrics: tuple[str, ...] = ()
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
     sweep_to_failure: bool = False
+    faults: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         wps = self.waypoints
@@ -221,6 +225,10 @@ class Scenario:
         self.sensor_configs()
         self.estimator_config()
         self.link_configs()
+        if not isinstance(self.faults, Mapping):
+            raise ValueError(f"faults: expected a table of fault tables (motor, battery, ...), got {self.faults!r}")
+        object.__setattr__(self, "faults", {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()})
+        self.fault_config()
         for label, ov in self.variants:
             self.with_overrides(dict(ov), variants=())
 
@@ -303,6 +311,25 @@ class Scenario:
 
         return EstimatorConfig.from_mapping(self.estimator_settings)
 
+    def fault_config(self):
+        """The validated :class:`~qsim.faults.FaultConfig` of this scenario (checked against the plant)."""
+        from qsim.faults.config import parse_faults
+
+        fc = parse_faults(self.faults, self.physics_dt)
+        if fc.payload is not None:
+            p = self.plant_params()
+            left = p.vehicle.m - 4.0 * p.rotor.mass + fc.payload.mass_kg
+            if left <= 0.0:
+                raise ValueError(f"faults.payload.mass_kg: expected more than {-(p.vehicle.m - 4.0 * p.rotor.mass):g} kg "
+                                 f"(the frame's mass without rotors, dropped), got {fc.payload.mass_kg}")
+        if self.plant != "mujoco" and (fc.imbalance is not None or (fc.payload is not None and any(fc.payload.offset_m))):
+            which = "faults.imbalance" if fc.imbalance is not None else "faults.payload.offset_m"
+            raise ValueError(f"{which}: expected the MuJoCo plant (plant = \"mujoco\"), got plant = {self.plant!r}")
+        if fc.sensor_faults and not self.estimator:
+            raise ValueError(f"faults.{'imu' if fc.imu is not None else 'vision'}: sensor faults need the estimator on "
+                             f"(estimator = true)")
+        return fc
+
     def with_overrides(self, overrides: Mapping[str, Any], **direct) -> "Scenario":
         """Copy with keys replaced. Keys: any field name, ``params.GROUP.FIELD`` (plant and
         controller), ``controller_params.GROUP.FIELD`` (controller only)."""
@@ -314,8 +341,17 @@ class Scenario:
         est = dict(self.estimator_settings)
         ctl = dict(self.controller_settings)
         links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        faults = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
         for key, value in overrides.items():
-            if key.startswith("sensors."):
+            if key.startswith("faults."):
+                parts = key.split(".")
+                if len(parts) == 2 and parts[1] == "threshold_m":
+                    faults["threshold_m"] = value
+                elif len(parts) == 3 and all(parts):
+                    faults.setdefault(parts[1], {})[parts[2]] = value
+                else:
+                    raise ValueError(f"--set: expected faults.GROUP.FIELD or faults.threshold_m, got {key!r}")
+            elif key.startswith("sensors."):
                 parts = key.split(".")
                 if len(parts) != 3 or not all(parts):
                     raise ValueError(f"--set: expected sensors.SENSOR.FIELD, got {key!r}")
@@ -348,13 +384,14 @@ class Scenario:
             else:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
-                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD "
-                    f"or links.PATH[.FIELD]"
+                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD, "
+                    f"links.PATH[.FIELD] or faults.GROUP.FIELD"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
         kw["controller_settings"] = ctl
         kw["links"] = links
+        kw["faults"] = faults
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
         return dataclasses.replace(self, **kw)
@@ -368,6 +405,7 @@ class Scenario:
         d["estimator_settings"] = dict(self.estimator_settings)
         d["controller_settings"] = dict(self.controller_settings)
         d["links"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        d["faults"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
         return d
 
 

@@ -153,6 +153,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     if plant is None:
         extra = {"model_path": sc.model_path()} if sc.plant == "mujoco" else {}
         plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
+    events: list[tuple[float, str]] = []
+    faults = sc.fault_config() if sc.faults else None  # None: the bare plant and sensors (no per-step cost)
+    if faults is not None and faults.plant_faults:
+        from qsim.faults.plant import FaultyPlant
+
+        plant = FaultyPlant(plant, faults, events, sc.physics_dt)
     contact = getattr(plant, "ground_contact_speed", None)
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
@@ -169,7 +175,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
         raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
-    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links) if sc.estimator else None
+    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events) if sc.estimator else None
     n_pos, n_att = sc.loop_periods()
     # the reference filter's outputs and step and the controller, in one (compiled) call writing the row's
     # reference and command columns
@@ -182,7 +188,6 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     pre = [o for o in offsets if o <= cd + 1e-12]
     post = [o for o in offsets if o > cd + 1e-12]
     u_held = (plant_params.hover_voltage,) * 4  # what the plants hold after reset
-    events: list[tuple[float, str]] = []
     crash = None
     clock = time.perf_counter
     cost = {"plant": 0.0, "sensors": 0.0, "estimator": 0.0, "guidance": 0.0, "controller": 0.0, "recorder": 0.0}
@@ -310,6 +315,9 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
     metrics.update(_estimator_metrics(series, est, sc.control_dt))
     metrics.update(_link_metrics(est, motor_link))
+    from qsim.faults.metrics import fault_metrics
+
+    metrics.update(fault_metrics(series, faults, plant, est, crash, sc.control_dt))
     if profile:
         periods = max(1, m)
         blocks = {key: v / periods * 1e6 for key, v in cost.items()}
@@ -439,13 +447,19 @@ class _Estimation:
     """
 
     def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray,
-                 links: dict | None = None) -> None:
+                 links: dict | None = None, faults=None, events: list | None = None) -> None:
         from qsim.sensors import SensorSuite, make_sensor, sensor_rng
 
         cfgs = sc.sensor_configs()
         suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
                             base_period_s=sc.acquisition_dt or sc.control_dt)
         suite.bind(plant)
+        spike = 0.0
+        if faults is not None and faults.sensor_faults:
+            from qsim.faults.sensors import install_sensor_faults
+
+            install_sensor_faults(suite, faults, seed, events if events is not None else [])
+            spike = faults.vision.latency_spike_s if faults.vision is not None else 0.0
         self.suite = suite
         self.imu = suite.sensors.get("imu")
         vis = cfgs["vision"]
@@ -453,7 +467,7 @@ class _Estimation:
         self.outages = vis.outages if vis.enabled else ()
         self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
                                     position0=sc.initial_position, velocity0_W=sc.initial_velocity,
-                                    max_latency_s=(vis.latency_s + (links["vision"].config.max_delay(sc.physics_dt)
+                                    max_latency_s=(vis.latency_s + spike + (links["vision"].config.max_delay(sc.physics_dt)
                                                                     if links and "vision" in links else 0.0))
                                     if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)

@@ -18,6 +18,7 @@ with the posterior bias: ω̂_k = A_s (ω_m,k − b̂_k), η̇ = R_r⁻¹(η̂) 
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from typing import NamedTuple
 
@@ -212,6 +213,18 @@ class CascadeEstimator:
         self.imu_samples = 0
         self._last_update: VisionUpdate | None = None
         self._lu_t = None  # compiled path: t_measured of a fusion whose VisionUpdate is not built yet
+        self.gated = 0  # vision samples rejected by the χ² gate (vision_gate_prob > 0)
+        self._gated_t: set = set()
+        if c.vision_gate_prob > 0.0:  # chosen here: without a gate _fuse is the plain method (no per-update test)
+            if not c.vision_gate_prob < 1.0:
+                raise ValueError(f"estimator.vision_gate_prob: expected a probability in [0, 1), got {c.vision_gate_prob!r}")
+            from scipy.stats import chi2
+
+            self.gate_threshold = float(chi2.ppf(c.vision_gate_prob, 3))
+            self._fuse_ungated = self._fuse
+            self._fuse = self._gated_fuse
+        else:
+            self.gate_threshold = None
 
     @property
     def last_update(self) -> VisionUpdate | None:
@@ -494,6 +507,23 @@ class CascadeEstimator:
         nu2, S2, nis2 = self.ekf2.update(position, self._r2)
         self.vision_updates += 1
         self._last_update = VisionUpdate(float(t_measured), nu1, S1, nis1, nu2, S2, nis2)
+
+    def _gated_fuse(self, t_measured, position, rpy) -> None:
+        """:meth:`_fuse` behind the χ² gate: the sample is fused only when both innovations' NIS
+        νᵀ(C P Cᵀ + R_z)⁻¹ν (EKF1 on η, EKF2 on ζ; 3 dof each) lie within ``gate_threshold``."""
+        x1, x2 = self.ekf1.state, self.ekf2.state
+        P1, P2 = np.asarray(self.ekf1.P, dtype=float), np.asarray(self.ekf2.P, dtype=float)
+        nu1 = np.array((rpy[0] - x1[0], rpy[1] - x1[1], math.remainder(rpy[2] - x1[2], 2.0 * math.pi)))
+        nu2 = np.array((position[0] - x2[6], position[1] - x2[7], position[2] - x2[8]))
+        S1 = P1[0:3, 0:3] + float(self._r1) * np.eye(3)
+        S2 = P2[6:9, 6:9] + float(self._r2) * np.eye(3)
+        thr = self.gate_threshold
+        if nu1 @ np.linalg.solve(S1, nu1) > thr or nu2 @ np.linalg.solve(S2, nu2) > thr:
+            if t_measured not in self._gated_t:  # a replay meets the same sample again: count it once
+                self._gated_t.add(t_measured)
+                self.gated += 1
+            return
+        self._fuse_ungated(t_measured, position, rpy)
 
     def _snapshot(self):
         return (self.ekf1.snapshot(), self.ekf2.snapshot(), self._last, self._w_prev, self._T_prev)

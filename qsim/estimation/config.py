@@ -60,6 +60,10 @@ class EstimatorConfig(ValidatedConfig):
     replay_window_s: float = cfg(0.5, "s", "nonneg",
                                  "how far back a late vision sample is fused at its true time (IMU replay); "
                                  "older samples are rejected and counted")
+    vision_gate_prob: float = cfg(0.0, "", "nonneg",
+                                  "χ² innovation gate on the vision updates: a sample whose NIS (EKF1's or "
+                                  "EKF2's, 3 dof) exceeds the χ²₃ quantile of this probability is rejected and "
+                                  "counted (vision_gated); 0 = no gate (the paper's filters), e.g. 0.999")
     impl: str = cfg("fast", "", "choice", "'fast' (compiled numba kernels; the structured Python filters when "
                     "numba is missing or in float32), 'python' (the structured Python filters) or 'filterpy' "
                     "(ExtendedKalmanFilter subclasses, the reference); the same numbers to ~1e-12",

@@ -1,0 +1,71 @@
+"""What a fault did: the summary's fault fields (one source for ``qsim run``, the scenarios and campaigns)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["FAULT_KEYS", "fault_metrics"]
+
+FAULT_KEYS = ("fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
+              "fault_recovered_after_s", "battery_hover_lost_s", "battery_final_soc", "battery_min_voltage_V",
+              "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples")
+
+
+def fault_metrics(S: dict, fc, plant, est, crash, Ts: float) -> dict:
+    """The fault fields (all None without faults). The tracking error is ‖ζ − ζ_d‖ against the smoothed
+    reference (as ``position_max_m``); ``threshold_m`` is ``faults.threshold_m``.
+
+    * ``fault_onset_s``: the earliest scheduled onset;
+    * ``fault_exceeded_after_s``: from the onset to the first sample whose error exceeds the threshold (None:
+      never);
+    * ``fault_outcome``: ``crashed``; ``recovered`` (it exceeded, then the error was back within the threshold
+      at the end and stayed there); ``held`` (never exceeded); ``degraded`` (still beyond at the end);
+    * ``fault_recovered_after_s``: from the onset to the last crossing back within the threshold (recovered only).
+    """
+    out = dict.fromkeys(FAULT_KEYS)
+    if fc is None:
+        return out
+    onsets = fc.onsets()
+    t = S["t"]
+    crashed = crash is not None and crash[1] != "interrupted"
+    if onsets:
+        t0 = onsets[0][0]
+        out["fault_onset_s"] = t0
+        valid = np.isfinite(S["ref_yaw"]) & (t >= t0 - 1e-9)
+        e = np.linalg.norm(S["position"] - S["ref_position"], axis=1)
+        tt, ee = t[valid], e[valid]
+        thr = fc.threshold_m
+        if len(ee):
+            out["fault_max_error_after_m"] = float(np.max(ee))
+            over = np.nonzero(ee > thr)[0]
+            if len(over):
+                out["fault_exceeded_after_s"] = float(tt[over[0]] - t0)
+            if crashed:
+                out["fault_outcome"] = "crashed"
+            elif not len(over):
+                out["fault_outcome"] = "held"
+            elif over[-1] == len(ee) - 1:
+                out["fault_outcome"] = "degraded"
+            else:
+                out["fault_outcome"] = "recovered"
+                out["fault_recovered_after_s"] = float(tt[over[-1] + 1] - t0)
+        elif crashed:
+            out["fault_outcome"] = "crashed"
+    pack = getattr(plant, "pack", None)
+    if pack is not None:
+        out["battery_hover_lost_s"] = plant.hover_lost_s
+        out["battery_final_soc"] = float(pack.soc)
+        log = plant.pack_log
+        out["battery_min_voltage_V"] = float(min(r[1] for r in log)) if log else float(pack.voltage)
+        out["battery_charge_Ah"] = float(pack.charge_As / 3600.0)
+    if est is not None:
+        ce = est.est
+        if getattr(ce, "gate_threshold", None) is not None:
+            out["vision_gated"] = int(ce.gated)
+        counts = getattr(est.suite, "fault_counts", {})
+        if "vision" in counts:
+            out["vision_outliers"] = int(counts["vision"]["outliers"])
+            out["vision_latency_spikes"] = int(counts["vision"]["latency_spikes"])
+        if "imu" in counts:
+            out["imu_saturated_samples"] = int(counts["imu"].get("saturated", 0))
+    return out
