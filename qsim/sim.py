@@ -137,7 +137,7 @@ _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    block = np.full((n, COLUMNS["thrust_change"][1]), np.nan)
+    block = np.full((n, sum(SERIES.values())), np.nan)
     return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in COLUMNS.items()}
 
 
@@ -163,6 +163,12 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             extra.update(aero=aero, seed=int(seed))
         plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
     aero_diag = getattr(plant, "aero_diag", None)
+    events: list[tuple[float, str]] = []
+    faults = sc.fault_config() if sc.faults else None  # None: the bare plant and sensors (no per-step cost)
+    if faults is not None and faults.plant_faults:
+        from qsim.faults.plant import FaultyPlant
+
+        plant = FaultyPlant(plant, faults, events, sc.physics_dt)
     contact = getattr(plant, "ground_contact_speed", None)
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
@@ -179,7 +185,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
         raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
-    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links) if sc.estimator else None
+    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events) if sc.estimator else None
     n_pos, n_att = sc.loop_periods()
     # the reference filter's outputs and step and the controller, in one (compiled) call writing the row's
     # reference and command columns
@@ -192,7 +198,6 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     pre = [o for o in offsets if o <= cd + 1e-12]
     post = [o for o in offsets if o > cd + 1e-12]
     u_held = (plant_params.hover_voltage,) * 4  # what the plants hold after reset
-    events: list[tuple[float, str]] = []
     crash = None
     clock = time.perf_counter
     cost = {"plant": 0.0, "sensors": 0.0, "estimator": 0.0, "guidance": 0.0, "controller": 0.0, "recorder": 0.0}
@@ -323,6 +328,9 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     metrics.update(_estimator_metrics(series, est, sc.control_dt))
     metrics.update(_aero_metrics(series))
     metrics.update(_link_metrics(est, motor_link))
+    from qsim.faults.metrics import fault_metrics
+
+    metrics.update(fault_metrics(series, faults, plant, est, crash, sc.control_dt))
     if profile:
         periods = max(1, m)
         blocks = {key: v / periods * 1e6 for key, v in cost.items()}
@@ -452,13 +460,19 @@ class _Estimation:
     """
 
     def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray,
-                 links: dict | None = None) -> None:
+                 links: dict | None = None, faults=None, events: list | None = None) -> None:
         from qsim.sensors import SensorSuite, make_sensor, sensor_rng
 
         cfgs = sc.sensor_configs()
         suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
                             base_period_s=sc.acquisition_dt or sc.control_dt)
         suite.bind(plant)
+        spike = 0.0
+        if faults is not None and faults.sensor_faults:
+            from qsim.faults.sensors import install_sensor_faults
+
+            install_sensor_faults(suite, faults, seed, events if events is not None else [])
+            spike = faults.vision.latency_spike_s if faults.vision is not None else 0.0
         self.suite = suite
         self.imu = suite.sensors.get("imu")
         vis = cfgs["vision"]
@@ -466,7 +480,7 @@ class _Estimation:
         self.outages = vis.outages if vis.enabled else ()
         self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
                                     position0=sc.initial_position, velocity0_W=sc.initial_velocity,
-                                    max_latency_s=(vis.latency_s + (links["vision"].config.max_delay(sc.physics_dt)
+                                    max_latency_s=(vis.latency_s + spike + (links["vision"].config.max_delay(sc.physics_dt)
                                                                     if links and "vision" in links else 0.0))
                                     if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)
