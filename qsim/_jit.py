@@ -123,3 +123,23 @@ def entry(func, signature: tuple):
     if e is None:
         e = _ENTRIES[key] = func.compile(signature)
     return e
+
+
+# --- math functions that keep the float type of their argument, compiled and interpreted alike (numba's math.*
+# already returns float32 for float32; Python's math.* returns a Python float)
+
+def _typed(fn):
+    def typed(x):
+        return type(x)(fn(x)) if isinstance(x, np.float32) else fn(x)
+
+    typed.__name__ = typed.__qualname__ = fn.__name__
+    typed.__doc__ = f"math.{fn.__name__} in the float type of its argument (float32 stays float32)."
+    if AVAILABLE:
+        overload(typed, inline="always")(lambda x: (lambda x: fn(x)))
+    return typed
+
+
+import math as _math  # noqa: E402
+
+sin, cos, tan, asin, sqrt, exp = (_typed(f) for f in (_math.sin, _math.cos, _math.tan, _math.asin, _math.sqrt,
+                                                      _math.exp))

@@ -111,7 +111,7 @@ def _offsets() -> dict[str, tuple[int, int]]:
 
 
 # Every series is a column view of one (n, W) block, so a control sample is written with a few row
-# assignments instead of one per series (each numpy assignment costs ~0.5 µs).
+# assignments instead of one per series (per-assignment cost: docs/performance.md).
 COLUMNS = _offsets()
 _TRUTH_END = COLUMNS["rotor_speeds"][1]  # t … rotor_speeds
 _LOOP_END = COLUMNS["saturated"][1]  # … reference, command

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from qsim._jit import kernel, like
+from qsim._jit import asin, cos, kernel, like, sin, sqrt
 from qsim.kinematics import rr_apply, rr_dot_apply, rt_entries
 from qsim.control.layout import *  # noqa: F401,F403 - the named indices (C_*, S_*, N_*) the kernels use
 
@@ -42,10 +42,10 @@ def position_law(c, px, py, pz, vx, vy, vz, phi, th, psi, xd, yd, zd, vxd, vyd, 
     m, g = c[C_M], c[C_G]
     s_max, f_min = c[C_SMAX], c[C_FMIN]
     if math.isinf(phi) or math.isinf(th) or math.isinf(psi):
-        raise ValueError("math domain error")  # what math.cos(±inf) raises
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(th), math.sin(th)
-    cp, sp = math.cos(psi), math.sin(psi)
+        raise ValueError("math domain error")  # what cos(±inf) raises
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(th), sin(th)
+    cp, sp = cos(psi), sin(psi)
     nux = c[C_KP] * (xd - px) + c[C_KD] * (vxd - vx)
     nuy = c[C_KP + 1] * (yd - py) + c[C_KD + 1] * (vyd - vy)
     nuz = c[C_KP + 2] * (zd - pz) + c[C_KD + 2] * (vzd - vz) + g
@@ -74,13 +74,13 @@ def position_law(c, px, py, pz, vx, vy, vz, phi, th, psi, xd, yd, zd, vxd, vyd, 
         s, tilt_limited = s_max, True
     elif s < -s_max:
         s, tilt_limited = -s_max, True
-    phid = math.asin(s)
-    s = (cp * ux + sp * uy) / math.cos(phid)
+    phid = asin(s)
+    s = (cp * ux + sp * uy) / cos(phid)
     if s > s_max:
         s, tilt_limited = s_max, True
     elif s < -s_max:
         s, tilt_limited = -s_max, True
-    thd = math.asin(s)
+    thd = asin(s)
     return f, phid, thd, tilt_limited, lift_clamped
 
 
@@ -101,8 +101,8 @@ def attitude_law(c, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, phid, thd, ps
     if c[C_FULL] != 0.0:
         if math.isinf(phi) or math.isinf(th):
             raise ValueError("math domain error")
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(th), math.sin(th)
+        cf, sf = cos(phi), sin(phi)
+        ct, st = cos(th), sin(th)
         wx, wy, wz = rr_apply(cf, sf, ct, st, dphi, dth, dpsi)
         cx, cy, cz = rr_dot_apply(cf, sf, ct, st, dphi, dth, dphi, dth, dpsi)
         ex, ey, ez = rr_apply(cf, sf, ct, st, e1, e2, e3)
@@ -135,7 +135,7 @@ def yaw_drag_demand(c, T3, f, has_prev, p1, p2, p3, p4, iTs):
     if c[C_REACT] == 0.0 or not has_prev:
         return T3
     Dp = c[C_D] * ((p2 * p2 + p4 * p4) - (p1 * p1 + p3 * p3))
-    beta = c[C_IRH] * iTs / math.sqrt(f * c[C_I4B])
+    beta = c[C_IRH] * iTs / sqrt(f * c[C_I4B])
     return (T3 + beta * Dp) / (like(beta, 1.0) + beta)
 
 
@@ -163,10 +163,10 @@ def rotor_law(c, o1, o2, o3, o4, w1, w2, w3, w4, has_prev, p1, p2, p3, p4, iTs):
     k0, k1, k2, iku = c[C_K0], c[C_K1], c[C_K2], c[C_IKU]
     u_min, u_max = c[C_UMIN], c[C_UMAX]
     zero = like(k0, 0.0)
-    od1 = math.sqrt(w1) if w1 > 0.0 else zero
-    od2 = math.sqrt(w2) if w2 > 0.0 else zero
-    od3 = math.sqrt(w3) if w3 > 0.0 else zero
-    od4 = math.sqrt(w4) if w4 > 0.0 else zero
+    od1 = sqrt(w1) if w1 > 0.0 else zero
+    od2 = sqrt(w2) if w2 > 0.0 else zero
+    od3 = sqrt(w3) if w3 > 0.0 else zero
+    od4 = sqrt(w4) if w4 > 0.0 else zero
     if has_prev:
         dd1, dd2, dd3, dd4 = (od1 - p1) * iTs, (od2 - p2) * iTs, (od3 - p3) * iTs, (od4 - p4) * iTs
     else:

@@ -42,7 +42,8 @@ __all__ = [
 ]
 
 # Rows of normals drawn per refill. One row holds every normal one sample needs, so a sensor makes one
-# rng call per NOISE_BLOCK_ROWS samples instead of one per sample (numpy's per-call overhead is ~1 µs).
+# rng call per NOISE_BLOCK_ROWS samples instead of one per sample (numpy's per-call overhead dominates a
+# single draw; docs/performance.md).
 NOISE_BLOCK_ROWS = 1024
 
 

@@ -191,13 +191,15 @@ def test_the_three_stepping_modes_fly_the_same_trajectory():
     """The force function inside MuJoCo's step loop ("callback", the default), called compiled from a Python
     loop ("numba") and interpreted ("python", the same source run as Python): 300 control periods of flight end
     in the same state, in free space and with the floor (IEEE arithmetic without fastmath: bit-identical)."""
+    from qsim import _jit
     from qsim.plant.mujoco_plant import SCENE_MODEL, MujocoPlant
 
     rng = np.random.default_rng(5)
     us = [tuple(17.2 + rng.uniform(-3.0, 3.0, 4)) for _ in range(300)]
     for model in (None, SCENE_MODEL):
         plants = {k: MujocoPlant(kernel=k, model_path=model) for k in ("callback", "numba", "python")}
-        assert plants["callback"].kernel == "callback" and plants["python"].kernel == "python"
+        want = "python" if _jit.jit_disabled() else "callback"  # interpreted: every mode runs the Python loop
+        assert plants["callback"].kernel == want and plants["python"].kernel == "python"
         runs = {k: _fly(p, us) for k, p in plants.items()}
         for k in ("numba", "python"):
             for sa, sb in zip(runs["callback"], runs[k]):
@@ -263,8 +265,10 @@ def test_control_callback_acts_only_on_registered_plants():
     from qsim.plant import _kernels
     from qsim.plant.mujoco_plant import MujocoPlant
 
-    if not _kernels.AVAILABLE:
-        pytest.skip("numba is not installed")
+    from qsim import _jit
+
+    if not _kernels.AVAILABLE or _jit.jit_disabled():
+        pytest.skip("the callback is compiled code (numba missing or NUMBA_DISABLE_JIT=1)")
     plant = MujocoPlant()
     assert plant.kernel == "callback" and mujoco.get_mjcb_control() is plant._cb
     m = plant.model

@@ -1,0 +1,103 @@
+"""One source per equation: docs/equations.md names a function for each equation the code cites, the compiled
+functions' cache stamp covers every kernel file, and the same functions run interpreted (NUMBA_DISABLE_JIT=1)
+to the same closed-loop series."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+DOC = (ROOT / "docs" / "equations.md").read_text()
+CODE = {p: p.read_text() for p in sorted((ROOT / "qsim").rglob("*.py"))}
+_EQ = re.compile(r"eqs?\.\s*((?:\(\d+[a-z]?\)(?:\s*(?:[-–,/]|and|or|with)\s*)?)+)")
+
+
+def _resolve(dotted: str):
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for name in parts[i:]:
+            obj = getattr(obj, name)
+        return obj
+    raise ImportError(dotted)
+
+
+def test_every_function_named_in_equations_md_exists():
+    names = sorted(set(re.findall(r"`(qsim(?:\.\w+)+)`", DOC)))
+    assert len(names) > 30, f"expected the table to name the implementing functions, found {len(names)}"
+    missing = []
+    for name in names:
+        try:
+            _resolve(name)
+        except (ImportError, AttributeError) as e:
+            missing.append(f"{name} ({e})")
+    assert not missing, f"docs/equations.md names functions that do not exist: {missing}"
+
+
+def test_every_equation_cited_in_the_code_is_in_equations_md():
+    cited: dict[int, set] = {}
+    for path, text in CODE.items():
+        for m in _EQ.finditer(text):
+            for n in re.findall(r"\((\d+)[a-z]?\)", m.group(1)):
+                cited.setdefault(int(n), set()).add(path.relative_to(ROOT).as_posix())
+    assert len(cited) > 30, f"the pattern found only {sorted(cited)}"
+    absent = {n: sorted(files) for n, files in cited.items() if f"({n})" not in DOC}
+    assert not absent, f"equations cited in the code but not in docs/equations.md: {absent}"
+
+
+def test_every_correction_cited_in_the_code_is_explained():
+    cited = {int(n) for text in CODE.values() for n in re.findall(r"\bE(\d{1,2})\b", text)}
+    rows = {int(n) for n in re.findall(r"^\| E(\d+) \|", DOC, re.M)}
+    assert cited <= rows, f"corrections cited in the code without a row in docs/equations.md: {sorted(cited - rows)}"
+    assert rows == set(range(1, 33)), f"expected rows E1…E32, got {sorted(rows)}"
+
+
+def test_the_cache_stamp_covers_every_file_with_compiled_functions():
+    from qsim import _jit
+
+    compiled = {p.relative_to(ROOT / "qsim").as_posix() for p, text in CODE.items()
+                if re.search(r"^@(kernel|njit|cfunc)\b|= njit\(|^@_jit", text, re.M)}
+    listed = set(_jit.KERNEL_FILES)
+    assert compiled <= listed, f"files with compiled functions missing from _jit.KERNEL_FILES: {compiled - listed}"
+    assert all((ROOT / "qsim" / f).exists() for f in listed), f"KERNEL_FILES lists a missing file: {listed}"
+
+
+_RUN = """
+import dataclasses, sys, numpy as np
+from qsim.runner import load_scenario
+from qsim.sim import simulate
+for name in ("point", "path"):
+    sc = dataclasses.replace(load_scenario(name), duration={dur}, variants=())
+    np.savez(sys.argv[1] + "/" + name + ".npz", **simulate(sc, seed=2).series)
+"""
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="compares against the compiled run")
+def test_interpreted_point_and_path_runs_equal_the_compiled_runs(tmp_path):
+    """The whole closed loop with NUMBA_DISABLE_JIT=1 (every kernel run as Python: controller, reference filter,
+    EKFs, MuJoCo forces and state) gives the compiled run's series bit for bit (tolerance 0: the functions do
+    the same IEEE operations in the same order either way)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    code = _RUN.format(dur=1.5)
+    for sub, extra in (("compiled", {}), ("interpreted", {"NUMBA_DISABLE_JIT": "1"})):
+        (tmp_path / sub).mkdir()
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / sub)], env={**env, **extra}, check=True,
+                       timeout=600)
+    for name in ("point", "path"):
+        a, b = np.load(tmp_path / "compiled" / f"{name}.npz"), np.load(tmp_path / "interpreted" / f"{name}.npz")
+        assert a.files == b.files
+        diff = {k: float(np.nanmax(np.abs(a[k] - b[k]))) for k in a.files
+                if not np.array_equal(a[k], b[k], equal_nan=True)}
+        assert not diff, f"{name}: interpreted run differs from the compiled run: {diff}"
+        assert len(a["t"]) == 150, f"{name}: expected 150 control samples, got {len(a['t'])}"
