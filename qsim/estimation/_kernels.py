@@ -18,12 +18,12 @@ import math
 
 import numpy as np
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover
-    njit = None
+from qsim import _jit as _jit_mod
+from qsim._jit import cos, exp, kernel, like, sin
+from qsim.kinematics import rr_inv_apply, rt_entries
 
-__all__ = ["AVAILABLE", "propagate", "update", "imu_step", "fuse", "outputs", "record", "NX", "NC", "NS", "NOUT"]
+__all__ = ["AVAILABLE", "omega_hat", "accel_transform", "coupling_block", "ekf1_model", "ekf2_model", "propagate", "update",
+           "imu_step", "fuse", "outputs", "record", "NX", "NC", "NS", "NOUT"]
 
 # The cascade's fast path keeps both filters in one flat float64 vector X, so that a snapshot (the replay
 # history) is one copy and a kernel call passes one array: x1 (6), P1 (6×6), x2 (9), P2 (9×9), ω̂ of the
@@ -111,99 +111,120 @@ def _sandwich_ekf2(F, P, W):
             P[i, j] = s + W[i, j] * F[j, j]
 
 
+def _omega_hat(As, g0, g1, g2, b0, b1, b2):
+    """ω̂ = A_s (ω_m − b̂), the gyro in K_H with EKF1's bias removed."""
+    d0, d1, d2 = g0 - b0, g1 - b1, g2 - b2
+    return (As[0, 0] * d0 + As[0, 1] * d1 + As[0, 2] * d2, As[1, 0] * d0 + As[1, 1] * d1 + As[1, 2] * d2,
+            As[2, 0] * d0 + As[2, 1] * d1 + As[2, 2] * d2)
+
+
+def _accel_transform(As, ps, grav, a0, a1, a2, p, q, r, bx, by, bz, r20, r21, r22):
+    """Transform (57) with E20 (G = (0, 0, +g)): a_t = A_s a_s − β̂ × p_s − ω̂ × (ω̂ × p_s) − R_tᵀ G, with
+    (r20, r21, r22) the last row of R_t(η̂)."""
+    px, py, pz = ps[0], ps[1], ps[2]
+    cx, cy, cz = q * pz - r * py, r * px - p * pz, p * py - q * px
+    ccx, ccy, ccz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx
+    bpx, bpy, bpz = by * pz - bz * py, bz * px - bx * pz, bx * py - by * px
+    return (As[0, 0] * a0 + As[0, 1] * a1 + As[0, 2] * a2 - bpx - ccx - grav * r20,
+            As[1, 0] * a0 + As[1, 1] * a1 + As[1, 2] * a2 - bpy - ccy - grav * r21,
+            As[2, 0] * a0 + As[2, 1] * a1 + As[2, 2] * a2 - bpz - ccz - grav * r22)
+
+
+def _coupling_block(P1, grav, sf, cf, st, ct, T, rho):
+    """EKF1's attitude covariance as EKF2 velocity process noise κ T² J_g Σ_η J_gᵀ, κ = (1+ρ)/(1−ρ), ρ = e^(−T/τ)
+    (not in the paper, ``EstimatorConfig.attitude_coupling``): J_g = ∂(R_tᵀ G)/∂(Φ, Θ). Returns the upper
+    triangle (e00, e01, e02, e11, e12, e22). ``rho``: e^(−T/τ), from the caller with its sines and cosines."""
+    one = like(T, 1.0)
+    kc = (one + rho) / (one - rho) * (T * T)
+    p00, p01, p11 = P1[0, 0], P1[0, 1], P1[1, 1]
+    j01 = -grav * ct
+    j10, j11 = grav * ct * cf, -grav * st * sf
+    j20, j21 = -grav * ct * sf, -grav * st * cf
+    u00, u01 = j01 * p01, j01 * p11
+    u10, u11 = j10 * p00 + j11 * p01, j10 * p01 + j11 * p11
+    u20, u21 = j20 * p00 + j21 * p01, j20 * p01 + j21 * p11
+    return (kc * u01 * j01, kc * (u00 * j10 + u01 * j11), kc * (u00 * j20 + u01 * j21),
+            kc * (u10 * j10 + u11 * j11), kc * (u10 * j20 + u11 * j21), kc * (u20 * j20 + u21 * j21))
+
+
+def _ekf1_model(As, phi, th, psi, sf, cf, st, ct, p, q, r, T, qg):
+    """EKF1's prediction of eq. (49)-(50) with E18 (R_r⁻¹, not R_r) and E1, for ω̂ = (p, q, r):
+    the new attitude η + T R_r⁻¹(η) ω̂, rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (row-major, 18 values;
+    J = ∂(R_r⁻¹ ω̂)/∂η, EQUATIONS.md §2.6) and Q's attitude block T² σ_ω R_r⁻¹R_r⁻ᵀ (row-major, 9 values).
+    (sf, cf, st, ct): sines and cosines of Φ and Θ, from the caller."""
+    one, zero = like(T, 1.0), like(T, 0.0)
+    tt = st / ct
+    ict = one / ct
+    m01, m02, m21, m22 = sf * tt, cf * tt, sf * ict, cf * ict  # R_r⁻¹ (eq. (4) with E1)
+    A = cf * q - sf * r
+    B = sf * q + cf * r
+    eta = (phi + T * (p + m01 * q + m02 * r), th + T * A, psi + T * B * ict)
+    mT = -T
+    M00, M01, M02 = As[0, 0] + m01 * As[1, 0] + m02 * As[2, 0], As[0, 1] + m01 * As[1, 1] + m02 * As[2, 1], \
+        As[0, 2] + m01 * As[1, 2] + m02 * As[2, 2]
+    M10, M11, M12 = cf * As[1, 0] - sf * As[2, 0], cf * As[1, 1] - sf * As[2, 1], cf * As[1, 2] - sf * As[2, 2]
+    M20, M21, M22 = m21 * As[1, 0] + m22 * As[2, 0], m21 * As[1, 1] + m22 * As[2, 1], m21 * As[1, 2] + m22 * As[2, 2]
+    F = (one + T * A * tt, T * B * ict * ict, zero, mT * M00, mT * M01, mT * M02,
+         -T * B, one, zero, mT * M10, mT * M11, mT * M12,
+         T * A * ict, T * B * st * ict * ict, one, mT * M20, mT * M21, mT * M22)
+    t2g = T * T * qg
+    q02 = t2g * tt * ict  # R_r⁻¹ R_r⁻ᵀ = [[1 + T_Θ², 0, T_Θ/C_Θ], [0, 1, 0], [T_Θ/C_Θ, 0, 1/C_Θ²]]
+    Q = (t2g * (one + tt * tt), zero, q02, zero, t2g, zero, q02, zero, t2g * ict * ict)
+    return eta, F, Q
+
+
 def _propagate(x1, P1, x2, P2, g, a, w_prev, has_prev, T, T_prev, As, ps, c, F1, F2, W, w_out):
     """Predict both filters over T with the inputs of the previous IMU sample (gyro g, accelerometer a, K_S)
     and EKF1's posterior at that sample. c = (grav, σ_ω, σ_ω,b, σ_a, σ_a,b, σ_v, τ (≤ 0: no coupling)).
     Writes ω̂ into w_out; updates x1 (6), P1 (6, 6), x2 (9), P2 (9, 9) in place."""
     grav, qg, qb, qa, qab, qp, tau = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+    zero = like(grav, 0.0)
     phi, th, psi = x1[0], x1[1], x1[2]
-    d0, d1, d2 = g[0] - x1[3], g[1] - x1[4], g[2] - x1[5]
-    p = As[0, 0] * d0 + As[0, 1] * d1 + As[0, 2] * d2  # ω̂ = A_s (ω_m − b̂)
-    q = As[1, 0] * d0 + As[1, 1] * d1 + As[1, 2] * d2
-    r = As[2, 0] * d0 + As[2, 1] * d1 + As[2, 2] * d2
+    p, q, r = omega_hat(As, g[0], g[1], g[2], x1[3], x1[4], x1[5])
     w_out[0], w_out[1], w_out[2] = p, q, r
     if has_prev:
-        iT = 1.0 / T_prev
+        iT = like(grav, 1.0) / T_prev
         bx, by, bz = (p - w_prev[0]) * iT, (q - w_prev[1]) * iT, (r - w_prev[2]) * iT
     else:
-        bx = by = bz = 0.0
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(th), math.cos(th)
-    sp, cp = math.sin(psi), math.cos(psi)
-    # transform (57): a_t = A_s a_s − β̂ × p_s − ω̂ × (ω̂ × p_s) − R_tᵀ G
-    px, py, pz = ps[0], ps[1], ps[2]
-    cx, cy, cz = q * pz - r * py, r * px - p * pz, p * py - q * px
-    ccx, ccy, ccz = q * cz - r * cy, r * cx - p * cz, p * cy - q * cx
-    bpx, bpy, bpz = by * pz - bz * py, bz * px - bx * pz, bx * py - by * px
-    r20, r21, r22 = -st, sf * ct, cf * ct
-    at0 = As[0, 0] * a[0] + As[0, 1] * a[1] + As[0, 2] * a[2] - bpx - ccx - grav * r20
-    at1 = As[1, 0] * a[0] + As[1, 1] * a[1] + As[1, 2] * a[2] - bpy - ccy - grav * r21
-    at2 = As[2, 0] * a[0] + As[2, 1] * a[1] + As[2, 2] * a[2] - bpz - ccz - grav * r22
-    r00, r01, r02 = ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp
-    r10, r11, r12 = ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp
-    # EKF2 process noise: T² σ_a I (+ κ T² J_g Σ_η J_gᵀ with EKF1's posterior Σ_η)
+        bx = by = bz = zero
+    sf, cf = sin(phi), cos(phi)
+    st, ct = sin(th), cos(th)
+    sp, cp = sin(psi), cos(psi)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt_entries(cf, sf, ct, st, cp, sp)
+    at0, at1, at2 = accel_transform(As, ps, grav, a[0], a[1], a[2], p, q, r, bx, by, bz, r20, r21, r22)
+    # EKF2 process noise: T² σ_a I (+ the attitude coupling with EKF1's posterior Σ_η, before EKF1 predicts)
     T2 = T * T
-    e00 = e01 = e02 = e11 = e12 = e22 = 0.0
+    e00 = e01 = e02 = e11 = e12 = e22 = zero
     if tau > 0.0:
-        rho = math.exp(-T / tau)
-        kc = (1.0 + rho) / (1.0 - rho) * T2
-        p00, p01, p11 = P1[0, 0], P1[0, 1], P1[1, 1]
-        j01 = -grav * ct
-        j10, j11 = grav * ct * cf, -grav * st * sf
-        j20, j21 = -grav * ct * sf, -grav * st * cf
-        u00, u01 = j01 * p01, j01 * p11
-        u10, u11 = j10 * p00 + j11 * p01, j10 * p01 + j11 * p11
-        u20, u21 = j20 * p00 + j21 * p01, j20 * p01 + j21 * p11
-        e00 = kc * u01 * j01
-        e01 = kc * (u00 * j10 + u01 * j11)
-        e02 = kc * (u00 * j20 + u01 * j21)
-        e11 = kc * (u10 * j10 + u11 * j11)
-        e12 = kc * (u10 * j20 + u11 * j21)
-        e22 = kc * (u20 * j20 + u21 * j21)
+        e00, e01, e02, e11, e12, e22 = coupling_block(P1, grav, sf, cf, st, ct, T, exp(-T / tau))
     # ---- EKF1 (49)-(50)
-    tt = st / ct
-    ict = 1.0 / ct
-    m01, m02, m21, m22 = sf * tt, cf * tt, sf * ict, cf * ict
-    A = cf * q - sf * r
-    B = sf * q + cf * r
+    eta, Fr, Qa = ekf1_model(As, phi, th, psi, sf, cf, st, ct, p, q, r, T, qg)
     for i in range(6):
         for j in range(6):
             F1[i, j] = 1.0 if i == j else 0.0
-    F1[0, 0] = 1.0 + T * A * tt
-    F1[0, 1] = T * B * ict * ict
-    F1[1, 0] = -T * B
-    F1[2, 0] = T * A * ict
-    F1[2, 1] = T * B * st * ict * ict
-    for j in range(3):  # −T R_r⁻¹ A_s
-        F1[0, 3 + j] = -T * (As[0, j] + m01 * As[1, j] + m02 * As[2, j])
-        F1[1, 3 + j] = -T * (cf * As[1, j] - sf * As[2, j])
-        F1[2, 3 + j] = -T * (m21 * As[1, j] + m22 * As[2, j])
-    _sandwich(F1, P1, W, 6)
-    t2g = T2 * qg
-    P1[0, 0] += t2g * (1.0 + tt * tt)
-    P1[1, 1] += t2g
-    P1[2, 2] += t2g * ict * ict
-    P1[0, 2] += t2g * tt * ict
-    P1[2, 0] += t2g * tt * ict
+    for i in range(3):
+        for j in range(6):
+            F1[i, j] = Fr[6 * i + j]
+    sandwich(F1, P1, W, 6)
+    P1[0, 0] += Qa[0]
+    P1[1, 1] += Qa[4]
+    P1[2, 2] += Qa[8]
+    P1[0, 2] += Qa[2]
+    P1[2, 0] += Qa[6]
     for i in range(3, 6):
         P1[i, i] += T2 * qb
-    x1[0] = phi + T * (p + m01 * q + m02 * r)
-    x1[1] = th + T * A
-    x1[2] = psi + T * B * ict
-    # ---- EKF2
-    v0, v1, v2, b0, b1, b2 = x2[0], x2[1], x2[2], x2[3], x2[4], x2[5]
+    x1[0], x1[1], x1[2] = eta[0], eta[1], eta[2]
+    # ---- EKF2 (58)-(61)
+    vn, dz, Fv = ekf2_model(As, x2[0], x2[1], x2[2], x2[3], x2[4], x2[5], p, q, r, at0, at1, at2,
+                            r00, r01, r02, r10, r11, r12, r20, r21, r22, T)
     for i in range(9):
         for j in range(9):
             F2[i, j] = 1.0 if i == j else 0.0
-    F2[0, 1], F2[0, 2] = T * r, -T * q
-    F2[1, 0], F2[1, 2] = -T * r, T * p
-    F2[2, 0], F2[2, 1] = T * q, -T * p
     for i in range(3):
         for j in range(3):
+            F2[i, j] = Fv[3 * i + j]
+            F2[6 + i, j] = Fv[9 + 3 * i + j]
             F2[i, 3 + j] = -T * As[i, j]
-    F2[6, 0], F2[6, 1], F2[6, 2] = T * r00, T * r01, T * r02
-    F2[7, 0], F2[7, 1], F2[7, 2] = T * r10, T * r11, T * r12
-    F2[8, 0], F2[8, 1], F2[8, 2] = T * r20, T * r21, T * r22
     _sandwich_ekf2(F2, P2, W)
     P2[0, 0] += T2 * qa + e00
     P2[1, 1] += T2 * qa + e11
@@ -218,12 +239,26 @@ def _propagate(x1, P1, x2, P2, g, a, w_prev, has_prev, T, T_prev, As, ps, c, F1,
         P2[i, i] += T2 * qab
     for i in range(6, 9):
         P2[i, i] += T2 * qp
-    x2[0] = v0 - T * (q * v2 - r * v1) - T * (As[0, 0] * b0 + As[0, 1] * b1 + As[0, 2] * b2) + T * at0
-    x2[1] = v1 - T * (r * v0 - p * v2) - T * (As[1, 0] * b0 + As[1, 1] * b1 + As[1, 2] * b2) + T * at1
-    x2[2] = v2 - T * (p * v1 - q * v0) - T * (As[2, 0] * b0 + As[2, 1] * b1 + As[2, 2] * b2) + T * at2
-    x2[6] += T * (r00 * v0 + r01 * v1 + r02 * v2)
-    x2[7] += T * (r10 * v0 + r11 * v1 + r12 * v2)
-    x2[8] += T * (r20 * v0 + r21 * v1 + r22 * v2)
+    x2[0], x2[1], x2[2] = vn[0], vn[1], vn[2]
+    x2[6] += dz[0]
+    x2[7] += dz[1]
+    x2[8] += dz[2]
+
+
+def _ekf2_model(As, v0, v1, v2, b0, b1, b2, p, q, r, at0, at1, at2, r00, r01, r02, r10, r11, r12, r20, r21, r22, T):
+    """EKF2's prediction, eq. (58)-(61) with E21 (a = v̇ + ω × v) and E22 (− A_s a_s,n): the new velocity
+    v − T ω̂ × v − T A_s a_b + T a_t, the position increment T R_t(η̂) v, and F's changing entries: rows 0-2 and
+    6-8 of its first column block, I − T[ω̂×] and T R_t(η̂) (row-major, 18 values; F[0:3, 3:6] = −T A_s)."""
+    one = like(T, 1.0)
+    vn = (v0 - T * (q * v2 - r * v1) - T * (As[0, 0] * b0 + As[0, 1] * b1 + As[0, 2] * b2) + T * at0,
+          v1 - T * (r * v0 - p * v2) - T * (As[1, 0] * b0 + As[1, 1] * b1 + As[1, 2] * b2) + T * at1,
+          v2 - T * (p * v1 - q * v0) - T * (As[2, 0] * b0 + As[2, 1] * b1 + As[2, 2] * b2) + T * at2)
+    dz = (T * (r00 * v0 + r01 * v1 + r02 * v2), T * (r10 * v0 + r11 * v1 + r12 * v2),
+          T * (r20 * v0 + r21 * v1 + r22 * v2))
+    Tx, Ty, Tz = T * p, T * q, T * r
+    Fv = (one, Tz, -Ty, -Tz, one, Tx, Ty, -Tx, one,
+          T * r00, T * r01, T * r02, T * r10, T * r11, T * r12, T * r20, T * r21, T * r22)
+    return vn, dz, Fv
 
 
 def _update(P, x, i0, nu, r, S_out, K, A):
@@ -310,23 +345,18 @@ def _outputs(X, C, g, has_g, OUT):
     ``CascadeEstimator.outputs``: ω̂ = A_s (ω_m − b̂) with the newest gyro sample g[0:3] (zero before any)."""
     phi, th, psi, b0, b1, b2 = X[0], X[1], X[2], X[3], X[4], X[5]
     if has_g:
-        d0, d1, d2 = g[0] - b0, g[1] - b1, g[2] - b2
-        p = C[0] * d0 + C[1] * d1 + C[2] * d2
-        q = C[3] * d0 + C[4] * d1 + C[5] * d2
-        r = C[6] * d0 + C[7] * d1 + C[8] * d2
+        p, q, r = omega_hat(C[C_AS:C_AS + 9].reshape((3, 3)), g[0], g[1], g[2], b0, b1, b2)
     else:
         p = q = r = b0 * 0.0
     sf, cf = math.sin(phi), math.cos(phi)
     ct = math.cos(th)
-    tt = math.tan(th)
-    OUT[9] = p + sf * tt * q + cf * tt * r
-    OUT[10] = cf * q - sf * r
-    OUT[11] = (sf * q + cf * r) / ct
+    OUT[9], OUT[10], OUT[11] = rr_inv_apply(cf, sf, ct, math.tan(th), p, q, r)  # η̇ = R_r⁻¹(η̂) ω̂ (E1, E27)
     v0, v1, v2 = X[X_X2], X[X_X2 + 1], X[X_X2 + 2]
     st, cp, sp = math.sin(th), math.cos(psi), math.sin(psi)
-    OUT[3] = ct * cp * v0 + (sf * st * cp - cf * sp) * v1 + (cf * st * cp + sf * sp) * v2
-    OUT[4] = ct * sp * v0 + (sf * st * sp + cf * cp) * v1 + (cf * st * sp - sf * cp) * v2
-    OUT[5] = -st * v0 + sf * ct * v1 + cf * ct * v2
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt_entries(cf, sf, ct, st, cp, sp)  # ζ̇ = R_t(η̂) v̂
+    OUT[3] = r00 * v0 + r01 * v1 + r02 * v2
+    OUT[4] = r10 * v0 + r11 * v1 + r12 * v2
+    OUT[5] = r20 * v0 + r21 * v1 + r22 * v2
     OUT[0], OUT[1], OUT[2] = X[X_X2 + 6], X[X_X2 + 7], X[X_X2 + 8]
     OUT[6], OUT[7], OUT[8] = phi, th, psi
     OUT[12], OUT[13], OUT[14] = p, q, r
@@ -362,19 +392,20 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
         B[k, u0 + 14] = 1.0
 
 
-if njit is not None:
-    _jit = njit(cache=True, error_model="numpy")
-    _sandwich = _jit(_sandwich)
-    _all_finite = _jit(_all_finite)
-    _sandwich_ekf2 = _jit(_sandwich_ekf2)
-    sandwich, sandwich_ekf2 = _sandwich, _sandwich_ekf2
-    propagate = _jit(_propagate)
-    update = _jit(_update)
-    wrap_pi = _jit(_wrap_pi)
-    imu_step = _jit(_imu_step)
-    fuse = _jit(_fuse)
-    outputs = _jit(_outputs)
-    record = _jit(_record)
-else:  # pragma: no cover
-    propagate = update = wrap_pi = imu_step = fuse = outputs = record = sandwich = sandwich_ekf2 = None
-AVAILABLE = propagate is not None
+_sandwich = kernel(_sandwich)
+_all_finite = kernel(_all_finite)
+_sandwich_ekf2 = kernel(_sandwich_ekf2)
+sandwich, sandwich_ekf2 = _sandwich, _sandwich_ekf2
+omega_hat = kernel(_omega_hat)
+accel_transform = kernel(_accel_transform)
+coupling_block = kernel(_coupling_block)
+ekf1_model = kernel(_ekf1_model)
+ekf2_model = kernel(_ekf2_model)
+propagate = kernel(_propagate)
+update = kernel(_update)
+wrap_pi = kernel(_wrap_pi)
+imu_step = kernel(_imu_step)
+fuse = kernel(_fuse)
+outputs = kernel(_outputs)
+record = kernel(_record)
+AVAILABLE = _jit_mod.AVAILABLE

@@ -10,7 +10,8 @@ EQUATIONS.md §2.6 with E18: the prediction uses R_r⁻¹(η), not R_r).
 Two implementations with one interface (``x`` list of floats, ``P`` (6, 6) array, ``predict(u, T)``,
 ``update(y, r) -> (ν, S, NIS)``, ``snapshot()``/``restore()``):
 
-* :class:`AttitudeEKF`: the hot path, scalar state propagation and numpy only for the covariance;
+* :class:`AttitudeEKF`: the structured filter (float32, ``impl="python"``): the prediction's equations are the
+  compiled ``_kernels.ekf1_model`` the fast path runs, numpy only for the covariance;
 * :class:`FilterpyAttitudeEKF` (in ``qsim.estimation.reference``, which alone imports filterpy): a
   ``filterpy.kalman.ExtendedKalmanFilter`` subclass, the reference the
   fast one is tested against (equal to ~1e-12).
@@ -20,9 +21,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from qsim.estimation import _kernels
 from qsim.numerics import MATH32, MATH64
 
 __all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "block_update", "scalars"]
+
+# The prediction's equations (49)-(50) are ``qsim.estimation._kernels.ekf1_model`` (with ``omega_hat``), the same
+# compiled functions the cascade's fast path runs; this class keeps the covariance algebra in numpy (the
+# float32 path and ``impl="python"``).
 
 # flat indices of the entries a prediction rewrites: rows 0-2 of F (EKF1), the attitude block of Q
 _F1_IDX = np.array([r * 6 + c for r in range(3) for c in range(6)])
@@ -60,45 +66,6 @@ def block_update(P: np.ndarray, x: list, i0: int, nu: tuple, r: float):
     return [u + v for u, v in zip(x, dx)], P_new, S, nis
 
 
-def _blocks(x, u, As, T, q_gyro, M=MATH64):
-    """The prediction's pieces: new state, F's changing rows, Q's attitude block.
-    Returns (x_new (6 floats), rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (18 floats, row-major),
-    T² σ_ω R_r⁻¹R_r⁻ᵀ (9 floats, row-major))."""
-    phi, th, psi, b0, b1, b2 = x
-    d0, d1, d2 = u[0] - b0, u[1] - b1, u[2] - b2
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = As
-    p = a00 * d0 + a01 * d1 + a02 * d2  # ω̃ = A_s (u − b)
-    q = a10 * d0 + a11 * d1 + a12 * d2
-    r = a20 * d0 + a21 * d1 + a22 * d2
-    sf, cf = M.sin(phi), M.cos(phi)
-    st, ct = M.sin(th), M.cos(th)
-    tt = st / ct
-    ict = 1.0 / ct
-    # R_r⁻¹ (eq. (4) with E1)
-    m01, m02, m21, m22 = sf * tt, cf * tt, sf * ict, cf * ict
-    A = cf * q - sf * r
-    B = sf * q + cf * r
-    x_new = (phi + T * (p + m01 * q + m02 * r), th + T * A, psi + T * B * ict, b0, b1, b2)
-    # J = ∂(R_r⁻¹ ω̃)/∂η (§2.6)
-    Fa = ((1.0 + T * A * tt, T * B * ict * ict, 0.0),
-          (-T * B, 1.0, 0.0),
-          (T * A * ict, T * B * st * ict * ict, 1.0))
-    # M = R_r⁻¹ A_s
-    M = ((a00 + m01 * a10 + m02 * a20, a01 + m01 * a11 + m02 * a21, a02 + m01 * a12 + m02 * a22),
-         (cf * a10 - sf * a20, cf * a11 - sf * a21, cf * a12 - sf * a22),
-         (m21 * a10 + m22 * a20, m21 * a11 + m22 * a21, m21 * a12 + m22 * a22))
-    mT = -T
-    # rows 0-2 of F, row-major: [I + T J | −T M]
-    Frows = (Fa[0][0], Fa[0][1], 0.0, mT * M[0][0], mT * M[0][1], mT * M[0][2],
-             Fa[1][0], 1.0, 0.0, mT * M[1][0], mT * M[1][1], mT * M[1][2],
-             Fa[2][0], Fa[2][1], 1.0, mT * M[2][0], mT * M[2][1], mT * M[2][2])
-    T2 = T * T * q_gyro
-    # R_r⁻¹ R_r⁻ᵀ = [[1 + tan²Θ, 0, tanΘ/cosΘ], [0, 1, 0], [tanΘ/cosΘ, 0, 1/cos²Θ]], row-major
-    q02 = T2 * tt * ict
-    Qa = (T2 * (1.0 + tt * tt), 0.0, q02, 0.0, T2, 0.0, q02, 0.0, T2 * ict * ict)
-    return x_new, Frows, Qa
-
-
 class AttitudeEKF:
     """EKF1, structured implementation.
 
@@ -115,6 +82,7 @@ class AttitudeEKF:
         self._dt = dt
         self._M = MATH64 if dt == np.float64 else MATH32
         self._As = tuple(scalars(np.asarray(As, dtype=dt)))
+        self._As_m = np.ascontiguousarray(As, dtype=dt)
         self.q_gyro, self.q_bias = dt.type(q_gyro), dt.type(q_bias)
         self.x = scalars(np.asarray(x0, dtype=dt))
         self.P = np.array(P0, dtype=dt)
@@ -133,7 +101,14 @@ class AttitudeEKF:
         if self._M is MATH32:
             T = self._dt.type(T)
             u = tuple(self._dt.type(v) for v in u)
-        x_new, Frows, Qa = _blocks(self.x, u, self._As, T, self.q_gyro, self._M)
+        f = self._dt.type if self._M is MATH32 else float
+        phi, th, psi, b0, b1, b2 = self.x
+        # the equations are the compiled functions of the fast path (one source)
+        w = _kernels.omega_hat(self._As_m, f(u[0]), f(u[1]), f(u[2]), b0, b1, b2)
+        M = self._M
+        eta, Frows, Qa = _kernels.ekf1_model(self._As_m, phi, th, psi, M.sin(phi), M.cos(phi), M.sin(th), M.cos(th),
+                                             *(f(v) for v in w), f(T), self.q_gyro)
+        x_new = (f(eta[0]), f(eta[1]), f(eta[2]), b0, b1, b2)
         F, Q, P, W = self._F, self._Q, self.P, self._W
         F.reshape(-1).put(_F1_IDX, Frows)  # a view: F is C-contiguous
         if T != self._T:

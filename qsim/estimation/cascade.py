@@ -31,7 +31,7 @@ from qsim.estimation.position import PositionEKF, coupling_block
 from qsim.estimation.transform import accel_transform
 from qsim.numerics import MATH32, MATH64
 from qsim.params import QuadParams
-from qsim.kinematics import R_t
+from qsim.kinematics import R_t, rr_inv_apply, rt_entries
 from qsim.sensors.base import Measurement, check_measurement
 
 __all__ = ["CascadeEstimator", "VisionUpdate", "EstimateOutputs"]
@@ -427,13 +427,13 @@ class CascadeEstimator:
         M = self._M
         sf, cf = M.sin(phi), M.cos(phi)
         ct = M.cos(th)
-        tt = M.tan(th)
-        rate = [p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct]
+        f = self._dt.type if self._f32 else float
+        # η̇ = R_r⁻¹(η̂) ω̂ (E1, E27) and ζ̇ = R_t(η̂) v̂: the kinematics functions the compiled outputs use
+        rate = [f(v) for v in rr_inv_apply(cf, sf, ct, M.tan(th), f(p), f(q), f(r))]
         v0, v1, v2 = x2[0], x2[1], x2[2]
         st, cp, sp = M.sin(th), M.cos(psi), M.sin(psi)
-        vel = [ct * cp * v0 + (sf * st * cp - cf * sp) * v1 + (cf * st * cp + sf * sp) * v2,
-               ct * sp * v0 + (sf * st * sp + cf * cp) * v1 + (cf * st * sp - sf * cp) * v2,
-               -st * v0 + sf * ct * v1 + cf * ct * v2]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt_entries(cf, sf, ct, st, cp, sp)
+        vel = [f(r00 * v0 + r01 * v1 + r02 * v2), f(r10 * v0 + r11 * v1 + r12 * v2), f(r20 * v0 + r21 * v1 + r22 * v2)]
         return EstimateOutputs([x2[6], x2[7], x2[8]], vel, [phi, th, psi], rate, list(w))
 
     @property

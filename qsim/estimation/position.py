@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from qsim.estimation import _kernels
 from qsim.estimation.attitude import block_update, scalars
 from qsim.numerics import MATH64
 
@@ -30,28 +31,15 @@ __all__ = ["PositionEKF", "FilterpyPositionEKF", "coupling_block"]
 
 def coupling_block(eta, P_eta, g: float, T: float, tau: float, M=MATH64):
     """κ T² J_g Σ_η J_gᵀ as a (3, 3) nested tuple: EKF1's attitude covariance as EKF2 velocity process
-    noise (module doc). ``eta``: η̂ (Φ, Θ, ...); ``P_eta``: EKF1's covariance, its (0:2, 0:2) block is
-    used [rad²] (yaw does not enter R_tᵀG)."""
-    rho = M.exp(-T / tau)
-    c = (1.0 + rho) / (1.0 - rho) * T * T
-    sf, cf = M.sin(eta[0]), M.cos(eta[0])
-    st, ct = M.sin(eta[1]), M.cos(eta[1])
-    # J_g = ∂(g(−sΘ, cΘ sΦ, cΘ cΦ))/∂(Φ, Θ): rows (0, −g cΘ), (g cΘ cΦ, −g sΘ sΦ), (−g cΘ sΦ, −g sΘ cΦ)
-    p00, p01, _, p11 = scalars(P_eta[0:2, 0:2])
-    j01 = -g * ct
-    j10, j11 = g * ct * cf, -g * st * sf
-    j20, j21 = -g * ct * sf, -g * st * cf
-    # rows of J P: (u_i0, u_i1); then (J P Jᵀ)_ik = u_i0 j_k0 + u_i1 j_k1
-    u01 = j01 * p11
-    u00 = j01 * p01
-    u10, u11 = j10 * p00 + j11 * p01, j10 * p01 + j11 * p11
-    u20, u21 = j20 * p00 + j21 * p01, j20 * p01 + j21 * p11
-    m00 = c * u01 * j01
-    m01 = c * (u00 * j10 + u01 * j11)
-    m02 = c * (u00 * j20 + u01 * j21)
-    m11 = c * (u10 * j10 + u11 * j11)
-    m12 = c * (u10 * j20 + u11 * j21)
-    m22 = c * (u20 * j20 + u21 * j21)
+    noise (module doc): the compiled ``_kernels.coupling_block`` of the fast path. ``eta``: η̂ (Φ, Θ, ...);
+    ``P_eta``: EKF1's covariance, its (0:2, 0:2) block is used [rad²] (yaw does not enter R_tᵀG)."""
+    from qsim.estimation import _kernels
+
+    f = np.float32 if M is not MATH64 else float
+    phi, th = f(eta[0]), f(eta[1])
+    P = np.ascontiguousarray(P_eta[0:2, 0:2], dtype=np.float32 if M is not MATH64 else np.float64)
+    m00, m01, m02, m11, m12, m22 = (f(v) for v in _kernels.coupling_block(
+        P, f(g), M.sin(phi), M.cos(phi), M.sin(th), M.cos(th), f(T), M.exp(-f(T) / f(tau))))
     return ((m00, m01, m02), (m01, m11, m12), (m02, m12, m22))
 
 
@@ -105,23 +93,13 @@ class PositionEKF:
         if T != self._T:
             self._set_T(T)
         v0, v1, v2, b0, b1, b2, z0, z1, z2 = self.x
-        wx, wy, wz = w
-        a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._A
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rt
-        self.x = [
-            v0 - T * (wy * v2 - wz * v1) - T * (a00 * b0 + a01 * b1 + a02 * b2) + T * a_t[0],
-            v1 - T * (wz * v0 - wx * v2) - T * (a10 * b0 + a11 * b1 + a12 * b2) + T * a_t[1],
-            v2 - T * (wx * v1 - wy * v0) - T * (a20 * b0 + a21 * b1 + a22 * b2) + T * a_t[2],
-            b0, b1, b2,
-            z0 + T * (r00 * v0 + r01 * v1 + r02 * v2),
-            z1 + T * (r10 * v0 + r11 * v1 + r12 * v2),
-            z2 + T * (r20 * v0 + r21 * v1 + r22 * v2),
-        ]
+        f = self._dt.type if self._f32 else float
+        # the equations are the compiled _kernels.ekf2_model of the fast path (one source)
+        vn, dz, Fv = _kernels.ekf2_model(self._As, v0, v1, v2, b0, b1, b2, *(f(v) for v in w), *(f(v) for v in a_t),
+                                         *(f(v) for v in Rt), T)
+        self.x = [f(vn[0]), f(vn[1]), f(vn[2]), b0, b1, b2, f(z0 + f(dz[0])), f(z1 + f(dz[1])), f(z2 + f(dz[2]))]
         F, P, W = self._F, self.P, self._W
-        Tx, Ty, Tz = T * wx, T * wy, T * wz
-        # column block 0-2 of F: I − T[ω̂×] in rows 0-2, T R_t(η̂) in rows 6-8 (rows 3-5 stay 0)
-        F.reshape(-1).put(_F2_IDX, (1.0, Tz, -Ty, -Tz, 1.0, Tx, Ty, -Tx, 1.0, T * r00, T * r01, T * r02,
-                                    T * r10, T * r11, T * r12, T * r20, T * r21, T * r22))
+        F.reshape(-1).put(_F2_IDX, Fv)
         np.matmul(F, P, out=W)
         np.matmul(W, F.T, out=P)
         if Q_extra is None:

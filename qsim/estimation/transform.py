@@ -9,6 +9,8 @@ carries the (rotated) accelerometer bias and noise, which EKF2 models. β̂ = ω
 
 from __future__ import annotations
 
+import numpy as np
+
 from qsim.numerics import MATH64
 
 __all__ = ["accel_transform"]
@@ -16,27 +18,17 @@ __all__ = ["accel_transform"]
 
 def accel_transform(a_s, w, beta, eta, As, p_s, g: float, M=MATH64):
     """a_t (3 floats, K_H) and R_t(η̂) (9 floats, row-major) from the accelerometer sample a_s (K_S) [m/s²],
-    ω̂ and β̂ (K_H) [rad/s, rad/s²], η̂ [rad], A_s (9 floats, row-major), p_s (K_H) [m], g [m/s²].
-    ``M``: the math namespace (MATH32 keeps float32 inputs in float32)."""
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = As
-    ax, ay, az = a_s
-    wx, wy, wz = w
-    bx, by, bz = beta
-    px, py, pz = p_s
-    # ω × p_s, then ω × (ω × p_s), and β × p_s
-    cx, cy, cz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-    ccx, ccy, ccz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
-    bpx, bpy, bpz = by * pz - bz * py, bz * px - bx * pz, bx * py - by * px
-    phi, th, psi = eta
-    sf, cf = M.sin(phi), M.cos(phi)
-    st, ct = M.sin(th), M.cos(th)
-    sp, cp = M.sin(psi), M.cos(psi)
-    # R_t (eq. (1)); its last row times g is R_tᵀ G
-    r20, r21, r22 = -st, sf * ct, cf * ct
-    a_t = (a00 * ax + a01 * ay + a02 * az - bpx - ccx - g * r20,
-           a10 * ax + a11 * ay + a12 * az - bpy - ccy - g * r21,
-           a20 * ax + a21 * ay + a22 * az - bpz - ccz - g * r22)
-    Rt = (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp,
-          ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp,
-          r20, r21, r22)
-    return a_t, Rt
+    ω̂ and β̂ (K_H) [rad/s, rad/s²], η̂ [rad], A_s (9 floats, row-major), p_s (K_H) [m], g [m/s²]: the compiled
+    ``_kernels.accel_transform`` (eq. (57)) and ``qsim.kinematics.rt_entries`` (eq. (1)), the fast path's own
+    functions. ``M``: MATH32 keeps float32 inputs in float32."""
+    from qsim.estimation import _kernels
+    from qsim.kinematics import rt_entries
+
+    f = np.float32 if M is not MATH64 else float
+    phi, th, psi = (f(v) for v in eta)
+    Rt = rt_entries(M.cos(phi), M.sin(phi), M.cos(th), M.sin(th), M.cos(psi), M.sin(psi))
+    dt = np.float32 if M is not MATH64 else np.float64
+    a_t = _kernels.accel_transform(np.asarray(As, dtype=dt).reshape(3, 3), np.asarray(p_s, dtype=dt), f(g),
+                                   *(f(v) for v in a_s), *(f(v) for v in w), *(f(v) for v in beta),
+                                   f(Rt[6]), f(Rt[7]), f(Rt[8]))
+    return tuple(f(v) for v in a_t), tuple(f(v) for v in Rt)

@@ -8,7 +8,7 @@ import pytest
 
 from qsim.estimation import (AttitudeEKF, CascadeEstimator, EstimatorConfig, FilterpyAttitudeEKF,
                              FilterpyPositionEKF, PositionEKF, accel_transform)
-from qsim.estimation.attitude import _blocks
+from qsim.estimation import _kernels as K
 from qsim.params import QuadParams, load_params
 from qsim.plant.mujoco_plant import MujocoPlant
 from qsim.kinematics import R_r_inv, R_t
@@ -61,8 +61,17 @@ def test_literal_table4_reading_gains_match_equations_section4():
         assert abs(got - want) < 2e-6, f"literal-R steady-state gain {got:.6f}, EQUATIONS.md §4 says {want}"
 
 
+def _blocks(x, u, As, T):
+    """EKF1's model (the compiled ekf1_model with omega_hat): (x_new (6), rows 0-2 of F (18))."""
+    w = K.omega_hat(np.ascontiguousarray(As), *map(float, u), *map(float, x[3:]))
+    phi, th = float(x[0]), float(x[1])
+    eta, Frows, _ = K.ekf1_model(np.ascontiguousarray(As), *map(float, x[:3]), math.sin(phi), math.cos(phi),
+                                 math.sin(th), math.cos(th), *w, T, 1.0)
+    return (*eta, *x[3:]), Frows
+
+
 def _f1(x, u, As, T):
-    return np.array(_blocks(list(x), u, tuple(As.ravel()), T, 1.0)[0])
+    return np.array(_blocks(list(x), u, As, T)[0])
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -73,7 +82,7 @@ def test_ekf1_jacobian_matches_finite_differences(seed):
     As = R_t(rng.normal(0, 0.1, 3))
     x = np.concatenate([rng.normal(0, 0.4, 3), rng.normal(0, 0.05, 3)])
     u, T = tuple(rng.normal(0, 1.0, 3)), 0.01
-    _, Frows, _ = _blocks(list(x), u, tuple(As.ravel()), T, 1.0)
+    _, Frows = _blocks(list(x), u, As, T)
     F = np.vstack([np.array(Frows).reshape(3, 6), np.hstack([np.zeros((3, 3)), I3])])
     h = 1e-6
     Fd = np.column_stack([(_f1(x + h * e, u, As, T) - _f1(x - h * e, u, As, T)) / (2 * h) for e in np.eye(6)])
