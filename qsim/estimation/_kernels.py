@@ -1,15 +1,14 @@
-"""Compiled (numba) hot path of the cascade: one IMU step of both filters and one vision update.
+"""The estimator's equations, compiled (one source): EKF1 (eq. (49)-(50)), the transform (57), EKF2 (eq. (58)-(61))
+and the Joseph-form update (53), one function each, and the cascade's steps that chain them.
 
-The same equations as ``attitude.py`` (EKF1, eq. (49)-(50)), ``transform.py`` (eq. (57)) and ``position.py``
-(EKF2 with the attitude coupling), written as loops over small arrays; ``CascadeEstimator`` uses them for
-``impl="fast"`` in float64 when numba is installed. The structured Python filters and the filterpy
-reference stay: ``tests/unit/test_estimation.py`` holds all three equal to 1e-12.
-
-The cascade calls them on one flat state vector (layout below) so that a call passes few arguments (numba
-unboxes each, ~0.1 µs an array): ``imu_step`` (a prediction, and the replay history's copy of the state),
-``fuse`` (a vision update and its diagnostics), ``outputs`` (the controller's estimates) and ``record``
-(the outputs and the simulation's row of records in the same call). Each has its Python code beside it
-(``_imu_step`` …), tested equal bit for bit.
+``omega_hat``, ``accel_transform``, ``coupling_block``, ``ekf1_model``, ``ekf2_model`` are the model; the
+structured filters (``attitude.py``, ``position.py``: float32 and ``impl="python"``) and the filterpy path call
+them too. ``propagate`` (one IMU step of both filters), ``update``, and on the cascade's flat state vector
+(layout below, so that a call passes few arguments) ``imu_step`` (a prediction and the replay history's copy),
+``fuse`` (a vision update and its diagnostics), ``outputs`` (the controller's estimates) and ``record`` (the
+outputs and the simulation's row of records in the same call). Oracles: filterpy's EKF
+(``qsim.estimation.reference``), closed-form steady states and finite-difference Jacobians
+(``tests/unit/test_estimation.py``).
 """
 
 from __future__ import annotations
@@ -271,10 +270,10 @@ def _update(P, x, i0, nu, r, S_out, K, A):
     S_out[1, 0], S_out[1, 1], S_out[1, 2] = b, d, e
     S_out[2, 0], S_out[2, 1], S_out[2, 2] = c, e, f
     A_, B_, C_ = d * f - e * e, c * e - b * f, b * e - c * d
-    idet = 1.0 / (a * A_ + b * B_ + c * C_)
+    idet = like(a, 1.0) / (a * A_ + b * B_ + c * C_)
     D_, E_, F_ = a * f - c * c, b * c - a * e, a * d - b * b
     n0, n1, n2 = nu[0], nu[1], nu[2]
-    nis = (A_ * n0 * n0 + D_ * n1 * n1 + F_ * n2 * n2 + 2.0 * (B_ * n0 * n1 + C_ * n0 * n2 + E_ * n1 * n2)) * idet
+    nis = (A_ * n0 * n0 + D_ * n1 * n1 + F_ * n2 * n2 + like(a, 2.0) * (B_ * n0 * n1 + C_ * n0 * n2 + E_ * n1 * n2)) * idet
     s00, s01, s02 = A_ * idet, B_ * idet, C_ * idet
     s11, s12, s22 = D_ * idet, E_ * idet, F_ * idet
     for i in range(n):

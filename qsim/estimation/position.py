@@ -14,8 +14,9 @@ With ``coupling_tau_s`` set, Q's velocity block gains κ T² J_g Σ_η J_gᵀ, �
 the white noise whose sum over many steps has the variance of the sum of that first-order Gauss-Markov
 error. Without it (the paper's EKF2) the filter is overconfident by orders of magnitude in NEES.
 
-:class:`PositionEKF` is the structured hot-path implementation; :class:`FilterpyPositionEKF` is the
-``filterpy.kalman.ExtendedKalmanFilter`` reference with the same interface (see attitude.py).
+:class:`PositionEKF` is the structured filter (float32, ``impl="python"``): its prediction's equations are the
+compiled ``_kernels.ekf2_model`` of the fast path, numpy only for the covariance; :class:`FilterpyPositionEKF`
+is the ``filterpy.kalman.ExtendedKalmanFilter`` reference with the same interface (see attitude.py).
 """
 
 from __future__ import annotations
@@ -71,7 +72,6 @@ class PositionEKF:
         self._Q = np.zeros((9, 9), dtype=dt)
         self._W = np.empty((9, 9), dtype=dt)
         self._T = None
-        self._A = tuple(scalars(self._As))
 
     @property
     def state(self) -> list[float]:
