@@ -179,3 +179,19 @@ def test_chi2_band_matches_the_tables():
     assert (round(a.lo, 4), round(a.hi, 3)) == (0.2158, 9.348), (a.lo, a.hi)
     assert (round(b.lo, 4), round(b.hi, 4)) == (1.6791, 4.6979), (b.lo, b.hi)
     assert (c.lo, c.hi) == (0.5, 2.0)
+
+
+def test_builtin_spec_by_name():
+    """`qsim sweep noise_sweep` is `campaigns/noise_sweep.toml` (also from a wheel, where the file is
+    package data); an unknown name lists the built-in ones."""
+    from pathlib import Path
+
+    from qsim.campaign.spec import builtin_specs
+
+    root = Path(__file__).resolve().parents[2] / "campaigns"
+    names = builtin_specs()
+    assert set(names) == {p.stem for p in root.glob("*.toml")}, sorted(names)
+    s = load_spec("noise_sweep")
+    assert s.name == "noise_sweep" and [p.values[0][1] for p in s.points] == [0.0, 1.0, 3.0], s.points
+    with pytest.raises(ValueError, match=r"built-in campaign \(.*noise_sweep.*\), got 'nope'"):
+        load_spec("nope")
