@@ -103,7 +103,8 @@ def connect_dask(address):
     try:
         from distributed import Client
     except ImportError:
-        raise ValueError("--dask: expected dask[distributed] to be installed (pip install 'qsim[dask]'), "
+        raise ValueError("--dask: expected dask[distributed] to be installed (pip install 'dask[distributed]', or the "
+                         "project's dask extra: pip install -e '.[dask]'), "
                          "got an import error") from None
     if isinstance(address, Client):
         return address, False

@@ -1,7 +1,8 @@
 """What runs on a worker: one simulation per task, with the plant built once per worker and reused.
 
 A :class:`Task` carries everything a run needs (the scenario after overrides, the seed and, for a
-custom MJCF file, the file and its includes), so a Dask worker needs only ``pip install qsim``.
+custom MJCF file, the file and its includes), so a Dask worker needs qsim installed (the project's wheel,
+distribution ``qsim-quadrotor``; not the package index's unrelated ``qsim``) but no checkout.
 :func:`run_task` never raises for a failing run: it returns a row with the error type, message and a
 short traceback, so one bad run does not stop a campaign.
 """
