@@ -103,10 +103,11 @@ def test_consistency_campaign_writes_series_verdict_and_figures_and_resumes(tmp_
 
 @pytest.fixture(scope="module")
 def mujoco_campaign(tmp_path_factory):
-    """campaigns/consistency.toml with 30 seeds: `path`, 45 s, MuJoCo, Table 4 noise, three tunings."""
+    """campaigns/consistency.toml as shipped (the numbers of docs/consistency.md): `path`, 45 s, MuJoCo,
+    Table 4 noise, 50 seeds × three tunings (150 runs, ≈ 2 min on one unloaded core)."""
     from pathlib import Path
 
-    spec = load_spec(Path(__file__).parents[2] / "campaigns" / "consistency.toml", seeds=30)
+    spec = load_spec(Path(__file__).parents[2] / "campaigns" / "consistency.toml")
     res = run_campaign(spec, tmp_path_factory.mktemp("consistency"), workers=1, quiet=True, figures=False)
     assert res.failed == 0 and not any(r.get("crashed") for r in res.rows)
     return {r["label"]: r for r in res.consistency}
@@ -124,8 +125,9 @@ def test_mujoco_path_mis_tuned_filters_fail_all_three_tests(mujoco_campaign):
 
 @pytest.mark.slow
 def test_mujoco_path_nominal_filters_pass_anis_and_ekf1_anees(mujoco_campaign):
-    """What the nominal filters pass on the path with margin (docs/consistency.md has the rest: EKF2's
-    ANEES leaves its band while it turns and its horizontal innovations are correlated, see below)."""
+    """What the nominal filters pass on the path (docs/consistency.md has the rest: EKF2's ANEES leaves its
+    band while it turns, and the innovations are not white, see below). Margins: EKF1's ANEES 99.7 % inside
+    against 79 %; the ANIS 93.8 % (EKF1) and 94.9 % (EKF2) against 93.0 %, i.e. 1.2 and 3 binomial σ."""
     res = mujoco_campaign["estimator.vision_noise_scale=1"]
     for f, k in (("ekf1", "anees"), ("ekf1", "anis"), ("ekf2", "anis")):
         t = res["tests"][f][k]
