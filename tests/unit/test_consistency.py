@@ -164,3 +164,13 @@ def test_bad_consistency_tables_name_the_field(table, words):
     for w in words:
         assert w in str(e.value), (w, str(e.value))
     assert parse_consistency(True) == ConsistencyConfig()
+
+
+def test_a_spec_with_a_bad_consistency_table_fails_before_anything_runs():
+    from qsim.campaign import parse_spec
+
+    with pytest.raises(ValueError, match=r"consistency\.alpha: expected a number in \(0, 1\), got 2"):
+        parse_spec({"scenario": "point", "consistency": {"alpha": 2}})
+    spec = parse_spec({"scenario": "point", "consistency": {"lags": 7}})
+    assert spec.consistency == ConsistencyConfig(lags=7) and spec.describe()["consistency"]["lags"] == 7
+    assert parse_spec({"scenario": "point"}).consistency is None
