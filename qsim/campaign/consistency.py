@@ -15,20 +15,20 @@ run's innovation autocorrelation; see :func:`run_series`) and reports, per point
    l = 1 … L (counted in vision updates), which is ≈ N(0, 1/K) for K white samples. The verdict uses
    the mean of ρ̄_i(l) over the N runs against ±z/N·√(Σ_runs 1/K_r) (the runs are independent; z = 1.96
    at 95 %), the fraction of the 3·L (component, lag) pairs inside. The single-run test (each run's
-   ρ̄_i(l) against ±z/√K) is reported too, but it is weak: a gain off by ×4 moves ρ̄(1) by only ~0.02,
-   inside a single run's ±0.058 at 25 Hz × 45 s.
+   ρ̄_i(l) against ±z/√K) is reported too, but it is weak: a gain off by ×4 moved the pooled ρ̄(1) by
+   0.03–0.08 on the path, mostly inside a single run's ±0.058 at 25 Hz × 45 s.
 
 **Verdict.** When the filter is consistent each sample falls inside its band with the band's
 probability p (0.95), so the count inside is binomial. Samples close in time are correlated (the
-estimation error of EKF2's accelerometer bias lives for tens of seconds), so the count is taken over
+bias errors of both filters live for seconds), so the count is taken over
 K_eff = K / τ effective samples, τ = 1 + 2 Σ_l ρ_I(l) the integrated autocorrelation time of the
 inside/outside indicator under consistency. It is not estimated from the indicator itself (a filter
 that is off in every turn would lengthen τ and loosen its own threshold) but from the runs' NEES (NIS)
 about their time-wise mean: under consistency the mean of N independent runs has the autocorrelation
 ρ(l) of one run, and the residuals leave out any deviation common to all runs. With the time-wise mean
 ≈ Gaussian (a χ²(n·N)/N), the indicator's correlation follows from ρ(l) through the bivariate normal
-(:func:`indicator_correlation`, ≈ 0.55 ρ² for small ρ); ρ(l) is summed up to its first non-positive lag. A test passes when its fraction
-inside is at least the α/6 quantile of Binomial(K_eff, p)/K_eff; the filter pair is consistent when all
+(:func:`indicator_correlation`, ≈ 0.55 ρ² for small ρ); ρ(l) is summed up to its first non-positive
+lag. A test passes when its fraction inside is at least the α/6 quantile of Binomial(K_eff, p)/K_eff; the filter pair is consistent when all
 six tests (ANEES, ANIS, whiteness × EKF1, EKF2) pass, so a consistent pair is called inconsistent with
 probability at most α (Bonferroni; ``alpha = 0.01`` by default). The binomial with effective counts is
 an approximation: the thresholds it gives are printed with the fractions.
@@ -49,7 +49,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 __all__ = ["ConsistencyConfig", "parse_consistency", "run_series", "save_series", "load_series",
-           "autocorrelation", "integrated_time", "analyze_point", "analyze", "format_verdict",
+           "autocorrelation", "pooled_autocorrelation", "integrated_time", "indicator_correlation", "analyze_point", "analyze", "format_verdict",
            "write_consistency_figures", "FILTERS"]
 
 FILTERS = (("ekf1", 6), ("ekf2", 9))  # (name, state dimension n)
@@ -94,7 +94,7 @@ def parse_consistency(table: Any) -> ConsistencyConfig:
 
 def autocorrelation(x: np.ndarray, lags: int) -> np.ndarray:
     """Time-average autocorrelation ρ̄(l) = Σ_k x_k x_{k+l} / √(Σ_k x_k² Σ_k x_{k+l}²), l = 1 … ``lags``
-    (sums over the K − l pairs; Bar-Shalom et al. (5.4.2-9) for one run). NaN where undefined."""
+    (sums over the K − l pairs; Bar-Shalom et al. §5.4.2, the single-run test). NaN where undefined."""
     x = np.asarray(x, dtype=float)
     out = np.full(lags, np.nan)
     for l in range(1, min(lags, len(x) - 1) + 1):
