@@ -23,6 +23,10 @@ _LAZY = {
     "PlantState": "qsim.plant",
     "make_plant": "qsim.plant",
     "Scenario": "qsim.scenario",
+    "register_controller": "qsim.control.api",
+    "Controller": "qsim.control.api",
+    "ControlOutput": "qsim.control.api",
+    "RotorMixer": "qsim.control.api",
 }
 
 __all__ = [*_LAZY, "simulate"]

@@ -131,7 +131,9 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
     ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     ap.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
-    ap.add_argument("--controller", choices=("full", "simplified"), help="controller variant")
+    ap.add_argument("--controller", metavar="NAME",
+                    help="controller: backstepping (the paper's; full and simplified name its variants), se3, a "
+                         "registered name, or module:Class for your own (e.g. examples.pd:PDController)")
     ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
     ap.add_argument("--estimator", choices=("on", "off"),
                     help="on: fly on the EKFs fed by the sensors; off: on the true state (default: the scenario's)")

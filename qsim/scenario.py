@@ -21,7 +21,8 @@ VARIANT_KEYS = ("controller", "plant", "params")
 _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
                  "controller_settings", "faults"}
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
-_CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_CONTROLLER_SETTINGS = ("variant", "yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_BACKSTEPPING = ("backstepping", "full", "simplified")  # the paper's controller and its old variant names
 
 
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
@@ -48,9 +49,12 @@ class Scenario:
         initial_position, initial_rpy, initial_velocity (K_E), initial_body_rates (K_H): start state;
             rotors start at the hover speed of the plant's parameters.
         plant: ``"mujoco"`` or ``"analytic"``.
-        controller: ``"full"`` or ``"simplified"`` (eq. (38) vs (39)).
-        controller_settings: :class:`~qsim.control.ControllerConfig` options (keys
-            ``controller_settings.FIELD``): ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
+        controller: ``"backstepping"`` (the paper's, Section 4.2), ``"se3"`` (Lee et al. 2010), a name given to
+            ``qsim.register_controller`` or a ``qsim.controllers`` entry point, or ``"module:Class"``; the old
+            ``"full"`` / ``"simplified"`` mean backstepping with that variant (see :mod:`qsim.control.api`).
+        controller_settings: the controller's settings (keys ``controller_settings.FIELD``). For backstepping
+            the :class:`~qsim.control.ControllerConfig` options: ``variant`` (``"full"``, eq. (38), or
+            ``"simplified"``, eq. (39)), ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
             ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
             ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
             ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
@@ -148,8 +152,9 @@ class Scenario:
             raise ValueError(f"tilt_limit_deg: expected a value in (0, 90), got {self.tilt_limit_deg!r}")
         if self.plant not in ("mujoco", "analytic"):
             raise ValueError(f"plant: expected 'mujoco' or 'analytic', got {self.plant!r}")
-        if self.controller not in ("full", "simplified"):
-            raise ValueError(f"controller: expected 'full' or 'simplified', got {self.controller!r}")
+        if not isinstance(self.controller, str) or not self.controller:
+            raise ValueError(f"controller: expected a controller name (backstepping, se3, ...) or module:Class, "
+                             f"got {self.controller!r}")
         if self.params not in PARAMETER_SETS:
             raise ValueError(f"params: expected one of {', '.join(PARAMETER_SETS)}, got {self.params!r}")
         ratio = self.control_dt / self.physics_dt
@@ -218,7 +223,7 @@ class Scenario:
         if not isinstance(self.controller_settings, Mapping):
             raise ValueError(f"controller_settings: expected a table of controller options, got {self.controller_settings!r}")
         object.__setattr__(self, "controller_settings", dict(self.controller_settings))
-        self.controller_config()
+        self.controller_spec()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
@@ -277,12 +282,50 @@ class Scenario:
             check_acquisition(path, c, self.physics_dt)
         return out
 
+    @property
+    def is_backstepping(self) -> bool:
+        """The paper's controller (``backstepping``, or the old names ``full`` / ``simplified``)."""
+        return self.controller in _BACKSTEPPING
+
+    @property
+    def controller_variant(self) -> str | None:
+        """``"full"`` or ``"simplified"`` for the paper's controller (``controller_settings.variant`` or the old
+        ``controller = "full" | "simplified"``), None for another controller."""
+        if not self.is_backstepping:
+            return None
+        v = self.controller_settings.get("variant")
+        if self.controller != "backstepping":
+            if v is not None and v != self.controller:
+                raise ValueError(f"controller_settings.variant: expected {self.controller!r} (controller = "
+                                 f"{self.controller!r}) or controller = \"backstepping\", got {v!r}")
+            return self.controller
+        if v is None:
+            return "full"
+        if v not in ("full", "simplified"):
+            raise ValueError(f"controller_settings.variant: expected 'full' or 'simplified', got {v!r}")
+        return v
+
+    def controller_spec(self):
+        """``(class, settings)`` of the scenario's controller, validated: for the paper's controller its
+        :class:`~qsim.control.ControllerConfig`, for another the class's ``Settings`` built from
+        ``controller_settings`` (see :mod:`qsim.control.api`)."""
+        from qsim.control.api import build_settings, controller_class
+
+        cls = controller_class(self.controller)
+        if self.is_backstepping:
+            return cls, self.controller_config()
+        return cls, build_settings(cls, self.controller_settings)
+
     def controller_config(self):
-        """The validated :class:`~qsim.control.ControllerConfig` of this scenario."""
+        """The validated :class:`~qsim.control.ControllerConfig` of this scenario (the paper's controller;
+        another controller's settings are :meth:`controller_spec`'s)."""
         from qsim.control import ControllerConfig, ControllerGains
 
         kw, gains, yaw = {}, {}, None
+        variant = self.controller_variant or "full"
         for key, value in self.controller_settings.items():
+            if key == "variant" and self.is_backstepping:
+                continue
             if key == "yaw_gains":
                 yaw = _finite_tuple("controller_settings.yaw_gains", value, 2)
             elif key.startswith("gains."):
@@ -302,7 +345,7 @@ class Scenario:
                                  "got both")
             g0 = ControllerGains()
             gains["A_eta1"], gains["A_eta2"] = (*g0.A_eta1[:2], yaw[0]), (*g0.A_eta2[:2], yaw[1])
-        return ControllerConfig(variant=self.controller, Ts=self.control_dt,
+        return ControllerConfig(variant=variant, Ts=self.control_dt,
                                 tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
                                 gains=ControllerGains(**gains), **kw)
 

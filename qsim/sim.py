@@ -17,8 +17,9 @@ from typing import Protocol
 
 import numpy as np
 
-from qsim.control import Backstepping, ControlInput
+from qsim.control import ControlInput
 from qsim.control.fused import ROW_WIDTH, make_fused_step
+from qsim.control.loop import controller_series, make_control_step, make_controller
 from qsim.estimation import CascadeEstimator
 from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
@@ -130,9 +131,19 @@ CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
-def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    block = np.full((n, COLUMNS["nees_ekf2"][1]), np.nan)
-    return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in COLUMNS.items()}
+def _alloc(n: int, extra: dict | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
+    """The run's block, its series (column views) and column ranges: :data:`COLUMNS` and then the ``extra``
+    series a block declares (``{name: (width, ...)}``, e.g. a controller's diagnostics)."""
+    cols, width = COLUMNS, COLUMNS["nees_ekf2"][1]
+    if extra:
+        cols = dict(COLUMNS)
+        for name, spec in extra.items():
+            if name in cols:
+                raise ValueError(f"series: {name!r} is already a series of the result; expected a new name")
+            cols[name] = (width, width + spec[0])
+            width += spec[0]
+    block = np.full((n, width), np.nan)
+    return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in cols.items()}, cols
 
 
 def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False,
@@ -163,14 +174,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
                 body_rates=sc.initial_body_rates)
-    ctrl = Backstepping(ctrl_params, sc.controller_config())
+    ctrl = make_controller(sc, ctrl_params)
     yaw0 = sc.initial_rpy[2]
     tracker = PathTracker.from_start(sc.initial_position, yaw0, sc.waypoints, dzeta0=sc.dzeta0, dpsi0=sc.dpsi0)
     filt = ReferenceFilter(p_w=sc.filter_pole, Ts=Ts, channels=4)
     filt.reset((*sc.initial_position, yaw0))
 
     n = int(round(sc.duration / Ts))
-    B, S = _alloc(n)
+    B, S, cols = _alloc(n, controller_series(ctrl))
     links = make_links(sc.links, seed, sc.physics_dt)
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
@@ -179,8 +190,11 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     n_pos, n_att = sc.loop_periods()
     # the reference filter's outputs and step and the controller, in one (compiled) call writing the row's
     # reference and command columns
-    fused = make_fused_step(filt, ctrl, B, COLUMNS["ref_position"][0])
     cd = sc.control_delay_s
+    if sc.is_backstepping:
+        fused = make_fused_step(filt, ctrl, B, COLUMNS["ref_position"][0])
+    else:  # any controller (qsim.control.api); one that declares make_fused_step keeps its fast path
+        fused = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, Ts, cd, ctrl_params)
     # sub-period sampling instants (offsets in the period) when the sensors are polled faster than control
     acq = sc.acquisition_dt or Ts
     n_acq = int(round(Ts / acq))
@@ -194,7 +208,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     flushed = 0
     checked = 0  # rows [0, checked) passed the block check (finite, no MuJoCo warning)
     warn = _warning_counters(plant)
-    check = _BlockCheck(B, est is not None, warn, plant, Ts)
+    check = _BlockCheck(B, est is not None, warn, plant, Ts, full_command=sc.is_backstepping)
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
     chunk = n + 1
@@ -248,7 +262,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if est is None:
                 x = ControlInput.from_plant_state(s if not cd else plant.state)
             else:
-                x = est.consume(k, t + cd, ctrl.omega_d_prev, cost if profile else None)
+                x = est.consume(k, t + cd, getattr(ctrl, "omega_d_prev", None), cost if profile else None)
             if profile:
                 c1 = clock()
             # -- guidance: target selection (62)-(63)
@@ -344,10 +358,12 @@ class _BlockCheck:
     is finite and MuJoCo raised no warning, else ``((t, reason), row)`` for the first bad row (the row the
     series ends with). One numpy call per block; the rows are checked before they are flushed to a recorder."""
 
-    def __init__(self, B: np.ndarray, estimator: bool, warn, plant, Ts: float) -> None:
+    def __init__(self, B: np.ndarray, estimator: bool, warn, plant, Ts: float, full_command: bool = True) -> None:
         self.B, self.warn, self.plant, self.Ts = B, warn, plant, Ts
-        self.groups = _FINITE + ((_FINITE_EST,) if estimator else ())
-        self.c1 = _LOOP_END
+        # another controller than the paper's need not give Ω_d, f, T, η_d (NaN): only its voltages are checked
+        finite = _FINITE if full_command else _FINITE[:2] + (("command", _CMD0, _CMD0 + 4),)
+        self.groups = finite + ((_FINITE_EST,) if estimator else ())
+        self.c1 = _LOOP_END if full_command else _CMD0 + 4
         self.est = estimator
 
     def __call__(self, k0: int, k1: int):
@@ -732,7 +748,7 @@ def _estimator_metrics(S: dict, est: "_Estimation | None", Ts: float) -> dict:
     return out
 
 
-def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float) -> dict:
+def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl, crash, wall: float) -> dict:
     valid = ~np.isnan(S["ref_yaw"])
     e = S["position"][valid] - S["ref_position"][valid]
     en = np.linalg.norm(e, axis=1) if len(e) else np.zeros(0)
@@ -766,8 +782,8 @@ def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, cr
         "waypoints_total": len(sc.waypoints),
         "max_tilt_rad": float(np.max(tilt)) if len(tilt) else float("nan"),
         "saturation_fraction": float(np.mean(S["saturated"][valid])) if valid.any() else 0.0,
-        "tilt_limited_count": int(ctrl.tilt_limited_count),
-        "lift_clamped_count": int(ctrl.lift_clamped_count),
+        "tilt_limited_count": int(getattr(ctrl, "tilt_limited_count", 0)),
+        "lift_clamped_count": int(getattr(ctrl, "lift_clamped_count", 0)),
         "crashed": crash is not None and crash[1] != "interrupted",
         "tracking_failed": (crash is not None and crash[1] != "interrupted")
         or bool(len(en) and float(np.max(en)) > sc.tracking_fail_m),

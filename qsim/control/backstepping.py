@@ -370,6 +370,15 @@ class Backstepping:
         return Command(u, od, pos.f, tuple(T), (pos.phi_d, pos.theta_d, pos.psi_d), pos.tilt_limited,
                        pos.lift_clamped, tuple(bool(s) for s in sat))
 
+    multirate = True  # the loop passes the position / attitude schedule to step (qsim.control.api)
+
+    def make_fused_step(self, filt, block, col: int):
+        """The loop's fast path (:func:`qsim.control.fused.make_fused_step`): reference filter, this controller
+        and the row's reference and command columns in one compiled call when no law is overridden."""
+        from qsim.control.fused import make_fused_step
+
+        return make_fused_step(filt, self, block, col)
+
     def step(self, x: ControlInput, ref: Reference, run_position: bool = True, run_attitude: bool = True) -> Command:
         """One rotor-loop sample with the stored Ω_d of the previous sample; updates it and the counters.
 

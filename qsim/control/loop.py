@@ -1,0 +1,92 @@
+"""The controller block of the loop: build the scenario's controller, and its per-sample step.
+
+:func:`make_controller` builds the scenario's controller (:mod:`qsim.control.api`); :func:`make_control_step`
+returns ``step(x, target, k, run_position, run_attitude) -> u_volts`` that writes the row's reference and command
+columns (the layout of :func:`qsim.control.fused.make_fused_step`) and the controller's declared diagnostics.
+A controller that declares ``make_fused_step`` (the paper's) keeps its one-call fast path.
+"""
+
+from __future__ import annotations
+
+import math
+
+from qsim.control.api import State
+from qsim.control.fused import ROW_WIDTH
+
+__all__ = ["make_controller", "make_control_step", "controller_series"]
+
+_NAN4 = (math.nan,) * 4
+_NAN3 = (math.nan,) * 3
+
+
+def make_controller(sc, params):
+    """The scenario's controller with the controller's nominal ``params``."""
+    cls, settings = sc.controller_spec()
+    if sc.is_backstepping:
+        return cls(params, settings)
+    return cls(params, sc.control_dt, settings)
+
+
+def controller_series(ctrl) -> dict:
+    """The diagnostics ``ctrl`` declares: ``{name: (width, unit, frame, description)}`` (validated)."""
+    out = {}
+    for name, spec in dict(getattr(ctrl, "series", None) or {}).items():
+        width = spec[0] if isinstance(spec, (tuple, list)) else spec
+        if not isinstance(name, str) or not name or isinstance(width, bool) or not isinstance(width, int) or width < 1:
+            raise ValueError(f"controller series: expected name: (width >= 1, unit, frame, description), "
+                             f"got {name!r}: {spec!r}")
+        spec = tuple(spec) if isinstance(spec, (tuple, list)) else (width,)
+        out[name] = (width, *(tuple(spec[1:]) + ("", "", ""))[:3])
+    return out
+
+
+def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_offset: float, params):
+    """``step(x, target, k, run_position, run_attitude) -> u_volts`` for any controller (see the module
+    docstring). ``columns``: the result's column ranges (for the declared diagnostics); ``t_offset``: the control
+    instant's offset in the period (the acquisition window); ``params``: the nominal model (voltage bounds)."""
+    fast = getattr(ctrl, "make_fused_step", None)
+    if fast is not None:
+        return fast(filt, block, col)
+    from qsim.control.backstepping import Reference
+
+    u_min, u_max = params.rotor.u_min, params.rotor.u_max
+    multirate = bool(getattr(ctrl, "multirate", False))
+    diag = [(name, *columns[name]) for name in controller_series(ctrl)]
+    from_input = State.from_input
+    fast_filter = filt.impl == "fast"
+
+    def step(x, target, k, run_position, run_attitude):
+        if fast_filter:
+            ref = filt.reference_step(target)
+        else:
+            ref = Reference.from_filter(filt.outputs())
+            filt.step(target)
+        s = from_input(x, k * Ts + t_offset)
+        out = ctrl.step(s, ref, run_position, run_attitude) if multirate else ctrl.step(s, ref)
+        u = getattr(out, "u_volts", out)
+        u = tuple(float(v) for v in u)
+        if len(u) != 4:
+            raise ValueError(f"controller: step must return 4 motor voltages, got {len(u)}")
+        uc = tuple(min(u_max, max(u_min, v)) for v in u)  # the drivers' range
+        sat = getattr(out, "saturated", None)
+        if sat is None:
+            sat = uc != u
+        elif not isinstance(sat, bool):
+            sat = any(sat)
+        od = getattr(out, "omega_d", None)
+        f = getattr(out, "lift", None)
+        T = getattr(out, "torques", None)
+        rd = getattr(out, "rpy_d", None)
+        block[k, col:col + ROW_WIDTH] = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *uc,
+                                         *(_NAN4 if od is None else od), math.nan if f is None else f,
+                                         *(_NAN3 if T is None else T), *(_NAN3 if rd is None else rd),
+                                         1.0 if sat else 0.0)
+        if diag:
+            d = getattr(out, "diagnostics", None) or {}
+            for name, c0, c1 in diag:
+                v = d.get(name)
+                if v is not None:
+                    block[k, c0:c1] = v
+        return uc
+
+    return step

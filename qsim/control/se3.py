@@ -1,0 +1,174 @@
+"""Geometric tracking control on SE(3): T. Lee, M. Leok, N. H. McClamroch, "Geometric tracking control of a
+quadrotor UAV on SE(3)", 49th IEEE CDC, 2010 (arXiv:1003.2005; equation numbers below are the paper's).
+
+The baseline RotorPy and PX4 users know, on qsim's motors: its lift f and body torques M go through the paper's
+allocation inverse (42) (E15) and rotor law (40) (E17) to voltages (:class:`~qsim.control.api.RotorMixer`, the
+compiled functions the backstepping controller runs).
+
+Frames: qsim's K_E has z **up** (EQUATIONS.md §2.1), Lee et al.'s inertial frame z down; with e₃ up the thrust is
++f R e₃ and gravity −m g e₃, so the signs of g below are flipped against the paper, nothing else. R = R_t(η) (eq.
+(1), K_H → K_E), Ω = ω_B = R_r(η) η̇ (eq. (3)), J = diag(I_x, I_y, I_z) of the controller's nominal model.
+
+    e_x = x − x_d,  e_v = v − v_d                                                   (6), (7)
+    F = −k_x e_x − k_v e_v + m g e₃ + m ẍ_d;  b₃c = F / ‖F‖                           (12), z up
+    b₁d = (cos Ψ_d, sin Ψ_d, 0);  b₂c = b₃c × b₁d / ‖b₃c × b₁d‖;  R_c = [b₂c × b₃c, b₂c, b₃c]   (13)-(14)
+    f = F · R e₃                                                                    (15), z up
+    e_R = ½ (R_cᵀ R − Rᵀ R_c)^∨,  e_Ω = Ω − Rᵀ R_c Ω_c                               (10), (11)
+    M = −k_R e_R − k_Ω e_Ω + Ω × J Ω − J (Ω̂ Rᵀ R_c Ω_c − Rᵀ R_c Ω̇_c)                (16)
+
+Ω_c = (R_cᵀ Ṙ_c)^∨ needs the jerk of the reference, which qsim's second-order reference filter does not give; as
+RotorPy's ``SE3Control`` does, Ω_c = (0, 0, Ψ̇_d) and Ω̇_c = (0, 0, Ψ̈_d) (exact in hover, an approximation when
+the reference accelerates). The rotors' gyroscopic torque is not modelled by the law (the paper's baseline);
+f is kept ≥ 0 (rotors do not reverse).
+
+Gains from natural frequencies and damping: k_x = m ω_x², k_v = 2 ζ_x m ω_x; per body axis i,
+k_R,i = J_i ω_R,i², k_Ω,i = 2 ζ_R J_i ω_R,i (diagonal gains, as the paper allows for J diagonal).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from qsim.control.api import ControlOutput, RotorMixer
+
+__all__ = ["SE3Controller", "SE3Settings", "vee_error"]
+
+
+def _positive(name: str, v, n: int | None = None):
+    vals = v if n is not None else (v,)
+    try:
+        vals = tuple(float(a) for a in vals)
+    except (TypeError, ValueError):
+        vals = ()
+    if (n is not None and len(vals) != n) or not vals or not all(math.isfinite(a) and a > 0 for a in vals):
+        what = f"{n} positive numbers" if n else "a positive number"
+        raise ValueError(f"controller_settings.{name}: expected {what}, got {v!r}")
+    return vals if n is not None else vals[0]
+
+
+@dataclass(frozen=True)
+class SE3Settings:
+    """``controller_settings`` of ``controller = "se3"``.
+
+    position_frequency [rad/s], position_damping [-]: k_x = m ω², k_v = 2 ζ m ω.
+    attitude_frequency [rad/s] per body axis (roll, pitch, yaw), attitude_damping [-]: k_R, k_Ω per axis.
+    acc_feedforward: use ẍ_d and Ψ̈_d (True).  yaw_allocation: ``"paper"`` or ``"reaction"`` (as backstepping's).
+    """
+
+    position_frequency: float = 1.8
+    position_damping: float = 0.9
+    attitude_frequency: tuple = (10.0, 10.0, 10.0)
+    attitude_damping: float = 1.0
+    acc_feedforward: bool = True
+    yaw_allocation: str = "paper"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_frequency", _positive("position_frequency", self.position_frequency))
+        object.__setattr__(self, "position_damping", _positive("position_damping", self.position_damping))
+        object.__setattr__(self, "attitude_frequency", _positive("attitude_frequency", self.attitude_frequency, 3))
+        object.__setattr__(self, "attitude_damping", _positive("attitude_damping", self.attitude_damping))
+        if not isinstance(self.acc_feedforward, bool):
+            raise ValueError(f"controller_settings.acc_feedforward: expected true or false, got {self.acc_feedforward!r}")
+        if self.yaw_allocation not in ("paper", "reaction"):
+            raise ValueError(f"controller_settings.yaw_allocation: expected 'paper' or 'reaction', "
+                             f"got {self.yaw_allocation!r}")
+
+
+def _R(phi: float, th: float, psi: float):
+    """R_t(η) of eq. (1) (Z-Y-X), rows."""
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    return ((ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
+            (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
+            (-st, sf * ct, cf * ct))
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _unit(a):
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    return (a[0] / n, a[1] / n, a[2] / n)
+
+
+def _mtm(A, B):
+    """Aᵀ B for 3×3 row tuples."""
+    return tuple(tuple(sum(A[k][i] * B[k][j] for k in range(3)) for j in range(3)) for i in range(3))
+
+
+def _mv(A, v):
+    return tuple(A[i][0] * v[0] + A[i][1] * v[1] + A[i][2] * v[2] for i in range(3))
+
+
+def vee_error(Rc, R):
+    """e_R = ½ (R_cᵀ R − Rᵀ R_c)^∨, eq. (10) (rows of 3×3 rotations)."""
+    E = _mtm(Rc, R)  # R_cᵀ R; (R_cᵀ R − (R_cᵀ R)ᵀ)^∨
+    return (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
+
+
+class SE3Controller:
+    """Lee, Leok and McClamroch's geometric tracking controller (see the module docstring)."""
+
+    Settings = SE3Settings
+    series = {
+        "se3_attitude_error": (3, "-", "K_H", "e_R = ½(R_cᵀR − RᵀR_c)^∨, eq. (10)"),
+        "se3_rate_error": (3, "rad/s", "K_H", "e_Ω = Ω − RᵀR_cΩ_c, eq. (11)"),
+    }
+
+    def __init__(self, params, Ts: float, settings: SE3Settings | None = None) -> None:
+        s = settings or SE3Settings()
+        self.settings = s
+        v = params.vehicle
+        self.m, self.g = v.m, v.g
+        self.J = (v.Ix, v.Iy, v.Iz)
+        w, z = s.position_frequency, s.position_damping
+        self.kx, self.kv = v.m * w * w, 2.0 * z * v.m * w
+        self.kR = tuple(J * wr * wr for J, wr in zip(self.J, s.attitude_frequency))
+        self.kW = tuple(2.0 * s.attitude_damping * J * wr for J, wr in zip(self.J, s.attitude_frequency))
+        self.mixer = RotorMixer(params, Ts, s.yaw_allocation)
+
+    @property
+    def omega_d_prev(self):
+        return self.mixer.omega_d_prev
+
+    def reset(self) -> None:
+        self.mixer.omega_d_prev = None
+
+    def law(self, state, ref):
+        """f [N], M (3,) [N m] in K_H, R_c (rows), e_R, e_Ω: eq. (6)-(16) as in the module docstring."""
+        m, g, kx, kv = self.m, self.g, self.kx, self.kv
+        x, v, (phi, th, psi) = state.position_W, state.velocity_W, state.rpy
+        ff = self.settings.acc_feedforward
+        a = ref.acc if ff else (0.0, 0.0, 0.0)
+        ex = [x[i] - ref.pos[i] for i in range(3)]  # (6)
+        ev = [v[i] - ref.vel[i] for i in range(3)]  # (7)
+        F = [-kx * ex[i] - kv * ev[i] + m * a[i] for i in range(3)]
+        F[2] += m * g  # (12), z up: −(−k_x e_x − k_v e_v − m g e₃ + m ẍ_d) with e₃ down
+        R = _R(phi, th, psi)
+        Re3 = (R[0][2], R[1][2], R[2][2])
+        f = max(0.0, F[0] * Re3[0] + F[1] * Re3[1] + F[2] * Re3[2])  # (15)
+        b3 = _unit(F) if any(F) else Re3
+        b1d = (math.cos(ref.yaw), math.sin(ref.yaw), 0.0)
+        c = _cross(b3, b1d)
+        b2 = _unit(c) if any(c) else (R[0][1], R[1][1], R[2][1])  # b₁d ∥ b₃c: keep the current b₂
+        b1 = _cross(b2, b3)  # (14)
+        Rc = tuple((b1[i], b2[i], b3[i]) for i in range(3))
+        eR = vee_error(Rc, R)  # (10)
+        Om = state.omega_B
+        RtRc = _mtm(R, Rc)  # Rᵀ R_c
+        Wc = _mv(RtRc, (0.0, 0.0, ref.yaw_rate))  # Rᵀ R_c Ω_c
+        dWc = _mv(RtRc, (0.0, 0.0, ref.yaw_acc if ff else 0.0))  # Rᵀ R_c Ω̇_c
+        eW = tuple(Om[i] - Wc[i] for i in range(3))  # (11)
+        J = self.J
+        JOm = (J[0] * Om[0], J[1] * Om[1], J[2] * Om[2])
+        gyro = _cross(Om, JOm)  # Ω × JΩ
+        OWc = _cross(Om, Wc)  # Ω̂ Rᵀ R_c Ω_c
+        M = tuple(-self.kR[i] * eR[i] - self.kW[i] * eW[i] + gyro[i] - J[i] * (OWc[i] - dWc[i]) for i in range(3))  # (16)
+        return f, M, Rc, eR, eW
+
+    def step(self, state, ref) -> ControlOutput:
+        f, M, Rc, eR, eW = self.law(state, ref)
+        u, od, sat = self.mixer.mix(f, M, state.rotor_speeds)
+        rpy_d = (math.atan2(Rc[2][1], Rc[2][2]), math.asin(max(-1.0, min(1.0, -Rc[2][0]))), ref.yaw)
+        return ControlOutput(u, od, f, M, rpy_d, sat, {"se3_attitude_error": eR, "se3_rate_error": eW})
