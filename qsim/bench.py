@@ -368,17 +368,22 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, monte
         "pool_start_s": pool_start,
         "model_load_ms": max(i["model_load_s"] for i in infos) * 1e3,
     }
-    if montecarlo:
-        mc = load_spec("montecarlo_path")
+    if montecarlo:  # as a user runs it: qsim sweep in a fresh process, start-up and pool start included
+        import os
+        import sys
+        from pathlib import Path
+
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        walls = {}
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()  # wall time as a user sees it: the whole campaign, pool start included
-            run_campaign(mc, tmp + "/a", workers=1, quiet=True, figures=False)
-            t_in = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            res = run_campaign(mc, tmp + "/b", workers=2, quiet=True, figures=False)
-            t_two = time.perf_counter() - t0
-        out["montecarlo_path"] = {"runs": res.ran, "in_process_s": t_in, "two_workers_s": t_two,
-                                  "speedup_2_vs_in_process": t_in / t_two, "target_speedup_min": 1.8}
+            for w in (1, 2):
+                walls[w], _, _ = _wall([sys.executable, "-c", _QSIM, "sweep", "montecarlo_path", "--workers", str(w),
+                                        "--out", f"{tmp}/w{w}", "--quiet", "--no-figures"], env)
+        runs_mc = len(load_spec("montecarlo_path").runs)
+        out["montecarlo_path"] = {"runs": runs_mc, "in_process_s": walls[1], "two_workers_s": walls[2],
+                                  "speedup_2_vs_in_process": walls[1] / walls[2], "target_speedup_min": 1.8}
     return out
 
 
@@ -402,8 +407,8 @@ def format_campaign(c: dict) -> str:
     mc = c.get("montecarlo_path")
     if mc:
         lines.append(
-            f"  montecarlo_path ({mc['runs']} runs, whole campaign): {mc['in_process_s']:.1f} s in this process, "
-            f"{mc['two_workers_s']:.1f} s on 2 workers (pool start included): speed-up "
+            f"  montecarlo_path ({mc['runs']} runs, qsim sweep end to end): {mc['in_process_s']:.1f} s with --workers 1 "
+            f"(in one process), {mc['two_workers_s']:.1f} s with --workers 2: speed-up "
             f"{mc['speedup_2_vs_in_process']:.2f}× (target ≥ {mc['target_speedup_min']:g}: "
             f"{_mark(mc, 'speedup_2_vs_in_process', 'target_speedup_min', 'min')})")
     return "\n".join(lines)

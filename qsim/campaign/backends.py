@@ -11,7 +11,7 @@ import multiprocessing
 import os
 from typing import Iterator, Sequence
 
-from qsim.campaign.worker import Task, init_worker, run_task
+from qsim.campaign.worker import Task, init_worker, run_chunk, run_task
 
 __all__ = ["run_in_process", "run_local_pool", "run_dask", "connect_dask", "default_workers", "make_pool"]
 
@@ -75,23 +75,59 @@ def make_pool(workers: int):
     return ex
 
 
+# Short runs travel in chunks: each future costs the parent about 1 ms of CPU (pickling, the pool's threads,
+# waking the consumer), which on 2 cores is taken from the workers. The chunk size follows the runs' measured
+# duration (about _CHUNK_S of work per chunk, at most _CHUNK_MAX runs), and shrinks towards the end of the
+# campaign so that no worker is left with a long tail while the other idles.
+_CHUNK_S = 0.1
+_CHUNK_MAX = 16
+
+
+def _chunk_size(run_s: float | None, remaining: int, workers: int) -> int:
+    if run_s is None:  # nothing measured yet: one run per future
+        return 1
+    k = int(_CHUNK_S / max(run_s, 1e-6))
+    return max(1, min(k, _CHUNK_MAX, remaining // (4 * workers)))
+
+
 def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[dict]:
     """Runs on ``workers`` processes (each keeps its plants between runs); ``pool``: an existing
-    executor to reuse (the benchmark keeps one warm)."""
-    from concurrent.futures import as_completed
+    executor to reuse (the benchmark keeps one warm). At most two chunks per worker are in flight."""
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     own = pool is None
     ex = make_pool(workers) if own else pool
-    futures = {}
+    pending = deque(tasks)
+    inflight: dict = {}
+    run_s = None  # the mean duration of a run, from the chunks done so far
+    done_runs, done_s = 0, 0.0
     try:
-        futures = {ex.submit(run_task, t): t for t in tasks}
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except Exception as exc:  # BrokenProcessPool: a worker died
-                yield _lost(futures[fut], exc)
+        while pending or inflight:
+            while pending and len(inflight) < 2 * workers:
+                chunk = [pending.popleft() for _ in range(_chunk_size(run_s, len(pending), workers))]
+                try:
+                    inflight[ex.submit(run_chunk, chunk)] = chunk
+                except Exception as exc:  # BrokenProcessPool: the pool is gone, so is every run not yet done
+                    for t in chunk:
+                        yield _lost(t, exc)
+                    while pending:
+                        yield _lost(pending.popleft(), exc)
+            if not inflight:
+                break
+            finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                chunk = inflight.pop(fut)
+                try:
+                    rows, seconds = fut.result()
+                except Exception as exc:  # BrokenProcessPool: a worker died
+                    rows, seconds = [_lost(t, exc) for t in chunk], 0.0
+                if rows and seconds > 0:
+                    done_runs, done_s = done_runs + len(rows), done_s + seconds
+                    run_s = done_s / done_runs
+                yield from rows
     finally:
-        for fut in futures:
+        for fut in inflight:
             fut.cancel()
         if own:
             ex.shutdown(wait=False, cancel_futures=True)

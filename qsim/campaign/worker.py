@@ -22,7 +22,7 @@ from pathlib import Path
 
 from qsim.scenario import Scenario
 
-__all__ = ["Task", "run_task", "model_bundle", "bundle_digest", "worker_info", "init_worker"]
+__all__ = ["Task", "run_task", "run_chunk", "model_bundle", "bundle_digest", "worker_info", "init_worker"]
 
 _INCLUDE = re.compile(rb"""<include\s+file\s*=\s*["']([^"']+)["']""")
 _PLANT_CACHE_SIZE = 4  # plants per worker thread (a parameter sweep needs one per parameter set)
@@ -149,6 +149,18 @@ def run_task(task: Task) -> dict:
         row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500]
         row["traceback"] = _traceback_summary(exc)
     return row
+
+
+def run_chunk(tasks: list[Task]) -> tuple[list[dict], float]:
+    """Run tasks one after another (a pool's unit of work for short runs): their rows, stopping after an
+    interrupted one, and the seconds they took."""
+    t0 = time.perf_counter()
+    rows = []
+    for task in tasks:
+        rows.append(run_task(task))
+        if rows[-1]["status"] == "interrupted":
+            break
+    return rows, time.perf_counter() - t0
 
 
 def init_worker() -> None:

@@ -39,6 +39,7 @@ def cli(*args, **kw):
                           timeout=300, env=env, **kw)
 
 
+@pytest.mark.slow  # three backends, a Dask LocalCluster among them
 def test_in_process_two_workers_and_dask_give_identical_tables(tmp_path):
     distributed = pytest.importorskip("distributed")
     from qsim.campaign.backends import make_pool

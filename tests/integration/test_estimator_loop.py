@@ -14,6 +14,7 @@ from qsim.sim import simulate
 HOVER = Scenario(name="hover", waypoints=((0.0, 0.0, 0.0, 0.0),), duration=30.0, estimator=True)
 
 
+@pytest.mark.slow  # 20 × 30 s of closed loop with both EKFs
 def test_nees_of_both_filters_inside_the_95pct_chi2_band_over_20_seeds():
     """Consistency (Bar-Shalom): 20 seeds of 30 s hover on the analytic plant (physics step 5 ms: the plant's
     integration error does not enter the estimator, which only sees sensor samples), Table 4 noise, the true

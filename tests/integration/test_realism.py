@@ -62,6 +62,7 @@ def test_ideal_can_links_cost_almost_nothing_in_accuracy():
     assert abs(a["position_rms_m"] - b["position_rms_m"]) < 1e-3, (a["position_rms_m"], b["position_rms_m"])
 
 
+@pytest.mark.slow  # the float32 specialisations of every kernel, compiled, and two long flights
 def test_float32_computes_in_float32_and_stays_close_to_float64():
     """Precision float32: the EKF states and covariances and the controller's outputs are numpy float32
     (checked on the hot path), and the flight stays within 1e-4 m of float64 on the same seed (float32
