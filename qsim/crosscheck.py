@@ -353,7 +353,14 @@ CHECKS: dict[str, Callable[..., list[Row]]] = {
     "gyroscopic": check_gyroscopic,
     "rotor_torques": check_rotor_torques,
     "free_flight": check_free_flight,
+    "rotor_imbalance": lambda p, dt, make_mj=MujocoPlant: _imbalance_rows(p, dt, make_mj),
 }
+
+
+def _imbalance_rows(p: QuadParams, dt: float, make_mj) -> list[Row]:
+    from qsim.faults.vibration import check_rotor_imbalance  # the vibration of faults.imbalance (issue 17)
+
+    return check_rotor_imbalance(p, dt, make_mj)
 
 
 def run_crosscheck(params: QuadParams | None = None, dt: float = 1e-3, only: list[str] | None = None,

@@ -63,6 +63,7 @@ SUMMARY_FIELDS = {
     "fault_max_error_after_m": ("m", "max ‖ζ − ζ_d‖ after the onset"),
     "fault_recovered_after_s": ("s", "from the onset until the error is back within the threshold for good"),
     "battery_hover_lost_s": ("s", "first time the pack voltage fell below the hover voltage"),
+    "battery_limited_fraction": ("", "fraction of plant steps with a motor command above the pack voltage"),
     "battery_final_soc": ("", "pack state of charge at the end"),
     "battery_min_voltage_V": ("V", "lowest pack terminal voltage"),
     "battery_charge_Ah": ("Ah", "charge drawn from the pack"),
@@ -83,7 +84,7 @@ _OPTIONAL = {
     "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "link_frames_lost", "link_mixed_sets",
     "link_stale_sets", "imu_held_steps", "float64_diff_position_max_m", "float64_diff_est_position_max_m",
     "float64_diff_u_max_V", "fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
-    "fault_recovered_after_s", "battery_hover_lost_s", "battery_final_soc", "battery_min_voltage_V",
+    "fault_recovered_after_s", "battery_hover_lost_s", "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V",
     "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
 }
 

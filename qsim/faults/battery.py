@@ -114,6 +114,6 @@ class Pack:
         else:
             I = P / V if V > 0.0 else 0.0
         self.voltage, self.current, self.power = V, I, P
-        self.soc -= I * dt / self.C_As
+        self.soc = max(0.0, self.soc - I * dt / self.C_As)  # an empty pack stays at OCV(0)
         self.charge_As += I * dt
         return V

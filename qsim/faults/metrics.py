@@ -7,7 +7,7 @@ import numpy as np
 __all__ = ["FAULT_KEYS", "fault_metrics"]
 
 FAULT_KEYS = ("fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
-              "fault_recovered_after_s", "battery_hover_lost_s", "battery_final_soc", "battery_min_voltage_V",
+              "fault_recovered_after_s", "battery_hover_lost_s", "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V",
               "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples")
 
 
@@ -23,6 +23,8 @@ def fault_metrics(S: dict, fc, plant, est, crash, Ts: float) -> dict:
     * ``fault_recovered_after_s``: from the onset to the last crossing back within the threshold (recovered only).
     """
     out = dict.fromkeys(FAULT_KEYS)
+    if est is not None and getattr(est.est, "gate_threshold", None) is not None:  # the gate runs without faults too
+        out["vision_gated"] = int(est.est.gated)
     if fc is None:
         return out
     onsets = fc.onsets()
@@ -55,13 +57,11 @@ def fault_metrics(S: dict, fc, plant, est, crash, Ts: float) -> dict:
     if pack is not None:
         out["battery_hover_lost_s"] = plant.hover_lost_s
         out["battery_final_soc"] = float(pack.soc)
+        out["battery_limited_fraction"] = plant.pack_limited / plant.pack_steps if plant.pack_steps else 0.0
         log = plant.pack_log
         out["battery_min_voltage_V"] = float(min(r[1] for r in log)) if log else float(pack.voltage)
         out["battery_charge_Ah"] = float(pack.charge_As / 3600.0)
     if est is not None:
-        ce = est.est
-        if getattr(ce, "gate_threshold", None) is not None:
-            out["vision_gated"] = int(ce.gated)
         counts = getattr(est.suite, "fault_counts", {})
         if "vision" in counts:
             out["vision_outliers"] = int(counts["vision"]["outliers"])

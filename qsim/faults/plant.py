@@ -63,6 +63,7 @@ class FaultyPlant:
         self.pack = Pack(faults.battery, r) if faults.battery is not None else None
         self.pack_log: list = []  # (t, V, I, SoC) per step while a battery is configured
         self.hover_lost_s = None  # first time the pack voltage fell below the hover voltage
+        self.pack_steps = self.pack_limited = 0  # plant steps; those where a command exceeded the pack voltage
         self._u_hover = plant.params.hover_voltage
         self._motor = None  # (index, kind, factor, voltage) once active
         self.reset()
@@ -126,6 +127,9 @@ class FaultyPlant:
             u[i] = f * u[i] if kind == "loss" else (0.0 if kind == "out" else vs)
         if pack is not None and commit:
             V = pack.draw(u, self._rotor_speeds(), dt)
+            self.pack_steps += 1
+            if max(u_volts) > V:
+                self.pack_limited += 1
             u = [v if v < V else V for v in u]
             t = self._n * self.h
             self.pack_log.append((t, V, pack.current, pack.soc))
