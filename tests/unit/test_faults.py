@@ -205,3 +205,19 @@ def test_ocv_table_and_inverse():
     for s, v in LIPO_OCV:
         assert ocv_cell(s) == pytest.approx(v) and soc_at_ocv_cell(v) == pytest.approx(s)
     assert all(b[1] > a[1] for a, b in zip(LIPO_OCV, LIPO_OCV[1:]))
+
+
+# -- rotor imbalance: the vibration MuJoCo produces -----------------------------------------------------------
+@pytest.mark.parametrize("rotor", [1, 2])
+def test_rotor_imbalance_vibration_is_m_e_omega_squared(rotor):
+    """e = 0.2 mm on rotor 1 (spin +) or 2 (spin −) in open-loop hover: m × the frame's horizontal acceleration
+    at the rotor's phase equals m_r e Ω_h² = 0.03 · 2e-4 · 441.81² = 1.1712 N (written out: the row cannot
+    drift with the code) within 2 %, and the spectrum's peak is the rotor frequency 70.32 Hz within one bin."""
+    from qsim.faults.vibration import imbalance_vibration
+
+    r = imbalance_vibration(QuadParams(), 2e-4, rotor, 1.0)
+    assert r["force"] == pytest.approx(1.1712, abs=2e-4), r
+    assert r["amplitude"] == pytest.approx(1.1712, rel=0.02), r
+    assert abs(r["peak_hz"] - 70.316) <= r["bin_hz"], r
+    rows = __import__("qsim.crosscheck", fromlist=["CHECKS"]).CHECKS["rotor_imbalance"](QuadParams(), 1e-3)
+    assert all(row.passed for row in rows), rows

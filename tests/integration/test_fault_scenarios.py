@@ -1,0 +1,99 @@
+"""Fault scenarios (issue 17) in closed loop, against independent numbers: the pack's own equations
+(quadrature), the position loop's steady state under a payload, the χ² gate against the injected outliers,
+and EKF2 under rotor vibration. Short runs here; the full scenarios under ``-m slow``."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from scipy.optimize import brentq
+
+from qsim.faults.battery import motor_constants, motor_power, ocv_cell, terminal_voltage
+from qsim.params import QuadParams
+from qsim.runner import load_scenario
+from qsim.sim import simulate
+
+
+def _hover_lost_prediction(cells, C_Ah, soc0, R_b, p=QuadParams()):
+    """When V(SoC) of (B1) at the hover power P_h falls to u_h, from dSoC/dt = −P_h/(V · 3600 C)."""
+    km, R = motor_constants(p.rotor)
+    Ph = 4 * motor_power(p.hover_voltage, p.hover_speed, km, R)
+    V = lambda s: terminal_voltage(cells * ocv_cell(s), R_b, Ph)[0]  # noqa: E731
+    s_star = brentq(lambda s: V(s) - p.hover_voltage, 0.0, soc0)
+    t, _ = quad(lambda s: C_Ah * 3600 * V(s) / Ph, s_star, soc0, points=[0.05, 0.1, 0.2, 0.3, 0.4])
+    return t, Ph
+
+
+def test_battery_loses_hover_when_the_pack_model_says():
+    """5S pack from SoC 0.12 (0.25 Ah, R_b 0.05 Ω): closed-loop hover loses the hover voltage within 0.5 %
+    (+ one 10 ms step) of the quadrature of the pack equations at the hover power P_h = 191.79 W; then the
+    altitude error grows past 0.1 m."""
+    t_pred, Ph = _hover_lost_prediction(5, 0.25, 0.12, 0.05)
+    assert Ph == pytest.approx(191.79, abs=0.01)
+    sc = load_scenario("battery").with_overrides({"faults.battery.soc0": 0.12, "duration": round(t_pred + 3.0)})
+    m = simulate(sc).metrics
+    assert m["battery_hover_lost_s"] == pytest.approx(t_pred, rel=5e-3, abs=0.01), (m["battery_hover_lost_s"], t_pred)
+    assert m["fault_exceeded_after_s"] is not None and m["fault_exceeded_after_s"] > t_pred, (m, t_pred)
+    assert m["battery_limited_fraction"] > 0.0 and m["battery_min_voltage_V"] < QuadParams().hover_voltage
+
+
+@pytest.mark.parametrize("dm", [0.14, -0.14])
+def test_payload_steady_altitude_error_of_the_nominal_controller(dm):
+    """The controller keeps m = 1.4 kg; the position loop (28) settles where m (g + (1 + a1 a2) e_z) =
+    (m + Δm) g: e_z = Δm g / (m (1 + 1.6·1.2)) = ±0.3359 m (1 %: the settling tail after 8 s)."""
+    sc = load_scenario("payload").with_overrides({"faults.payload.mass_kg": dm, "faults.payload.time_s": 1.0,
+                                                  "duration": 10.0}, variants=())
+    r = simulate(sc)
+    p = QuadParams()
+    want = dm * p.vehicle.g / (p.vehicle.m * (1 + 1.6 * 1.2))
+    ez = float(r["ref_position"][-1, 2] - r["position"][-1, 2])
+    assert ez == pytest.approx(want, rel=0.01), (ez, want)
+    assert r.metrics["fault_onset_s"] == 1.0 and r.metrics["fault_outcome"] == "degraded", r.metrics
+    assert any(t == 1.0 and "payload" in text for t, text in r.events), r.events
+
+
+def test_gate_rejects_the_outliers_and_keeps_the_estimate():
+    """Outliers p = 0.2, ±0.5 m per axis (0.87 m, ≈ 40 σ) from 2 s: every outlier has NIS ≫ χ²₃(0.999) = 16.3,
+    so the gate rejects at least as many samples as were injected, and at most the injected ones plus a
+    few clean ones (per clean sample both filters' false-alarm rates, ≈ 2e-3: 2 expected, ≤ 8 allowed);
+    without the gate the estimate's error is several times larger."""
+    base = load_scenario("outliers").with_overrides({"duration": 12.0}, variants=())
+    ov = {"faults.vision.outlier_prob": 0.2, "faults.vision.outlier_m": 0.5, "faults.vision.time_s": 2.0}
+    plain = simulate(base.with_overrides(ov), seed=2).metrics
+    gated = simulate(base.with_overrides({**ov, "estimator.vision_gate_prob": 0.999}), seed=2).metrics
+    n = gated["vision_outliers"]
+    assert n == plain["vision_outliers"] and abs(n - 0.2 * 250) <= 5 * math.sqrt(250 * 0.16), n
+    assert n <= gated["vision_gated"] <= n + 8, (n, gated["vision_gated"])
+    assert plain["est_position_rms_m"] > 3 * gated["est_position_rms_m"], (plain["est_position_rms_m"],
+                                                                            gated["est_position_rms_m"])
+
+
+def test_vibration_raises_ekf2_nees():
+    """Rotor 1 off by 1 mm: a 4.2 m/s² vibration at 70.3 Hz (aliased to 29.7 Hz by the 100 Hz IMU) the filters
+    do not model; EKF2's NEES rises to several times its vibration-free value (≈ 8) and its accelerometer-bias
+    error grows. (The vibration's own size is the cross-check row ``rotor_imbalance``.)"""
+    sc = load_scenario("vibration").with_overrides({"duration": 8.0}, variants=())
+    clean = simulate(sc, seed=1).metrics
+    shaky = simulate(sc.with_overrides({"faults.imbalance.offset_m": 1e-3}), seed=1).metrics
+    assert shaky["nees_mean_ekf2"] > 3 * clean["nees_mean_ekf2"], (shaky["nees_mean_ekf2"], clean["nees_mean_ekf2"])
+    assert shaky["accel_bias_error_mps2"] > clean["accel_bias_error_mps2"], (shaky, clean)
+    assert not shaky["crashed"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["motor_fault", "battery", "payload", "vibration", "outliers"])
+def test_fault_scenario_full_length(name):
+    """Each fault scenario at full length: its first variant flies; the scenario-specific outcome holds."""
+    sc = load_scenario(name)
+    runs = [(label, sc.with_overrides(dict(ov), variants=())) for label, ov in sc.variants] or [(name, sc)]
+    ms = {label: simulate(v).metrics for label, v in runs}
+    first = next(iter(ms.values()))
+    assert not first["crashed"], first
+    if name == "battery":
+        t_pred, _ = _hover_lost_prediction(5, 0.25, 0.5, 0.05)
+        assert first["battery_hover_lost_s"] == pytest.approx(t_pred, rel=5e-3), (first["battery_hover_lost_s"], t_pred)
+    if name == "motor_fault":
+        assert ms["out"]["fault_outcome"] == "crashed" and ms["loss 1%"]["fault_outcome"] != "crashed", ms
+    if name == "outliers":
+        assert ms["20%+gate"]["est_position_rms_m"] < 0.5 * ms["20%"]["est_position_rms_m"], ms
