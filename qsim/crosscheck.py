@@ -355,6 +355,10 @@ CHECKS: dict[str, Callable[..., list[Row]]] = {
     "free_flight": check_free_flight,
     "rotor_imbalance": lambda p, dt, make_mj=MujocoPlant: _imbalance_rows(p, dt, make_mj),
 }
+# the aerodynamic options beyond eq. (10) against their closed forms (qsim/crosscheck_aero.py)
+from qsim.crosscheck_aero import AERO_CHECKS  # noqa: E402
+
+CHECKS.update(AERO_CHECKS)
 
 
 def _imbalance_rows(p: QuadParams, dt: float, make_mj) -> list[Row]:
