@@ -353,11 +353,18 @@ CHECKS: dict[str, Callable[..., list[Row]]] = {
     "gyroscopic": check_gyroscopic,
     "rotor_torques": check_rotor_torques,
     "free_flight": check_free_flight,
+    "rotor_imbalance": lambda p, dt, make_mj=MujocoPlant: _imbalance_rows(p, dt, make_mj),
 }
 # the aerodynamic options beyond eq. (10) against their closed forms (qsim/crosscheck_aero.py)
 from qsim.crosscheck_aero import AERO_CHECKS  # noqa: E402
 
 CHECKS.update(AERO_CHECKS)
+
+
+def _imbalance_rows(p: QuadParams, dt: float, make_mj) -> list[Row]:
+    from qsim.faults.vibration import check_rotor_imbalance  # the vibration of faults.imbalance (issue 17)
+
+    return check_rotor_imbalance(p, dt, make_mj)
 
 
 def run_crosscheck(params: QuadParams | None = None, dt: float = 1e-3, only: list[str] | None = None,

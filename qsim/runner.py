@@ -68,6 +68,7 @@ SUMMARY_FIELDS = {
     "fault_max_error_after_m": ("m", "max ‖ζ − ζ_d‖ after the onset"),
     "fault_recovered_after_s": ("s", "from the onset until the error is back within the threshold for good"),
     "battery_hover_lost_s": ("s", "first time the pack voltage fell below the hover voltage"),
+    "battery_limited_fraction": ("", "fraction of plant steps with a motor command above the pack voltage"),
     "battery_final_soc": ("", "pack state of charge at the end"),
     "battery_min_voltage_V": ("V", "lowest pack terminal voltage"),
     "battery_charge_Ah": ("Ah", "charge drawn from the pack"),
@@ -89,7 +90,7 @@ _OPTIONAL = {
     "link_stale_sets", "imu_held_steps", "float64_diff_position_max_m", "float64_diff_est_position_max_m",
     "float64_diff_u_max_V", "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N",
     "float64_diff_u_max_V", "fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
-    "fault_recovered_after_s", "battery_hover_lost_s", "battery_final_soc", "battery_min_voltage_V",
+    "fault_recovered_after_s", "battery_hover_lost_s", "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V",
     "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
 }
 
@@ -137,7 +138,9 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
     ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     ap.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
-    ap.add_argument("--controller", choices=("full", "simplified"), help="controller variant")
+    ap.add_argument("--controller", metavar="NAME",
+                    help="controller: backstepping (the paper's; full and simplified name its variants), se3, a "
+                         "registered name, or module:Class for your own (e.g. examples.pd:PDController)")
     ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
     ap.add_argument("--estimator", choices=("on", "off"),
                     help="on: fly on the EKFs fed by the sensors; off: on the true state (default: the scenario's)")
