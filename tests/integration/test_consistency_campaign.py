@@ -96,7 +96,7 @@ def test_consistency_campaign_writes_series_verdict_and_figures_and_resumes(tmp_
     for k, v in first.items():
         assert np.array_equal(v, rerun[k], equal_nan=True), k
     assert "consistency (Bar-Shalom" in format_verdict(res.consistency)
-    res2 = run_campaign(spec, tmp_path, workers=1, quiet=True, resume=True)
+    res2 = run_campaign(spec, tmp_path, workers=1, quiet=True, resume=True, figures=False)
     assert res2.reused == 6 and res2.ran == 0
     assert [r["consistent"] for r in res2.consistency] == [r["consistent"] for r in res.consistency]
 
