@@ -162,6 +162,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         if aero.active:  # the wind's random stream comes from the run's seed
             extra.update(aero=aero, seed=int(seed))
         plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
+    elif hasattr(plant, "set_aero") and (sc.aero_settings().active or getattr(plant, "aero", None) is not None):
+        plant.set_aero(sc.aero_settings(), int(seed))  # a reused plant (campaign workers): this run's options and seed
     aero_diag = getattr(plant, "aero_diag", None)
     events: list[tuple[float, str]] = []
     faults = sc.fault_config() if sc.faults else None  # None: the bare plant and sensors (no per-step cost)

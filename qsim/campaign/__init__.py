@@ -42,6 +42,7 @@ class CampaignResult:
     missing_metrics: list[str] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
     consistency: list[dict[str, Any]] = field(default_factory=list)  # per point (qsim.campaign.consistency)
+    margins: dict[str, Any] | None = None  # qsim.campaign.margins (a [margins] table)
 
     @property
     def exit_code(self) -> int:
@@ -188,8 +189,16 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
             figs += write_consistency_figures(spec, verdicts, out)
         for v in verdicts:
             v.pop("curves", None)
+    margins = None
+    if spec.margins is not None:
+        from qsim.campaign.margins import analyze_margins, write_margin_figure
+
+        margins = analyze_margins(spec, rows, verdicts)
+        (out / "margins.json").write_text(json.dumps(margins, indent=2, default=float))
+        if figures:
+            figs.append(write_margin_figure(margins, out))
     result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
-                            missing, figs, verdicts)
+                            missing, figs, verdicts, margins)
     if not quiet:
         print(format_report(result, format_table(spec, summary)))
     return result
@@ -208,6 +217,10 @@ def format_report(res: CampaignResult, table: str) -> str:
         from qsim.campaign.consistency import format_verdict
 
         lines.append(format_verdict(res.consistency))
+    if res.margins is not None:
+        from qsim.campaign.margins import format_margins
+
+        lines.append(format_margins(res.margins))
     if res.missing_metrics:
         lines.append(f"note: no runs reported metric(s) {', '.join(res.missing_metrics)}")
     if res.failed:
@@ -215,5 +228,6 @@ def format_report(res: CampaignResult, table: str) -> str:
         lines.append(f"first failure (run {first['index']}): {first['error']}")
     lines.append(f"results in {res.out_dir}/ (results.csv, summary.csv"
                  + (", consistency.json, series/" if res.consistency else "")
+                 + (", margins.json" if res.margins is not None else "")
                  + (f", {len(res.figures)} figure(s)" if res.figures else "") + ")")
     return "\n".join(lines)

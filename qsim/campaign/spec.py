@@ -58,7 +58,7 @@ __all__ = ["CampaignSpec", "Dimension", "Point", "Run", "builtin_specs", "load_s
 DEFAULT_METRICS = ("position_rms_m", "position_max_m", "yaw_rms_rad", "final_position_error_m", "crashed")
 DISTRIBUTIONS = ("values", "uniform", "normal", "choice")
 _TOP_KEYS = ("name", "description", "scenario", "seeds", "root_seed", "seed_mode", "metrics", "overrides",
-             "sweep", "bands", "consistency")
+             "sweep", "bands", "consistency", "margins")
 # keys a campaign controls itself; sweeping them would make no sense or break the run list
 _RESERVED = {"seed": "use 'seeds' (runs per point) and 'root_seed'",
              "variants": "a campaign runs the base scenario; sweep 'controller', 'params', ... instead"}
@@ -125,6 +125,8 @@ class CampaignSpec:
     runs: tuple[Run, ...]
     # [consistency]: keep the runs' NEES/NIS series and report the tests of qsim.campaign.consistency
     consistency: Any = None
+    # [margins]: the effect's robustness margins (qsim.campaign.margins)
+    margins: Any = None
 
     @property
     def swept_keys(self) -> tuple[str, ...]:
@@ -143,6 +145,7 @@ class CampaignSpec:
             "points": [{"point": p.index, "label": p.label, "values": dict(p.values)} for p in self.points],
             "runs": len(self.runs),
             "consistency": self.consistency.describe() if self.consistency is not None else None,
+            "margins": self.margins.describe() if self.margins is not None else None,
         }
 
 
@@ -370,8 +373,13 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
             i = p.index * seeds + r
             seed = seed_ints[r] if seed_mode == "common" else seed_ints[i]
             runs.append(Run(i, p.index, r, seed, run_id(p.scenario, seed, model_sha)))
+    margins = None
+    if "margins" in data:
+        from qsim.campaign.margins import parse_margins
+
+        margins = parse_margins(data["margins"], [d.key for d in dims])
     return CampaignSpec(name, description, source, scenario_ref, base, overrides, dims, seeds, root_seed,
-                        seed_mode, tuple(metrics), bands, tuple(points), tuple(runs), consistency)
+                        seed_mode, tuple(metrics), bands, tuple(points), tuple(runs), consistency, margins)
 
 
 def _model_digests(paths) -> dict[str, str]:

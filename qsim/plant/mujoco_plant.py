@@ -188,24 +188,12 @@ class MujocoPlant:
         self._forces = getattr(_kernels.forces, "py_func", _kernels.forces) if interpreted else _kernels.forces
         self._state_vector = (getattr(_kernels.state_vector, "py_func", _kernels.state_vector) if interpreted
                               else _kernels.state_vector)
-        # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on: then every physics step
-        # runs qsim.plant._aero_kernels.forces_with_aero (eq. (10)'s forces, then aero_forces on top) in a
-        # Python loop over mj_step (the in-step callback writes eq. (10)'s forces only)
-        self.aero = aero if aero is not None and aero.active else None
+        # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on (see set_aero)
+        self.aero = None
         self.aero_diag = None
-        if self.aero is not None:
-            from qsim.plant import _aero_kernels
-            from qsim.plant.aero import WindField
-
-            kd, kz = self.aero.coefficients(r.b)
-            self._aero_f = (_aero_kernels.aero_forces if not interpreted
-                            else getattr(_aero_kernels.aero_forces, "py_func", _aero_kernels.aero_forces))
-            self._aero_step = (_jit.entry(_aero_kernels.forces_with_aero, _aero_kernels.signature())
-                               if not interpreted else _aero_kernels.forces_with_aero_py)
-            self._aero_c = np.array([kd, kz, 1.0 if self.aero.ground_effect else 0.0, self.aero.rotor_radius, v.l,
-                                     *v.Kt, r.b], dtype=float)
-            self.aero_diag = np.full(_aero_kernels.DIAG_WIDTH, np.nan)
-            self._wind = WindField(self.aero, self.dt, seed) if self.aero.has_wind else None
+        self._cb_unregister = None
+        if aero is not None and aero.active:
+            self._configure_aero(aero, seed)
             if self.kernel == "callback":
                 self.kernel = "numba"
         # Stages whose results nothing reads between two state reads are switched off while stepping;
@@ -228,10 +216,43 @@ class MujocoPlant:
             if row is None:  # another control callback is installed, or the table is full
                 self.kernel, self._cb = "numba", None
             else:
-                weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
+                self._cb_unregister = weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
         if self.kernel != "python":  # compile or load the kernels now, not inside the first timed step
             _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
             _kernels.state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26))
+
+    def _configure_aero(self, aero, seed: int) -> None:
+        from qsim.plant import _aero_kernels
+        from qsim.plant.aero import WindField
+
+        v, r = self.params.vehicle, self.params.rotor
+        interpreted = self.kernel == "python"
+        kd, kz = aero.coefficients(r.b)
+        self.aero = aero
+        self._aero_f = (_aero_kernels.aero_forces if not interpreted
+                        else getattr(_aero_kernels.aero_forces, "py_func", _aero_kernels.aero_forces))
+        self._aero_step = (_jit.entry(_aero_kernels.forces_with_aero, _aero_kernels.signature())
+                           if not interpreted else _aero_kernels.forces_with_aero_py)
+        self._aero_c = np.array([kd, kz, 1.0 if aero.ground_effect else 0.0, aero.rotor_radius, v.l, *v.Kt, r.b],
+                                dtype=float)
+        self.aero_diag = np.full(_aero_kernels.DIAG_WIDTH, np.nan)
+        self._wind = WindField(aero, self.dt, seed) if aero.has_wind else None
+        self._wbuf = np.zeros((0 if self._wind is not None else 1, 3))
+        self._wpos = 0
+
+    def set_aero(self, aero, seed: int = 0) -> None:
+        """Switch the aerodynamic options (an :class:`~qsim.plant.aero.AeroSettings`, or None for eq. (10)
+        alone) and the wind's seed; takes effect from the next :meth:`reset`. A plant that used the in-step
+        callback leaves it (the aerodynamic forces are added in the Python step loop) and keeps the
+        compiled loop afterwards (the same trajectories, tested)."""
+        if aero is None or not aero.active:
+            self.aero = self.aero_diag = None
+            return
+        if self._cb is not None:
+            if self._cb_unregister is not None:
+                self._cb_unregister()
+            self._cb, self.kernel = None, "numba"
+        self._configure_aero(aero, seed)
 
     # ----------------------------------------------------------------------------------------------
     def reset(self, position=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),

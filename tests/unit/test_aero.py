@@ -139,3 +139,22 @@ def test_closed_loop_turbulence_is_seeded():
     assert a.metrics["max_wind_speed_mps"] == pytest.approx(float(np.max(np.linalg.norm(w, axis=1)))), a.metrics
     off = simulate(Scenario(name="t", waypoints=((0.3, 0.0, 0.2, 0.0),), duration=2.0), seed=5)
     assert np.all(np.isnan(off["wind"])) and off.metrics["max_wind_speed_mps"] is None, "off: the aero series are NaN"
+
+
+def test_a_reused_plant_flies_each_runs_options():
+    """Campaign workers reuse a plant across runs: each run must get its own options and wind seed, and a run
+    without options must fly exactly as on a fresh plant (which uses the in-step callback)."""
+    from qsim.plant.mujoco_plant import MujocoPlant
+    from qsim.sim import simulate
+
+    calm = Scenario(name="t", waypoints=((0.3, 0.0, 0.2, 0.0),), duration=1.0)
+    windy = calm.with_overrides({"turbulence.intensity": 0.5, "aero.rotor_drag": 1.0})
+    plant = MujocoPlant()
+    runs = [(windy, 1), (windy, 2), (calm, 1)]
+    reused = [simulate(sc, seed=s, plant=plant) for sc, s in runs]
+    fresh = [simulate(sc, seed=s) for sc, s in runs]
+    for (sc, s), a, b in zip(runs, reused, fresh):
+        for k in ("position", "rotor_speeds", "wind"):
+            assert np.array_equal(a[k], b[k], equal_nan=True), \
+                f"{k}, seed {s}, options {sc.aero_settings().active}: reused plant differs by {np.nanmax(np.abs(a[k] - b[k]))}"
+    assert not np.array_equal(reused[0]["wind"], reused[1]["wind"]), "the second run reused the first run's wind"

@@ -1,0 +1,42 @@
+"""ground: take-off from the floor, hover at 0.5, 0.3, 0.2 and 0.1 m, land; ground effect off and on.
+
+Reproduces the Cheeseman–Bennett ground effect T/T_∞ = 1/(1 − (R/4z)²) (R = 0.10 m, clamped at z = R/2:
+at most 4/3) on the MuJoCo scene's floor (models/scene.xml, z_E = 0; the vehicle rests with its CoG at
+0.03 m). Near the floor the rotors give more thrust than the controller's model expects: the table shows the
+extra thrust (max_thrust_change_N) and the tracking error it costs at each height, with and without the
+effect. Ground contact faster than 0.5 m/s would end the run as a crash; the landing here is slow.
+"""
+
+from qsim import Scenario
+from qsim.runner import main_for
+
+Z0 = 0.031  # CoG height resting on the floor (collision box half-height 0.03 m) plus 1 mm
+
+SCENARIO = Scenario(
+    name="ground",
+    description="take off from the floor, hover at 0.5/0.3/0.2/0.1 m, land; Cheeseman–Bennett ground effect off/on",
+    model="scene",
+    initial_position=(0.0, 0.0, Z0),
+    waypoints=(
+        (0.0, 0.0, 0.5, 0.0),
+        (0.0, 0.0, 0.3, 0.0),
+        (0.0, 0.0, 0.2, 0.0),
+        (0.0, 0.0, 0.1, 0.0),
+        (0.0, 0.0, Z0, 0.0),
+    ),
+    duration=40.0,
+    summary_metrics=("position_rms_m", "position_max_m", "final_position_error_m", "waypoints_reached", "crashed",
+                     "tracking_failed", "max_thrust_change_N"),
+    variants=(
+        ("no ground effect", {}),
+        ("ground effect", {"ground_effect": True}),
+    ),
+)
+
+
+def main(argv=None) -> int:
+    return main_for(SCENARIO, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
