@@ -212,7 +212,10 @@ def test_ctrl_c_keeps_what_finished_and_resume_completes(tmp_path, workers):
 @pytest.mark.parametrize("path", sorted(CAMPAIGNS.glob("*.toml")), ids=lambda p: p.stem)
 def test_shipped_specs_validate(path):
     expected_runs = {"montecarlo_path": 100, "noise_sweep": 30, "latency_sweep": 50, "full_vs_simplified": 2,
-                     "paper_vs_coherent": 2, "filter_pole_sweep": 12, "yaw_stability": 60}
+                     "paper_vs_coherent": 2, "filter_pole_sweep": 12, "yaw_stability": 60,
+                     # the fault margins (issue 17): 7 magnitudes (6 with the gate) × 5 seeds
+                     "robustness_motor_loss": 35, "robustness_payload": 35, "robustness_imbalance": 35,
+                     "robustness_outliers": 35, "robustness_outliers_gated": 30}
     spec = load_spec(path)
     assert spec.name == path.stem
     assert len(spec.runs) == expected_runs[path.stem], len(spec.runs)
