@@ -19,9 +19,11 @@ __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
 _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
-                 "controller_settings", "faults"}
+                 "controller_settings", "faults", "wind", "turbulence", "aero"}
+_AERO_TABLES = ("wind", "turbulence", "aero")  # keys wind.FIELD, turbulence.FIELD, aero.FIELD (qsim.plant.aero)
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
-_CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_CONTROLLER_SETTINGS = ("variant", "yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_BACKSTEPPING = ("backstepping", "full", "simplified")  # the paper's controller and its old variant names
 
 
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
@@ -48,9 +50,12 @@ class Scenario:
         initial_position, initial_rpy, initial_velocity (K_E), initial_body_rates (K_H): start state;
             rotors start at the hover speed of the plant's parameters.
         plant: ``"mujoco"`` or ``"analytic"``.
-        controller: ``"full"`` or ``"simplified"`` (eq. (38) vs (39)).
-        controller_settings: :class:`~qsim.control.ControllerConfig` options (keys
-            ``controller_settings.FIELD``): ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
+        controller: ``"backstepping"`` (the paper's, Section 4.2), ``"se3"`` (Lee et al. 2010), a name given to
+            ``qsim.register_controller`` or a ``qsim.controllers`` entry point, or ``"module:Class"``; the old
+            ``"full"`` / ``"simplified"`` mean backstepping with that variant (see :mod:`qsim.control.api`).
+        controller_settings: the controller's settings (keys ``controller_settings.FIELD``). For backstepping
+            the :class:`~qsim.control.ControllerConfig` options: ``variant`` (``"full"``, eq. (38), or
+            ``"simplified"``, eq. (39)), ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
             ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
             ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
             ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
@@ -87,6 +92,16 @@ class Scenario:
         summary_metrics: the metrics ``qsim run`` prints (all when empty; the JSON summary has all).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
+        wind: steady wind, 1 − cos gust and convection speed (keys ``wind.speed = [wx, wy, wz]`` [m/s, K_E],
+            ``wind.gust.amplitude`` [m/s], ``wind.gust.direction``, ``wind.gust.length`` [m],
+            ``wind.gust.onset`` [s], ``wind.convection_speed`` [m/s]); MuJoCo plant; off by default.
+        turbulence: Dryden turbulence (MIL-F-8785C low-altitude forms): ``turbulence.intensity`` σ_u = σ_v
+            [m/s], ``turbulence.altitude`` [m] (length scales and σ_w/σ_u; default 3.048 m = 10 ft), or
+            ``turbulence.sigma`` / ``turbulence.length`` (3 values each); seeded by the run's seed.
+        aero: rotor aerodynamics beyond eq. (8): ``aero.rotor_drag`` and ``aero.axial_inflow`` (multipliers of
+            the scaled RotorPy coefficients, 0 = off, 1 = nominal), ``aero.rotor_radius`` [m], ``aero.k_d``,
+            ``aero.k_z`` (the coefficients themselves). See ``qsim.plant.aero`` and docs/aerodynamics.md.
+        ground_effect: Cheeseman–Bennett thrust increase near the floor (needs ``model = "scene"``).
         faults: faults injected at a time (keys ``faults.GROUP.FIELD``; groups motor, battery, payload,
             imbalance, imu, vision, and ``faults.threshold_m``; see :mod:`qsim.faults` and docs/faults.md).
             Empty = none (the bare plant and sensors, no per-step cost).
@@ -129,6 +144,10 @@ class Scenario:
     summary_metrics: tuple[str, ...] = ()
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
     sweep_to_failure: bool = False
+    wind: Mapping[str, Any] = field(default_factory=dict)
+    turbulence: Mapping[str, Any] = field(default_factory=dict)
+    aero: Mapping[str, Any] = field(default_factory=dict)
+    ground_effect: bool = False
     faults: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -148,8 +167,9 @@ class Scenario:
             raise ValueError(f"tilt_limit_deg: expected a value in (0, 90), got {self.tilt_limit_deg!r}")
         if self.plant not in ("mujoco", "analytic"):
             raise ValueError(f"plant: expected 'mujoco' or 'analytic', got {self.plant!r}")
-        if self.controller not in ("full", "simplified"):
-            raise ValueError(f"controller: expected 'full' or 'simplified', got {self.controller!r}")
+        if not isinstance(self.controller, str) or not self.controller:
+            raise ValueError(f"controller: expected a controller name (backstepping, se3, ...) or module:Class, "
+                             f"got {self.controller!r}")
         if self.params not in PARAMETER_SETS:
             raise ValueError(f"params: expected one of {', '.join(PARAMETER_SETS)}, got {self.params!r}")
         ratio = self.control_dt / self.physics_dt
@@ -218,7 +238,19 @@ class Scenario:
         if not isinstance(self.controller_settings, Mapping):
             raise ValueError(f"controller_settings: expected a table of controller options, got {self.controller_settings!r}")
         object.__setattr__(self, "controller_settings", dict(self.controller_settings))
-        self.controller_config()
+        for name in _AERO_TABLES:
+            table = getattr(self, name)
+            if not isinstance(table, Mapping):
+                raise ValueError(f"{name}: expected a table of {name} settings, got {table!r}")
+            object.__setattr__(self, name, _flat(table))
+        aero = self.aero_settings()
+        if aero.active and self.plant != "mujoco":
+            raise ValueError(f"plant: the wind, turbulence, aero and ground_effect options act in the MuJoCo plant; "
+                             f"expected plant = 'mujoco', got {self.plant!r}")
+        if aero.ground_effect and self.model == "":
+            raise ValueError("ground_effect: expected model = 'scene' (or a model with a floor at z = 0), "
+                             "got the free-space model ''")
+        self.controller_spec()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
@@ -240,6 +272,12 @@ class Scenario:
 
     def plant_params(self) -> QuadParams:
         return load_params(self.params, dict(self.param_overrides))
+
+    def aero_settings(self):
+        """The validated :class:`~qsim.plant.aero.AeroSettings` (all off unless the scenario sets them)."""
+        from qsim.plant.aero import AeroSettings
+
+        return AeroSettings.from_tables(self.wind, self.turbulence, self.aero, self.ground_effect)
 
     def controller_params(self) -> QuadParams:
         """The controller's nominal model: the plant's parameters with ``controller_param_overrides``."""
@@ -277,12 +315,50 @@ class Scenario:
             check_acquisition(path, c, self.physics_dt)
         return out
 
+    @property
+    def is_backstepping(self) -> bool:
+        """The paper's controller (``backstepping``, or the old names ``full`` / ``simplified``)."""
+        return self.controller in _BACKSTEPPING
+
+    @property
+    def controller_variant(self) -> str | None:
+        """``"full"`` or ``"simplified"`` for the paper's controller (``controller_settings.variant`` or the old
+        ``controller = "full" | "simplified"``), None for another controller."""
+        if not self.is_backstepping:
+            return None
+        v = self.controller_settings.get("variant")
+        if self.controller != "backstepping":
+            if v is not None and v != self.controller:
+                raise ValueError(f"controller_settings.variant: expected {self.controller!r} (controller = "
+                                 f"{self.controller!r}) or controller = \"backstepping\", got {v!r}")
+            return self.controller
+        if v is None:
+            return "full"
+        if v not in ("full", "simplified"):
+            raise ValueError(f"controller_settings.variant: expected 'full' or 'simplified', got {v!r}")
+        return v
+
+    def controller_spec(self):
+        """``(class, settings)`` of the scenario's controller, validated: for the paper's controller its
+        :class:`~qsim.control.ControllerConfig`, for another the class's ``Settings`` built from
+        ``controller_settings`` (see :mod:`qsim.control.api`)."""
+        from qsim.control.api import build_settings, controller_class
+
+        cls = controller_class(self.controller)
+        if self.is_backstepping:
+            return cls, self.controller_config()
+        return cls, build_settings(cls, self.controller_settings)
+
     def controller_config(self):
-        """The validated :class:`~qsim.control.ControllerConfig` of this scenario."""
+        """The validated :class:`~qsim.control.ControllerConfig` of this scenario (the paper's controller;
+        another controller's settings are :meth:`controller_spec`'s)."""
         from qsim.control import ControllerConfig, ControllerGains
 
         kw, gains, yaw = {}, {}, None
+        variant = self.controller_variant or "full"
         for key, value in self.controller_settings.items():
+            if key == "variant" and self.is_backstepping:
+                continue
             if key == "yaw_gains":
                 yaw = _finite_tuple("controller_settings.yaw_gains", value, 2)
             elif key.startswith("gains."):
@@ -302,7 +378,7 @@ class Scenario:
                                  "got both")
             g0 = ControllerGains()
             gains["A_eta1"], gains["A_eta2"] = (*g0.A_eta1[:2], yaw[0]), (*g0.A_eta2[:2], yaw[1])
-        return ControllerConfig(variant=self.controller, Ts=self.control_dt,
+        return ControllerConfig(variant=variant, Ts=self.control_dt,
                                 tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
                                 gains=ControllerGains(**gains), **kw)
 
@@ -341,6 +417,7 @@ class Scenario:
         est = dict(self.estimator_settings)
         ctl = dict(self.controller_settings)
         links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        aero_tables = {name: dict(getattr(self, name)) for name in _AERO_TABLES}
         faults = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
         for key, value in overrides.items():
             if key.startswith("faults."):
@@ -367,6 +444,9 @@ class Scenario:
                     links[parts[1]] = cur
                 else:
                     raise ValueError(f"--set: expected links.PATH or links.PATH.FIELD, got {key!r}")
+            elif key.partition(".")[0] in _AERO_TABLES and key.partition(".")[2]:
+                name, _, rest = key.partition(".")
+                aero_tables[name][rest] = value
             elif key.startswith("controller_settings."):
                 ctl[key[len("controller_settings."):]] = value
             elif key.startswith("estimator."):
@@ -385,12 +465,13 @@ class Scenario:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
                     f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD, "
-                    f"links.PATH[.FIELD] or faults.GROUP.FIELD"
+                    f"links.PATH[.FIELD], faults.GROUP.FIELD, wind.FIELD, turbulence.FIELD or aero.FIELD"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
         kw["controller_settings"] = ctl
         kw["links"] = links
+        kw.update(aero_tables)
         kw["faults"] = faults
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
@@ -405,8 +486,27 @@ class Scenario:
         d["estimator_settings"] = dict(self.estimator_settings)
         d["controller_settings"] = dict(self.controller_settings)
         d["links"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        # the aerodynamic options only when set: a scenario without them keeps its dict (and campaign run IDs)
+        for name in _AERO_TABLES:
+            if getattr(self, name):
+                d[name] = dict(getattr(self, name))
+            else:
+                d.pop(name)
+        if not self.ground_effect:
+            d.pop("ground_effect")
         d["faults"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
         return d
+
+
+def _flat(table: Mapping, prefix: str = "") -> dict:
+    """A nested table as dotted keys: {"gust": {"amplitude": 1}} → {"gust.amplitude": 1}."""
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if isinstance(v, Mapping):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _coerce_field(key: str, value: Any, like: Any) -> Any:

@@ -140,7 +140,7 @@ class MujocoPlant:
     """
 
     def __init__(self, params: QuadParams | None = None, dt: float = 1e-3, model_path: str | Path | None = None,
-                 kernel: str = "callback"):
+                 kernel: str = "callback", aero=None, seed: int = 0):
         self.params = params if params is not None else QuadParams()
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
             raise ValueError(f"MujocoPlant: dt must be a positive number of seconds, got {dt!r}")
@@ -188,6 +188,14 @@ class MujocoPlant:
         self._forces = getattr(_kernels.forces, "py_func", _kernels.forces) if interpreted else _kernels.forces
         self._state_vector = (getattr(_kernels.state_vector, "py_func", _kernels.state_vector) if interpreted
                               else _kernels.state_vector)
+        # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on (see set_aero)
+        self.aero = None
+        self.aero_diag = None
+        self._cb_unregister = None
+        if aero is not None and aero.active:
+            self._configure_aero(aero, seed)
+            if self.kernel == "callback":
+                self.kernel = "numba"
         # Stages whose results nothing reads between two state reads are switched off while stepping;
         # both leave the trajectory bit-identical (tested): sensors (evaluated again by ``forward`` when the
         # state is read), and the constraint solver when the model cannot have a constraint at all (no
@@ -208,10 +216,43 @@ class MujocoPlant:
             if row is None:  # another control callback is installed, or the table is full
                 self.kernel, self._cb = "numba", None
             else:
-                weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
+                self._cb_unregister = weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
         if self.kernel != "python":  # compile or load the kernels now, not inside the first timed step
             _kernels.forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
             _kernels.state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26))
+
+    def _configure_aero(self, aero, seed: int) -> None:
+        from qsim.plant import _aero_kernels
+        from qsim.plant.aero import WindField
+
+        v, r = self.params.vehicle, self.params.rotor
+        interpreted = self.kernel == "python"
+        kd, kz = aero.coefficients(r.b)
+        self.aero = aero
+        self._aero_f = (_aero_kernels.aero_forces if not interpreted
+                        else getattr(_aero_kernels.aero_forces, "py_func", _aero_kernels.aero_forces))
+        self._aero_step = (_jit.entry(_aero_kernels.forces_with_aero, _aero_kernels.signature())
+                           if not interpreted else _aero_kernels.forces_with_aero_py)
+        self._aero_c = np.array([kd, kz, 1.0 if aero.ground_effect else 0.0, aero.rotor_radius, v.l, *v.Kt, r.b],
+                                dtype=float)
+        self.aero_diag = np.full(_aero_kernels.DIAG_WIDTH, np.nan)
+        self._wind = WindField(aero, self.dt, seed) if aero.has_wind else None
+        self._wbuf = np.zeros((0 if self._wind is not None else 1, 3))
+        self._wpos = 0
+
+    def set_aero(self, aero, seed: int = 0) -> None:
+        """Switch the aerodynamic options (an :class:`~qsim.plant.aero.AeroSettings`, or None for eq. (10)
+        alone) and the wind's seed; takes effect from the next :meth:`reset`. A plant that used the in-step
+        callback leaves it (the aerodynamic forces are added in the Python step loop) and keeps the
+        compiled loop afterwards (the same trajectories, tested)."""
+        if aero is None or not aero.active:
+            self.aero = self.aero_diag = None
+            return
+        if self._cb is not None:
+            if self._cb_unregister is not None:
+                self._cb_unregister()
+            self._cb, self.kernel = None, "numba"
+        self._configure_aero(aero, seed)
 
     # ----------------------------------------------------------------------------------------------
     def reset(self, position=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
@@ -228,6 +269,38 @@ class MujocoPlant:
         self._uarr[:] = self._u
         self._u_src = None
         self._fresh = False
+        if self.aero is not None:
+            if self._wind is not None:
+                self._wind.reset()
+            self._wbuf = np.zeros((0 if self._wind is not None else 1, 3))
+            self._wpos = 0
+
+    _WIND_BLOCK = 4096  # wind samples generated at a time
+
+    def _wind_rows(self, n: int):
+        """Rows [k, k + n] of the wind (k = physics steps taken): the samples of the next n steps and the one
+        after; k advances by n. Without wind (rotor drag or ground effect alone) a zero wind."""
+        if self._wind is None:
+            return self._wbuf[np.zeros(n + 1, dtype=np.intp)]
+        if self._wpos + n + 1 > len(self._wbuf):
+            self._wbuf = np.concatenate([self._wbuf[self._wpos:], self._wind.block(max(self._WIND_BLOCK, n + 1))])
+            self._wpos = 0
+        rows = self._wbuf[self._wpos:self._wpos + n + 1]
+        self._wpos += n
+        return rows
+
+    def _wind_now(self):
+        """The wind sample at the current physics step (K_E)."""
+        return self._wind_rows(0)[0]
+
+    def _step_aero(self, n: int) -> None:
+        m, d, mj_step = self.model, self.data, mujoco.mj_step
+        W = self._wind_rows(n)
+        f, a, diag = self._aero_step, self._aero_c, self.aero_diag
+        qpos, qvel, qfrc, u, c, ctrl = self._qpos, self._qvel, self._qfrc, self._uarr, self._carr, self._ctrl
+        for j in range(n):
+            f(qpos, qvel, u, c, a, W[j], qfrc, ctrl, diag)
+            mj_step(m, d)
 
     @property
     def time(self) -> float:
@@ -239,7 +312,9 @@ class MujocoPlant:
         m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
             m.opt.disableflags = self._flags_now = self._flags_step
-        if self._cb is not None and _get_callback() is self._cb:
+        if self.aero is not None:
+            self._step_aero(n)
+        elif self._cb is not None and _get_callback() is self._cb:
             mj_step(m, d, n)  # the forces are written in MuJoCo's step loop (see _kernels)
         else:
             f, qpos, qvel, u, c, qfrc, ctrl = (self._forces, self._qpos, self._qvel, self._uarr, self._carr,
@@ -257,6 +332,8 @@ class MujocoPlant:
                 m.opt.disableflags = self._flags_now = self._flags_fwd
             if self._cb is None or _get_callback() is not self._cb:
                 self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
+            if self.aero is not None:
+                self._aero_f(self._qpos, self._qvel, self._aero_c, self._wind_now(), self._qfrc, self.aero_diag)
             mujoco.mj_forward(m, self.data)
             self._fresh = True
 
