@@ -61,6 +61,11 @@ def _panels(r: str) -> rrb.Tabs:
             rrb.Vertical(*(_ts(f"{ts}/biases/accel/{a}", f"accel bias {a} [m/s²]") for a in XYZ)),
             name="biases"),
         rrb.Vertical(_ts(f"{ts}/flags", "flags — voltage saturated red · vision fused blue"), name="flags"),
+        rrb.Vertical(_ts(f"{ts}/aero/wind", f"wind at the vehicle w [m/s] — {_XYZ_KEY}"),
+                     _ts(f"{ts}/aero/airspeed", "airspeed ‖ζ̇ − w‖ [m/s]"),
+                     _ts(f"{ts}/aero/drag_force", f"body + rotor drag [N], K_E — {_XYZ_KEY}"),
+                     _ts(f"{ts}/aero/thrust_change", "thrust change Σ ΔT_i (axial inflow, ground effect) [N]"),
+                     name="aerodynamics"),
         name="time series",
     )
 

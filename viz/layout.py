@@ -198,6 +198,11 @@ def _scalars() -> tuple[Scalar, ...]:
     s += [
         scalar("timeseries/flags/saturated", "saturated", (0,), ("voltage saturated",), (COLORS["x"],), ""),
         scalar("timeseries/flags/vision_fused", "vision_fused", (0,), ("vision fused",), (COLORS["z"],), ""),
+        # aerodynamics beyond eq. (10) (qsim.plant.aero; no samples when every option is off)
+        scalar("timeseries/aero/wind", "wind", (0, 1, 2), ("w_x", "w_y", "w_z"), _AX, "m/s"),
+        scalar("timeseries/aero/airspeed", "airspeed", (0,), ("‖ζ̇ − w‖",), (COLORS["truth"],), "m/s"),
+        scalar("timeseries/aero/drag_force", "drag_force", (0, 1, 2), ("F_x", "F_y", "F_z"), _AX, "N"),
+        scalar("timeseries/aero/thrust_change", "thrust_change", (0,), ("Σ ΔT_i",), (COLORS["truth"],), "N"),
     ]
     return tuple(s)
 
