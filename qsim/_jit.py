@@ -17,6 +17,7 @@ belongs in that list (``tests/unit/test_single_source.py`` checks it).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 
@@ -55,6 +56,7 @@ def jit_disabled() -> bool:
     return numba is None or bool(numba.config.DISABLE_JIT)
 
 
+@functools.lru_cache(maxsize=1)  # once per process (every cached function asks; the files do not change under it)
 def _stamp() -> bytes:
     h = hashlib.sha256()
     for rel in KERNEL_FILES:

@@ -451,6 +451,9 @@ def bench_startup(repeats: int = 5) -> dict:
 
     py = sys.executable
     env = dict(os.environ)
+    # as an install runs: with Python's bytecode cache (a session that sets PYTHONDONTWRITEBYTECODE would
+    # otherwise compile qsim's sources in every process, about 0.1-0.3 s)
+    no_pyc = env.pop("PYTHONDONTWRITEBYTECODE", None) is not None
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     with tempfile.TemporaryDirectory() as tmp:
@@ -482,6 +485,7 @@ def bench_startup(repeats: int = 5) -> dict:
         "repeats": max(1, repeats),
         "warmup_s": warmup_s,
         "warmup_compiled": "compiling kernels" in err,
+        "unset_PYTHONDONTWRITEBYTECODE": no_pyc,
         "run_point_flight_s": flight,
         "startup_over_flight": best["run_point_startup_s"] / flight,
         "list_ratio": best["qsim_list_s"] / best["import_numpy_mujoco_s"],
@@ -498,6 +502,8 @@ def format_startup(st: dict) -> str:
 
     note = (f"; the warm-up compiled the kernels first ({st['warmup_s']:.0f} s, once per install)"
             if st["warmup_compiled"] else "")
+    if st.get("unset_PYTHONDONTWRITEBYTECODE"):
+        note += "; PYTHONDONTWRITEBYTECODE unset for them"
     return "\n".join([
         f"start-up (fresh processes, warm numba cache, best of {st['repeats']}{note})",
         f"  python -c 'import numpy, mujoco'         {st['import_numpy_mujoco_s']:6.2f} s",
