@@ -27,6 +27,8 @@ _LAZY = {
     "Controller": "qsim.control.api",
     "ControlOutput": "qsim.control.api",
     "RotorMixer": "qsim.control.api",
+    "register_estimator": "qsim.estimation.api",
+    "Estimate": "qsim.estimation.api",
 }
 
 __all__ = [*_LAZY, "simulate"]

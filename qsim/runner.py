@@ -142,8 +142,9 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
                     help="controller: backstepping (the paper's; full and simplified name its variants), se3, a "
                          "registered name, or module:Class for your own (e.g. examples.pd:PDController)")
     ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
-    ap.add_argument("--estimator", choices=("on", "off"),
-                    help="on: fly on the EKFs fed by the sensors; off: on the true state (default: the scenario's)")
+    ap.add_argument("--estimator", metavar="on|off|NAME",
+                    help="on: fly on the EKFs fed by the sensors; off: on the true state; NAME: on that estimator "
+                         "(cascade, truth, complementary, a registered name or module:Class) (default: the scenario's)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key, e.g. --set filter_pole=2 --set params.vehicle.m=1.5 "
                          "--set controller_params.rotor.d=2.813e-7 (repeatable)")

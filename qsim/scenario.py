@@ -68,8 +68,11 @@ class Scenario:
         filter_pole: p_W of the reference filter W(s) [rad/s] (§0.5).
         dzeta0, dpsi0: switching thresholds Δζ₀ [m²] and ΔΨ₀ [rad] of eq. (62)-(63).
         tilt_limit_deg: limit on the roll/pitch references [deg] (§0.5).
-        estimator: False = the controller sees the true state; True = it flies on the two EKFs of
-            Section 5 fed by the sensors (``--estimator on|off``).
+        estimator: False = the controller sees the true state; True = it flies on the estimator
+            ``estimator_name`` fed by the sensors (``--estimator on|off|NAME``); a name here means True with it.
+        estimator_name: ``"cascade"`` (the two EKFs of Section 5), ``"truth"``, ``"complementary"``, a name given
+            to ``qsim.register_estimator`` or a ``qsim.estimators`` entry point, or ``"module:Class"``
+            (:mod:`qsim.estimation.api`); its settings are ``estimator_settings``.
         sensors: per-sensor settings over the defaults, ``{"vision": {"latency_s": 0.04}, ...}``
             (keys ``sensors.SENSOR.FIELD``; sensors: imu, vision, tachometer; see README "Sensors").
         noise_scale: multiplies every sensor noise and bias-walk std (0 = noise-free sensors; the
@@ -131,6 +134,7 @@ class Scenario:
     dpsi0: float = 0.1
     tilt_limit_deg: float = 35.0
     estimator: bool = False
+    estimator_name: str = "cascade"
     sensors: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     noise_scale: float = 1.0
     estimator_settings: Mapping[str, Any] = field(default_factory=dict)
@@ -225,6 +229,15 @@ class Scenario:
             raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
         if not isinstance(self.sweep_to_failure, bool):
             raise ValueError(f"sweep_to_failure: expected true or false, got {self.sweep_to_failure!r}")
+        if isinstance(self.estimator, str):  # estimator = "NAME": on, with that estimator
+            if self.estimator.lower() in ("on", "off", "true", "false"):
+                object.__setattr__(self, "estimator", self.estimator.lower() in ("on", "true"))
+            else:
+                object.__setattr__(self, "estimator_name", self.estimator)
+                object.__setattr__(self, "estimator", True)
+        if not isinstance(self.estimator_name, str) or not self.estimator_name:
+            raise ValueError(f"estimator_name: expected an estimator name (cascade, truth, complementary, ...) or "
+                             f"module:Class, got {self.estimator_name!r}")
         if not isinstance(self.estimator, bool):
             raise ValueError(f"estimator: expected true or false (on/off), got {self.estimator!r}")
         ns = self.noise_scale
@@ -255,7 +268,7 @@ class Scenario:
         self.plant_params()
         self.controller_params()
         self.sensor_configs()
-        self.estimator_config()
+        self.estimator_spec()
         self.link_configs()
         if not isinstance(self.faults, Mapping):
             raise ValueError(f"faults: expected a table of fault tables (motor, battery, ...), got {self.faults!r}")
@@ -382,6 +395,16 @@ class Scenario:
                                 tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
                                 gains=ControllerGains(**gains), **kw)
 
+    def estimator_spec(self):
+        """``(class or None, settings)``: the cascade's :class:`~qsim.estimation.EstimatorConfig` (class None: the
+        loop's compiled adapter), or another estimator's class and its ``Settings`` from ``estimator_settings``."""
+        if self.estimator_name == "cascade":
+            return None, self.estimator_config()
+        from qsim.estimation.api import build_settings, estimator_class
+
+        cls = estimator_class(self.estimator_name)
+        return cls, build_settings(cls, self.estimator_settings)
+
     def estimator_config(self):
         from qsim.estimation import EstimatorConfig
 
@@ -452,9 +475,10 @@ class Scenario:
             elif key.startswith("estimator."):
                 est[key[len("estimator."):]] = value
             elif key == "estimator" and isinstance(value, str):
-                if value.lower() not in ("on", "off", "true", "false"):
-                    raise ValueError(f"estimator: expected on or off, got {value!r}")
-                kw["estimator"] = value.lower() in ("on", "true")
+                if value.lower() in ("on", "off", "true", "false"):
+                    kw["estimator"] = value.lower() in ("on", "true")
+                else:  # a name: on, with that estimator (qsim.estimation.api)
+                    kw["estimator"], kw["estimator_name"] = True, value
             elif key.startswith("params."):
                 plant_ov[key[len("params."):]] = value
             elif key.startswith("controller_params."):

@@ -21,6 +21,8 @@ from qsim.control import ControlInput
 from qsim.control.fused import ROW_WIDTH, make_fused_step
 from qsim.control.loop import controller_series, make_control_step, make_controller
 from qsim.estimation import CascadeEstimator
+from qsim.estimation.loop import SERIES as PLUGIN_ESTIMATOR_SERIES
+from qsim.estimation.loop import PluginEstimation
 from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
 from qsim.plant import make_plant
@@ -191,12 +193,20 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     filt.reset((*sc.initial_position, yaw0))
 
     n = int(round(sc.duration / Ts))
-    B, S, cols = _alloc(n, controller_series(ctrl))
+    extra = controller_series(ctrl)
+    if sc.estimator and sc.estimator_name != "cascade":
+        extra.update(PLUGIN_ESTIMATOR_SERIES)
+    B, S, cols = _alloc(n, extra)
     links = make_links(sc.links, seed, sc.physics_dt)
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
         raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
-    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events) if sc.estimator else None
+    if not sc.estimator:
+        est = None
+    elif sc.estimator_name == "cascade":  # the paper's EKFs on their compiled adapter
+        est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events)
+    else:  # any estimator of qsim.estimation.api
+        est = PluginEstimation(sc, seed, plant, ctrl_params, n, B, cols, links, faults, events)
     n_pos, n_att = sc.loop_periods()
     # the reference filter's outputs and step and the controller, in one (compiled) call writing the row's
     # reference and command columns
@@ -218,7 +228,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     flushed = 0
     checked = 0  # rows [0, checked) passed the block check (finite, no MuJoCo warning)
     warn = _warning_counters(plant)
-    check = _BlockCheck(B, est is not None, warn, plant, Ts, full_command=sc.is_backstepping)
+    check = _BlockCheck(B, 0 if est is None else getattr(est, "checked_columns", 15), warn, plant, Ts,
+                        full_command=sc.is_backstepping)
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
     chunk = n + 1
@@ -339,7 +350,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     if crash is not None:
         events.append((crash[0], f"crash: {crash[1]}"))
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
-    metrics.update(_estimator_metrics(series, est, sc.control_dt))
+    metrics.update(est.metrics(series, sc.control_dt) if hasattr(est, "metrics")
+                   else _estimator_metrics(series, est, sc.control_dt))
     metrics.update(_aero_metrics(series))
     metrics.update(_link_metrics(est, motor_link))
     from qsim.faults.metrics import fault_metrics
@@ -371,11 +383,13 @@ class _BlockCheck:
     is finite and MuJoCo raised no warning, else ``((t, reason), row)`` for the first bad row (the row the
     series ends with). One numpy call per block; the rows are checked before they are flushed to a recorder."""
 
-    def __init__(self, B: np.ndarray, estimator: bool, warn, plant, Ts: float, full_command: bool = True) -> None:
+    def __init__(self, B: np.ndarray, estimator: int, warn, plant, Ts: float, full_command: bool = True) -> None:
+        """``estimator``: how many estimate columns from est_position must be finite (15 for the cascade: ζ̂, ζ̇̂,
+        η̂, b̂_ω, b̂_a; 9 for an estimator of qsim.estimation.api; 0 on the true state)."""
         self.B, self.warn, self.plant, self.Ts = B, warn, plant, Ts
         # another controller than the paper's need not give Ω_d, f, T, η_d (NaN): only its voltages are checked
         finite = _FINITE if full_command else _FINITE[:2] + (("command", _CMD0, _CMD0 + 4),)
-        self.groups = finite + ((_FINITE_EST,) if estimator else ())
+        self.groups = finite + ((("estimate", _EST0, _EST0 + int(estimator)),) if estimator else ())
         self.c1 = _LOOP_END if full_command else _CMD0 + 4
         self.est = estimator
 
@@ -383,7 +397,7 @@ class _BlockCheck:
         B = self.B
         finite = np.isfinite(B[k0:k1, 1:self.c1]).all()
         if self.est:
-            finite = finite and np.isfinite(B[k0:k1, _EST0:_EST0 + 15]).all()
+            finite = finite and np.isfinite(B[k0:k1, _EST0:_EST0 + self.est]).all()
         bad = None
         if not finite:
             for what, c0, c1 in self.groups:

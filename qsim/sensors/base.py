@@ -68,7 +68,9 @@ class Measurement(NamedTuple):
 
 @runtime_checkable
 class Sensor(Protocol):
-    """What the suite needs from a sensor. ``fields`` names the entries of ``values`` (with units)."""
+    """What the suite needs from a sensor. ``fields`` names the entries of ``values`` (with units). A sensor may
+    also have ``kind``: the measurement kind an estimator asks for (``"imu"``, ``"pose"``, ``"rotor_speeds"`` for
+    the built-in ones; its name when it has none), see :mod:`qsim.estimation.api`."""
 
     name: str
     rate_hz: float

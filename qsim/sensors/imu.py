@@ -65,6 +65,7 @@ class Imu:
     """Gyro + accelerometer. ``mount`` gives A_s for the state-based gyro (default ``QuadParams().imu``);
     :meth:`bind` replaces it with the plant's own mount."""
 
+    kind = "imu"  # the measurement kind estimators ask for (qsim.estimation.api): gyro ω_s (K_S) [rad/s] and specific force a_s (K_S) [m/s²]
     trusted = True  # measure() sets Measurement.valid (all values finite), with fields' length
     config_cls = ImuConfig
     fields = ("gyro_x_rad_s", "gyro_y_rad_s", "gyro_z_rad_s", "acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2")

@@ -37,6 +37,7 @@ class TachometerConfig(SensorConfig):
 
 @register("tachometer")
 class Tachometer:
+    kind = "rotor_speeds"  # the measurement kind estimators ask for (qsim.estimation.api): rotor speeds Ω_i [rad/s]
     trusted = True  # measure() sets Measurement.valid from finite_values, with fields' length
     config_cls = TachometerConfig
     fields = ("omega1_rad_s", "omega2_rad_s", "omega3_rad_s", "omega4_rad_s")

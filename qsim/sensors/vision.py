@@ -42,6 +42,7 @@ class VisionConfig(SensorConfig):
 
 @register("vision")
 class Vision:
+    kind = "pose"  # the measurement kind estimators ask for (qsim.estimation.api): position ζ (K_E) [m] and attitude η [rad]
     trusted = True  # measure() sets Measurement.valid from finite_values, with fields' length
     config_cls = VisionConfig
     fields = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
