@@ -57,7 +57,10 @@ def test_run_accepts_a_script_path(tmp_path):
         (["run", "path", "--set", "noise_scale=-1"], ["noise_scale", "non-negative"]),
         (["run", "path", "--set", "estimator.impl=\"gpu\""], ["estimator.impl", "'fast'", "'gpu'"]),
         (["run", "path", "--set", "sensors.vision.rate_hz=30"], ["vision.rate_hz", "whole multiple"]),
-        (["run", "path", "--estimator", "maybe"], ["--estimator", "invalid choice"]),
+        (["run", "path", "--estimator", "maybe"], ["estimator", "unknown estimator", "'maybe'", "on, off"]),
+        (["run", "path", "--controller", "fancy"], ["controller", "unknown controller", "'fancy'", "se3"]),
+        (["run", "path", "--controller", "se3", "--set", "controller_settings.gains.A_xi1=[1, 1, 1]"],
+         ["controller_settings", "'gains.A_xi1'", "SE3Controller"]),
     ],
 )
 def test_bad_scenario_input_exit_2_one_line(args, words):
