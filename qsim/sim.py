@@ -17,9 +17,12 @@ from typing import Protocol
 
 import numpy as np
 
-from qsim.control import Backstepping, ControlInput
+from qsim.control import ControlInput
 from qsim.control.fused import ROW_WIDTH, make_fused_step
+from qsim.control.loop import controller_series, make_control_step, make_controller
 from qsim.estimation import CascadeEstimator
+from qsim.estimation.loop import SERIES as PLUGIN_ESTIMATOR_SERIES
+from qsim.estimation.loop import PluginEstimation
 from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
 from qsim.plant import make_plant
@@ -136,9 +139,19 @@ CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
-def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    block = np.full((n, sum(SERIES.values())), np.nan)
-    return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in COLUMNS.items()}
+def _alloc(n: int, extra: dict | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
+    """The run's block, its series (column views) and column ranges: :data:`COLUMNS` and then the ``extra``
+    series a block declares (``{name: (width, ...)}``, e.g. a controller's diagnostics)."""
+    cols, width = COLUMNS, sum(SERIES.values())
+    if extra:
+        cols = dict(COLUMNS)
+        for name, spec in extra.items():
+            if name in cols:
+                raise ValueError(f"series: {name!r} is already a series of the result; expected a new name")
+            cols[name] = (width, width + spec[0])
+            width += spec[0]
+    block = np.full((n, width), np.nan)
+    return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in cols.items()}, cols
 
 
 def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = False,
@@ -162,6 +175,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         if aero.active:  # the wind's random stream comes from the run's seed
             extra.update(aero=aero, seed=int(seed))
         plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
+    elif hasattr(plant, "set_aero") and (sc.aero_settings().active or getattr(plant, "aero", None) is not None):
+        plant.set_aero(sc.aero_settings(), int(seed))  # a reused plant (campaign workers): this run's options and seed
     aero_diag = getattr(plant, "aero_diag", None)
     events: list[tuple[float, str]] = []
     faults = sc.fault_config() if sc.faults else None  # None: the bare plant and sensors (no per-step cost)
@@ -173,24 +188,35 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     Ts = sc.control_dt
     plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
                 body_rates=sc.initial_body_rates)
-    ctrl = Backstepping(ctrl_params, sc.controller_config())
+    ctrl = make_controller(sc, ctrl_params)
     yaw0 = sc.initial_rpy[2]
     tracker = PathTracker.from_start(sc.initial_position, yaw0, sc.waypoints, dzeta0=sc.dzeta0, dpsi0=sc.dpsi0)
     filt = ReferenceFilter(p_w=sc.filter_pole, Ts=Ts, channels=4)
     filt.reset((*sc.initial_position, yaw0))
 
     n = int(round(sc.duration / Ts))
-    B, S = _alloc(n)
+    extra = controller_series(ctrl)
+    if sc.estimator and sc.estimator_name != "cascade":
+        extra.update(PLUGIN_ESTIMATOR_SERIES)
+    B, S, cols = _alloc(n, extra)
     links = make_links(sc.links, seed, sc.physics_dt)
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
         raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
-    est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events) if sc.estimator else None
+    if not sc.estimator:
+        est = None
+    elif sc.estimator_name == "cascade":  # the paper's EKFs on their compiled adapter
+        est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events)
+    else:  # any estimator of qsim.estimation.api
+        est = PluginEstimation(sc, seed, plant, ctrl_params, n, B, cols, links, faults, events)
     n_pos, n_att = sc.loop_periods()
     # the reference filter's outputs and step and the controller, in one (compiled) call writing the row's
     # reference and command columns
-    fused = make_fused_step(filt, ctrl, B, COLUMNS["ref_position"][0])
     cd = sc.control_delay_s
+    if sc.is_backstepping:
+        fused = make_fused_step(filt, ctrl, B, COLUMNS["ref_position"][0])
+    else:  # any controller (qsim.control.api); one that declares make_fused_step keeps its fast path
+        fused = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, Ts, cd, ctrl_params)
     # sub-period sampling instants (offsets in the period) when the sensors are polled faster than control
     acq = sc.acquisition_dt or Ts
     n_acq = int(round(Ts / acq))
@@ -204,7 +230,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     flushed = 0
     checked = 0  # rows [0, checked) passed the block check (finite, no MuJoCo warning)
     warn = _warning_counters(plant)
-    check = _BlockCheck(B, est is not None, warn, plant, Ts)
+    check = _BlockCheck(B, 0 if est is None else getattr(est, "checked_columns", 15), warn, plant, Ts,
+                        full_command=sc.is_backstepping)
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
     chunk = n + 1
@@ -260,7 +287,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             if est is None:
                 x = ControlInput.from_plant_state(s if not cd else plant.state)
             else:
-                x = est.consume(k, t + cd, ctrl.omega_d_prev, cost if profile else None)
+                x = est.consume(k, t + cd, getattr(ctrl, "omega_d_prev", None), cost if profile else None)
             if profile:
                 c1 = clock()
             # -- guidance: target selection (62)-(63)
@@ -325,7 +352,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     if crash is not None:
         events.append((crash[0], f"crash: {crash[1]}"))
     metrics = _metrics(sc, series, tracker, ctrl, crash, wall)
-    metrics.update(_estimator_metrics(series, est, sc.control_dt))
+    metrics.update(est.metrics(series, sc.control_dt) if hasattr(est, "metrics")
+                   else _estimator_metrics(series, est, sc.control_dt))
     metrics.update(_aero_metrics(series))
     metrics.update(_link_metrics(est, motor_link))
     from qsim.faults.metrics import fault_metrics
@@ -357,17 +385,21 @@ class _BlockCheck:
     is finite and MuJoCo raised no warning, else ``((t, reason), row)`` for the first bad row (the row the
     series ends with). One numpy call per block; the rows are checked before they are flushed to a recorder."""
 
-    def __init__(self, B: np.ndarray, estimator: bool, warn, plant, Ts: float) -> None:
+    def __init__(self, B: np.ndarray, estimator: int, warn, plant, Ts: float, full_command: bool = True) -> None:
+        """``estimator``: how many estimate columns from est_position must be finite (15 for the cascade: ζ̂, ζ̇̂,
+        η̂, b̂_ω, b̂_a; 9 for an estimator of qsim.estimation.api; 0 on the true state)."""
         self.B, self.warn, self.plant, self.Ts = B, warn, plant, Ts
-        self.groups = _FINITE + ((_FINITE_EST,) if estimator else ())
-        self.c1 = _LOOP_END
+        # another controller than the paper's need not give Ω_d, f, T, η_d (NaN): only its voltages are checked
+        finite = _FINITE if full_command else _FINITE[:2] + (("command", _CMD0, _CMD0 + 4),)
+        self.groups = finite + ((("estimate", _EST0, _EST0 + int(estimator)),) if estimator else ())
+        self.c1 = _LOOP_END if full_command else _CMD0 + 4
         self.est = estimator
 
     def __call__(self, k0: int, k1: int):
         B = self.B
         finite = np.isfinite(B[k0:k1, 1:self.c1]).all()
         if self.est:
-            finite = finite and np.isfinite(B[k0:k1, _EST0:_EST0 + 15]).all()
+            finite = finite and np.isfinite(B[k0:k1, _EST0:_EST0 + self.est]).all()
         bad = None
         if not finite:
             for what, c0, c1 in self.groups:
@@ -759,7 +791,7 @@ def _aero_metrics(S: dict) -> dict:
     }
 
 
-def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, crash, wall: float) -> dict:
+def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl, crash, wall: float) -> dict:
     valid = ~np.isnan(S["ref_yaw"])
     e = S["position"][valid] - S["ref_position"][valid]
     en = np.linalg.norm(e, axis=1) if len(e) else np.zeros(0)
@@ -793,8 +825,8 @@ def _metrics(sc: Scenario, S: dict, tracker: PathTracker, ctrl: Backstepping, cr
         "waypoints_total": len(sc.waypoints),
         "max_tilt_rad": float(np.max(tilt)) if len(tilt) else float("nan"),
         "saturation_fraction": float(np.mean(S["saturated"][valid])) if valid.any() else 0.0,
-        "tilt_limited_count": int(ctrl.tilt_limited_count),
-        "lift_clamped_count": int(ctrl.lift_clamped_count),
+        "tilt_limited_count": int(getattr(ctrl, "tilt_limited_count", 0)),
+        "lift_clamped_count": int(getattr(ctrl, "lift_clamped_count", 0)),
         "crashed": crash is not None and crash[1] != "interrupted",
         "tracking_failed": (crash is not None and crash[1] != "interrupted")
         or bool(len(en) and float(np.max(en)) > sc.tracking_fail_m),
