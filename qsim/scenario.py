@@ -22,7 +22,8 @@ _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "s
                  "controller_settings", "faults", "wind", "turbulence", "aero"}
 _AERO_TABLES = ("wind", "turbulence", "aero")  # keys wind.FIELD, turbulence.FIELD, aero.FIELD (qsim.plant.aero)
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
-_CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_CONTROLLER_SETTINGS = ("variant", "yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_BACKSTEPPING = ("backstepping", "full", "simplified")  # the paper's controller and its old variant names
 
 
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
@@ -49,9 +50,12 @@ class Scenario:
         initial_position, initial_rpy, initial_velocity (K_E), initial_body_rates (K_H): start state;
             rotors start at the hover speed of the plant's parameters.
         plant: ``"mujoco"`` or ``"analytic"``.
-        controller: ``"full"`` or ``"simplified"`` (eq. (38) vs (39)).
-        controller_settings: :class:`~qsim.control.ControllerConfig` options (keys
-            ``controller_settings.FIELD``): ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
+        controller: ``"backstepping"`` (the paper's, Section 4.2), ``"se3"`` (Lee et al. 2010), a name given to
+            ``qsim.register_controller`` or a ``qsim.controllers`` entry point, or ``"module:Class"``; the old
+            ``"full"`` / ``"simplified"`` mean backstepping with that variant (see :mod:`qsim.control.api`).
+        controller_settings: the controller's settings (keys ``controller_settings.FIELD``). For backstepping
+            the :class:`~qsim.control.ControllerConfig` options: ``variant`` (``"full"``, eq. (38), or
+            ``"simplified"``, eq. (39)), ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
             ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
             ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
             ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
@@ -64,8 +68,11 @@ class Scenario:
         filter_pole: p_W of the reference filter W(s) [rad/s] (§0.5).
         dzeta0, dpsi0: switching thresholds Δζ₀ [m²] and ΔΨ₀ [rad] of eq. (62)-(63).
         tilt_limit_deg: limit on the roll/pitch references [deg] (§0.5).
-        estimator: False = the controller sees the true state; True = it flies on the two EKFs of
-            Section 5 fed by the sensors (``--estimator on|off``).
+        estimator: False = the controller sees the true state; True = it flies on the estimator
+            ``estimator_name`` fed by the sensors (``--estimator on|off|NAME``); a name here means True with it.
+        estimator_name: ``"cascade"`` (the two EKFs of Section 5), ``"truth"``, ``"complementary"``, a name given
+            to ``qsim.register_estimator`` or a ``qsim.estimators`` entry point, or ``"module:Class"``
+            (:mod:`qsim.estimation.api`); its settings are ``estimator_settings``.
         sensors: per-sensor settings over the defaults, ``{"vision": {"latency_s": 0.04}, ...}``
             (keys ``sensors.SENSOR.FIELD``; sensors: imu, vision, tachometer; see README "Sensors").
         noise_scale: multiplies every sensor noise and bias-walk std (0 = noise-free sensors; the
@@ -127,6 +134,7 @@ class Scenario:
     dpsi0: float = 0.1
     tilt_limit_deg: float = 35.0
     estimator: bool = False
+    estimator_name: str = "cascade"
     sensors: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     noise_scale: float = 1.0
     estimator_settings: Mapping[str, Any] = field(default_factory=dict)
@@ -163,8 +171,9 @@ class Scenario:
             raise ValueError(f"tilt_limit_deg: expected a value in (0, 90), got {self.tilt_limit_deg!r}")
         if self.plant not in ("mujoco", "analytic"):
             raise ValueError(f"plant: expected 'mujoco' or 'analytic', got {self.plant!r}")
-        if self.controller not in ("full", "simplified"):
-            raise ValueError(f"controller: expected 'full' or 'simplified', got {self.controller!r}")
+        if not isinstance(self.controller, str) or not self.controller:
+            raise ValueError(f"controller: expected a controller name (backstepping, se3, ...) or module:Class, "
+                             f"got {self.controller!r}")
         if self.params not in PARAMETER_SETS:
             raise ValueError(f"params: expected one of {', '.join(PARAMETER_SETS)}, got {self.params!r}")
         ratio = self.control_dt / self.physics_dt
@@ -220,6 +229,15 @@ class Scenario:
             raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
         if not isinstance(self.sweep_to_failure, bool):
             raise ValueError(f"sweep_to_failure: expected true or false, got {self.sweep_to_failure!r}")
+        if isinstance(self.estimator, str):  # estimator = "NAME": on, with that estimator
+            if self.estimator.lower() in ("on", "off", "true", "false"):
+                object.__setattr__(self, "estimator", self.estimator.lower() in ("on", "true"))
+            else:
+                object.__setattr__(self, "estimator_name", self.estimator)
+                object.__setattr__(self, "estimator", True)
+        if not isinstance(self.estimator_name, str) or not self.estimator_name:
+            raise ValueError(f"estimator_name: expected an estimator name (cascade, truth, complementary, ...) or "
+                             f"module:Class, got {self.estimator_name!r}")
         if not isinstance(self.estimator, bool):
             raise ValueError(f"estimator: expected true or false (on/off), got {self.estimator!r}")
         ns = self.noise_scale
@@ -245,12 +263,12 @@ class Scenario:
         if aero.ground_effect and self.model == "":
             raise ValueError("ground_effect: expected model = 'scene' (or a model with a floor at z = 0), "
                              "got the free-space model ''")
-        self.controller_config()
+        self.controller_spec()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
         self.sensor_configs()
-        self.estimator_config()
+        self.estimator_spec()
         self.link_configs()
         if not isinstance(self.faults, Mapping):
             raise ValueError(f"faults: expected a table of fault tables (motor, battery, ...), got {self.faults!r}")
@@ -310,12 +328,50 @@ class Scenario:
             check_acquisition(path, c, self.physics_dt)
         return out
 
+    @property
+    def is_backstepping(self) -> bool:
+        """The paper's controller (``backstepping``, or the old names ``full`` / ``simplified``)."""
+        return self.controller in _BACKSTEPPING
+
+    @property
+    def controller_variant(self) -> str | None:
+        """``"full"`` or ``"simplified"`` for the paper's controller (``controller_settings.variant`` or the old
+        ``controller = "full" | "simplified"``), None for another controller."""
+        if not self.is_backstepping:
+            return None
+        v = self.controller_settings.get("variant")
+        if self.controller != "backstepping":
+            if v is not None and v != self.controller:
+                raise ValueError(f"controller_settings.variant: expected {self.controller!r} (controller = "
+                                 f"{self.controller!r}) or controller = \"backstepping\", got {v!r}")
+            return self.controller
+        if v is None:
+            return "full"
+        if v not in ("full", "simplified"):
+            raise ValueError(f"controller_settings.variant: expected 'full' or 'simplified', got {v!r}")
+        return v
+
+    def controller_spec(self):
+        """``(class, settings)`` of the scenario's controller, validated: for the paper's controller its
+        :class:`~qsim.control.ControllerConfig`, for another the class's ``Settings`` built from
+        ``controller_settings`` (see :mod:`qsim.control.api`)."""
+        from qsim.control.api import build_settings, controller_class
+
+        cls = controller_class(self.controller)
+        if self.is_backstepping:
+            return cls, self.controller_config()
+        return cls, build_settings(cls, self.controller_settings)
+
     def controller_config(self):
-        """The validated :class:`~qsim.control.ControllerConfig` of this scenario."""
+        """The validated :class:`~qsim.control.ControllerConfig` of this scenario (the paper's controller;
+        another controller's settings are :meth:`controller_spec`'s)."""
         from qsim.control import ControllerConfig, ControllerGains
 
         kw, gains, yaw = {}, {}, None
+        variant = self.controller_variant or "full"
         for key, value in self.controller_settings.items():
+            if key == "variant" and self.is_backstepping:
+                continue
             if key == "yaw_gains":
                 yaw = _finite_tuple("controller_settings.yaw_gains", value, 2)
             elif key.startswith("gains."):
@@ -335,9 +391,19 @@ class Scenario:
                                  "got both")
             g0 = ControllerGains()
             gains["A_eta1"], gains["A_eta2"] = (*g0.A_eta1[:2], yaw[0]), (*g0.A_eta2[:2], yaw[1])
-        return ControllerConfig(variant=self.controller, Ts=self.control_dt,
+        return ControllerConfig(variant=variant, Ts=self.control_dt,
                                 tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
                                 gains=ControllerGains(**gains), **kw)
+
+    def estimator_spec(self):
+        """``(class or None, settings)``: the cascade's :class:`~qsim.estimation.EstimatorConfig` (class None: the
+        loop's compiled adapter), or another estimator's class and its ``Settings`` from ``estimator_settings``."""
+        if self.estimator_name == "cascade":
+            return None, self.estimator_config()
+        from qsim.estimation.api import build_settings, estimator_class
+
+        cls = estimator_class(self.estimator_name)
+        return cls, build_settings(cls, self.estimator_settings)
 
     def estimator_config(self):
         from qsim.estimation import EstimatorConfig
@@ -409,9 +475,10 @@ class Scenario:
             elif key.startswith("estimator."):
                 est[key[len("estimator."):]] = value
             elif key == "estimator" and isinstance(value, str):
-                if value.lower() not in ("on", "off", "true", "false"):
-                    raise ValueError(f"estimator: expected on or off, got {value!r}")
-                kw["estimator"] = value.lower() in ("on", "true")
+                if value.lower() in ("on", "off", "true", "false"):
+                    kw["estimator"] = value.lower() in ("on", "true")
+                else:  # a name: on, with that estimator (qsim.estimation.api)
+                    kw["estimator"], kw["estimator_name"] = True, value
             elif key.startswith("params."):
                 plant_ov[key[len("params."):]] = value
             elif key.startswith("controller_params."):
