@@ -21,21 +21,29 @@ from qsim import _jit as _jit_mod
 from qsim._jit import cos, exp, kernel, like, sin
 from qsim.kinematics import rr_inv_apply, rt_entries
 
-__all__ = ["AVAILABLE", "omega_hat", "accel_transform", "coupling_block", "ekf1_model", "ekf2_model", "propagate", "update",
-           "imu_step", "fuse", "outputs", "record", "NX", "NC", "NS", "NOUT"]
+__all__ = ["AVAILABLE", "omega_hat", "accel_transform", "coupling_block", "ekf1_model", "ekf2_model", "ekf2_cross",
+           "propagate", "update", "imu_step", "fuse", "outputs", "record", "NX", "NX_STATE", "NC", "NS", "NOUT"]
 
 # The cascade's fast path keeps both filters in one flat float64 vector X, so that a snapshot (the replay
 # history) is one copy and a kernel call passes one array: x1 (6), P1 (6×6), x2 (9), P2 (9×9), ω̂ of the
 # previous IMU sample (3) and whether there is one (1.0/0.0).
 X_X1, X_P1, X_X2, X_P2, X_WP, X_HP = 0, 6, 42, 51, 132, 135
 NX = 136
+# with ``estimator.attitude_coupling_model = "state"`` X goes on: EKF2's estimate ĉ of EKF1's error (6: attitude,
+# gyro bias; truth − EKF1's estimate) and the covariance of (EKF2's error, EKF1's error) (15 × 15), whose (0:9, 0:9)
+# block is kept equal to P2 above. The kernels tell the two layouts apart by X's length.
+X_XC, X_PJ = 136, 142
+NX_STATE = 367
 # constants C: A_s (3×3, row-major), p_s (3), c of _propagate (7), R of EKF1 and EKF2 (per axis)
 C_AS, C_PS, C_C, C_R1, C_R2 = 0, 9, 12, 19, 20
 NC = 21
 # scratch S: F1 (6×6), F2 (9×9), W (9×9), ω̂ out (3), K (up to 9×3), A (up to 9×9), then the last vision
 # update's diagnostics D: ν1 (3), ν2 (3), S1 (3×3), S2 (3×3), NIS1, NIS2
 S_F1, S_F2, S_W, S_WO, S_K, S_A, S_D = 0, 36, 117, 198, 201, 228, 309
-NS = 335
+# then the joint filter's scratch ("state" coupling model): Fj (15×15), W (15×15), K (15×3), A (15×15), x (15),
+# EKF1's gain K1 (6×3)
+S_FJ, S_WJ, S_KJ, S_AJ, S_XJ, S_K1 = 335, 560, 785, 830, 1055, 1070
+NS = 1088
 # outputs: ζ̂ (3), R_t(η̂) v̂ (3), η̂ (3), R_r⁻¹(η̂) ω̂ (3), ω̂ (3)
 NOUT = 15
 _TWO_PI = 2.0 * math.pi
@@ -259,6 +267,137 @@ def _ekf2_model(As, v0, v1, v2, b0, b1, b2, p, q, r, at0, at1, at2, r00, r01, r0
           T * r00, T * r01, T * r02, T * r10, T * r11, T * r12, T * r20, T * r21, T * r22)
     return vn, dz, Fv
 
+def _ekf2_cross(As, grav, sf, cf, st, ct, sp, cp, v0, v1, v2, r00, r10, r20, u0, u1, u2, T):
+    """G = ∂(EKF2's prediction (58)-(61) with (57))/∂(EKF1's state η, b_ω) (not in the paper,
+    ``attitude_coupling_model = "state"``): how EKF1's error e₁ = (δη, δb_ω) (truth − estimate) moves EKF2's.
+    Velocity rows: −T J_g δη through the gravity term R_t(η̂)ᵀG of (57) (J_g as in ``_coupling_block``) and
+    −T [v×] A_s δb through −T ω̂ × v (ω̂ = A_s (ω_m − b̂)); the lever-arm terms of (57) in ω̂ are left out
+    (|ω̂|·|p_s| ≪ g·δη). Position rows: T ∂(R_t(η) v)/∂η = T [(R_t e₁) × u, (R_z(ψ) e₂) × u, e₃ × u] with
+    u = R_t(η̂) v (R_t = R_z R_y R_x) and (r00, r10, r20) R_t's first column. Returns (Gv: 3 × 6, Gz: 3 × 3 over
+    η; row-major)."""
+    zero = like(T, 0.0)
+    mT = -T
+    j01 = -grav * ct
+    j10, j11 = grav * ct * cf, -grav * st * sf
+    j20, j21 = -grav * ct * sf, -grav * st * cf
+    # −T [v×] A_s, [v×] = [[0, −v2, v1], [v2, 0, −v0], [−v1, v0, 0]]
+    w00, w01, w02 = -v2 * As[1, 0] + v1 * As[2, 0], -v2 * As[1, 1] + v1 * As[2, 1], -v2 * As[1, 2] + v1 * As[2, 2]
+    w10, w11, w12 = v2 * As[0, 0] - v0 * As[2, 0], v2 * As[0, 1] - v0 * As[2, 1], v2 * As[0, 2] - v0 * As[2, 2]
+    w20, w21, w22 = -v1 * As[0, 0] + v0 * As[1, 0], -v1 * As[0, 1] + v0 * As[1, 1], -v1 * As[0, 2] + v0 * As[1, 2]
+    Gv = (zero, mT * j01, zero, mT * w00, mT * w01, mT * w02,
+          mT * j10, mT * j11, zero, mT * w10, mT * w11, mT * w12,
+          mT * j20, mT * j21, zero, mT * w20, mT * w21, mT * w22)
+    a0, a1, a2 = r00, r10, r20  # R_t e1
+    b0, b1 = -sp, cp  # R_z e2 (third component 0)
+    Gz = (T * (a1 * u2 - a2 * u1), T * (b1 * u2), T * (-u1),
+          T * (a2 * u0 - a0 * u2), T * (-b0 * u2), T * u0,
+          T * (a0 * u1 - a1 * u0), T * (b0 * u1 - b1 * u0), zero)
+    return Gv, Gz
+
+
+def _joint_predict(X, S, Gv, Gz, c, Qa, T):
+    """The "state" coupling model's prediction, after ``_propagate`` (which has predicted x1, P1 and x2 and left
+    EKF1's F1 and EKF2's F2 in S): EKF2's mean gains G ĉ, ĉ ← F1 ĉ, and the joint covariance of (e₂, e₁)
+    Pj ← Fj Pj Fjᵀ + blkdiag(Q2, Q1), Fj = [[F2, G], [0, F1]]; P2 ← Pj[0:9, 0:9]. ``Qa``: EKF1's attitude
+    block of Q1 (``_ekf1_model``); c as in ``_propagate``."""
+    qb, qa, qab, qp = c[2], c[3], c[4], c[5]
+    T2 = T * T
+    F1 = S[S_F1:S_F1 + 36].reshape((6, 6))
+    F2 = S[S_F2:S_F2 + 81].reshape((9, 9))
+    Fj = S[S_FJ:S_FJ + 225].reshape((15, 15))
+    Wj = S[S_WJ:S_WJ + 225].reshape((15, 15))
+    Pj = X[X_PJ:X_PJ + 225].reshape((15, 15))
+    xc = X[X_XC:X_XC + 6]
+    x2 = X[X_X2:X_X2 + 9]
+    for i in range(3):
+        s = 0.0
+        for j in range(6):
+            s += Gv[6 * i + j] * xc[j]
+        x2[i] += s
+        s = 0.0
+        for j in range(3):
+            s += Gz[3 * i + j] * xc[j]
+        x2[6 + i] += s
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += F1[i, j] * xc[j]
+        Wj[0, i] = s
+    for i in range(6):
+        xc[i] = Wj[0, i]
+    for i in range(15):
+        for j in range(15):
+            Fj[i, j] = 0.0
+    for i in range(9):
+        for j in range(9):
+            Fj[i, j] = F2[i, j]
+    for i in range(3):
+        for j in range(6):
+            Fj[i, 9 + j] = Gv[6 * i + j]
+        for j in range(3):
+            Fj[6 + i, 9 + j] = Gz[3 * i + j]
+    for i in range(6):
+        for j in range(6):
+            Fj[9 + i, 9 + j] = F1[i, j]
+    sandwich(Fj, Pj, Wj, 15)
+    for i in range(3):
+        Pj[i, i] += T2 * qa
+        Pj[3 + i, 3 + i] += T2 * qab
+        Pj[6 + i, 6 + i] += T2 * qp
+        Pj[12 + i, 12 + i] += T2 * qb
+    for i in range(3):
+        for j in range(3):
+            Pj[9 + i, 9 + j] += Qa[3 * i + j]
+    P2 = X[X_P2:X_P2 + 81].reshape((9, 9))
+    for i in range(9):
+        for j in range(9):
+            P2[i, j] = Pj[i, j]
+
+
+def _joint_fuse(X, C, S, nu2):
+    """The "state" coupling model's vision update of EKF2, after EKF1's (whose gain K1 is in S[S_K1]): the
+    Joseph update (53) of the joint (EKF2's state, ĉ) with the position (EKF1's error seen through EKF2's
+    innovations), then EKF1's update applied to the error EKF2 carries: e₁ ← (I − K1 H1) e₁ − K1 v₁, i.e.
+    ĉ ← (I − K1 H1) ĉ, Pj's e₁ rows and columns × (I − K1 H1), + r₁ K1 K1ᵀ. Returns EKF2's NIS; P2 ← Pj[0:9, 0:9]."""
+    Pj = X[X_PJ:X_PJ + 225].reshape((15, 15))
+    xj = S[S_XJ:S_XJ + 15]
+    for i in range(9):
+        xj[i] = X[X_X2 + i]
+    for i in range(6):
+        xj[9 + i] = X[X_XC + i]
+    D = S[S_D:S_D + 26]
+    nis = update(Pj, xj, 6, nu2, C[C_R2], D[15:24].reshape((3, 3)), S[S_KJ:S_KJ + 45].reshape((15, 3)),
+                 S[S_AJ:S_AJ + 225].reshape((15, 15)))
+    K1 = S[S_K1:S_K1 + 18].reshape((6, 3))
+    W = S[S_WJ:S_WJ + 225].reshape((15, 15))
+    for j in range(15):  # rows 9..14 ← (I − K1 H1) rows
+        for i in range(6):
+            W[i, j] = Pj[9 + i, j] - (K1[i, 0] * Pj[9, j] + K1[i, 1] * Pj[10, j] + K1[i, 2] * Pj[11, j])
+    for j in range(15):
+        for i in range(6):
+            Pj[9 + i, j] = W[i, j]
+    for i in range(15):  # columns 9..14 ← × (I − K1 H1)ᵀ
+        for j in range(6):
+            W[i, j] = Pj[i, 9 + j] - (Pj[i, 9] * K1[j, 0] + Pj[i, 10] * K1[j, 1] + Pj[i, 11] * K1[j, 2])
+    for i in range(15):
+        for j in range(6):
+            Pj[i, 9 + j] = W[i, j]
+    r1 = C[C_R1]
+    for i in range(6):
+        for j in range(6):
+            Pj[9 + i, 9 + j] += r1 * (K1[i, 0] * K1[j, 0] + K1[i, 1] * K1[j, 1] + K1[i, 2] * K1[j, 2])
+    for i in range(6):
+        W[0, i] = xj[9 + i] - (K1[i, 0] * xj[9] + K1[i, 1] * xj[10] + K1[i, 2] * xj[11])
+    for i in range(9):
+        X[X_X2 + i] = xj[i]
+    for i in range(6):
+        X[X_XC + i] = W[0, i]
+    P2 = X[X_P2:X_P2 + 81].reshape((9, 9))
+    for i in range(9):
+        for j in range(9):
+            P2[i, j] = Pj[i, j]
+    return nis
+
 
 def _update(P, x, i0, nu, r, S_out, K, A):
     """Joseph-form update for a measurement of x[i0:i0+3] with R = r I (as ``attitude.block_update``).
@@ -309,15 +448,28 @@ def _imu_step(X, C, S, v, T, T_prev, R, slot):
     w_out = S[S_WO:S_WO + 3]
     g = (v[0], v[1], v[2])
     a = (v[3], v[4], v[5])
+    joint = X.shape[0] > NX
+    if joint:  # G and EKF1's Q at the prior (the "state" coupling model)
+        As = C[C_AS:C_AS + 9].reshape((3, 3))
+        phi, th, psi = X[X_X1], X[X_X1 + 1], X[X_X1 + 2]
+        p, q, r = omega_hat(As, g[0], g[1], g[2], X[X_X1 + 3], X[X_X1 + 4], X[X_X1 + 5])
+        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt_entries(cf, sf, ct, st, cp, sp)
+        v0, v1, v2 = X[X_X2], X[X_X2 + 1], X[X_X2 + 2]
+        u0, u1, u2 = r00 * v0 + r01 * v1 + r02 * v2, r10 * v0 + r11 * v1 + r12 * v2, r20 * v0 + r21 * v1 + r22 * v2
+        Gv, Gz = ekf2_cross(As, C[C_C], sf, cf, st, ct, sp, cp, v0, v1, v2, r00, r10, r20, u0, u1, u2, T)
+        Qa = ekf1_model(As, phi, th, psi, sf, cf, st, ct, p, q, r, T, C[C_C + 1])[2]
     propagate(X[X_X1:X_X1 + 6], X[X_P1:X_P1 + 36].reshape((6, 6)), X[X_X2:X_X2 + 9],
               X[X_P2:X_P2 + 81].reshape((9, 9)), g, a, wp, X[X_HP] != 0.0, T, T_prev,
               C[C_AS:C_AS + 9].reshape((3, 3)), C[C_PS:C_PS + 3], C[C_C:C_C + 7],
               S[S_F1:S_F1 + 36].reshape((6, 6)), S[S_F2:S_F2 + 81].reshape((9, 9)),
               S[S_W:S_W + 81].reshape((9, 9)), w_out)
+    if joint:
+        joint_predict(X, S, Gv, Gz, C[C_C:C_C + 7], Qa, T)
     wp[0], wp[1], wp[2] = w_out[0], w_out[1], w_out[2]
     X[X_HP] = 1.0
     if slot >= 0:
-        for i in range(NX):
+        for i in range(X.shape[0]):
             R[slot, i] = X[i]
 
 
@@ -335,6 +487,12 @@ def _fuse(X, C, S, position, rpy):
     nu2[2] = position[2] - x2[8]
     D[24] = update(X[X_P1:X_P1 + 36].reshape((6, 6)), x1, 0, nu1, C[C_R1], D[6:15].reshape((3, 3)),
                    S[S_K:S_K + 18].reshape((6, 3)), S[S_A:S_A + 36].reshape((6, 6)))
+    if X.shape[0] > NX:  # the "state" coupling model: EKF2 on the joint state, then EKF1's update on its error
+        K1 = S[S_K1:S_K1 + 18]
+        for i in range(18):
+            K1[i] = S[S_K + i]
+        D[25] = joint_fuse(X, C, S, nu2)
+        return
     D[25] = update(X[X_P2:X_P2 + 81].reshape((9, 9)), x2, 6, nu2, C[C_R2], D[15:24].reshape((3, 3)),
                    S[S_K:S_K + 27].reshape((9, 3)), S[S_A:S_A + 81].reshape((9, 9)))
 
@@ -400,8 +558,11 @@ accel_transform = kernel(_accel_transform)
 coupling_block = kernel(_coupling_block)
 ekf1_model = kernel(_ekf1_model)
 ekf2_model = kernel(_ekf2_model)
+ekf2_cross = kernel(_ekf2_cross)
 propagate = kernel(_propagate)
 update = kernel(_update)
+joint_predict = kernel(_joint_predict)
+joint_fuse = kernel(_joint_fuse)
 wrap_pi = kernel(_wrap_pi)
 imu_step = kernel(_imu_step)
 fuse = kernel(_fuse)

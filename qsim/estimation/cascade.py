@@ -152,6 +152,12 @@ class CascadeEstimator:
         if self._f32:
             self._r1, self._r2 = dt.type(self._r1), dt.type(self._r2)
         self._tau = c.attitude_error_tau_s if c.attitude_coupling else None
+        self._joint = c.attitude_coupling and c.attitude_coupling_model == "state"
+        if self._joint:
+            self._tau = None  # EKF1's error is a state of EKF2 then, not a white input noise
+            if not (c.impl == "fast" and not self._f32 and _kernels.AVAILABLE):
+                raise ValueError("estimator.attitude_coupling_model: 'state' runs in the compiled float64 path only "
+                                 f"(impl='fast', precision float64, numba); got impl={c.impl!r}, precision {precision!r}")
         P1 = np.diag([c.attitude_std0**2] * 3 + [c.gyro_bias_std0**2] * 3)
         P2 = np.diag([c.velocity_std0**2] * 3 + [c.accel_bias_std0**2] * 3 + [c.position_std0**2] * 3)
         v0_H = (R_t(rpy0).T @ np.asarray(velocity0_W, float)).tolist()
@@ -178,11 +184,15 @@ class CascadeEstimator:
         self._nb = c.impl == "fast" and not self._f32 and _kernels.AVAILABLE
         if self._nb:
             K = _kernels
-            X = np.zeros(K.NX)
+            X = np.zeros(K.NX_STATE if self._joint else K.NX)
             X[K.X_X1:K.X_X1 + 6] = self.ekf1.x
             X[K.X_P1:K.X_P1 + 36] = self.ekf1.P.ravel()
             X[K.X_X2:K.X_X2 + 9] = self.ekf2.x
             X[K.X_P2:K.X_P2 + 81] = self.ekf2.P.ravel()
+            if self._joint:  # ĉ = 0; the joint covariance of (EKF2's error, EKF1's error) starts as blkdiag(P2, P1)
+                Pj = np.zeros((15, 15))
+                Pj[0:9, 0:9], Pj[9:15, 9:15] = P2, P1
+                X[K.X_PJ:K.X_PJ + 225] = Pj.ravel()
             self._X = X
             self.ekf1, self.ekf2 = _FlatFilter(X, K.X_X1, 6), _FlatFilter(X, K.X_X2, 9)
             C = np.zeros(K.NC)
@@ -198,7 +208,7 @@ class CascadeEstimator:
         # history entries: [t, imu sample, the state after it (structured filters: a snapshot; compiled: T_prev,
         # the flat state being the entry's row of the ring), vision samples fused at t (None: none)]
         self._hist: deque = deque()
-        self._ring = np.empty((64 if self._replay else 1, _kernels.NX))
+        self._ring = np.empty((64 if self._replay else 1, self._X.size if self._nb else _kernels.NX))
         self._ring_next = 0
         self._window = max(c.replay_window_s, max_latency_s)
         self._window_tol = self._window + 1e-9

@@ -50,6 +50,13 @@ class EstimatorConfig(ValidatedConfig):
     attitude_coupling: bool = cfg(True, "", "bool",
                                   "add EKF1's attitude uncertainty to EKF2's input noise: the gravity term "
                                   "R_t(η̂)ᵀG of (57) carries EKF1's error into a_t (False = the paper's EKF2)")
+    attitude_coupling_model: str = cfg("white", "", "choice",
+                                       "how EKF2 carries EKF1's error with attitude_coupling: 'white' (an equivalent "
+                                       "white input noise, right variance but wrong spectrum: EKF2's horizontal "
+                                       "innovations come out negatively correlated) or 'state' (EKF2 estimates EKF1's "
+                                       "error e1 = (attitude, gyro bias) with EKF1's own error dynamics and gain, and "
+                                       "carries it through the gravity term, ω̂ × v and R_t(η̂) v; compiled path only)",
+                                       choices=("white", "state"))
     attitude_error_tau_s: float = cfg(EKF1_ATTITUDE_ERROR_TAU_S, "s", "positive",
                                       "correlation time of EKF1's attitude error used for that coupling")
     initial_error: str = cfg("none", "", "choice",

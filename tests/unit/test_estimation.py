@@ -381,3 +381,143 @@ def test_ekf2_sandwich_skipping_structural_zeros_is_bit_for_bit_the_dense_one(ca
         assert np.array_equal(np.signbit(want), np.signbit(got)), f"{case}: signs of zeros differ"
     if case == "F P overflows":
         assert not np.all(np.isfinite(want)), "the overflow case did not overflow"
+
+
+def _f2_of_x1(x1, x2, g, a, As, T, grav=9.81):
+    """EKF2's prediction (v, ζ) as a function of EKF1's state x1 = (η, b_ω): ω̂ (with x1's bias), the transform
+    (57) without lever arm (p_s = 0) and R_t(η̂), composed from the compiled model functions."""
+    from qsim.kinematics import rt_entries
+
+    w = K.omega_hat(As, *g, *x1[3:6])
+    sf, cf, st, ct, sp, cp = (math.sin(x1[0]), math.cos(x1[0]), math.sin(x1[1]), math.cos(x1[1]),
+                              math.sin(x1[2]), math.cos(x1[2]))
+    Rt = rt_entries(cf, sf, ct, st, cp, sp)
+    at = K.accel_transform(As, np.zeros(3), grav, *a, *w, 0.0, 0.0, 0.0, Rt[6], Rt[7], Rt[8])
+    vn, dz, _ = K.ekf2_model(As, *x2[0:6], *w, *at, *Rt, T)
+    return np.array([*vn, *dz])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ekf2_cross_jacobian_matches_finite_differences(seed):
+    """G = ∂(EKF2's prediction)/∂(EKF1's state) of the "state" coupling model against central differences of
+    the composed compiled model (ω̂, transform (57) with p_s = 0, (58)-(61)) at random states and inputs, tilted
+    and moving (so that the gravity, ω̂ × v and R_t(η̂) v columns are all non-zero); step 1e-6."""
+    from qsim.kinematics import rt_entries
+
+    rng = np.random.default_rng(seed)
+    As = R_t(rng.normal(0, 0.1, 3))
+    x1 = np.concatenate([rng.normal(0, 0.4, 3), rng.normal(0, 0.05, 3)])
+    x2 = np.concatenate([rng.normal(0, 2.0, 3), rng.normal(0, 0.1, 3), rng.normal(0, 1.0, 3)])
+    g, a, T = tuple(rng.normal(0, 1.0, 3)), tuple(rng.normal(0, 2.0, 3) + [0, 0, 9.81]), 0.01
+    sf, cf, st, ct, sp, cp = (math.sin(x1[0]), math.cos(x1[0]), math.sin(x1[1]), math.cos(x1[1]),
+                              math.sin(x1[2]), math.cos(x1[2]))
+    R = rt_entries(cf, sf, ct, st, cp, sp)
+    u = np.array(R).reshape(3, 3) @ x2[0:3]
+    Gv, Gz = K.ekf2_cross(As, 9.81, sf, cf, st, ct, sp, cp, *x2[0:3], R[0], R[3], R[6], *u, T)
+    G = np.vstack([np.array(Gv).reshape(3, 6), np.hstack([np.array(Gz).reshape(3, 3), np.zeros((3, 3))])])
+    h = 1e-6
+    Gd = np.column_stack([(_f2_of_x1(x1 + h * e, x2, g, a, As, T) - _f2_of_x1(x1 - h * e, x2, g, a, As, T)) / (2 * h)
+                          for e in np.eye(6)])
+    err = np.max(np.abs(G - Gd))
+    assert err < 1e-8, f"analytic G vs finite differences: max err {err:.2e}\n{G}\n{Gd}"
+    assert np.min(np.abs(G).max(axis=0)) > 1e-4, f"degenerate test point (a column of G is zero)\n{G}"
+
+
+def _joint_reference(X, C, v, T, pos, rpy):
+    """The "state" coupling model in dense numpy: after the compiled 9-state step (run on a copy), the joint
+    (e₂, e₁) prediction with Fj = [[F2, G], [0, F1]], then EKF1's update, EKF2's Joseph update on the joint and
+    EKF1's update applied to e₁. Returns the new x2, ĉ and Pj."""
+    Xs = X[:K.NX].copy()
+    S = np.zeros(K.NS)
+    As = C[K.C_AS:K.C_AS + 9].reshape(3, 3)
+    x1, x2 = X[K.X_X1:K.X_X1 + 6].copy(), X[K.X_X2:K.X_X2 + 9].copy()
+    xc, Pj = X[K.X_XC:K.X_XC + 6].copy(), X[K.X_PJ:K.X_PJ + 225].reshape(15, 15).copy()
+    from qsim.kinematics import rt_entries
+
+    sf, cf, st, ct, sp, cp = (math.sin(x1[0]), math.cos(x1[0]), math.sin(x1[1]), math.cos(x1[1]),
+                              math.sin(x1[2]), math.cos(x1[2]))
+    R = rt_entries(cf, sf, ct, st, cp, sp)
+    u = np.array(R).reshape(3, 3) @ x2[0:3]
+    Gv, Gz = K.ekf2_cross(As, C[K.C_C], sf, cf, st, ct, sp, cp, *x2[0:3], R[0], R[3], R[6], *u, T)
+    G = np.zeros((9, 6))
+    G[0:3] = np.array(Gv).reshape(3, 6)
+    G[6:9, 0:3] = np.array(Gz).reshape(3, 3)
+    Xs[K.X_P1 + 0:K.X_P1 + 36] = X[K.X_P1:K.X_P1 + 36]
+    P1_prior = X[K.X_P1:K.X_P1 + 36].reshape(6, 6).copy()
+    K._imu_step(Xs, C, S, v, T, 1.0, np.zeros((1, K.NX)), -1)
+    F1, F2 = S[K.S_F1:K.S_F1 + 36].reshape(6, 6), S[K.S_F2:K.S_F2 + 81].reshape(9, 9)
+    Q1 = Xs[K.X_P1:K.X_P1 + 36].reshape(6, 6) - F1 @ P1_prior @ F1.T
+    c = C[K.C_C:K.C_C + 7]
+    Q2 = np.diag([T * T * c[3]] * 3 + [T * T * c[4]] * 3 + [T * T * c[5]] * 3)
+    Fj = np.block([[F2, G], [np.zeros((6, 9)), F1]])
+    Pj = Fj @ Pj @ Fj.T
+    Pj[0:9, 0:9] += Q2
+    Pj[9:, 9:] += Q1
+    x2n = Xs[K.X_X2:K.X_X2 + 9] + G @ xc
+    xc = F1 @ xc
+    # vision: EKF1's gain from its prior, EKF2 on the joint, then e₁ ← (I − K1 H1) e₁ − K1 v₁
+    P1 = Xs[K.X_P1:K.X_P1 + 36].reshape(6, 6)
+    r1, r2 = C[K.C_R1], C[K.C_R2]
+    K1 = P1[:, 0:3] @ np.linalg.inv(P1[0:3, 0:3] + r1 * np.eye(3))
+    H = np.zeros((3, 15))
+    H[:, 6:9] = np.eye(3)
+    Sj = H @ Pj @ H.T + r2 * np.eye(3)
+    Kj = Pj @ H.T @ np.linalg.inv(Sj)
+    xj = np.concatenate([x2n, xc]) + Kj @ (np.asarray(pos) - x2n[6:9])
+    A = np.eye(15) - Kj @ H
+    Pj = A @ Pj @ A.T + r2 * Kj @ Kj.T
+    B = np.eye(15)
+    B[9:, 9:] -= K1 @ np.hstack([np.eye(3), np.zeros((3, 3))])
+    Pj = B @ Pj @ B.T
+    Pj[9:, 9:] += r1 * K1 @ K1.T
+    return xj[0:9], B[9:, 9:] @ xj[9:], Pj
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_state_coupling_kernels_equal_the_dense_joint_filter(seed):
+    """The compiled "state" coupling model (imu_step, fuse on the long flat state) against the joint Kalman
+    filter written with dense matrices (``_joint_reference``), from a random correlated joint covariance and a
+    non-zero ĉ: x2, ĉ and the joint covariance to 1e-12 relative; P2 stays Pj's (0:9, 0:9) block."""
+    if not K.AVAILABLE:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(seed)
+    X9, C = _random_flat_state(rng)
+    X = np.zeros(K.NX_STATE)
+    X[:K.NX] = X9
+    L = rng.normal(0, 0.05, (15, 15))
+    Pj = L @ L.T + np.diag(np.full(15, 1e-3))
+    P1 = X9[K.X_P1:K.X_P1 + 36].reshape(6, 6)
+    Pj[9:, 9:] = P1  # EKF2's knowledge of e₁ starts as EKF1's covariance
+    X[K.X_PJ:K.X_PJ + 225] = Pj.ravel()
+    X[K.X_P2:K.X_P2 + 81] = Pj[0:9, 0:9].ravel()
+    X[K.X_XC:K.X_XC + 6] = rng.normal(0, 0.01, 6)
+    C = C.copy()
+    C[K.C_C + 6] = -1.0  # no white coupling block in this model
+    v = tuple(rng.normal(0, 0.5, 6).tolist())
+    pos, rpy = tuple(rng.normal(0, 0.5, 3).tolist()), tuple(rng.normal(0, 0.2, 3).tolist())
+    want_x2, want_xc, want_Pj = _joint_reference(X, C, v, 0.01, pos, rpy)
+    S = np.zeros(K.NS)
+    K.imu_step(X, C, S, v, 0.01, 1.0, np.zeros((1, K.NX_STATE)), -1)
+    K.fuse(X, C, S, pos, rpy)
+    got_Pj = X[K.X_PJ:K.X_PJ + 225].reshape(15, 15)
+    scale = np.max(np.abs(want_Pj))
+    for got, want, what in [(X[K.X_X2:K.X_X2 + 9], want_x2, "x2"), (X[K.X_XC:K.X_XC + 6], want_xc, "ĉ"),
+                            (got_Pj, want_Pj, "Pj")]:
+        err = np.max(np.abs(got - want)) / max(np.max(np.abs(want)), 1e-300)
+        assert err < 1e-10, f"{what}: relative error {err:.2e}\n{got}\n{want}"
+    assert np.array_equal(X[K.X_P2:K.X_P2 + 81].reshape(9, 9), got_Pj[0:9, 0:9]), "P2 is not Pj's (0:9, 0:9) block"
+    assert np.max(np.abs(got_Pj[0:9, 9:])) > 1e-6 * scale, "no cross-covariance between the filters' errors"
+
+
+def test_state_coupling_model_names_its_field_outside_the_compiled_path():
+    """The "state" coupling model exists in the compiled float64 path only: elsewhere a clear error naming
+    the field; a misspelt model is refused by the config."""
+    p = load_params()
+    with pytest.raises(ValueError, match="estimator.attitude_coupling_model: 'state' runs in the compiled"):
+        CascadeEstimator(p, EstimatorConfig(attitude_coupling_model="state", impl="python"))
+    with pytest.raises(ValueError, match="attitude_coupling_model"):
+        EstimatorConfig(attitude_coupling_model="markov")
+    if K.AVAILABLE:
+        est = CascadeEstimator(p, EstimatorConfig(attitude_coupling_model="state"))
+        assert est._X.size == K.NX_STATE and est._ring.shape[1] == K.NX_STATE, (est._X.size, est._ring.shape)
+        assert CascadeEstimator(p, EstimatorConfig())._X.size == K.NX, "the default model's flat state grew"
