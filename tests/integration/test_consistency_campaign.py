@@ -73,6 +73,23 @@ def test_mis_tuned_filters_fail_anees_and_anis_clearly(hover_tunings, scale):
             assert not t["passed"] and t["fraction"] <= 0.2, f"× 4 {f}: {t['fraction']:.3f} of lags inside"
 
 
+def test_state_coupling_model_passes_all_six_tests_in_hover():
+    """``estimator.attitude_coupling_model = "state"`` (EKF2 estimates EKF1's error with EKF1's own error
+    dynamics instead of the white-noise stand-in): the same 16 seeds × 10 s of hover, nominal tuning, pass
+    ANEES, ANIS and whiteness of both filters (the white stand-in's EKF2 innovations are negatively
+    correlated: ρ̄(1) ≈ −0.03 in x, y, docs/consistency.md; 16 × 10 s cannot resolve that, ±0.016 per lag:
+    the MuJoCo campaign under ``-m slow`` does). False-alarm level 1 % for the six together."""
+    sc = Scenario(name="hover", waypoints=((0.0, 0.0, 0.0, 0.0),), duration=10.0, estimator=True,
+                  plant="analytic", physics_dt=0.005).with_overrides({**MC, "estimator.attitude_coupling_model": "state"})
+    runs = []
+    for seed in range(16):
+        r = simulate(sc, seed=seed)
+        assert not r.metrics["crashed"], (seed, r.metrics["crash_reason"])
+        runs.append(run_series(r.series, 20, sc.control_dt))
+    res = analyze_point(runs, ConsistencyConfig(), keep_curves=False)
+    assert res["consistent"], f"state coupling model in hover: {_fractions(res)}"
+
+
 def test_consistency_campaign_writes_series_verdict_and_figures_and_resumes(tmp_path):
     """The campaign path: series per run (deterministic by seed: equal arrays from a second, resumed
     campaign's re-run of one run), consistency.json, one figure per point, the verdict in the report."""
@@ -124,21 +141,23 @@ def test_mujoco_path_mis_tuned_filters_fail_all_three_tests(mujoco_campaign):
 
 
 @pytest.mark.slow
-def test_mujoco_path_nominal_filters_pass_anis_and_ekf1_anees(mujoco_campaign):
-    """What the nominal filters pass on the path (docs/consistency.md has the rest: EKF2's ANEES leaves its
-    band while it turns, and the innovations are not white, see below). Margins: EKF1's ANEES 99.7 % inside
-    against 79 %; the ANIS 93.8 % (EKF1) and 94.9 % (EKF2) against 93.0 %, i.e. 1.2 and 3 binomial σ."""
+def test_mujoco_path_nominal_filters_pass_all_but_ekf1_whiteness(mujoco_campaign):
+    """What the nominal filters pass on the path with EKF1's error a state of EKF2 (the campaign's
+    ``attitude_coupling_model = "state"``; with the white stand-in EKF2's ANEES was 72.4 % inside against 74 %
+    and its whiteness 56.7 % against 85 %). Margins (docs/consistency.md): EKF1's ANEES 99.7 % inside against
+    79 %, EKF2's 90.9 % against 81 %; the ANIS 93.8 % (EKF1) and 95.4 % (EKF2) against 93 %; EKF2's whiteness
+    95.0 % of the lags against 85 %."""
     res = mujoco_campaign["estimator.vision_noise_scale=1"]
-    for f, k in (("ekf1", "anees"), ("ekf1", "anis"), ("ekf2", "anis")):
+    for f, k in (("ekf1", "anees"), ("ekf1", "anis"), ("ekf2", "anees"), ("ekf2", "anis"), ("ekf2", "whiteness")):
         t = res["tests"][f][k]
         assert t["passed"], f"nominal {f} {k}: {t['fraction']:.3f} inside < {t['needed']:.3f}; {_fractions(res)}"
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="EKF2's white-noise stand-in for EKF1's correlated attitude error "
-                   "(estimator.attitude_coupling) gives it too high a horizontal gain: its x, y innovations are "
-                   "negatively correlated at lags 1-15 (docs/consistency.md); strict, so a fix shows here")
-def test_mujoco_path_nominal_ekf2_innovations_are_white(mujoco_campaign):
-    t = mujoco_campaign["estimator.vision_noise_scale=1"]["tests"]["ekf2"]["whiteness"]
-    assert t["passed"], f"nominal EKF2 innovations: {t['fraction']:.3f} of lags inside < {t['needed']:.3f}, " \
+@pytest.mark.xfail(strict=True, reason="EKF1's pooled innovation autocorrelations: 11 of 60 (component, lag) "
+                   "pairs outside ±0.0083 on the path (81.7 % against 85 %), no pattern across lags; not explained "
+                   "yet (docs/consistency.md); strict, so a fix shows here")
+def test_mujoco_path_nominal_ekf1_innovations_are_white(mujoco_campaign):
+    t = mujoco_campaign["estimator.vision_noise_scale=1"]["tests"]["ekf1"]["whiteness"]
+    assert t["passed"], f"nominal EKF1 innovations: {t['fraction']:.3f} of lags inside < {t['needed']:.3f}, " \
                         f"ρ̄(1) = {t['rho_lag1']}"
