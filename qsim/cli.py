@@ -74,6 +74,9 @@ def _cmd_bench(args) -> int:
         raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
     if args.no_startup and args.startup_only:
         raise ValueError("--no-startup: expected at most one of --no-startup and --startup-only, got both")
+    from qsim.jitcache import announce_compiles
+
+    announce_compiles()  # a cold cache compiles in the warm-up runs, never inside a timed one: say so
     res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign,
                     startup=not args.no_startup, loops=not args.startup_only)
     print(format_bench(res))
