@@ -27,6 +27,7 @@ from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
+from qsim.schema import result_schema
 
 __all__ = ["simulate", "Result", "Recorder", "SERIES", "CRASH_CONTACT_SPEED"]
 
@@ -87,6 +88,7 @@ class Result:
     series: dict[str, np.ndarray]
     metrics: dict
     events: list[tuple[float, str]] = field(default_factory=list)
+    schema: dict = field(default_factory=dict)  # name -> qsim.schema.SeriesSpec (unit, frame, description, columns)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.series[key]
@@ -199,6 +201,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     if sc.estimator and sc.estimator_name != "cascade":
         extra.update(PLUGIN_ESTIMATOR_SERIES)
     B, S, cols = _alloc(n, extra)
+    schema = result_schema(cols, extra)
     links = make_links(sc.links, seed, sc.physics_dt)
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
@@ -236,6 +239,8 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
     chunk = n + 1
     if recorder is not None:
+        if hasattr(recorder, "set_schema"):
+            recorder.set_schema(schema)
         recorder.begin(sc, S, plant_params)
         chunk = max(1, int(recorder.chunk_rows))
     wall0 = clock()
@@ -365,7 +370,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         blocks["total"] = wall / periods * 1e6
         blocks["other"] = blocks["total"] - sum(v for key, v in blocks.items() if key != "total")
         metrics["profile_us"] = blocks
-    result = Result(sc, int(seed), series, metrics, events)
+    result = Result(sc, int(seed), series, metrics, events, schema)
     if recorder is not None:
         if m > flushed:
             recorder.flush(flushed, m, events)

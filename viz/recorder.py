@@ -216,6 +216,11 @@ class RerunRecorder:
         self._vision = VisionDropoutEvents()
 
     # -- Recorder protocol -------------------------------------------------------------------------
+    def set_schema(self, schema: dict) -> None:
+        """The run's declared series (``qsim.schema``), given before :meth:`begin`: the series a plugin declares are
+        logged under ``timeseries/plugins/NAME`` with their names and units."""
+        self.schema = schema
+
     def begin(self, scenario, series: dict[str, np.ndarray], params) -> None:
         self.S = series
         self.scenario = scenario
@@ -322,8 +327,9 @@ class RerunRecorder:
     def _plan(self) -> None:
         """Per-entity Arrow fields (entity path, archetype, component, type), made once per run."""
         p = self.root
-        self._gather = L.Gather(L.SCALARS)
-        self._scalar_fields = [_field(p + s.path, *_SCALARS) for s in L.SCALARS]
+        scalars = L.SCALARS + plugin_scalars(getattr(self, "schema", None), self.S)
+        self._gather = L.Gather(scalars)
+        self._scalar_fields = [_field(p + s.path, *_SCALARS) for s in scalars]
         self._pose_fields = (_field(p + L.QUADROTOR, *_TRANSLATION), _field(p + L.QUADROTOR, *_QUATERNION))
         self._trail_plan = [(path, name, _field(p + path, *_STRIPS)) for path, name in L.TRAILS.items()]
 
@@ -620,3 +626,22 @@ class Session:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def plugin_scalars(schema, S) -> tuple:
+    """Entities for the declared series that are not the loop's own (``qsim.schema``; block != "loop"):
+    ``timeseries/plugins/NAME`` with one line per column, named with the declared unit and frame (the series lines' names)."""
+    if not schema:
+        return ()
+    palette = (L.COLORS["x"], L.COLORS["y"], L.COLORS["z"], L.COLORS["rotor4"])
+    out = []
+    for name, spec in schema.items():
+        if spec.block == "loop" or name not in S:
+            continue
+        w = int(spec.width)
+        unit = ", ".join(u for u in (spec.unit, spec.frame) if u)
+        tag = f" [{unit}]" if unit else ""
+        names = tuple(f"{name}[{i}]{tag}" for i in range(w)) if w > 1 else (f"{name}{tag}",)
+        colors = tuple(palette[i % len(palette)] for i in range(w))
+        out.append(L.scalar(f"timeseries/plugins/{name}", name, range(w), names, colors, unit))
+    return tuple(out)

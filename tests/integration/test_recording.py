@@ -440,3 +440,20 @@ def test_bench_record_reports_ratio_and_size():
                                                                   "plant_real_time_factor": 1,
                                                                   "plant_overhead_ratio": 1,
                                                                   "target_ratio_max": 3}, "record": res})
+
+
+def test_a_controllers_declared_diagnostics_are_recorded_with_their_unit(tmp_path):
+    """The SE(3) controller declares se3_attitude_error (3, "-", K_H): it is in Result.schema with its columns and
+    unit, and the recording has timeseries/plugins/se3_attitude_error equal to the series, with no viz/ change."""
+    sc = load_scenario("point").with_overrides({"duration": 1.0, "controller": "se3"}, variants=())
+    path = tmp_path / "se3.rrd"
+    with Session(ViewOptions(record=str(path)), name="test") as session:
+        res = simulate(sc, recorder=session.recorder(chunk_rows=40))
+    spec = res.schema["se3_attitude_error"]
+    assert (spec.width, spec.frame, spec.block) == (3, "K_H", "plugin"), spec
+    assert res.schema["position"].unit == "m" and res.schema["position"].block == "loop", res.schema["position"]
+    e = read_rrd(path)["/timeseries/plugins/se3_attitude_error"]
+    got = scalars(e)
+    want = res.series["se3_attitude_error"]
+    assert got.shape == want.shape and np.array_equal(got, want), (got.shape, want.shape)
+    assert e["static"]["SeriesLines:names"][0] == "se3_attitude_error[0] [-, K_H]", e["static"]
