@@ -103,7 +103,8 @@ def test_qsim_apis_named_in_the_pages_exist():
             names.update(re.findall(r"\b((?:qsim|viz)(?:\.[A-Za-z_][A-Za-z0-9_]*)+)", code))
     everything = "".join(_text(p) for p in PAGES)
     names = {n for n in names if not PLACEHOLDER.search(n) and not n.endswith((".py", ".toml", ".md", ".xml"))
-             and f'entry-points."{n}"' not in everything}  # an entry-point group is a name, not a module
+             and f'entry-points."{n}"' not in everything
+             and f"entry-point group `{n}`" not in everything}  # an entry-point group is a name, not a module
     assert {"qsim.Scenario", "qsim.simulate", "qsim.campaign"} <= names, sorted(names)
     missing = []
     for n in sorted(names):
