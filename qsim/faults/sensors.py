@@ -33,18 +33,27 @@ def install_sensor_faults(suite, faults, seed: int, events: list) -> None:
         slot = slots[names.index("imu")]
         f = faults.imu
         inner = slot[0]
+        T = 1.0 / imu.rate_hz
         state = {"stepped": not (any(f.gyro_bias_step) or any(f.accel_bias_step))}
         gr, ar = f.gyro_range_radps, f.accel_range_mps2
         saturate = math.isfinite(gr) or math.isfinite(ar)
 
-        def imu_measure(s, t, rng, inner=inner, imu=imu, f=f, state=state):
-            if not state["stepped"] and t >= f.time_s - 1e-9:
-                state["stepped"] = True
-                imu._b[0:3] += f.gyro_bias_step
-                imu._b[3:6] += f.accel_bias_step
-                events.append((t, f"fault: IMU bias step gyro {tuple(f.gyro_bias_step)} rad/s, "
-                                  f"accelerometer {tuple(f.accel_bias_step)} m/s²"))
+        def step_biases(t_first: float) -> None:
+            """The step enters the biases now, so the next sample carries it, and so does the truth the loop
+            records for that sample's row (it reads the biases before the sensors sample)."""
+            state["stepped"] = True
+            imu._b[0:3] += f.gyro_bias_step
+            imu._b[3:6] += f.accel_bias_step
+            events.append((t_first, f"fault: IMU bias step gyro {tuple(f.gyro_bias_step)} rad/s, "
+                                    f"accelerometer {tuple(f.accel_bias_step)} m/s²"))
+
+        if not state["stepped"] and f.time_s <= 1e-12:
+            step_biases(0.0)
+
+        def imu_measure(s, t, rng, inner=inner, f=f, state=state):
             m = inner(s, t, rng)
+            if not state["stepped"] and t + T >= f.time_s - 1e-9:
+                step_biases(t + T)
             if m is None or not saturate or t < f.time_s - 1e-9:
                 return m
             v = m.values

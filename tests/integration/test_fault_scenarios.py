@@ -97,3 +97,18 @@ def test_fault_scenario_full_length(name):
         assert ms["out"]["fault_outcome"] == "crashed" and ms["loss 1%"]["fault_outcome"] != "crashed", ms
     if name == "outliers":
         assert ms["20%+gate"]["est_position_rms_m"] < 0.5 * ms["20%"]["est_position_rms_m"], ms
+
+
+def test_imu_bias_step_enters_the_recorded_truth_at_the_onset_row():
+    """The true-bias series (what the NEES is computed against) carries the step from the row at the onset on
+    and not before: against the clean run on the same seed (the same bias-walk draws) the difference is the
+    step exactly."""
+    sc = load_scenario("path").with_overrides({"duration": 3.0})
+    step = (0.3, -0.1, 0.05)
+    clean = simulate(sc, seed=4)
+    faulty = simulate(sc.with_overrides({"faults.imu.accel_bias_step": list(step), "faults.imu.time_s": 1.5}), seed=4)
+    t = clean["t"]
+    d = faulty["accel_bias"] - clean["accel_bias"]
+    assert np.all(d[t < 1.5 - 1e-9] == 0.0), np.abs(d[t < 1.5 - 1e-9]).max()
+    assert np.allclose(d[t >= 1.5 - 1e-9], step, atol=1e-12, rtol=0), d[t >= 1.5 - 1e-9][:2]
+    assert any(abs(tt - 1.5) < 1e-9 and "IMU bias step" in text for tt, text in faulty.events), faulty.events
