@@ -173,7 +173,7 @@ class VisionDropoutEvents:
 def _level(text: str) -> str:
     if text.startswith("crash") or text.startswith("run aborted"):
         return "ERROR"
-    if "interrupted" in text or "dropout" in text or "saturat" in text:
+    if "interrupted" in text or "dropout" in text or "saturat" in text or text.startswith(("fault:", "battery:")):
         return "WARN"
     return "INFO"
 

@@ -221,3 +221,10 @@ def test_rotor_imbalance_vibration_is_m_e_omega_squared(rotor):
     assert abs(r["peak_hz"] - 70.316) <= r["bin_hz"], r
     rows = __import__("qsim.crosscheck", fromlist=["CHECKS"]).CHECKS["rotor_imbalance"](QuadParams(), 1e-3)
     assert all(row.passed for row in rows), rows
+
+
+def test_fault_events_are_warnings_in_the_recording():
+    from viz.recorder import _level
+
+    assert _level("fault: motor 2 out (0 V)") == "WARN" and _level("battery: pack voltage 17.20 V below") == "WARN"
+    assert _level("waypoint 1 reached") == "INFO"
