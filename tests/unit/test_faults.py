@@ -228,3 +228,19 @@ def test_fault_events_are_warnings_in_the_recording():
 
     assert _level("fault: motor 2 out (0 V)") == "WARN" and _level("battery: pack voltage 17.20 V below") == "WARN"
     assert _level("waypoint 1 reached") == "INFO"
+
+
+def test_payload_on_the_analytic_plant_changes_its_mass_only():
+    """Analytic plant, +0.28 kg at 0: at hover speed and level, (10) gives z̈ = m g/(m + Δm) − g = −1.635 m/s²;
+    an offset is refused (it needs MuJoCo)."""
+    p = QuadParams()
+    fp = FaultyPlant(make_plant("analytic", p, 1e-3), parse_faults({"payload": {"mass_kg": 0.28}}), [], 1e-3)
+    fp.reset()
+    fp.step((p.hover_voltage,) * 4, 0.001)
+    zdd = float(fp._p._f(fp._p.x, fp._p._u)[5])
+    v = float(fp._p.x[5])
+    want = (p.vehicle.m * p.vehicle.g - p.vehicle.Kt[2] * v) / 1.68 - p.vehicle.g
+    assert zdd == pytest.approx(want, rel=1e-6) and want == pytest.approx(-1.635, rel=1e-3), (zdd, want)
+    with pytest.raises(ValueError, match="faults.payload.offset_m"):
+        FaultyPlant(make_plant("analytic", p, 1e-3), parse_faults({"payload": {"mass_kg": 0.1, "offset_m": [0.01, 0, 0]}}),
+                    [], 1e-3)
