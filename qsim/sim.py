@@ -335,10 +335,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     except KeyboardInterrupt:
         crash = (k * Ts, "interrupted")
     except BaseException:
+        if faults is not None and faults.plant_faults:
+            plant.restore()
         if recorder is not None:
             recorder.end(None)
         raise
     wall = time.perf_counter() - wall0
+    if faults is not None and faults.plant_faults:  # the nominal vehicle again, for whoever reuses the plant
+        plant.restore()
     # the rows after the last block check: complete ones (all before a crash row or an interrupt)
     done_rows = min(k, n) if crash is not None else n
     if done_rows > checked:

@@ -66,6 +66,14 @@ class FaultyPlant:
         self.pack_steps = self.pack_limited = 0  # plant steps; those where a command exceeded the pack voltage
         self._u_hover = plant.params.hover_voltage
         self._motor = None  # (index, kind, factor, voltage) once active
+        # what a payload or an imbalance changes, to put back by restore(): a plant may be reused by the next
+        # run (campaign workers cache plants), which must find the nominal vehicle
+        self._params0 = plant.params
+        self._inertial0 = None
+        if self._mujoco:
+            m = plant.model
+            self._inertial0 = (m.body_mass.copy(), m.body_ipos.copy(), m.body_inertia.copy(), m.body_iquat.copy())
+        self._changed = False
         self.reset()
 
     # -- delegation ------------------------------------------------------------------------------------
@@ -83,7 +91,21 @@ class FaultyPlant:
     def hold(self, u_volts) -> None:
         self._p.hold(self._apply(u_volts, 0.0, commit=False))
 
+    def restore(self) -> None:
+        """Put back the nominal mass properties (MuJoCo model, analytic parameters) a payload or an imbalance
+        changed; the dynamic state is kept. :func:`qsim.sim.simulate` calls it when the run ends."""
+        if not self._changed:
+            return
+        p = self._p
+        if self._mujoco:
+            m = p.model
+            m.body_mass[:], m.body_ipos[:], m.body_inertia[:], m.body_iquat[:] = self._inertial0
+            self._set_const()
+        p.params = self._params0
+        self._changed = False
+
     def reset(self, *args, **kw) -> None:
+        self.restore()
         self._p.reset(*args, **kw)
         self._n = 0
         self._pending = sorted(((int(round(t / self.h)), name) for t, name in self.faults.onsets()
@@ -156,8 +178,10 @@ class FaultyPlant:
                 self._motor = (i, "loss", m.factor, 0.0)
                 text = f"motor {m.motor} loss of effectiveness: k_u × {m.factor:g}"
         elif name == "payload":
+            self._changed = True
             text = self._payload(f.payload)
         elif name == "imbalance":
+            self._changed = True
             text = self._imbalance(f.imbalance)
         elif name == "battery":
             b = f.battery

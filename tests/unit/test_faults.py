@@ -244,3 +244,20 @@ def test_payload_on_the_analytic_plant_changes_its_mass_only():
     with pytest.raises(ValueError, match="faults.payload.offset_m"):
         FaultyPlant(make_plant("analytic", p, 1e-3), parse_faults({"payload": {"mass_kg": 0.1, "offset_m": [0.01, 0, 0]}}),
                     [], 1e-3)
+
+
+@pytest.mark.parametrize("fault", [{"faults.payload.mass_kg": 0.1, "faults.payload.offset_m": [0.02, 0.0, 0.0]},
+                                   {"faults.imbalance.offset_m": 5e-4}])
+def test_a_reused_plant_is_nominal_again_after_a_fault_run(fault):
+    """Campaign workers reuse a plant across runs: after a payload or imbalance run, the same plant flies a
+    fault-free run bit-identically to a fresh plant (the model's mass properties are put back)."""
+    from qsim.sim import simulate
+
+    sc = HOVER.with_overrides({"duration": 1.0, "waypoints": [[0.3, 0.0, 0.2, 0.0]]})
+    plant = make_plant("mujoco", sc.plant_params(), 1e-3)
+    simulate(sc.with_overrides({**fault, **({"faults.payload.time_s": 0.5} if "faults.payload.mass_kg" in fault else {})}),
+             plant=plant)
+    again = simulate(sc, plant=plant)
+    fresh = simulate(sc)
+    for k in ("position", "rpy", "rotor_speeds", "u_volts"):
+        assert np.array_equal(again[k], fresh[k]), k
