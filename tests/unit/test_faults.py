@@ -221,3 +221,43 @@ def test_rotor_imbalance_vibration_is_m_e_omega_squared(rotor):
     assert abs(r["peak_hz"] - 70.316) <= r["bin_hz"], r
     rows = __import__("qsim.crosscheck", fromlist=["CHECKS"]).CHECKS["rotor_imbalance"](QuadParams(), 1e-3)
     assert all(row.passed for row in rows), rows
+
+
+def test_fault_events_are_warnings_in_the_recording():
+    from viz.recorder import _level
+
+    assert _level("fault: motor 2 out (0 V)") == "WARN" and _level("battery: pack voltage 17.20 V below") == "WARN"
+    assert _level("waypoint 1 reached") == "INFO"
+
+
+def test_payload_on_the_analytic_plant_changes_its_mass_only():
+    """Analytic plant, +0.28 kg at 0: at hover speed and level, (10) gives z̈ = m g/(m + Δm) − g = −1.635 m/s²;
+    an offset is refused (it needs MuJoCo)."""
+    p = QuadParams()
+    fp = FaultyPlant(make_plant("analytic", p, 1e-3), parse_faults({"payload": {"mass_kg": 0.28}}), [], 1e-3)
+    fp.reset()
+    fp.step((p.hover_voltage,) * 4, 0.001)
+    zdd = float(fp._p._f(fp._p.x, fp._p._u)[5])
+    v = float(fp._p.x[5])
+    want = (p.vehicle.m * p.vehicle.g - p.vehicle.Kt[2] * v) / 1.68 - p.vehicle.g
+    assert zdd == pytest.approx(want, rel=1e-6) and want == pytest.approx(-1.635, rel=1e-3), (zdd, want)
+    with pytest.raises(ValueError, match="faults.payload.offset_m"):
+        FaultyPlant(make_plant("analytic", p, 1e-3), parse_faults({"payload": {"mass_kg": 0.1, "offset_m": [0.01, 0, 0]}}),
+                    [], 1e-3)
+
+
+@pytest.mark.parametrize("fault", [{"faults.payload.mass_kg": 0.1, "faults.payload.offset_m": [0.02, 0.0, 0.0]},
+                                   {"faults.imbalance.offset_m": 5e-4}])
+def test_a_reused_plant_is_nominal_again_after_a_fault_run(fault):
+    """Campaign workers reuse a plant across runs: after a payload or imbalance run, the same plant flies a
+    fault-free run bit-identically to a fresh plant (the model's mass properties are put back)."""
+    from qsim.sim import simulate
+
+    sc = HOVER.with_overrides({"duration": 1.0, "waypoints": [[0.3, 0.0, 0.2, 0.0]]})
+    plant = make_plant("mujoco", sc.plant_params(), 1e-3)
+    simulate(sc.with_overrides({**fault, **({"faults.payload.time_s": 0.5} if "faults.payload.mass_kg" in fault else {})}),
+             plant=plant)
+    again = simulate(sc, plant=plant)
+    fresh = simulate(sc)
+    for k in ("position", "rpy", "rotor_speeds", "u_volts"):
+        assert np.array_equal(again[k], fresh[k]), k
