@@ -1,17 +1,21 @@
 """The MuJoCo control callback ``mjcb_control`` as a cached numba ``cfunc`` (see ``qsim.plant._kernels``).
 
-Import this module only through ``_kernels._build_callback``, which first registers the address of the
-callback's table (``_kernels._REGISTRY``) under the external symbol the code below reads. Nothing here
-depends on the process (no addresses are baked in), so numba's on-disk cache serves every later process.
+On import it registers the address of the callback's table (``_kernels._REGISTRY``) under the external
+symbol the code below reads, then compiles or loads the callback. Nothing in the machine code depends on
+the process (no addresses are baked in), so numba's on-disk cache serves every later process.
 """
 
 from __future__ import annotations
 
+import llvmlite.binding as ll
 from llvmlite import ir
 from numba import carray, cfunc, types
 from numba.extending import intrinsic
 
-from qsim.plant._kernels import _ROWS, _SYMBOL, forces
+from qsim.plant._kernels import _REGISTRY, _ROWS, _SYMBOL, forces
+
+# this process's table, under the name the compiled code reads (before the cfunc below is compiled or loaded)
+ll.add_symbol(_SYMBOL, int(_REGISTRY.ctypes.data))
 
 _F64P, _I64P = types.CPointer(types.float64), types.CPointer(types.int64)
 

@@ -124,11 +124,8 @@ def _build_callback():
     The callback must not bake this process's registry address into its machine code (a cached copy would
     point at another process's memory). It reads the registry through an external symbol instead: the code
     declares ``qsim_mjcb_control_registry`` and the JIT linker resolves it, in each process, to the address
-    registered here with ``llvmlite.binding.add_symbol`` before the code is compiled or loaded."""
-    import llvmlite.binding as ll
-
-    ll.add_symbol(_SYMBOL, int(_REGISTRY.ctypes.data))
-    from qsim.plant import _callback
+    registered with ``llvmlite.binding.add_symbol`` (in ``_callback``) before the code is compiled or loaded."""
+    from qsim.plant import _callback  # registers the symbol, then compiles or loads the cfunc
 
     return _callback.control.ctypes
 
