@@ -18,13 +18,13 @@ def _fly(name, **ov):
     return simulate(sc).metrics
 
 
-@pytest.mark.parametrize("name, duration, max_err", [
-    ("point", 30.0, 0.02),  # backstepping full: 4 mm
-    pytest.param("path", 60.0, 0.15, marks=pytest.mark.slow),  # backstepping full: 68 mm
-    pytest.param("spiral", 150.0, 0.15, marks=pytest.mark.slow),  # backstepping full: 62 mm
+@pytest.mark.parametrize("name, duration, max_err", [  # on the true state; within 3× of backstepping full's
+    ("point", 30.0, 0.015),  # backstepping full: 4.0 mm (SE(3) measured 5.9)
+    pytest.param("path", 60.0, 0.025, marks=pytest.mark.slow),  # 8.3 mm (12.2)
+    pytest.param("spiral", 150.0, 0.015, marks=pytest.mark.slow),  # 3.4 mm (4.9)
 ])
 def test_se3_flies_the_paper_flights_on_mujoco(name, duration, max_err):
-    m = _fly(name, controller="se3", duration=duration)
+    m = _fly(name, controller="se3", duration=duration, estimator=False)
     assert not m["crashed"] and m["waypoints_reached"] == m["waypoints_total"], m
     assert m["position_max_m"] < max_err and m["final_position_error_m"] < 0.02, (
         name, m["position_max_m"], m["final_position_error_m"])
@@ -42,7 +42,7 @@ def test_se3_flies_point_on_the_estimator():
 def test_example_pd_controller_flies_through_the_cli(name, duration, max_err, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)  # examples.pd is found from the checkout (the working directory)
     out = tmp_path / "s.json"
-    rc = main(["run", name, "--controller", "examples.pd:PDController", "--duration", str(duration),
+    rc = main(["run", name, "--controller", "examples.pd:PDController", "--estimator", "off", "--duration", str(duration),
                "--summary", str(out), "--quiet"])
     m = next(iter(json.loads(out.read_text())["metrics"].values()))
     assert rc == 0, (rc, m)
