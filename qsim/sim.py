@@ -237,7 +237,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                         full_command=sc.is_backstepping)
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
-    terminated = _Termination(check, clock_tol, contact)
+    terminated = _termination(check, clock_tol, contact)
     chunk = n + 1
     if recorder is not None:
         if hasattr(recorder, "set_schema"):
@@ -369,32 +369,30 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     return result
 
 
-class _Termination:
-    """The run's termination predicates on the state at a control sample, built once per run: the first that
-    holds ends the run as a crash ``(t, reason)``; None while none does. In order: a non-finite state, a tilt
-    beyond 90°, MuJoCo having reset the simulation (its clock fell behind the loop's by more than ``clock_tol``),
-    ground contact faster than :data:`CRASH_CONTACT_SPEED` (``contact``: the plant's contact speed, or None).
-    (Rows with a non-finite reference, command or estimate, and MuJoCo warnings, are :class:`_BlockCheck`'s.)"""
+def _termination(check: "_BlockCheck", clock_tol: float, contact):
+    """The run's termination predicates on the state at a control sample, built once per run:
+    ``terminated(s, truth, t)`` is the crash ``(t, reason)`` of the first that holds, None while none does. In
+    order: a non-finite state, a tilt beyond 90°, MuJoCo having reset the simulation (its clock fell behind the
+    loop's by more than ``clock_tol``), ground contact faster than :data:`CRASH_CONTACT_SPEED` (``contact``: the
+    plant's contact speed, or None). (Rows with a non-finite reference, command or estimate, and MuJoCo warnings,
+    are :class:`_BlockCheck`'s.) A closure: a plain function call per sample."""
+    cos, isfinite = math.cos, math.isfinite
 
-    __slots__ = ("check", "clock_tol", "contact")
-
-    def __init__(self, check: "_BlockCheck", clock_tol: float, contact) -> None:
-        self.check, self.clock_tol, self.contact = check, clock_tol, contact
-
-    def __call__(self, s, truth, t: float):
-        cos_tilt = math.cos(truth[6]) * math.cos(truth[7])
-        if not math.isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
+    def terminated(s, truth, t: float):
+        cos_tilt = cos(truth[6]) * cos(truth[7])
+        if not isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
             return (t, "state is not finite (NaN or inf)")
         if cos_tilt < 0.0:  # tilt beyond 90°
             return (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
-        if s.t < t - self.clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
-            return self.check.reset(t, s.t)
-        contact = self.contact
+        if s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
+            return check.reset(t, s.t)
         if contact is not None:
             speed = contact()
             if speed is not None and speed > CRASH_CONTACT_SPEED:
                 return (t, f"ground contact at {speed:.2f} m/s")
         return None
+
+    return terminated
 
 
 def _warning_counters(plant):
