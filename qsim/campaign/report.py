@@ -237,7 +237,7 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
                 color = f"C{gi % 10}"
                 label = ", ".join(f"{key_axis(k)[0].split(' [')[0]} = {v}" for k, v in gkey) or None
                 # side by side when several series share the x positions (dots and bars stay apart)
-                shift = (gi - (ng - 1) / 2) * 0.012 * span * (1 if numeric else 10)
+                shift = (gi - (ng - 1) / 2) * (0.012 * span if numeric else 0.1)
                 px = [pos(p.values[0][1]) + shift for p in pts]
                 order = np.argsort(px)
                 xs = np.array(px)[order]
@@ -254,7 +254,7 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
                 for p, x0 in zip(pts, px):
                     ys = [v * scale for v in (_scalar(r.get(m)) for r in ok if r.get("point") == p.index)
                           if v is not None]
-                    jit = 0.006 * span * (1 if numeric else 10)  # spread the dots beside their mean marker
+                    jit = 0.004 * span if numeric else 0.03  # spread the dots beside their mean marker
                     ax.scatter(x0 + np.linspace(-jit, jit, len(ys)) if len(ys) > 1 else [x0] * len(ys), ys, s=14,
                                color=color, alpha=0.45, lw=0, zorder=3)
                 std = np.array([np.nan if r["std"] is None else r["std"] for r in rs]) * scale
