@@ -48,12 +48,16 @@ def _add_param_args(p: argparse.ArgumentParser) -> None:
 def _cmd_crosscheck(args) -> int:
     from qsim.crosscheck import CHECKS, format_table, rows_to_json, run_crosscheck
 
+    from qsim.outputs import check_file_target
+
+    if args.json:
+        check_file_target("--json", args.json)
     params = _params_from_args(args)
     for name in args.only or []:
         if name not in CHECKS:
             raise ValueError(f"--only: expected one of {', '.join(CHECKS)}, got {name!r}")
-    if args.dt <= 0:
-        raise ValueError(f"--dt: expected a positive physics step in s, got {args.dt}")
+    if not 1e-6 <= args.dt <= 0.1:  # also NaN and inf
+        raise ValueError(f"--dt: expected a physics step in [1e-06, 0.1] s, got {args.dt}")
     rows = run_crosscheck(params, args.dt, args.only, args.model)
     print(f"qsim crosscheck: parameter set '{params.name}', physics step {args.dt * 1e3:g} ms")
     print(format_table(rows))
@@ -70,8 +74,14 @@ def _cmd_crosscheck(args) -> int:
 def _cmd_bench(args) -> int:
     from qsim.bench import format_bench, run_bench
 
-    if args.seconds <= 0:
-        raise ValueError(f"--seconds: expected a positive duration in s, got {args.seconds}")
+    from qsim.outputs import check_file_target
+
+    if not 0.01 <= args.seconds <= 3600:  # also NaN and inf; below one control period nothing is timed
+        raise ValueError(f"--seconds: expected a duration in [0.01, 3600] s, got {args.seconds}")
+    if not 1 <= args.repeats <= 1000:
+        raise ValueError(f"--repeats: expected an integer in [1, 1000], got {args.repeats}")
+    if args.json:
+        check_file_target("--json", args.json)
     res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign)
     print(format_bench(res))
     if args.json:
@@ -90,8 +100,12 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_view(args) -> int:
+    from qsim.outputs import check_file_target
     from viz import view
 
+    for flag, target in (("--screenshot", args.screenshot), ("--json", args.json)):
+        if target:
+            check_file_target(flag, target)
     if args.screenshot is None:
         for flag, given in (("--wait", args.wait is not None), ("--size", args.size is not None),
                             ("--json", args.json is not None)):

@@ -53,20 +53,21 @@ _NONNEG = "non-negative"
 _ANY = "finite"
 
 
-def _f(default: Any, unit: str, check: str, doc: str):
-    return field(default=default, metadata={"unit": unit, "check": check, "doc": doc})
+def _f(default: Any, unit: str, check: str, doc: str, bound: float | None = None):
+    """A parameter field; ``bound``: the sane limit of |value| (physically absurd beyond it, rejected)."""
+    return field(default=default, metadata={"unit": unit, "check": check, "doc": doc, "bound": bound})
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """Rigid-body parameters of the whole vehicle, rotors included (Table 2)."""
 
-    m: float = _f(1.4, "kg", _POSITIVE, "total mass, rotors included (Table 2)")
-    g: float = _f(9.81, "m/s^2", _POSITIVE, "gravitational acceleration; gravity acts along −z_E")
-    l: float = _f(0.23, "m", _POSITIVE, "arm length, CoG to rotor axis (Table 2)")
-    Ix: float = _f(1.32e-2, "kg m^2", _POSITIVE, "principal inertia about x_B at the CoG (Table 2)")
-    Iy: float = _f(1.32e-2, "kg m^2", _POSITIVE, "principal inertia about y_B at the CoG (Table 2)")
-    Iz: float = _f(2.33e-2, "kg m^2", _POSITIVE, "principal inertia about z_B at the CoG (Table 2)")
+    m: float = _f(1.4, "kg", _POSITIVE, "total mass, rotors included (Table 2); at most 1000 kg", 1e3)
+    g: float = _f(9.81, "m/s^2", _POSITIVE, "gravitational acceleration; gravity acts along −z_E; at most 100 m/s²", 100.0)
+    l: float = _f(0.23, "m", _POSITIVE, "arm length, CoG to rotor axis (Table 2); at most 10 m", 10.0)
+    Ix: float = _f(1.32e-2, "kg m^2", _POSITIVE, "principal inertia about x_B at the CoG (Table 2); at most 1000 kg m²", 1e3)
+    Iy: float = _f(1.32e-2, "kg m^2", _POSITIVE, "principal inertia about y_B at the CoG (Table 2); at most 1000 kg m²", 1e3)
+    Iz: float = _f(2.33e-2, "kg m^2", _POSITIVE, "principal inertia about z_B at the CoG (Table 2); at most 1000 kg m²", 1e3)
     Kt: tuple[float, float, float] = _f(
         (0.1, 0.1, 0.15), "N s/m", _NONNEG, "translational friction K_t, F_a = −K_t v_B (Table 2)"
     )
@@ -86,8 +87,8 @@ class RotorParams:
     k_omega1: float = _f(3.02, "1/s", _NONNEG, "motor back-EMF term k_Ω,1 of eq. (14) (Table 2)")
     k_omega2: float = _f(0.005, "1/rad", _NONNEG, "motor load term k_Ω,2 of eq. (14) (Table 2)")
     k_u: float = _f(139.44, "rad/(s^2 V)", _POSITIVE, "motor input gain k_u of eq. (14) (Table 2, unit per E29)")
-    u_min: float = _f(0.0, "V", _ANY, "lowest motor voltage the driver delivers (EQUATIONS.md §0.5)")
-    u_max: float = _f(24.0, "V", _ANY, "highest motor voltage the driver delivers (EQUATIONS.md §0.5)")
+    u_min: float = _f(0.0, "V", _ANY, "lowest motor voltage the driver delivers (EQUATIONS.md §0.5); within ±1000 V", 1e3)
+    u_max: float = _f(24.0, "V", _ANY, "highest motor voltage the driver delivers (EQUATIONS.md §0.5); within ±1000 V", 1e3)
     mass: float = _f(
         0.03, "kg", _POSITIVE,
         "mass of one spinning rotor body in the MJCF (not in Table 2; part of m, used only to split m and I)",
@@ -168,6 +169,12 @@ def load_params(
     overrides (so it follows an overridden I_r or k_Ω,2) unless ``rotor.d`` itself is overridden.
     """
     merged: dict[str, dict[str, Any]] = {}
+    if not isinstance(base, str):
+        raise ValueError(f"params: expected one of {', '.join(PARAMETER_SETS)}, got {base!r}")
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise ValueError(f"params overrides: expected a table (dict) such as {{'vehicle.m': 1.5}}, got {overrides!r}")
+    if toml_file is not None and not isinstance(toml_file, (str, Path)):
+        raise ValueError(f"parameter file: expected a path to a TOML file, got {toml_file!r}")
     if toml_file is not None:
         path = Path(toml_file)
         if not path.is_file():
@@ -266,6 +273,10 @@ def _validate(p: QuadParams) -> None:
                     raise ValueError(f"{label}: expected a positive value in {unit}, got {v!r}")
                 if check == _NONNEG and not v >= 0:
                     raise ValueError(f"{label}: expected a non-negative value in {unit}, got {v!r}")
+                bound = f.metadata.get("bound")
+                if bound is not None and abs(v) > bound:
+                    raise ValueError(f"{label}: expected a value within ±{bound:g} {unit} (physically absurd beyond), "
+                                     f"got {v!r}")
     v, r = p.vehicle, p.rotor
     if not r.u_max > r.u_min:
         raise ValueError(f"rotor.u_max: expected a value above rotor.u_min = {r.u_min} V, got {r.u_max!r}")

@@ -16,7 +16,7 @@ from typing import Any
 from qsim.scenario import Scenario
 
 __all__ = ["SCENARIO_DIR", "list_scenarios", "load_scenario", "add_run_args", "scenario_from_args",
-           "view_from_args", "run_scenario", "run_exit_code", "main_for", "SUMMARY_FIELDS"]
+           "view_from_args", "run_scenario", "run_exit_code", "check_before_flying", "main_for", "SUMMARY_FIELDS"]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -210,6 +210,7 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     from qsim.sim import simulate
 
     runs = [(label, sc.with_overrides(dict(ov), variants=())) for label, ov in sc.variants] or [(sc.name, sc)]
+    check_before_flying(runs, summary, view)
     results, events, done = {}, {}, {}
     runs_by_config: dict[str, Any] = {}
     session = None
@@ -285,6 +286,25 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     if session is not None and session.server is not None:
         _serve_until_interrupted(session, quiet)
     return out
+
+
+def check_before_flying(runs, summary: str | None, view) -> None:
+    """The output targets can be written and the series of every run (kept until the summary) fit in memory:
+    raise ``ValueError`` before anything runs."""
+    from qsim.outputs import check_dir_target, check_file_target, check_series_memory
+
+    if summary:
+        check_file_target("--summary", summary)
+    if view is not None and getattr(view, "record", None):
+        check_file_target("--record", view.record)
+    if view is not None and getattr(view, "plots", None):
+        check_dir_target("--plots", view.plots)
+    need = per_s = 0.0
+    for _, variant in runs:
+        b, p = variant.series_bytes()
+        k = 2 if variant.precision == "float32" else 1  # and its float64 twin
+        need, per_s = need + k * b, per_s + k * p
+    check_series_memory(need, per_s, "this run" if len(runs) == 1 else f"these {len(runs)} runs")
 
 
 def run_exit_code(sc: Scenario, out: dict) -> int:

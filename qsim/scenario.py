@@ -21,9 +21,34 @@ VARIANT_KEYS = ("controller", "plant", "params")
 _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links"}
 
 
+# Sane bounds (physically absurd values are rejected before anything runs; the README's reliability page
+# lists them): coordinates and waypoints [m], yaw [rad], initial roll/pitch [rad], speeds, rates, periods [s].
+MAX_COORDINATE_M = 1e5        # |x|, |y|, |z| of waypoints and the start position: 100 km
+MAX_YAW_RAD = 1e3             # |Ψ| of waypoints and the start (continuous yaw: about 160 turns)
+MAX_TILT_RAD = math.pi        # |Φ|, |Θ| of the start attitude
+MAX_SPEED_MPS = 100.0         # ‖initial_velocity‖
+MAX_RATE_RADPS = 100.0        # ‖initial_body_rates‖
+MAX_FILTER_POLE = 1e3         # p_W [rad/s]
+MAX_PHYSICS_DT = 0.1          # physics step [s]
+MIN_PHYSICS_DT = 1e-6
+MAX_CONTROL_DT = 1.0          # control period [s]
+MAX_NOISE_SCALE = 1e3
+
+
+def _is_real(v) -> bool:
+    """A real number: int, float or a numpy integer/float scalar, not a bool."""
+    import numbers
+
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and type(v).__name__ not in ("bool_", "bool")
+
+
 def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
+    if isinstance(value, (str, bytes, Mapping)):
+        raise ValueError(f"{name}: expected {n} numbers, got {value!r}")
     try:
         vals = tuple(float(v) for v in value)
+        if not all(_is_real(v) for v in value):
+            raise TypeError
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected {n} numbers, got {value!r}") from None
     if len(vals) != n:
@@ -31,6 +56,14 @@ def _finite_tuple(name: str, value, n: int) -> tuple[float, ...]:
     if not all(math.isfinite(v) for v in vals):
         raise ValueError(f"{name}: expected finite numbers, got {value!r}")
     return vals
+
+
+def _pose_bounds(name: str, vals: tuple[float, ...], yaw_index: int | None) -> None:
+    for i, v in enumerate(vals[:3]):
+        if abs(v) > MAX_COORDINATE_M:
+            raise ValueError(f"{name}[{i}]: expected a coordinate within ±{MAX_COORDINATE_M:g} m, got {v!r}")
+    if yaw_index is not None and abs(vals[yaw_index]) > MAX_YAW_RAD:
+        raise ValueError(f"{name}[{yaw_index}]: expected a yaw within ±{MAX_YAW_RAD:g} rad, got {vals[yaw_index]!r}")
 
 
 @dataclass(frozen=True)
@@ -119,20 +152,57 @@ class Scenario:
     sweep_to_failure: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("name", "description"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"{name}: expected a string, got {getattr(self, name)!r}")
         wps = self.waypoints
-        if not isinstance(wps, (list, tuple)) or len(wps) == 0:
+        if isinstance(wps, (str, bytes, Mapping)) or not hasattr(wps, "__len__") or len(wps) == 0:
             raise ValueError(f"waypoints: expected at least one (x, y, z, psi) waypoint, got {wps!r}")
         object.__setattr__(self, "waypoints", tuple(_finite_tuple(f"waypoints[{i}]", w, 4) for i, w in enumerate(wps)))
+        for i, w in enumerate(self.waypoints):
+            _pose_bounds(f"waypoints[{i}]", w, 3)
         for name in ("initial_position", "initial_rpy", "initial_velocity", "initial_body_rates"):
             object.__setattr__(self, name, _finite_tuple(name, getattr(self, name), 3))
+        _pose_bounds("initial_position", self.initial_position, None)
+        r, p, y = self.initial_rpy
+        if abs(r) > MAX_TILT_RAD or abs(p) > MAX_TILT_RAD:
+            raise ValueError(f"initial_rpy: expected roll and pitch within ±π rad, got {self.initial_rpy!r}")
+        if abs(y) > MAX_YAW_RAD:
+            raise ValueError(f"initial_rpy[2]: expected a yaw within ±{MAX_YAW_RAD:g} rad, got {y!r}")
+        for name, cap, unit in (("initial_velocity", MAX_SPEED_MPS, "m/s"), ("initial_body_rates", MAX_RATE_RADPS, "rad/s")):
+            norm = math.sqrt(sum(v * v for v in getattr(self, name)))
+            if norm > cap:
+                raise ValueError(f"{name}: expected a norm of at most {cap:g} {unit}, got {getattr(self, name)!r} "
+                                 f"(norm {norm:.3g} {unit})")
         for name, lo in (("duration", 0.0), ("physics_dt", 0.0), ("control_dt", 0.0), ("filter_pole", 0.0),
                          ("dzeta0", 0.0), ("dpsi0", 0.0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > lo:
+            if not _is_real(v) or not math.isfinite(v) or not v > lo:
                 raise ValueError(f"{name}: expected a positive number, got {v!r}")
             object.__setattr__(self, name, float(v))
-        if not 0.0 < self.tilt_limit_deg < 90.0:
-            raise ValueError(f"tilt_limit_deg: expected a value in (0, 90), got {self.tilt_limit_deg!r}")
+        for name, lo, hi, unit in (("physics_dt", MIN_PHYSICS_DT, MAX_PHYSICS_DT, "s"),
+                                   ("control_dt", MIN_PHYSICS_DT, MAX_CONTROL_DT, "s"),
+                                   ("filter_pole", 0.0, MAX_FILTER_POLE, "rad/s")):
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ValueError(f"{name}: expected a value in ({lo:g}, {hi:g}] {unit}, got {v!r}")
+        tl = self.tilt_limit_deg
+        if not _is_real(tl) or not 0.0 < tl < 90.0:
+            raise ValueError(f"tilt_limit_deg: expected a value in (0, 90), got {tl!r}")
+        object.__setattr__(self, "tilt_limit_deg", float(tl))
+        for name in ("plant", "controller", "params", "precision"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"{name}: expected a string, got {getattr(self, name)!r}")
+        for name in ("param_overrides", "controller_param_overrides", "estimator_settings"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise ValueError(f"{name}: expected a table (dict) of keys and values, got {getattr(self, name)!r}")
+        if isinstance(self.summary_metrics, (str, bytes)) or not all(isinstance(m, str) for m in self.summary_metrics):
+            raise ValueError(f"summary_metrics: expected a list of metric names, got {self.summary_metrics!r}")
+        if isinstance(self.variants, (str, bytes, Mapping)) or not all(
+                isinstance(v, (list, tuple)) and len(v) == 2 and isinstance(v[0], str) and isinstance(v[1], Mapping)
+                for v in self.variants):
+            raise ValueError(f"variants: expected a list of (label, overrides table) pairs, got {self.variants!r}")
+        object.__setattr__(self, "variants", tuple((label, dict(ov)) for label, ov in self.variants))
         if self.plant not in ("mujoco", "analytic"):
             raise ValueError(f"plant: expected 'mujoco' or 'analytic', got {self.plant!r}")
         if self.controller not in ("full", "simplified"):
@@ -144,6 +214,8 @@ class Scenario:
             raise ValueError(
                 f"control_dt: expected a whole multiple of physics_dt = {self.physics_dt} s, got {self.control_dt}"
             )
+        if self.duration < self.control_dt * (1 - 1e-9):
+            raise ValueError(f"duration: expected at least one control period ({self.control_dt} s), got {self.duration}")
         if abs(self.duration / self.control_dt - round(self.duration / self.control_dt)) > 1e-6:
             raise ValueError(f"duration: expected a whole number of control periods ({self.control_dt} s), "
                              f"got {self.duration}")
@@ -158,7 +230,7 @@ class Scenario:
             v = getattr(self, name)
             if v is None:  # follows control_dt (see loop_periods)
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if not _is_real(v) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a positive number of s, got {v!r}")
             r = v / self.control_dt
             if abs(r - round(r)) > 1e-9 or round(r) < 1:
@@ -167,7 +239,7 @@ class Scenario:
             object.__setattr__(self, name, float(v))
         acq = self.acquisition_dt
         if acq is not None:
-            if isinstance(acq, bool) or not isinstance(acq, (int, float)) or not 0 < acq <= self.control_dt:
+            if not _is_real(acq) or not 0 < acq <= self.control_dt:
                 raise ValueError(f"acquisition_dt: expected a number in (0, control_dt = {self.control_dt}] s, got {acq!r}")
             r1, r2 = self.control_dt / acq, acq / self.physics_dt
             if abs(r1 - round(r1)) > 1e-9 or abs(r2 - round(r2)) > 1e-9:
@@ -175,7 +247,7 @@ class Scenario:
                                  f"multiple of physics_dt = {self.physics_dt} s, got {acq}")
             object.__setattr__(self, "acquisition_dt", float(acq))
         cd = self.control_delay_s
-        if isinstance(cd, bool) or not isinstance(cd, (int, float)) or not 0.0 <= cd < self.control_dt:
+        if not _is_real(cd) or not 0.0 <= cd < self.control_dt:
             raise ValueError(f"control_delay_s: expected a number in [0, control_dt = {self.control_dt}) s, got {cd!r}")
         r = cd / self.physics_dt
         if abs(r - round(r)) > 1e-9:
@@ -185,8 +257,9 @@ class Scenario:
             raise ValueError(f"links: expected a table of per-path links, got {self.links!r}")
         object.__setattr__(self, "links", {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()})
         tf = self.tracking_fail_m
-        if isinstance(tf, bool) or not isinstance(tf, (int, float)) or not tf > 0:
+        if not _is_real(tf) or not math.isfinite(tf) or not tf > 0:
             raise ValueError(f"tracking_fail_m: expected a positive number of m, got {tf!r}")
+        object.__setattr__(self, "tracking_fail_m", float(tf))
         object.__setattr__(self, "summary_metrics", tuple(self.summary_metrics))
         if self.precision not in ("float64", "float32"):
             raise ValueError(f"precision: expected 'float64' or 'float32', got {self.precision!r}")
@@ -195,8 +268,8 @@ class Scenario:
         if not isinstance(self.estimator, bool):
             raise ValueError(f"estimator: expected true or false (on/off), got {self.estimator!r}")
         ns = self.noise_scale
-        if isinstance(ns, bool) or not isinstance(ns, (int, float)) or not math.isfinite(ns) or ns < 0:
-            raise ValueError(f"noise_scale: expected a non-negative number, got {ns!r}")
+        if not _is_real(ns) or not math.isfinite(ns) or not 0 <= ns <= MAX_NOISE_SCALE:
+            raise ValueError(f"noise_scale: expected a non-negative number up to {MAX_NOISE_SCALE:g}, got {ns!r}")
         object.__setattr__(self, "noise_scale", float(ns))
         if not isinstance(self.sensors, Mapping) or not all(isinstance(v, Mapping) for v in self.sensors.values()):
             raise ValueError(f"sensors: expected a table of per-sensor tables, got {self.sensors!r}")
@@ -205,11 +278,34 @@ class Scenario:
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
-        self.sensor_configs()
+        self._check_latencies(self.sensor_configs(), self.link_configs())
         self.estimator_config()
-        self.link_configs()
         for label, ov in self.variants:
             self.with_overrides(dict(ov), variants=())
+
+    def series_bytes(self) -> tuple[float, float]:
+        """(bytes, bytes per simulated second) of the series :func:`qsim.simulate` keeps for this run."""
+        from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
+
+        width = ROW_COLUMNS + (EST_ROW_COLUMNS if self.estimator else 0)
+        per_s = 8.0 * width / self.control_dt
+        return per_s * self.duration, per_s
+
+    def check_memory(self, runs: int = 1, available: int | None = None) -> None:
+        """Raise ``ValueError`` (with the size estimate) when ``runs`` such runs' series do not fit in memory."""
+        from qsim.outputs import check_series_memory
+
+        need, per_s = self.series_bytes()
+        check_series_memory(need * runs, per_s, "this run" if runs == 1 else f"{runs} runs", available)
+
+    def _check_latencies(self, sensors: dict, links: dict) -> None:
+        """A sample that arrives after the run ends is a mistake, not a result."""
+        for kind, cfgs in (("sensors", sensors), ("links", links)):
+            for name, c in cfgs.items():
+                lat = getattr(c, "latency_s", 0.0)
+                if getattr(c, "enabled", True) and lat >= self.duration:
+                    raise ValueError(f"{kind}.{name}.latency_s: expected less than the run's duration "
+                                     f"({self.duration:g} s), got {lat!r}")
 
     # ----------------------------------------------------------------------------------------------
     def model_path(self):
@@ -264,6 +360,8 @@ class Scenario:
     def with_overrides(self, overrides: Mapping[str, Any], **direct) -> "Scenario":
         """Copy with keys replaced. Keys: any field name, ``params.GROUP.FIELD`` (plant and
         controller), ``controller_params.GROUP.FIELD`` (controller only)."""
+        if not isinstance(overrides, Mapping):
+            raise ValueError(f"overrides: expected a table (dict) of scenario keys, got {overrides!r}")
         kw: dict[str, Any] = dict(direct)
         plant_ov = dict(self.param_overrides)
         ctrl_ov = dict(self.controller_param_overrides)
@@ -329,7 +427,7 @@ def _coerce_field(key: str, value: Any, like: Any) -> Any:
             raise ValueError(f"{key}: expected true or false, got {value!r}")
         return value
     if isinstance(like, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not _is_real(value):
             raise ValueError(f"{key}: expected a number, got {value!r}")
         return float(value)
     if isinstance(like, str):
@@ -337,7 +435,7 @@ def _coerce_field(key: str, value: Any, like: Any) -> Any:
             raise ValueError(f"{key}: expected a string, got {value!r}")
         return value
     if isinstance(like, tuple):
-        if not isinstance(value, (list, tuple)):
+        if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__"):
             raise ValueError(f"{key}: expected a list, got {value!r}")
         return tuple(value)
     return value

@@ -130,6 +130,15 @@ CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
+def _check_layout() -> None:
+    from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
+
+    assert COLUMNS["nees_ekf2"][1] == ROW_COLUMNS and EST_ROW_COLUMNS == 120  # qsim.outputs' size estimates
+
+
+_check_layout()
+
+
 def _alloc(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     block = np.full((n, COLUMNS["nees_ekf2"][1]), np.nan)
     return block, {k: (block[:, c0] if c1 - c0 == 1 else block[:, c0:c1]) for k, (c0, c1) in COLUMNS.items()}
@@ -145,9 +154,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     receiving side), guidance, controller, recorder) and report µs per control period in
     ``metrics["profile_us"]`` (adds a few perf_counter calls per period).
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a qsim.Scenario, got {type(scenario).__name__} {scenario!r:.80}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    if recorder is not None and not all(hasattr(recorder, a) for a in ("begin", "flush", "end", "chunk_rows")):
+        raise TypeError(f"recorder: expected a qsim.sim.Recorder (begin, flush, end, chunk_rows), got {recorder!r:.80}")
     sc = scenario
+    sc.check_memory()
     plant_params = sc.plant_params()
     ctrl_params = sc.controller_params()
     if plant is None:

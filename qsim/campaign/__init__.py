@@ -96,8 +96,22 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
     from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
     from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
 
+    from qsim.outputs import check_dir_target, check_series_memory
+
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: expected a directory, got the file {str(out)!r}")
+    check_dir_target("--out", out)
+    if client is None:
+        cores = default_workers()
+        if workers is not None and workers > cores:
+            print(f"qsim sweep: --workers {workers} capped at the {cores} core(s) this process may use",
+                  file=sys.stderr)
+            workers = cores
+        # each local worker holds one run's series at a time
+        n_live = min(workers or cores, len(spec.runs))
+        need, per_s = max((p.scenario.series_bytes() for p in spec.points), key=lambda bp: bp[0])
+        check_series_memory(need * n_live, per_s, "the longest run" if n_live == 1 else
+                            f"{n_live} workers running the longest run", hint=" or fewer --workers")
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     done: dict[str, dict] = {}

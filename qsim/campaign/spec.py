@@ -53,6 +53,8 @@ __all__ = ["CampaignSpec", "Dimension", "Point", "Run", "load_spec", "parse_spec
 
 DEFAULT_METRICS = ("position_rms_m", "position_max_m", "yaw_rms_rad", "final_position_error_m", "crashed")
 DISTRIBUTIONS = ("values", "uniform", "normal", "choice")
+MAX_POINTS = 100_000  # points of one campaign (each is a validated scenario)
+MAX_RUNS = 1_000_000  # points × seeds
 _TOP_KEYS = ("name", "description", "scenario", "seeds", "root_seed", "seed_mode", "metrics", "overrides",
              "sweep", "bands")
 # keys a campaign controls itself; sweeping them would make no sense or break the run list
@@ -227,6 +229,8 @@ def _dimension(j: int, table: Any, root_seed: int) -> Dimension:
     if "count" not in table:
         raise ValueError(f"{where}.count: expected a positive integer number of draws for '{kind}', got none")
     count = _int(f"{where}.count", table["count"], 1)
+    if count > MAX_RUNS:
+        raise ValueError(f"{where}.count: expected at most {MAX_RUNS} draws, got {count}")
     rng = np.random.default_rng(np.random.SeedSequence([root_seed, 1, j]))
     if kind == "uniform":
         lo, hi = _numbers(f"{where}.uniform", spec, 2)
@@ -324,6 +328,11 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
             raise ValueError(f"sweep: key {d.key!r} is swept twice; expected each key once")
         seen.add(d.key)
 
+    n_points = math.prod(len(d.values) for d in dims)
+    if n_points > MAX_POINTS or n_points * seeds > MAX_RUNS:  # counted before any is built (that alone would hang)
+        shape = " × ".join(str(len(d.values)) for d in dims) or "1"
+        raise ValueError(f"sweep: {shape} = {n_points} point(s) × {seeds} seed(s) = {n_points * seeds} runs; expected "
+                         f"at most {MAX_POINTS} points and {MAX_RUNS} runs (split the campaign)")
     points = []
     for i, combo in enumerate(itertools.product(*(d.values for d in dims))):
         values = tuple((d.key, v) for d, v in zip(dims, combo))
