@@ -44,7 +44,9 @@ class CampaignResult:
 
     @property
     def exit_code(self) -> int:
-        return 130 if self.interrupted else (1 if self.failed else 0)
+        from qsim import interrupts
+
+        return interrupts.exit_code() if self.interrupted else (1 if self.failed else 0)
 
 
 def tasks_for(spec: CampaignSpec, runs: list[Run] | None = None):

@@ -55,7 +55,7 @@ def make_pool(workers: int):
     # forkserver/spawn, not fork: the parent may hold threads (tqdm, Dask) and a MuJoCo model
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
-                             initializer=init_worker)
+                             initializer=init_worker, initargs=(os.getpid(),))
     # the environment reaches a child only when it starts: start them all now, then restore ours
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
     for k, v in _WORKER_ENV.items():
@@ -83,6 +83,7 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
     own = pool is None
     ex = make_pool(workers) if own else pool
     futures = {}
+    finished = False
     try:
         futures = {ex.submit(run_task, t): t for t in tasks}
         for fut in as_completed(futures):
@@ -90,11 +91,21 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
                 yield fut.result()
             except Exception as exc:  # BrokenProcessPool: a worker died
                 yield _lost(futures[fut], exc)
+        finished = True
     finally:
         for fut in futures:
             fut.cancel()
         if own:
+            procs = list((getattr(ex, "_processes", None) or {}).values())
             ex.shutdown(wait=False, cancel_futures=True)
+            if not finished:  # stopped early (Ctrl-C, SIGTERM, an error): the runs in flight are not results
+                for p in procs:
+                    try:
+                        p.terminate()
+                    except (OSError, ValueError):
+                        pass
+                for p in procs:
+                    p.join(timeout=5)
 
 
 def connect_dask(address):

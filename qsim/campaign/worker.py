@@ -144,10 +144,40 @@ def run_task(task: Task) -> dict:
     return row
 
 
-def init_worker() -> None:
+def init_worker(parent_pid: int | None = None) -> None:
     """Process-pool initializer: Ctrl-C goes to the parent, which stops the campaign; a worker finishes
-    (or is stopped with) its run instead of reporting a truncated flight."""
+    (or is stopped with) its run instead of reporting a truncated flight. With ``parent_pid`` (the campaign's
+    process), the worker also exits as soon as that process is gone, however it ended (SIGKILL included), so
+    no worker outlives its campaign."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        threading.Thread(target=_watch_parent, args=(int(parent_pid),), name="qsim-parent-watch", daemon=True).start()
+
+
+def _parent_gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # exists (another user's process would mean the pid was reused: treat as gone)
+        return True
+    return False
+
+
+def _watch_parent(pid: int) -> None:
+    """Block until process ``pid`` ends (a pidfd turns readable; else poll once a second), then exit at once."""
+    import select
+
+    try:
+        fd = os.pidfd_open(pid)
+    except (AttributeError, OSError):
+        fd = None
+    if fd is not None:
+        select.select([fd], [], [])
+    else:
+        while not _parent_gone(pid):
+            time.sleep(1.0)
+    os._exit(1)
 
 
 def worker_info(_: object = None) -> dict:

@@ -198,3 +198,13 @@ def test_summary_written_by_a_run_is_json(tmp_path, capsys):
     assert cli.main(["run", "point", "--plant", "analytic", "--duration", "0.5", "--quiet", "--summary", str(out)]) == 0
     m = json.loads(out.read_text())["metrics"]["point"]
     assert m["crashed"] is False and math.isfinite(m["position_rms_m"]), m
+
+
+def test_workers_above_the_core_count_are_capped(tmp_path, capsys):
+    from qsim.campaign.backends import default_workers
+
+    spec = _spec(tmp_path, 'scenario = "point"\n[overrides]\nduration = 0.05\nplant = "analytic"\n')
+    code = cli.main(["sweep", spec, "--out", str(tmp_path / "o"), "--workers", "999", "--quiet", "--no-figures"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"--workers 999 capped at the {default_workers()} core(s)" in err, err
