@@ -80,9 +80,12 @@ def _cmd_bench(args) -> int:
         raise ValueError(f"--seconds: expected a duration in [0.01, 3600] s, got {args.seconds}")
     if not 1 <= args.repeats <= 1000:
         raise ValueError(f"--repeats: expected an integer in [1, 1000], got {args.repeats}")
+    if args.no_startup and args.startup_only:
+        raise ValueError("--no-startup: expected at most one of --no-startup and --startup-only, got both")
     if args.json:
         check_file_target("--json", args.json)
-    res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign)
+    res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign,
+                    startup=not args.no_startup, loops=not args.startup_only)
     print(format_bench(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
@@ -94,6 +97,10 @@ def _cmd_run(args) -> int:
     from qsim.runner import load_scenario, run_exit_code, run_scenario, scenario_from_args, view_from_args
 
     sc = scenario_from_args(load_scenario(args.scenario), args)
+    if not args.quiet:
+        from qsim.jitcache import announce_compiles
+
+        announce_compiles()
     out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet, view=view_from_args(args),
                        profile=args.profile)
     return run_exit_code(sc, out)
@@ -183,6 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also measure what a rerun recording (--record) adds to a run's wall time, and its file size")
     b.add_argument("--campaign", action="store_true",
                    help="add campaign throughput: runs/s with 1 and 2 workers, speed-up, per-run overhead")
+    b.add_argument("--no-startup", action="store_true",
+                   help="leave out the start-up figures (fresh processes for qsim list and qsim run point)")
+    b.add_argument("--startup-only", action="store_true",
+                   help="only the start-up figures (qsim list and qsim run point in fresh processes, warm cache)")
     b.set_defaults(func=_cmd_bench)
     return ap
 

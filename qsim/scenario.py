@@ -18,7 +18,10 @@ from qsim.params import PARAMETER_SETS, QuadParams, load_params
 __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
-_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links"}
+_NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
+                 "controller_settings", "faults"}
+# ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
+_CONTROLLER_SETTINGS = ("yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
 
 
 # Sane bounds (physically absurd values are rejected before anything runs; the README's reliability page
@@ -79,6 +82,11 @@ class Scenario:
             rotors start at the hover speed of the plant's parameters.
         plant: ``"mujoco"`` or ``"analytic"``.
         controller: ``"full"`` or ``"simplified"`` (eq. (38) vs (39)).
+        controller_settings: :class:`~qsim.control.ControllerConfig` options (keys
+            ``controller_settings.FIELD``): ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
+            ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
+            ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
+            ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
         params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
         param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
         controller_param_overrides: overrides of the controller's nominal model on top of the plant's.
@@ -112,6 +120,9 @@ class Scenario:
         summary_metrics: the metrics ``qsim run`` prints (all when empty; the JSON summary has all).
         variants: optional named runs of the same task, e.g. full vs simplified controller; each is a
             (label, overrides) pair and ``qsim run`` reports them side by side.
+        faults: faults injected at a time (keys ``faults.GROUP.FIELD``; groups motor, battery, payload,
+            imbalance, imu, vision, and ``faults.threshold_m``; see :mod:`qsim.faults` and docs/faults.md).
+            Empty = none (the bare plant and sensors, no per-step cost).
         sweep_to_failure: the variants go from mild to severe to find where the loop fails (``latency``):
             later variants failing is the result, so ``qsim run`` exits 1 only when the first one fails.
     """
@@ -126,6 +137,7 @@ class Scenario:
     initial_body_rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
     plant: str = "mujoco"
     controller: str = "full"
+    controller_settings: Mapping[str, Any] = field(default_factory=dict)
     params: str = "paper"
     param_overrides: Mapping[str, Any] = field(default_factory=dict)
     controller_param_overrides: Mapping[str, Any] = field(default_factory=dict)
@@ -150,6 +162,7 @@ class Scenario:
     summary_metrics: tuple[str, ...] = ()
     variants: tuple[tuple[str, Mapping[str, Any]], ...] = ()
     sweep_to_failure: bool = False
+    faults: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("name", "description"):
@@ -275,11 +288,19 @@ class Scenario:
             raise ValueError(f"sensors: expected a table of per-sensor tables, got {self.sensors!r}")
         object.__setattr__(self, "sensors", {k: dict(v) for k, v in self.sensors.items()})
         object.__setattr__(self, "estimator_settings", dict(self.estimator_settings))
+        if not isinstance(self.controller_settings, Mapping):
+            raise ValueError(f"controller_settings: expected a table of controller options, got {self.controller_settings!r}")
+        object.__setattr__(self, "controller_settings", dict(self.controller_settings))
+        self.controller_config()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
         self._check_latencies(self.sensor_configs(), self.link_configs())
         self.estimator_config()
+        if not isinstance(self.faults, Mapping):
+            raise ValueError(f"faults: expected a table of fault tables (motor, battery, ...), got {self.faults!r}")
+        object.__setattr__(self, "faults", {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()})
+        self.fault_config()
         for label, ov in self.variants:
             self.with_overrides(dict(ov), variants=())
 
@@ -352,10 +373,58 @@ class Scenario:
             check_acquisition(path, c, self.physics_dt)
         return out
 
+    def controller_config(self):
+        """The validated :class:`~qsim.control.ControllerConfig` of this scenario."""
+        from qsim.control import ControllerConfig, ControllerGains
+
+        kw, gains, yaw = {}, {}, None
+        for key, value in self.controller_settings.items():
+            if key == "yaw_gains":
+                yaw = _finite_tuple("controller_settings.yaw_gains", value, 2)
+            elif key.startswith("gains."):
+                gains[key[len("gains."):]] = value
+            elif key in _CONTROLLER_SETTINGS:
+                kw[key] = value
+            else:
+                raise ValueError(f"controller_settings: unknown key {key!r}, expected one of "
+                                 f"{', '.join(_CONTROLLER_SETTINGS)}, yaw_gains or gains.FIELD")
+        names = [f.name for f in fields(ControllerGains)]
+        for key in gains:
+            if key not in names:
+                raise ValueError(f"controller_settings: unknown gain {key!r}, expected one of {', '.join(names)}")
+        if yaw is not None:
+            if "A_eta1" in gains or "A_eta2" in gains:
+                raise ValueError("controller_settings.yaw_gains: expected either yaw_gains or gains.A_eta1/A_eta2, "
+                                 "got both")
+            g0 = ControllerGains()
+            gains["A_eta1"], gains["A_eta2"] = (*g0.A_eta1[:2], yaw[0]), (*g0.A_eta2[:2], yaw[1])
+        return ControllerConfig(variant=self.controller, Ts=self.control_dt,
+                                tilt_limit_rad=math.radians(self.tilt_limit_deg), precision=self.precision,
+                                gains=ControllerGains(**gains), **kw)
+
     def estimator_config(self):
         from qsim.estimation import EstimatorConfig
 
         return EstimatorConfig.from_mapping(self.estimator_settings)
+
+    def fault_config(self):
+        """The validated :class:`~qsim.faults.FaultConfig` of this scenario (checked against the plant)."""
+        from qsim.faults.config import parse_faults
+
+        fc = parse_faults(self.faults, self.physics_dt)
+        if fc.payload is not None:
+            p = self.plant_params()
+            left = p.vehicle.m - 4.0 * p.rotor.mass + fc.payload.mass_kg
+            if left <= 0.0:
+                raise ValueError(f"faults.payload.mass_kg: expected more than {-(p.vehicle.m - 4.0 * p.rotor.mass):g} kg "
+                                 f"(the frame's mass without rotors, dropped), got {fc.payload.mass_kg}")
+        if self.plant != "mujoco" and (fc.imbalance is not None or (fc.payload is not None and any(fc.payload.offset_m))):
+            which = "faults.imbalance" if fc.imbalance is not None else "faults.payload.offset_m"
+            raise ValueError(f"{which}: expected the MuJoCo plant (plant = \"mujoco\"), got plant = {self.plant!r}")
+        if fc.sensor_faults and not self.estimator:
+            raise ValueError(f"faults.{'imu' if fc.imu is not None else 'vision'}: sensor faults need the estimator on "
+                             f"(estimator = true)")
+        return fc
 
     def with_overrides(self, overrides: Mapping[str, Any], **direct) -> "Scenario":
         """Copy with keys replaced. Keys: any field name, ``params.GROUP.FIELD`` (plant and
@@ -368,9 +437,19 @@ class Scenario:
         names = {f.name for f in fields(self)}
         sensors = {k: dict(v) for k, v in self.sensors.items()}
         est = dict(self.estimator_settings)
+        ctl = dict(self.controller_settings)
         links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        faults = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
         for key, value in overrides.items():
-            if key.startswith("sensors."):
+            if key.startswith("faults."):
+                parts = key.split(".")
+                if len(parts) == 2 and parts[1] == "threshold_m":
+                    faults["threshold_m"] = value
+                elif len(parts) == 3 and all(parts):
+                    faults.setdefault(parts[1], {})[parts[2]] = value
+                else:
+                    raise ValueError(f"--set: expected faults.GROUP.FIELD or faults.threshold_m, got {key!r}")
+            elif key.startswith("sensors."):
                 parts = key.split(".")
                 if len(parts) != 3 or not all(parts):
                     raise ValueError(f"--set: expected sensors.SENSOR.FIELD, got {key!r}")
@@ -386,6 +465,8 @@ class Scenario:
                     links[parts[1]] = cur
                 else:
                     raise ValueError(f"--set: expected links.PATH or links.PATH.FIELD, got {key!r}")
+            elif key.startswith("controller_settings."):
+                ctl[key[len("controller_settings."):]] = value
             elif key.startswith("estimator."):
                 est[key[len("estimator."):]] = value
             elif key == "estimator" and isinstance(value, str):
@@ -401,11 +482,14 @@ class Scenario:
             else:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
-                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, sensors.SENSOR.FIELD, estimator.FIELD or links.PATH[.FIELD]"
+                    f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD, "
+                    f"links.PATH[.FIELD] or faults.GROUP.FIELD"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
+        kw["controller_settings"] = ctl
         kw["links"] = links
+        kw["faults"] = faults
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
         return dataclasses.replace(self, **kw)
@@ -417,7 +501,9 @@ class Scenario:
         d["variants"] = [[label, dict(ov)] for label, ov in self.variants]
         d["sensors"] = {k: dict(v) for k, v in self.sensors.items()}
         d["estimator_settings"] = dict(self.estimator_settings)
+        d["controller_settings"] = dict(self.controller_settings)
         d["links"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
+        d["faults"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
         return d
 
 

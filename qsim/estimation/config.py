@@ -33,6 +33,10 @@ class EstimatorConfig(ValidatedConfig):
     accel_bias_walk_std: float = cfg(2e-3, "m/s^3", "nonneg", "√σ_a,b: accelerometer bias drift rate assumed by EKF2")
     position_walk_std: float = cfg(2.5e-3, "m/s", "nonneg", "√σ_v: position process noise v_ζ,n of EKF2")
     vision_position_std: float = cfg(0.02, "m", "positive", "√R_z of EKF2 (σ_ξ, §3.3 recommended reading)")
+    vision_noise_scale: float = cfg(1.0, "", "positive",
+                                    "multiplies both vision stds above (R_z of both EKFs × its square): the "
+                                    "vision noise the filters assume, apart from the sensor's true noise "
+                                    "(sensors.vision.*, noise_scale); 0.25 = over-confident, 4 = under-confident")
     literal_table4_R: bool = cfg(False, "", "bool",
                                  "read R_ω,0, R_a,0 literally as 9e-6·σ (EQUATIONS.md §3.3; the filter then "
                                  "passes vision through)")
@@ -56,6 +60,10 @@ class EstimatorConfig(ValidatedConfig):
     replay_window_s: float = cfg(0.5, "s", "nonneg",
                                  "how far back a late vision sample is fused at its true time (IMU replay); "
                                  "older samples are rejected and counted")
+    vision_gate_prob: float = cfg(0.0, "", "nonneg",
+                                  "χ² innovation gate on the vision updates: a sample whose NIS (EKF1's or "
+                                  "EKF2's, 3 dof) exceeds the χ²₃ quantile of this probability is rejected and "
+                                  "counted (vision_gated); 0 = no gate (the paper's filters), e.g. 0.999")
     impl: str = cfg("fast", "", "choice", "'fast' (compiled numba kernels; the structured Python filters when "
                     "numba is missing or in float32), 'python' (the structured Python filters) or 'filterpy' "
                     "(ExtendedKalmanFilter subclasses, the reference); the same numbers to ~1e-12",
@@ -65,11 +73,11 @@ class EstimatorConfig(ValidatedConfig):
     @property
     def R_attitude(self) -> float:
         """R_z of EKF1 per axis [rad²]."""
-        v = self.vision_attitude_std**2
+        v = (self.vision_attitude_std * self.vision_noise_scale)**2
         return 9e-6 * v if self.literal_table4_R else v
 
     @property
     def R_position(self) -> float:
         """R_z of EKF2 per axis [m²]."""
-        v = self.vision_position_std**2
+        v = (self.vision_position_std * self.vision_noise_scale)**2
         return 9e-6 * v if self.literal_table4_R else v

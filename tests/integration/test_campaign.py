@@ -172,7 +172,8 @@ def test_cli_sweep_writes_table_summary_and_figures(tmp_path):
 
 
 def test_monte_carlo_without_sweep_gives_a_histogram(tmp_path):
-    spec = parse_spec({"scenario": "point", "seeds": 3, "overrides": {"duration": 1.0},
+    # on the estimator, so the seeds differ (identical runs get no figure: nothing to draw)
+    spec = parse_spec({"scenario": "point", "seeds": 3, "overrides": {"duration": 1.0, "estimator": True},
                        "metrics": ["position_rms_m"], "bands": {"position_rms_m": {"interval": [0.0, 1.0]}}})
     res = run_campaign(spec, tmp_path, workers=1, quiet=True)
     assert [p.name for p in res.figures] == ["fig_position_rms_m.png"], res.figures
@@ -211,7 +212,7 @@ def test_ctrl_c_keeps_what_finished_and_resume_completes(tmp_path, workers):
 @pytest.mark.parametrize("path", sorted(CAMPAIGNS.glob("*.toml")), ids=lambda p: p.stem)
 def test_shipped_specs_validate(path):
     expected_runs = {"montecarlo_path": 100, "noise_sweep": 30, "latency_sweep": 50, "full_vs_simplified": 2,
-                     "paper_vs_coherent": 2, "filter_pole_sweep": 12}
+                     "paper_vs_coherent": 2, "filter_pole_sweep": 12, "yaw_stability": 60}
     spec = load_spec(path)
     assert spec.name == path.stem
     assert len(spec.runs) == expected_runs[path.stem], len(spec.runs)
