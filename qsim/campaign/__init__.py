@@ -42,6 +42,7 @@ class CampaignResult:
     missing_metrics: list[str] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
     consistency: list[dict[str, Any]] = field(default_factory=list)  # per point (qsim.campaign.consistency)
+    damaged: int = 0                      # records of an earlier results.csv set aside as damaged (--resume)
 
     @property
     def exit_code(self) -> int:
@@ -98,7 +99,7 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
 def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> CampaignResult:
     from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
     from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
-    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
+    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows_for_resume, write_damaged, write_parquet
 
     from qsim.outputs import check_dir_target, check_series_memory
 
@@ -122,15 +123,22 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     done: dict[str, dict] = {}
+    damaged = 0
     if csv_path.exists():
         if not (resume or force):
             raise ValueError(f"--out: {str(csv_path)!r} already exists; expected --resume (keep finished runs) "
                              f"or --force (start over)")
         if resume:
             try:
-                old = read_rows(csv_path)
-            except (OSError, UnicodeDecodeError, ValueError) as exc:
+                old, bad = read_rows_for_resume(csv_path, spec.runs)
+            except OSError as exc:
                 raise ValueError(f"--resume: cannot read {str(csv_path)!r} ({exc})") from None
+            if bad:  # set aside (never reused) and run again
+                write_damaged(out / "results.damaged.csv", bad)
+                damaged = len(bad)
+                print(f"qsim sweep: --resume: {damaged} damaged record(s) of {csv_path} set aside in "
+                      f"{out / 'results.damaged.csv'} (first: line {bad[0][0]}, {bad[0][1]}); their runs run again",
+                      file=sys.stderr)
             ids = {r.run_id for r in spec.runs}
             done = {r["run_id"]: r for r in old if r.get("status") == "ok" and r.get("run_id") in ids}
             stale = [r for r in old if r.get("run_id") not in ids]
@@ -205,7 +213,7 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
         for v in verdicts:
             v.pop("curves", None)
     result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
-                            missing, figs, verdicts)
+                            missing, figs, verdicts, damaged)
     if not quiet:
         print(format_report(result, format_table(spec, summary)))
     return result
@@ -217,7 +225,9 @@ def format_report(res: CampaignResult, table: str) -> str:
     rate = f", {res.ran / res.wall_time_s:.2f} runs/s" if res.ran and res.wall_time_s > 0 else ""
     lines = [f"qsim sweep {spec.name}: {len(spec.points)} point(s) × {spec.seeds} seed(s) of '{spec.scenario_ref}' "
              f"= {len(spec.runs)} runs",
-             f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}; failed {res.failed}; "
+             f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}"
+             + (f" (damaged {res.damaged}, set aside in results.damaged.csv)" if res.damaged else "")
+             + f"; failed {res.failed}; "
              f"crashed flights {crashed}" + ("; INTERRUPTED" if res.interrupted else ""),
              table]
     if res.consistency:

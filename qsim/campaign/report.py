@@ -146,11 +146,16 @@ def write_summary_csv(summary: Sequence[dict], path: str | Path) -> None:
     for rec in summary:
         for k in rec:
             cols.setdefault(k, None)
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(list(cols))
-        for rec in summary:
-            w.writerow([encode(rec.get(c)) for c in cols])
+    import io
+
+    from qsim.campaign.store import write_atomic
+
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(list(cols))
+    for rec in summary:
+        w.writerow([encode(rec.get(c)) for c in cols])
+    write_atomic(path, buf.getvalue())  # a crash leaves the old summary or the new one, never a part
 
 
 def _is_number(v) -> bool:

@@ -15,7 +15,8 @@ import os
 from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["ResultsFile", "encode", "decode", "read_rows", "write_parquet", "FIXED_COLUMNS"]
+__all__ = ["ResultsFile", "encode", "decode", "read_rows", "read_rows_for_resume", "write_damaged", "write_parquet",
+           "FIXED_COLUMNS", "write_atomic"]
 
 FIXED_COLUMNS = ("index", "point", "replicate", "seed", "run_id", "status", "error", "traceback")
 
@@ -55,13 +56,163 @@ def decode(s: str) -> Any:
     return s
 
 
+# columns whose type is known whatever the file holds
+_INT_COLUMNS = ("index", "point", "replicate", "seed")
+_BOOL_COLUMNS = ("crashed", "tracking_failed")
+
+
+def _kind(v: Any) -> str:
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, (int, float)):
+        return "number"
+    return type(v).__name__
+
+
+def read_rows_for_resume(path: str | Path, runs) -> tuple[list[dict[str, Any]], list[tuple[int, str, str]]]:
+    """The trustworthy rows of a ``results.csv`` that may be damaged, and the damaged records.
+
+    ``runs``: the campaign's :class:`~qsim.campaign.spec.Run` objects. A record is damaged (and never reused)
+    when the file's header is not a results header (all records then), it is the last record and the file
+    does not end with a newline (a cut last line: the writer ends every row with one), it holds a NUL byte,
+    it has a different number of fields than the header, its run_id is unknown but its index names a run (a
+    cut ID), its index/point/replicate/seed do not match that run, its status is not ok/error, or a value does
+    not parse as its column's type (a number column holding text, a true/false column holding anything else).
+    Records of run IDs the campaign does not have (another spec) are returned as rows, for the caller to set
+    aside as unmatched. Returns (rows, [(line number, reason, raw text)])."""
+    import io
+
+    raw = Path(path).read_bytes()
+    text = raw.decode("utf-8", errors="replace")
+    physical = text.splitlines(keepends=True)
+    damaged: list[tuple[int, str, str]] = []
+    if not physical:
+        return [], []
+    header = next(csv.reader([physical[0].replace("\0", "")]), [])
+    if "\0" in physical[0] or len(set(header)) != len(header) or not set(FIXED_COLUMNS) <= set(header) \
+            or any(not h for h in header):
+        return [], [(i + 1, "the header is not a results.csv header", ln.rstrip("\r\n"))
+                    for i, ln in enumerate(physical)]
+    by_id = {r.run_id: r for r in runs}
+    by_index = {r.index: r for r in runs}
+    records = []
+    for i, ln in enumerate(physical[1:], start=2):
+        body = ln.rstrip("\r\n")
+        if not body:
+            continue
+        if not ln.endswith("\n"):
+            damaged.append((i, "cut: the last line has no line end", body))
+            continue
+        if "\0" in ln:
+            damaged.append((i, "NUL bytes", body.replace("\0", "\\0")))
+            continue
+        try:
+            cells = next(csv.reader(io.StringIO(body), strict=True))
+        except (csv.Error, StopIteration) as exc:
+            damaged.append((i, f"not CSV ({exc})", body))
+            continue
+        if len(cells) != len(header):
+            damaged.append((i, f"{len(cells)} fields, the header has {len(header)}", body))
+            continue
+        records.append((i, body, {k: decode(v) for k, v in zip(header, cells)}))
+    # the type of each column: the kind most of its values have (numbers, true/false, text)
+    kinds: dict[str, str] = {}
+    for c in header:
+        counts: dict[str, int] = {}
+        for _, _, r in records:
+            if r[c] is not None:
+                counts[_kind(r[c])] = counts.get(_kind(r[c]), 0) + 1
+        if counts:
+            kinds[c] = max(counts, key=counts.get)
+    for c in _INT_COLUMNS:
+        kinds[c] = "number"
+    for c in _BOOL_COLUMNS:
+        if c in header:
+            kinds[c] = "bool"
+    rows = []
+    for i, body, r in records:
+        why = None
+        rid = r.get("run_id")
+        run = by_id.get(rid) if isinstance(rid, str) else None
+        if r.get("status") not in ("ok", "error"):
+            why = f"status {r.get('status')!r} is not ok or error"
+        elif any(not isinstance(r.get(c), int) or isinstance(r.get(c), bool) for c in _INT_COLUMNS):
+            why = "index, point, replicate or seed is not an integer"
+        elif run is None:
+            if r["index"] in by_index and by_index[r["index"]].seed == r["seed"]:
+                why = f"run_id {rid!r} is not this run's ({by_index[r['index']].run_id})"
+        elif (r["index"], r["point"], r["replicate"], r["seed"]) != (run.index, run.point, run.replicate, run.seed):
+            why = "index, point, replicate or seed do not match the run ID"
+        if why is None and r["status"] == "ok":
+            for c, v in r.items():
+                if c in ("error", "traceback", "run_id", "status") or v is None:
+                    continue
+                k = _kind(v)
+                if c in kinds and k != kinds[c]:
+                    why = f"{c} = {v!r} does not parse as its column's type ({kinds[c]})"
+                    break
+            if why is None and any(r.get(c) is None for c in _BOOL_COLUMNS if c in header):
+                why = "an ok run without crashed/tracking_failed"
+        if why is None:
+            rows.append(r)
+        else:
+            damaged.append((i, why, body))
+    damaged.sort()
+    return rows, damaged
+
+
+def write_damaged(path: str | Path, damaged: list[tuple[int, str, str]]) -> None:
+    """The damaged records of a results.csv, set aside: line number, reason and the raw text (appended to
+    earlier ones)."""
+    p = Path(path)
+    new = not p.exists()
+    with open(p, "a", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        if new:
+            w.writerow(["line", "reason", "text"])
+        for i, why, body in damaged:
+            w.writerow([i, why, body])
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def read_rows(path: str | Path) -> list[dict[str, Any]]:
     with open(path, newline="", encoding="utf-8") as fh:
         return [{k: decode(v) for k, v in r.items()} for r in csv.DictReader(fh)]
 
 
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file, fsync and rename: a reader sees the old file or the
+    new one, never a part."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, p)
+    _fsync_dir(p.parent)
+
+
 class ResultsFile:
-    """Append rows to a CSV, flushing each; widen the header by rewriting when new columns appear."""
+    """Append rows to a CSV, flushing each; widen the header by rewriting when new columns appear.
+
+    Crash safety: a row is written whole with its line end and flushed, so a crash (SIGKILL, power) can only
+    cut the last line, which :func:`read_rows_for_resume` then recognises by its missing line end; rewrites
+    (wider header, the sorted final table) go to a temporary file, fsynced, then renamed over the old one."""
 
     def __init__(self, path: str | Path, columns: Iterable[str]):
         self.path = Path(path)
@@ -90,7 +241,10 @@ class ResultsFile:
             w.writerow(self.columns)
             for r in self.rows:
                 w.writerow([encode(r.get(c)) for c in self.columns])
+            fh.flush()
+            os.fsync(fh.fileno())  # the new file is on disk before it replaces the old one
         os.replace(tmp, self.path)
+        _fsync_dir(self.path.parent)
         self._fh = open(self.path, "a", newline="", encoding="utf-8")
         self._writer = csv.writer(self._fh)
 
@@ -103,7 +257,7 @@ class ResultsFile:
             self._fh.flush()
 
     def finish(self, key=lambda r: r["index"]) -> None:
-        """Rewrite sorted (the final file does not depend on the order of completion) and close."""
+        """Rewrite sorted (the final file does not depend on the order of completion), fsync and close."""
         self.rows.sort(key=key)
         self._rewrite()
         self.close()
