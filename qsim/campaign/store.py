@@ -75,8 +75,8 @@ def read_rows_for_resume(path: str | Path, runs) -> tuple[list[dict[str, Any]], 
     ``runs``: the campaign's :class:`~qsim.campaign.spec.Run` objects. A record is damaged (and never reused)
     when the file's header is not a results header (all records then), it is the last record and the file
     does not end with a newline (a cut last line: the writer ends every row with one), it holds a NUL byte,
-    it has a different number of fields than the header, its run_id is unknown but its index names a run (a
-    cut ID), its index/point/replicate/seed do not match that run, its status is not ok/error, or a value does
+    it has a different number of fields than the header, its run_id is not 16 hex digits (a cut ID), its
+    index/point/replicate/seed do not match its run, its status is not ok/error, or a value does
     not parse as its column's type (a number column holding text, a true/false column holding anything else).
     Records of run IDs the campaign does not have (another spec) are returned as rows, for the caller to set
     aside as unmatched. Returns (rows, [(line number, reason, raw text)])."""
@@ -138,9 +138,10 @@ def read_rows_for_resume(path: str | Path, runs) -> tuple[list[dict[str, Any]], 
             why = f"status {r.get('status')!r} is not ok or error"
         elif any(not isinstance(r.get(c), int) or isinstance(r.get(c), bool) for c in _INT_COLUMNS):
             why = "index, point, replicate or seed is not an integer"
+        elif not (isinstance(rid, str) and len(rid) == 16 and all(ch in "0123456789abcdef" for ch in rid)):
+            why = f"run_id {rid!r} is not a run ID (16 hex digits)"
         elif run is None:
-            if r["index"] in by_index and by_index[r["index"]].seed == r["seed"]:
-                why = f"run_id {rid!r} is not this run's ({by_index[r['index']].run_id})"
+            pass  # a well-formed ID of another configuration: the caller sets it aside as unmatched
         elif (r["index"], r["point"], r["replicate"], r["seed"]) != (run.index, run.point, run.replicate, run.seed):
             why = "index, point, replicate or seed do not match the run ID"
         if why is None and r["status"] == "ok":
