@@ -16,7 +16,7 @@ __all__ = ["check_file_target", "check_dir_target", "available_memory", "format_
 
 # float64 columns per control sample the loop keeps: qsim.sim's series block, plus the estimator's covariance
 # block (Σ of EKF1 and EKF2, v̂_H) when it flies (qsim.sim asserts these match its layout)
-ROW_COLUMNS = 100
+ROW_COLUMNS = 108
 EST_ROW_COLUMNS = 120
 
 

@@ -176,21 +176,27 @@ def test_api_type_errors_name_the_argument():
 
 
 def test_memory_estimate_is_the_series_size():
-    """The estimate is the loop's preallocated block (100 float64 columns per control sample, plus the
-    estimator's 120), and it refuses what does not fit."""
+    """The estimate is the loop's preallocated block (its float64 series columns per control sample, plus the
+    estimator's 120 covariance columns), and it refuses what does not fit."""
+    from qsim.outputs import format_bytes
+    from qsim.sim import SERIES
+
+    width = sum(SERIES.values())
     sc = Scenario(name="a", waypoints=[(0.0, 0.0, 1.0, 0.0)], duration=3600.0)
     need, per_s = sc.series_bytes()
-    assert per_s == 8 * 100 * 100 and need == per_s * 3600, (need, per_s)
+    assert per_s == 8 * width * 100 and need == per_s * 3600, (need, per_s, width)
     need_e, per_e = sc.with_overrides({"estimator": True}).series_bytes()
-    assert per_e == 8 * 220 * 100, per_e
+    assert per_e == 8 * (width + 120) * 100, per_e
     res = simulate(Scenario(name="a", waypoints=[(0.0, 0.0, 1.0, 0.0)], duration=1.0, plant="analytic"))
-    block = res["t"].base if res["t"].base is not None else res["t"]
+    block = res["t"]
     while block.base is not None:
         block = block.base
-    assert block.nbytes == 8 * 100 * 100, block.nbytes  # 1 s = 100 rows of 100 columns
-    with pytest.raises(ValueError, match=r"would need 275 MiB of series \(78.1 KiB per simulated second\) but 128 MiB"):
+    assert block.nbytes == 8 * width * 100, (block.nbytes, width)  # 1 s = 100 rows of the block
+    with pytest.raises(ValueError) as e:
         sc.check_memory(available=2**27)
-    sc.check_memory(available=2**29)  # fits
+    assert f"would need {format_bytes(need)} of series ({format_bytes(per_s)} per simulated second) but 128 MiB" \
+        in str(e.value), str(e.value)
+    sc.check_memory(available=2**30)  # fits
 
 
 def test_summary_written_by_a_run_is_json(tmp_path, capsys):
