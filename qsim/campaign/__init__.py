@@ -42,11 +42,8 @@ class CampaignResult:
     missing_metrics: list[str] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
     consistency: list[dict[str, Any]] = field(default_factory=list)  # per point (qsim.campaign.consistency)
-<<<<<<< HEAD
     damaged: int = 0                      # records of an earlier results.csv set aside as damaged (--resume)
-=======
     margins: dict[str, Any] | None = None  # qsim.campaign.margins (a [margins] table)
->>>>>>> main
 
     @property
     def exit_code(self) -> int:
@@ -225,11 +222,7 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
         if figures:
             figs.append(write_margin_figure(margins, out))
     result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
-<<<<<<< HEAD
-                            missing, figs, verdicts, damaged)
-=======
-                            missing, figs, verdicts, margins)
->>>>>>> main
+                            missing, figs, verdicts, damaged=damaged, margins=margins)
     if not quiet:
         print(format_report(result, format_table(spec, summary)))
     return result

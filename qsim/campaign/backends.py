@@ -98,18 +98,7 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
 
     own = pool is None
     ex = make_pool(workers) if own else pool
-<<<<<<< HEAD
-    futures = {}
-    finished = False
-    try:
-        futures = {ex.submit(run_task, t): t for t in tasks}
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except Exception as exc:  # BrokenProcessPool: a worker died
-                yield _lost(futures[fut], exc)
-        finished = True
-=======
+    completed = False
     pending = deque(tasks)
     inflight: dict = {}
     run_s = None  # the mean duration of a run, from the chunks done so far
@@ -138,14 +127,14 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
                     done_runs, done_s = done_runs + len(rows), done_s + seconds
                     run_s = done_s / done_runs
                 yield from rows
->>>>>>> main
+        completed = True
     finally:
         for fut in inflight:
             fut.cancel()
         if own:
             procs = list((getattr(ex, "_processes", None) or {}).values())
             ex.shutdown(wait=False, cancel_futures=True)
-            if not finished:  # stopped early (Ctrl-C, SIGTERM, an error): the runs in flight are not results
+            if not completed:  # stopped early (Ctrl-C, SIGTERM, an error): the runs in flight are not results
                 for p in procs:
                     try:
                         p.terminate()

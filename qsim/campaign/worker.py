@@ -151,9 +151,6 @@ def run_task(task: Task) -> dict:
     return row
 
 
-<<<<<<< HEAD
-def init_worker(parent_pid: int | None = None) -> None:
-=======
 def run_chunk(tasks: list[Task]) -> tuple[list[dict], float]:
     """Run tasks one after another (a pool's unit of work for short runs): their rows, stopping after an
     interrupted one, and the seconds they took."""
@@ -166,8 +163,7 @@ def run_chunk(tasks: list[Task]) -> tuple[list[dict], float]:
     return rows, time.perf_counter() - t0
 
 
-def init_worker() -> None:
->>>>>>> main
+def init_worker(parent_pid: int | None = None) -> None:
     """Process-pool initializer: Ctrl-C goes to the parent, which stops the campaign; a worker finishes
     (or is stopped with) its run instead of reporting a truncated flight. With ``parent_pid`` (the campaign's
     process), the worker also exits as soon as that process is gone, however it ended (SIGKILL included), so
