@@ -27,8 +27,6 @@ def announce_compiles(stream=None) -> None:
         return
     from numba.core import event
 
-    out = stream if stream is not None else sys.stderr
-
     class _Note(event.Listener):
         depth = 0
         t0 = 0.0
@@ -39,7 +37,8 @@ def announce_compiles(stream=None) -> None:
                 if _STATE["first"] is None:
                     _STATE["first"] = ev.data["dispatcher"].py_func.__qualname__
                     print("qsim: compiling kernels with numba (once per install or update, about 30 s on 2 "
-                          "cores; later runs load them from the cache)", file=out, flush=True)
+                          "cores; later runs load them from the cache)",
+                          file=stream if stream is not None else sys.stderr, flush=True)  # stderr now, not at install
             self.depth += 1
             _STATE["count"] += 1
 
