@@ -84,6 +84,9 @@ def _cmd_bench(args) -> int:
         raise ValueError("--no-startup: expected at most one of --no-startup and --startup-only, got both")
     if args.json:
         check_file_target("--json", args.json)
+    from qsim.jitcache import announce_compiles
+
+    announce_compiles()  # a cold cache compiles in the warm-up runs, never inside a timed one: say so
     res = run_bench(args.seconds, args.repeats, record=args.record, campaign=args.campaign,
                     startup=not args.no_startup, loops=not args.startup_only)
     print(format_bench(res))
