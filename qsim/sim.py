@@ -141,6 +141,15 @@ CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
+def _check_layout() -> None:
+    from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
+
+    assert sum(SERIES.values()) == ROW_COLUMNS and EST_ROW_COLUMNS == 120  # qsim.outputs' size estimates
+
+
+_check_layout()
+
+
 def _alloc(n: int, extra: dict | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
     """The run's block, its series (column views) and column ranges: :data:`COLUMNS` and then the ``extra``
     series a block declares (``{name: (width, ...)}``, e.g. a controller's diagnostics)."""
@@ -166,9 +175,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     receiving side), guidance, controller, recorder) and report µs per control period in
     ``metrics["profile_us"]`` (adds a few perf_counter calls per period).
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a qsim.Scenario, got {type(scenario).__name__} {scenario!r:.80}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    if recorder is not None and not all(hasattr(recorder, a) for a in ("begin", "flush", "end", "chunk_rows")):
+        raise TypeError(f"recorder: expected a qsim.sim.Recorder (begin, flush, end, chunk_rows), got {recorder!r:.80}")
     sc = scenario
+    sc.check_memory()
     plant_params = sc.plant_params()
     ctrl_params = sc.controller_params()
     if plant is None:
@@ -331,10 +345,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     except KeyboardInterrupt:
         crash = (k * Ts, "interrupted")
     except BaseException:
+        if faults is not None and faults.plant_faults:
+            plant.restore()
         if recorder is not None:
             recorder.end(None)
         raise
     wall = time.perf_counter() - wall0
+    if faults is not None and faults.plant_faults:  # the nominal vehicle again, for whoever reuses the plant
+        plant.restore()
     # the rows after the last block check: complete ones (all before a crash row or an interrupt)
     done_rows = min(k, n) if crash is not None else n
     if done_rows > checked:
