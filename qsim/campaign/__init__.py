@@ -42,11 +42,14 @@ class CampaignResult:
     missing_metrics: list[str] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
     consistency: list[dict[str, Any]] = field(default_factory=list)  # per point (qsim.campaign.consistency)
+    damaged: int = 0                      # records of an earlier results.csv set aside as damaged (--resume)
     margins: dict[str, Any] | None = None  # qsim.campaign.margins (a [margins] table)
 
     @property
     def exit_code(self) -> int:
-        return 130 if self.interrupted else (1 if self.failed else 0)
+        from qsim import interrupts
+
+        return interrupts.exit_code() if self.interrupted else (1 if self.failed else 0)
 
 
 def tasks_for(spec: CampaignSpec, runs: list[Run] | None = None):
@@ -97,25 +100,46 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
 def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> CampaignResult:
     from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
     from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
-    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows, write_parquet
+    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows_for_resume, write_damaged, write_parquet
+
+    from qsim.outputs import check_dir_target, check_series_memory
 
     if spec.consistency is not None:
         from qsim.campaign.consistency import save_series
 
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: expected a directory, got the file {str(out)!r}")
+    check_dir_target("--out", out)
+    if client is None:
+        cores = default_workers()
+        if workers is not None and workers > cores:
+            print(f"qsim sweep: --workers {workers} capped at the {cores} core(s) this process may use",
+                  file=sys.stderr)
+            workers = cores
+        # each local worker holds one run's series at a time
+        n_live = min(workers or cores, len(spec.runs))
+        need, per_s = max((p.scenario.series_bytes() for p in spec.points), key=lambda bp: bp[0])
+        check_series_memory(need * n_live, per_s, "the longest run" if n_live == 1 else
+                            f"{n_live} workers running the longest run", hint=" or fewer --workers")
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     done: dict[str, dict] = {}
+    damaged = 0
     if csv_path.exists():
         if not (resume or force):
             raise ValueError(f"--out: {str(csv_path)!r} already exists; expected --resume (keep finished runs) "
                              f"or --force (start over)")
         if resume:
             try:
-                old = read_rows(csv_path)
-            except (OSError, UnicodeDecodeError, ValueError) as exc:
+                old, bad = read_rows_for_resume(csv_path, spec.runs)
+            except OSError as exc:
                 raise ValueError(f"--resume: cannot read {str(csv_path)!r} ({exc})") from None
+            if bad:  # set aside (never reused) and run again
+                write_damaged(out / "results.damaged.csv", bad)
+                damaged = len(bad)
+                print(f"qsim sweep: --resume: {damaged} damaged record(s) of {csv_path} set aside in "
+                      f"{out / 'results.damaged.csv'} (first: line {bad[0][0]}, {bad[0][1]}); their runs run again",
+                      file=sys.stderr)
             ids = {r.run_id for r in spec.runs}
             done = {r["run_id"]: r for r in old if r.get("status") == "ok" and r.get("run_id") in ids}
             stale = [r for r in old if r.get("run_id") not in ids]
@@ -198,7 +222,7 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
         if figures:
             figs.append(write_margin_figure(margins, out))
     result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
-                            missing, figs, verdicts, margins)
+                            missing, figs, verdicts, damaged=damaged, margins=margins)
     if not quiet:
         print(format_report(result, format_table(spec, summary)))
     return result
@@ -210,7 +234,9 @@ def format_report(res: CampaignResult, table: str) -> str:
     rate = f", {res.ran / res.wall_time_s:.2f} runs/s" if res.ran and res.wall_time_s > 0 else ""
     lines = [f"qsim sweep {spec.name}: {len(spec.points)} point(s) × {spec.seeds} seed(s) of '{spec.scenario_ref}' "
              f"= {len(spec.runs)} runs",
-             f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}; failed {res.failed}; "
+             f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}"
+             + (f" (damaged {res.damaged}, set aside in results.damaged.csv)" if res.damaged else "")
+             + f"; failed {res.failed}; "
              f"crashed flights {crashed}" + ("; INTERRUPTED" if res.interrupted else ""),
              table]
     if res.consistency:
