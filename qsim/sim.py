@@ -136,6 +136,7 @@ _AERO0, _AERO1 = COLUMNS["wind"][0], COLUMNS["thrust_change"][1]  # the plant's 
 # (what, first column, end column); the estimates only when the estimator flies
 _FINITE = (("state", 1, _TRUTH_END), ("reference", _TRUTH_END, _CMD0), ("command", _CMD0, _LOOP_END))
 _FINITE_EST = ("estimate", _EST0, _EST0 + 15)  # ζ̂, ζ̇̂, η̂, b̂_ω, b̂_a (not the true biases)
+COV_RING_ROWS = 1000  # rows of the estimator's covariance ring (10 s at 10 ms), reduced to series when full
 CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s at 10 ms)
 # MuJoCo warnings after which it reset the simulation (mj_resetData: the state jumps back to qpos0, time to 0)
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
@@ -224,6 +225,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         est = None
     elif sc.estimator_name == "cascade":  # the paper's EKFs on their compiled adapter
         est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events)
+        est.S = S
     else:  # any estimator of qsim.estimation.api
         est = PluginEstimation(sc, seed, plant, ctrl_params, n, B, cols, links, faults, events)
     n_pos, n_att = sc.loop_periods()
@@ -540,12 +542,18 @@ class _Estimation:
                                     if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)
         # per row: Σ of EKF1 (36), Σ of EKF2 (81), v̂ (3) in one block (the compiled estimator writes a row
-        # in the kernel call that forms its outputs); P1, P2, v_H are views of it
-        self.H = np.full((n, 120), np.nan)
-        self.P1 = self.H[:, 0:36].reshape(n, 6, 6)
-        self.P2 = self.H[:, 36:117].reshape(n, 9, 9)
+        # in the kernel call that forms its outputs); P1, P2, v_H are views of it. The block is a ring of
+        # COV_RING_ROWS rows: every time it is full, fill() reduces its rows to their series (σ, NEES), so a long
+        # run does not keep 120 floats per row (346 MB per simulated hour); ring row r is block row base + r.
+        R = min(n, COV_RING_ROWS)
+        self.H = np.full((R, 120), np.nan)
+        self.P1 = self.H[:, 0:36].reshape(R, 6, 6)
+        self.P2 = self.H[:, 36:117].reshape(R, 9, 9)
         self.v_H = self.H[:, 117:120]
         assert np.shares_memory(self.P1, self.H) and np.shares_memory(self.P2, self.H)
+        self.ring, self.base, self.filled = R, 0, 0
+        self.S: dict | None = None  # the run's series (simulate sets it): the ring is reduced into them
+        self.Bv = block  # block rows from base on (the compiled record writes its row r of this view)
         self._compiled = self.est.compiled
         self.omega_meas = None
         self.hover = (ctrl_params.hover_speed,) * 4
@@ -612,10 +620,14 @@ class _Estimation:
                 elif name == "tachometer":
                     self.omega_meas = v
         om = self.omega_meas or omega_d_prev or self.hover
+        r = k - self.base
+        if r == self.ring:  # the covariance ring is full: reduce it to its series, start over
+            self._drain(k)
+            r = 0
         if self._compiled:  # outputs, this row's estimates, covariances and update diagnostics: one kernel call
             fused = est.vision_updates != self._seen
             self._seen = est.vision_updates
-            o = est.record(self.B, k, _EST0, self._bias, self.H, fused, _UPD0)
+            o = est.record(self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
             if cost is not None:
                 cost["estimator"] += self._clock() - c1
             return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
@@ -624,9 +636,9 @@ class _Estimation:
         B = self.B
         B[k, _EST0:_EST1] = (*o.position_W, *o.velocity_W, *o.rpy, x1[3], x1[4], x1[5], x2[3], x2[4], x2[5],
                              *self._bias)
-        self.v_H[k] = x2[0:3]
-        self.P1[k] = est.ekf1.P
-        self.P2[k] = est.ekf2.P
+        self.v_H[r] = x2[0:3]
+        self.P1[r] = est.ekf1.P
+        self.P2[r] = est.ekf2.P
         if est.vision_updates != self._seen:
             self._seen = est.vision_updates
             u = est.last_update
@@ -678,17 +690,33 @@ class _Estimation:
                 tachs.sort(key=_T_MEASURED)
             self.omega_meas = tachs[-1][2]
 
+    def _drain(self, k: int) -> None:
+        """Rows [base, k) are done: reduce them to their series, then the ring holds rows from k on."""
+        self.fill(self.filled, k, self.S)
+        self.H[:] = np.nan  # a row never written (a crash row) stays NaN, as in a block of its own
+        self.base = k
+        self.Bv = self.B[k:]
+
     def fill(self, k0: int, k1: int, S: dict) -> None:
-        """Covariance diagonals and NEES of rows [k0, k1) (vectorised)."""
+        """Covariance diagonals and NEES of rows [k0, k1) (vectorised; rows already reduced are skipped)."""
+        k0 = max(k0, self.filled)
         if k1 <= k0:
             return
-        P1, P2 = self.P1[k0:k1], self.P2[k0:k1]
+        if k1 - self.base > self.ring:  # a crash row just past a full ring: reduce the ring first
+            end = self.base + self.ring
+            self.fill(k0, end, S)
+            self._drain(end)
+            return self.fill(end, k1, S)
+        assert k0 >= self.base, (k0, k1, self.base)
+        self.filled = k1
+        b = self.base
+        P1, P2 = self.P1[k0 - b:k1 - b], self.P2[k0 - b:k1 - b]
         S["ekf1_std"][k0:k1] = np.sqrt(np.diagonal(P1, axis1=1, axis2=2))
         S["ekf2_std"][k0:k1] = np.sqrt(np.diagonal(P2, axis1=1, axis2=2))
         e_att = _attitude_error(S["est_rpy"][k0:k1], S["rpy"][k0:k1])
         e1 = np.concatenate([e_att, S["est_gyro_bias"][k0:k1] - S["gyro_bias"][k0:k1]], axis=1)
         v_H = np.einsum("nji,nj->ni", _R_t_batch(S["rpy"][k0:k1]), S["velocity"][k0:k1])  # R_tᵀ ζ̇
-        e2 = np.concatenate([self.v_H[k0:k1] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
+        e2 = np.concatenate([self.v_H[k0 - b:k1 - b] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
                              S["est_position"][k0:k1] - S["position"][k0:k1]], axis=1)
         S["nees_ekf1"][k0:k1] = _nees(P1, e1)
         S["nees_ekf2"][k0:k1] = _nees(P2, e2)
