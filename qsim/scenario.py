@@ -351,11 +351,10 @@ class Scenario:
 
     def series_bytes(self) -> tuple[float, float]:
         """(bytes, bytes per simulated second) of the series :func:`qsim.simulate` keeps for this run."""
-        from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
+        from qsim.outputs import EST_RING_BYTES, ROW_COLUMNS
 
-        width = ROW_COLUMNS + (EST_ROW_COLUMNS if self.estimator else 0)
-        per_s = 8.0 * width / self.control_dt
-        return per_s * self.duration, per_s
+        per_s = 8.0 * ROW_COLUMNS / self.control_dt
+        return per_s * self.duration + (EST_RING_BYTES if self.estimator else 0), per_s
 
     def check_memory(self, runs: int = 1, available: int | None = None) -> None:
         """Raise ``ValueError`` (with the size estimate) when ``runs`` such runs' series do not fit in memory."""

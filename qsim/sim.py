@@ -146,6 +146,7 @@ def _check_layout() -> None:
     from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
 
     assert sum(SERIES.values()) == ROW_COLUMNS and EST_ROW_COLUMNS == 120  # qsim.outputs' size estimates
+    assert COV_RING_ROWS == 1000
 
 
 _check_layout()

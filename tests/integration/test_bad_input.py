@@ -177,7 +177,7 @@ def test_api_type_errors_name_the_argument():
 
 def test_memory_estimate_is_the_series_size():
     """The estimate is the loop's preallocated block (its float64 series columns per control sample, plus the
-    estimator's 120 covariance columns), and it refuses what does not fit."""
+    estimator's covariance ring of 1000 rows × 120), and it refuses what does not fit."""
     from qsim.outputs import format_bytes
     from qsim.sim import SERIES
 
@@ -186,7 +186,7 @@ def test_memory_estimate_is_the_series_size():
     need, per_s = sc.series_bytes()
     assert per_s == 8 * width * 100 and need == per_s * 3600, (need, per_s, width)
     need_e, per_e = sc.with_overrides({"estimator": True}).series_bytes()
-    assert per_e == 8 * (width + 120) * 100, per_e
+    assert per_e == per_s and need_e == need + 8 * 120 * 1000, (need_e, per_e)  # + the covariance ring
     res = simulate(Scenario(name="a", waypoints=[(0.0, 0.0, 1.0, 0.0)], duration=1.0, plant="analytic"))
     block = res["t"]
     while block.base is not None:
