@@ -27,6 +27,7 @@ from qsim.guidance import PathTracker, ReferenceFilter
 from qsim.links import Link, make_links
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
+from qsim.schema import result_schema
 
 __all__ = ["simulate", "Result", "Recorder", "SERIES", "CRASH_CONTACT_SPEED"]
 
@@ -87,6 +88,7 @@ class Result:
     series: dict[str, np.ndarray]
     metrics: dict
     events: list[tuple[float, str]] = field(default_factory=list)
+    schema: dict = field(default_factory=dict)  # name -> qsim.schema.SeriesSpec (unit, frame, description, columns)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.series[key]
@@ -134,9 +136,20 @@ _AERO0, _AERO1 = COLUMNS["wind"][0], COLUMNS["thrust_change"][1]  # the plant's 
 # (what, first column, end column); the estimates only when the estimator flies
 _FINITE = (("state", 1, _TRUTH_END), ("reference", _TRUTH_END, _CMD0), ("command", _CMD0, _LOOP_END))
 _FINITE_EST = ("estimate", _EST0, _EST0 + 15)  # ζ̂, ζ̇̂, η̂, b̂_ω, b̂_a (not the true biases)
+COV_RING_ROWS = 1000  # rows of the estimator's covariance ring (10 s at 10 ms), reduced to series when full
 CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s at 10 ms)
 # MuJoCo warnings after which it reset the simulation (mj_resetData: the state jumps back to qpos0, time to 0)
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+
+
+def _check_layout() -> None:
+    from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
+
+    assert sum(SERIES.values()) == ROW_COLUMNS and EST_ROW_COLUMNS == 120  # qsim.outputs' size estimates
+    assert COV_RING_ROWS == 1000
+
+
+_check_layout()
 
 
 def _alloc(n: int, extra: dict | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
@@ -164,9 +177,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     receiving side), guidance, controller, recorder) and report µs per control period in
     ``metrics["profile_us"]`` (adds a few perf_counter calls per period).
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a qsim.Scenario, got {type(scenario).__name__} {scenario!r:.80}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    if recorder is not None and not all(hasattr(recorder, a) for a in ("begin", "flush", "end", "chunk_rows")):
+        raise TypeError(f"recorder: expected a qsim.sim.Recorder (begin, flush, end, chunk_rows), got {recorder!r:.80}")
     sc = scenario
+    sc.check_memory()
     plant_params = sc.plant_params()
     ctrl_params = sc.controller_params()
     if plant is None:
@@ -199,6 +217,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     if sc.estimator and sc.estimator_name != "cascade":
         extra.update(PLUGIN_ESTIMATOR_SERIES)
     B, S, cols = _alloc(n, extra)
+    schema = result_schema(cols, extra)
     links = make_links(sc.links, seed, sc.physics_dt)
     motor_link = links.pop("motors", None)
     if links and not sc.estimator:
@@ -207,6 +226,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         est = None
     elif sc.estimator_name == "cascade":  # the paper's EKFs on their compiled adapter
         est = _Estimation(sc, seed, plant, ctrl_params, n, B, links, faults, events)
+        est.S = S
     else:  # any estimator of qsim.estimation.api
         est = PluginEstimation(sc, seed, plant, ctrl_params, n, B, cols, links, faults, events)
     n_pos, n_att = sc.loop_periods()
@@ -234,8 +254,11 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                         full_command=sc.is_backstepping)
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
+    terminated = _termination(check, clock_tol, contact)
     chunk = n + 1
     if recorder is not None:
+        if hasattr(recorder, "set_schema"):
+            recorder.set_schema(schema)
         recorder.begin(sc, S, plant_params)
         chunk = max(1, int(recorder.chunk_rows))
     wall0 = clock()
@@ -247,17 +270,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             s = plant.state
             t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
             truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
-            cos_tilt = math.cos(truth[6]) * math.cos(truth[7])
-            if not math.isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
-                crash = (t, "state is not finite (NaN or inf)")
-            elif cos_tilt < 0.0:  # tilt beyond 90°
-                crash = (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
-            elif s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
-                crash = check.reset(t, s.t)
-            elif contact is not None:
-                speed = contact()
-                if speed is not None and speed > CRASH_CONTACT_SPEED:
-                    crash = (t, f"ground contact at {speed:.2f} m/s")
+            crash = terminated(s, truth, t)
             truth = (t, *truth)
             if aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
                 B[k, _AERO0:_AERO1] = aero_diag
@@ -335,10 +348,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     except KeyboardInterrupt:
         crash = (k * Ts, "interrupted")
     except BaseException:
+        if faults is not None and faults.plant_faults:
+            plant.restore()
         if recorder is not None:
             recorder.end(None)
         raise
     wall = time.perf_counter() - wall0
+    if faults is not None and faults.plant_faults:  # the nominal vehicle again, for whoever reuses the plant
+        plant.restore()
     # the rows after the last block check: complete ones (all before a crash row or an interrupt)
     done_rows = min(k, n) if crash is not None else n
     if done_rows > checked:
@@ -365,12 +382,38 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
         blocks["total"] = wall / periods * 1e6
         blocks["other"] = blocks["total"] - sum(v for key, v in blocks.items() if key != "total")
         metrics["profile_us"] = blocks
-    result = Result(sc, int(seed), series, metrics, events)
+    result = Result(sc, int(seed), series, metrics, events, schema)
     if recorder is not None:
         if m > flushed:
             recorder.flush(flushed, m, events)
         recorder.end(result)
     return result
+
+
+def _termination(check: "_BlockCheck", clock_tol: float, contact):
+    """The run's termination predicates on the state at a control sample, built once per run:
+    ``terminated(s, truth, t)`` is the crash ``(t, reason)`` of the first that holds, None while none does. In
+    order: a non-finite state, a tilt beyond 90°, MuJoCo having reset the simulation (its clock fell behind the
+    loop's by more than ``clock_tol``), ground contact faster than :data:`CRASH_CONTACT_SPEED` (``contact``: the
+    plant's contact speed, or None). (Rows with a non-finite reference, command or estimate, and MuJoCo warnings,
+    are :class:`_BlockCheck`'s.) A closure: a plain function call per sample."""
+    cos, isfinite = math.cos, math.isfinite
+
+    def terminated(s, truth, t: float):
+        cos_tilt = cos(truth[6]) * cos(truth[7])
+        if not isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
+            return (t, "state is not finite (NaN or inf)")
+        if cos_tilt < 0.0:  # tilt beyond 90°
+            return (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
+        if s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
+            return check.reset(t, s.t)
+        if contact is not None:
+            speed = contact()
+            if speed is not None and speed > CRASH_CONTACT_SPEED:
+                return (t, f"ground contact at {speed:.2f} m/s")
+        return None
+
+    return terminated
 
 
 def _warning_counters(plant):
@@ -517,12 +560,18 @@ class _Estimation:
                                     if vis.enabled else 0.0,
                                     rng=sensor_rng(seed, "estimator"), precision=sc.precision)
         # per row: Σ of EKF1 (36), Σ of EKF2 (81), v̂ (3) in one block (the compiled estimator writes a row
-        # in the kernel call that forms its outputs); P1, P2, v_H are views of it
-        self.H = np.full((n, 120), np.nan)
-        self.P1 = self.H[:, 0:36].reshape(n, 6, 6)
-        self.P2 = self.H[:, 36:117].reshape(n, 9, 9)
+        # in the kernel call that forms its outputs); P1, P2, v_H are views of it. The block is a ring of
+        # COV_RING_ROWS rows: every time it is full, fill() reduces its rows to their series (σ, NEES), so a long
+        # run does not keep 120 floats per row (346 MB per simulated hour); ring row r is block row base + r.
+        R = min(n, COV_RING_ROWS)
+        self.H = np.full((R, 120), np.nan)
+        self.P1 = self.H[:, 0:36].reshape(R, 6, 6)
+        self.P2 = self.H[:, 36:117].reshape(R, 9, 9)
         self.v_H = self.H[:, 117:120]
         assert np.shares_memory(self.P1, self.H) and np.shares_memory(self.P2, self.H)
+        self.ring, self.base, self.filled = R, 0, 0
+        self.S: dict | None = None  # the run's series (simulate sets it): the ring is reduced into them
+        self.Bv = block  # block rows from base on (the compiled record writes its row r of this view)
         self._compiled = self.est.compiled
         self.omega_meas = None
         self.hover = (ctrl_params.hover_speed,) * 4
@@ -589,10 +638,14 @@ class _Estimation:
                 elif name == "tachometer":
                     self.omega_meas = v
         om = self.omega_meas or omega_d_prev or self.hover
+        r = k - self.base
+        if r == self.ring:  # the covariance ring is full: reduce it to its series, start over
+            self._drain(k)
+            r = 0
         if self._compiled:  # outputs, this row's estimates, covariances and update diagnostics: one kernel call
             fused = est.vision_updates != self._seen
             self._seen = est.vision_updates
-            o = est.record(self.B, k, _EST0, self._bias, self.H, fused, _UPD0)
+            o = est.record(self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
             if cost is not None:
                 cost["estimator"] += self._clock() - c1
             return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
@@ -601,9 +654,9 @@ class _Estimation:
         B = self.B
         B[k, _EST0:_EST1] = (*o.position_W, *o.velocity_W, *o.rpy, x1[3], x1[4], x1[5], x2[3], x2[4], x2[5],
                              *self._bias)
-        self.v_H[k] = x2[0:3]
-        self.P1[k] = est.ekf1.P
-        self.P2[k] = est.ekf2.P
+        self.v_H[r] = x2[0:3]
+        self.P1[r] = est.ekf1.P
+        self.P2[r] = est.ekf2.P
         if est.vision_updates != self._seen:
             self._seen = est.vision_updates
             u = est.last_update
@@ -655,17 +708,33 @@ class _Estimation:
                 tachs.sort(key=_T_MEASURED)
             self.omega_meas = tachs[-1][2]
 
+    def _drain(self, k: int) -> None:
+        """Rows [base, k) are done: reduce them to their series, then the ring holds rows from k on."""
+        self.fill(self.filled, k, self.S)
+        self.H[:] = np.nan  # a row never written (a crash row) stays NaN, as in a block of its own
+        self.base = k
+        self.Bv = self.B[k:]
+
     def fill(self, k0: int, k1: int, S: dict) -> None:
-        """Covariance diagonals and NEES of rows [k0, k1) (vectorised)."""
+        """Covariance diagonals and NEES of rows [k0, k1) (vectorised; rows already reduced are skipped)."""
+        k0 = max(k0, self.filled)
         if k1 <= k0:
             return
-        P1, P2 = self.P1[k0:k1], self.P2[k0:k1]
+        if k1 - self.base > self.ring:  # a crash row just past a full ring: reduce the ring first
+            end = self.base + self.ring
+            self.fill(k0, end, S)
+            self._drain(end)
+            return self.fill(end, k1, S)
+        assert k0 >= self.base, (k0, k1, self.base)
+        self.filled = k1
+        b = self.base
+        P1, P2 = self.P1[k0 - b:k1 - b], self.P2[k0 - b:k1 - b]
         S["ekf1_std"][k0:k1] = np.sqrt(np.diagonal(P1, axis1=1, axis2=2))
         S["ekf2_std"][k0:k1] = np.sqrt(np.diagonal(P2, axis1=1, axis2=2))
         e_att = _attitude_error(S["est_rpy"][k0:k1], S["rpy"][k0:k1])
         e1 = np.concatenate([e_att, S["est_gyro_bias"][k0:k1] - S["gyro_bias"][k0:k1]], axis=1)
         v_H = np.einsum("nji,nj->ni", _R_t_batch(S["rpy"][k0:k1]), S["velocity"][k0:k1])  # R_tᵀ ζ̇
-        e2 = np.concatenate([self.v_H[k0:k1] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
+        e2 = np.concatenate([self.v_H[k0 - b:k1 - b] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
                              S["est_position"][k0:k1] - S["position"][k0:k1]], axis=1)
         S["nees_ekf1"][k0:k1] = _nees(P1, e1)
         S["nees_ekf2"][k0:k1] = _nees(P2, e2)

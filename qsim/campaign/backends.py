@@ -55,7 +55,7 @@ def make_pool(workers: int):
     # forkserver/spawn, not fork: the parent may hold threads (tqdm, Dask) and a MuJoCo model
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
-                             initializer=init_worker)
+                             initializer=init_worker, initargs=(os.getpid(),))
     # the environment reaches a child only when it starts: start them all now, then restore ours
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
     for k, v in _WORKER_ENV.items():
@@ -98,6 +98,7 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
 
     own = pool is None
     ex = make_pool(workers) if own else pool
+    completed = False
     pending = deque(tasks)
     inflight: dict = {}
     run_s = None  # the mean duration of a run, from the chunks done so far
@@ -126,11 +127,21 @@ def run_local_pool(tasks: Sequence[Task], workers: int, pool=None) -> Iterator[d
                     done_runs, done_s = done_runs + len(rows), done_s + seconds
                     run_s = done_s / done_runs
                 yield from rows
+        completed = True
     finally:
         for fut in inflight:
             fut.cancel()
         if own:
+            procs = list((getattr(ex, "_processes", None) or {}).values())
             ex.shutdown(wait=False, cancel_futures=True)
+            if not completed:  # stopped early (Ctrl-C, SIGTERM, an error): the runs in flight are not results
+                for p in procs:
+                    try:
+                        p.terminate()
+                    except (OSError, ValueError):
+                        pass
+                for p in procs:
+                    p.join(timeout=5)
 
 
 def connect_dask(address):
