@@ -141,6 +141,15 @@ CHECK_ROWS = 50  # rows per block check of finiteness and MuJoCo warnings (0.5 s
 _RESET_WARNINGS = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
+def _check_layout() -> None:
+    from qsim.outputs import EST_ROW_COLUMNS, ROW_COLUMNS
+
+    assert sum(SERIES.values()) == ROW_COLUMNS and EST_ROW_COLUMNS == 120  # qsim.outputs' size estimates
+
+
+_check_layout()
+
+
 def _alloc(n: int, extra: dict | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], dict]:
     """The run's block, its series (column views) and column ranges: :data:`COLUMNS` and then the ``extra``
     series a block declares (``{name: (width, ...)}``, e.g. a controller's diagnostics)."""
@@ -166,9 +175,14 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     receiving side), guidance, controller, recorder) and report µs per control period in
     ``metrics["profile_us"]`` (adds a few perf_counter calls per period).
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a qsim.Scenario, got {type(scenario).__name__} {scenario!r:.80}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    if recorder is not None and not all(hasattr(recorder, a) for a in ("begin", "flush", "end", "chunk_rows")):
+        raise TypeError(f"recorder: expected a qsim.sim.Recorder (begin, flush, end, chunk_rows), got {recorder!r:.80}")
     sc = scenario
+    sc.check_memory()
     plant_params = sc.plant_params()
     ctrl_params = sc.controller_params()
     if plant is None:
@@ -237,6 +251,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
                         full_command=sc.is_backstepping)
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if warn is not None else math.inf
+    terminated = _termination(check, clock_tol, contact)
     chunk = n + 1
     if recorder is not None:
         if hasattr(recorder, "set_schema"):
@@ -252,17 +267,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             s = plant.state
             t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
             truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
-            cos_tilt = math.cos(truth[6]) * math.cos(truth[7])
-            if not math.isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
-                crash = (t, "state is not finite (NaN or inf)")
-            elif cos_tilt < 0.0:  # tilt beyond 90°
-                crash = (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
-            elif s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
-                crash = check.reset(t, s.t)
-            elif contact is not None:
-                speed = contact()
-                if speed is not None and speed > CRASH_CONTACT_SPEED:
-                    crash = (t, f"ground contact at {speed:.2f} m/s")
+            crash = terminated(s, truth, t)
             truth = (t, *truth)
             if aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
                 B[k, _AERO0:_AERO1] = aero_diag
@@ -380,6 +385,32 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
             recorder.flush(flushed, m, events)
         recorder.end(result)
     return result
+
+
+def _termination(check: "_BlockCheck", clock_tol: float, contact):
+    """The run's termination predicates on the state at a control sample, built once per run:
+    ``terminated(s, truth, t)`` is the crash ``(t, reason)`` of the first that holds, None while none does. In
+    order: a non-finite state, a tilt beyond 90°, MuJoCo having reset the simulation (its clock fell behind the
+    loop's by more than ``clock_tol``), ground contact faster than :data:`CRASH_CONTACT_SPEED` (``contact``: the
+    plant's contact speed, or None). (Rows with a non-finite reference, command or estimate, and MuJoCo warnings,
+    are :class:`_BlockCheck`'s.) A closure: a plain function call per sample."""
+    cos, isfinite = math.cos, math.isfinite
+
+    def terminated(s, truth, t: float):
+        cos_tilt = cos(truth[6]) * cos(truth[7])
+        if not isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
+            return (t, "state is not finite (NaN or inf)")
+        if cos_tilt < 0.0:  # tilt beyond 90°
+            return (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
+        if s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
+            return check.reset(t, s.t)
+        if contact is not None:
+            speed = contact()
+            if speed is not None and speed > CRASH_CONTACT_SPEED:
+                return (t, f"ground contact at {speed:.2f} m/s")
+        return None
+
+    return terminated
 
 
 def _warning_counters(plant):
