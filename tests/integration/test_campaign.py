@@ -216,7 +216,12 @@ def test_shipped_specs_validate(path):
                      "paper_vs_coherent": 2, "filter_pole_sweep": 12, "yaw_stability": 60,
                      # the fault margins (issue 17): 7 magnitudes (6 with the gate) × 5 seeds
                      "robustness_motor_loss": 35, "robustness_payload": 35, "robustness_imbalance": 35,
-                     "robustness_outliers": 35, "robustness_outliers_gated": 30}
+                     "robustness_outliers": 35, "robustness_outliers_gated": 30,
+                     # the physics margins (issue 16): 8 magnitudes (7 hover heights) × 10 seeds
+                     "robustness_wind": 80, "robustness_gust": 80, "robustness_turbulence": 80,
+                     "robustness_rotor_drag": 80, "robustness_ground": 70,
+                     # consistency (issue 20): 3 tunings × 50 seeds; controllers (issue 15): 3 × estimator on/off
+                     "consistency": 150, "controllers": 6}
     spec = load_spec(path)
     assert spec.name == path.stem
     assert len(spec.runs) == expected_runs[path.stem], len(spec.runs)
