@@ -483,6 +483,34 @@ def rerun_cli() -> str:
     return found
 
 
+_PRCTL = None
+
+
+def die_with_parent():
+    """A ``preexec_fn`` for viewer children: Linux's PR_SET_PDEATHSIG makes the kernel SIGKILL the child when
+    the process that started it dies, however it dies (SIGKILL, a crash), so a killed ``qsim`` never leaves
+    a rerun server or viewer behind (their own session keeps Ctrl-C in the terminal away from them). Returns
+    None where prctl is not available (the child is then only stopped by ``stop``)."""
+    global _PRCTL
+    if _PRCTL is None:
+        try:
+            import ctypes
+
+            _PRCTL = ctypes.CDLL(None, use_errno=True).prctl  # looked up before the fork, not in the child
+        except (OSError, AttributeError):
+            _PRCTL = False
+    if not _PRCTL:
+        return None
+    prctl, parent = _PRCTL, os.getpid()
+
+    def _child() -> None:
+        prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the parent died between fork and prctl
+            os._exit(1)
+
+    return _child
+
+
 class WebServer:
     """A ``rerun --serve-web`` child process (web viewer + gRPC server on ``bind``), ours to stop."""
 
@@ -497,7 +525,8 @@ class WebServer:
         # its own process group: Ctrl-C in the terminal reaches qsim, which then stops the server (and
         # anything the server started) through the group
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+                                     stderr=subprocess.DEVNULL, env=env, start_new_session=True,
+                                     preexec_fn=die_with_parent())
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         self.host = host
         deadline = time.monotonic() + timeout_s

@@ -551,11 +551,12 @@ def serve(path: str | os.PathLike, *, print_url=print) -> None:
 def open_native(path: str | os.PathLike) -> int:
     """The native viewer on ``path`` until its window is closed (or Ctrl-C); its exit code."""
     info = read_recording(path)
-    from viz.recorder import rerun_cli
+    from viz.recorder import die_with_parent, rerun_cli
 
     token = uuid.uuid4().hex
     env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "0"), **{MARKER: token})
-    proc = subprocess.Popen([rerun_cli(), info.path], stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+    proc = subprocess.Popen([rerun_cli(), info.path], stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+                            preexec_fn=die_with_parent())
     try:
         with _interruptible():
             return proc.wait()
