@@ -27,9 +27,10 @@ examples.pd:PDController``).
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from typing import Any, Mapping, NamedTuple, Protocol, Sequence, runtime_checkable
+
+from qsim.plugins import Registry
 
 __all__ = ["State", "ControlOutput", "Controller", "RotorMixer", "register_controller", "controller_class",
            "controller_names", "build_settings", "BUILTIN", "ENTRY_POINT_GROUP", "DEFAULT_SERIES"]
@@ -37,7 +38,6 @@ __all__ = ["State", "ControlOutput", "Controller", "RotorMixer", "register_contr
 ENTRY_POINT_GROUP = "qsim.controllers"
 # built-in controllers: name -> "module:Class" (imported on first use)
 BUILTIN = {"backstepping": "qsim.control.backstepping:Backstepping", "se3": "qsim.control.se3:SE3Controller"}
-_REGISTRY: dict[str, type] = {}
 
 # the standard command columns a ControlOutput may fill (the others are NaN): name -> (width, unit, frame, doc)
 DEFAULT_SERIES = {
@@ -99,96 +99,25 @@ class Controller(Protocol):
     def step(self, state: State, ref) -> ControlOutput | Sequence[float]: ...
 
 
+_PLUGINS = Registry("controller", ENTRY_POINT_GROUP, BUILTIN, lambda c: callable(getattr(c, "step", None)),
+                    "a step(state, ref) method", aliases={"full": "backstepping", "simplified": "backstepping"})
+_REGISTRY = _PLUGINS.registered
+
+
 def register_controller(name: str, cls: type | None = None):
     """Register ``cls`` under ``name`` (``controller = "name"``); usable as ``@register_controller("name")``."""
-    if not isinstance(name, str) or not name or ":" in name:
-        raise ValueError(f"register_controller: expected a name without ':', got {name!r}")
-
-    def deco(c: type) -> type:
-        if not callable(getattr(c, "step", None)):
-            raise ValueError(f"register_controller: {c!r} has no step(state, ref) method")
-        if name in BUILTIN or (name in _REGISTRY and _REGISTRY[name] is not c):
-            raise ValueError(f"register_controller: name {name!r} is already taken")
-        _REGISTRY[name] = c
-        return c
-
-    return deco(cls) if cls is not None else deco
-
-
-def _entry_points() -> dict:
-    from importlib.metadata import entry_points
-
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return _PLUGINS.register(name, cls)
 
 
 def controller_names() -> list[str]:
     """Every name ``controller = ...`` accepts (besides ``module:Class``)."""
-    return sorted({*BUILTIN, *_REGISTRY, *_entry_points(), "full", "simplified"})
-
-
-def _import(mod: str):
-    """``mod`` imported; a path ``dir/file.py`` is loaded from the file, and a module not found on ``sys.path`` is
-    looked for in the working directory too (``--controller examples.pd:PDController`` from a checkout)."""
-    import os
-    import sys
-
-    if mod.endswith(".py") or os.sep in mod or "/" in mod:
-        from importlib import util as ilu
-
-        path = os.path.abspath(mod)
-        name = "qsim_user_" + os.path.splitext(os.path.basename(path))[0]
-        if name in sys.modules:
-            return sys.modules[name]
-        spec = ilu.spec_from_file_location(name, path)
-        if spec is None or not os.path.isfile(path):
-            raise ImportError(f"no file {mod!r}")
-        module = ilu.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-        return module
-    try:
-        return importlib.import_module(mod)
-    except ModuleNotFoundError as e:
-        cwd = os.getcwd()
-        if e.name != mod.split(".")[0] or cwd in sys.path or "" in sys.path:
-            raise
-        sys.path.append(cwd)
-        return importlib.import_module(mod)
-
-
-def _load(spec: str, what: str):
-    mod, _, attr = spec.rpartition(":")
-    try:
-        obj = _import(mod)
-        for part in attr.split("."):
-            obj = getattr(obj, part)
-    except (ImportError, AttributeError) as e:
-        raise ValueError(f"{what}: cannot load {spec!r} ({type(e).__name__}: {e})") from None
-    return obj
+    return _PLUGINS.names()
 
 
 def controller_class(name: str) -> type:
     """The class behind ``controller = name`` (built-in, registered, entry point or ``module:Class``);
     a one-line ValueError naming the field otherwise."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"controller: expected a controller name or module:Class, got {name!r}")
-    if name in ("full", "simplified"):
-        name = "backstepping"
-    if name in BUILTIN:
-        return _load(BUILTIN[name], "controller")
-    if name in _REGISTRY:
-        return _REGISTRY[name]
-    if ":" in name:
-        cls = _load(name, "controller")
-    else:
-        eps = _entry_points()
-        if name not in eps:
-            raise ValueError(f"controller: unknown controller {name!r}, expected one of {', '.join(controller_names())} "
-                             f"or module:Class")
-        cls = eps[name].load()
-    if not isinstance(cls, type) or not callable(getattr(cls, "step", None)):
-        raise ValueError(f"controller: expected a class with a step(state, ref) method, got {cls!r} for {name!r}")
-    return cls
+    return _PLUGINS.get(name)
 
 
 def build_settings(cls: type, settings: Mapping[str, Any]):

@@ -28,13 +28,14 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol, Sequence, runtime_checkable
 
+from qsim.plugins import Registry
+
 __all__ = ["Initial", "Estimate", "Estimator", "register_estimator", "estimator_class", "estimator_names",
            "TruthEstimator", "ComplementaryEstimator", "ComplementarySettings", "ENTRY_POINT_GROUP", "BUILTIN"]
 
 ENTRY_POINT_GROUP = "qsim.estimators"
 BUILTIN = {"cascade": "qsim.estimation.cascade:CascadeEstimator", "truth": "qsim.estimation.api:TruthEstimator",
            "complementary": "qsim.estimation.api:ComplementaryEstimator"}
-_REGISTRY: dict[str, type] = {}
 
 
 class Initial(NamedTuple):
@@ -65,54 +66,26 @@ class Estimator(Protocol):
     def estimate(self, t: float) -> Estimate: ...
 
 
+_PLUGINS = Registry("estimator", ENTRY_POINT_GROUP, BUILTIN,
+                    lambda c: callable(getattr(c, "update", None)) and callable(getattr(c, "estimate", None))
+                    and hasattr(c, "kinds"),
+                    "kinds, update(kind, t, values) and estimate(t)", reserved=("on", "off", "true", "false"),
+                    also="on, off, ")
+_REGISTRY = _PLUGINS.registered
+
+
 def register_estimator(name: str, cls: type | None = None):
     """Register ``cls`` under ``name`` (``estimator = "name"``); usable as ``@register_estimator("name")``."""
-    if not isinstance(name, str) or not name or ":" in name or name.lower() in ("on", "off", "true", "false"):
-        raise ValueError(f"register_estimator: expected a name without ':' (not on/off), got {name!r}")
-
-    def deco(c: type) -> type:
-        if not (callable(getattr(c, "update", None)) and callable(getattr(c, "estimate", None))):
-            raise ValueError(f"register_estimator: {c!r} needs update(kind, t, values) and estimate(t)")
-        if name in BUILTIN or (name in _REGISTRY and _REGISTRY[name] is not c):
-            raise ValueError(f"register_estimator: name {name!r} is already taken")
-        _REGISTRY[name] = c
-        return c
-
-    return deco(cls) if cls is not None else deco
-
-
-def _entry_points() -> dict:
-    from importlib.metadata import entry_points
-
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return _PLUGINS.register(name, cls)
 
 
 def estimator_names() -> list[str]:
-    return sorted({*BUILTIN, *_REGISTRY, *_entry_points()})
+    return _PLUGINS.names()
 
 
 def estimator_class(name: str) -> type:
     """The class behind ``estimator = name``; a one-line ValueError otherwise."""
-    from qsim.control.api import _load
-
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"estimator: expected an estimator name or module:Class, got {name!r}")
-    if name in BUILTIN:
-        return _load(BUILTIN[name], "estimator")
-    if name in _REGISTRY:
-        return _REGISTRY[name]
-    if ":" in name:
-        cls = _load(name, "estimator")
-    else:
-        eps = _entry_points()
-        if name not in eps:
-            raise ValueError(f"estimator: unknown estimator {name!r}, expected on, off, one of "
-                             f"{', '.join(estimator_names())} or module:Class")
-        cls = eps[name].load()
-    if not isinstance(cls, type) or not callable(getattr(cls, "update", None)) or not hasattr(cls, "kinds"):
-        raise ValueError(f"estimator: expected a class with kinds, update(kind, t, values) and estimate(t), "
-                         f"got {cls!r} for {name!r}")
-    return cls
+    return _PLUGINS.get(name)
 
 
 def build_settings(cls: type, settings):
