@@ -328,7 +328,8 @@ class Backstepping:
         """Ω²_d (4,) [rad²/s²] for torques T (3,) [N m] and lift f [N]: ``law.allocate``, eq. (42) (E15)."""
         law = _law()
         v = self._num
-        return law.allocate(self._w, v(T[0]), v(T[1]), v(T[2]), v(f))
+        # numba boxes a float32 result as a Python float: the shells give back the controller's precision
+        return tuple(v(a) for a in law.allocate(self._w, v(T[0]), v(T[1]), v(T[2]), v(f)))
 
     def compute(self, x: ControlInput, ref: Reference, omega_d_prev=None) -> Command:
         """One sample of the control law (all three loops). ``omega_d_prev``: Ω_d (4,) of the previous
@@ -344,16 +345,16 @@ class Backstepping:
         f, phid, thd, tilt, lift = law.position_law(
             self._w, *(v(a) for a in x.position_W), *(v(a) for a in x.velocity_W), *(v(a) for a in x.rpy),
             *(v(a) for a in ref.pos), *(v(a) for a in ref.vel), *(v(a) for a in ref.acc))
-        return PositionOutput(f, phid, thd, v(ref.yaw), v(ref.yaw_rate), v(ref.yaw_acc), bool(tilt), bool(lift))
+        return PositionOutput(v(f), v(phid), v(thd), v(ref.yaw), v(ref.yaw_rate), v(ref.yaw_acc), bool(tilt), bool(lift))
 
     def attitude_law(self, x: ControlInput, ref: Reference, pos: PositionOutput) -> tuple:
         """Attitude loop: ``law.attitude_law``, eq. (38) (``full``) or (39) (``simplified``): torques
         (T₁, T₂, T₃) [N m] for the references of ``pos`` (``ref`` is not used, kept for symmetry)."""
         law = _law()
         v = self._num
-        return law.attitude_law(self._w, *(v(a) for a in x.rpy), *(v(a) for a in x.rpy_rate),
-                                *(v(a) for a in x.rotor_speeds), v(pos.phi_d), v(pos.theta_d), v(pos.psi_d),
-                                v(pos.yaw_rate), v(pos.yaw_acc))
+        return tuple(v(a) for a in law.attitude_law(
+            self._w, *(v(a) for a in x.rpy), *(v(a) for a in x.rpy_rate), *(v(a) for a in x.rotor_speeds),
+            v(pos.phi_d), v(pos.theta_d), v(pos.psi_d), v(pos.yaw_rate), v(pos.yaw_acc)))
 
     def rotor_law(self, x: ControlInput, pos: PositionOutput, T, omega_d_prev, Ts: float | None = None) -> Command:
         """``law.yaw_drag_demand`` (T₃, or T₃ less the rotors' reaction with ``yaw_allocation="reaction"``),
@@ -363,12 +364,12 @@ class Backstepping:
         v = self._num
         prev = (0.0,) * 4 if omega_d_prev is None else omega_d_prev
         iTs = self._w[L.C_ITS] if Ts is None else v(1.0 / Ts)
-        D = law.yaw_drag_demand(self._w, v(T[2]), v(pos.f), omega_d_prev is not None, *(v(a) for a in prev), iTs)
+        D = v(law.yaw_drag_demand(self._w, v(T[2]), v(pos.f), omega_d_prev is not None, *(v(a) for a in prev), iTs))
         w1, w2, w3, w4 = self.allocate((T[0], T[1], D), pos.f)
         u, od, sat = law.rotor_law(self._w, *(v(a) for a in x.rotor_speeds), v(w1), v(w2), v(w3), v(w4),
                                    omega_d_prev is not None, *(v(a) for a in prev), iTs)
-        return Command(u, od, pos.f, tuple(T), (pos.phi_d, pos.theta_d, pos.psi_d), pos.tilt_limited,
-                       pos.lift_clamped, tuple(bool(s) for s in sat))
+        return Command(tuple(v(a) for a in u), tuple(v(a) for a in od), pos.f, tuple(T),
+                       (pos.phi_d, pos.theta_d, pos.psi_d), pos.tilt_limited, pos.lift_clamped, tuple(bool(s) for s in sat))
 
     multirate = True  # the loop passes the position / attitude schedule to step (qsim.control.api)
 
