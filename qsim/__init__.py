@@ -6,7 +6,7 @@ do not import mujoco, numba, scipy or filterpy (``tests/unit/test_imports.py`` h
 
 from __future__ import annotations
 
-import importlib
+from qsim._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -33,18 +33,7 @@ _LAZY = {
 
 __all__ = [*_LAZY, "simulate"]
 
-
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'qsim' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
-
-
-def __dir__():
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 
 def simulate(scenario, *, seed: int = 0, **kwargs):

@@ -8,7 +8,7 @@ one of those is asked for.
 
 from __future__ import annotations
 
-import importlib
+from qsim._lazy import lazy_exports
 
 __all__ = ["AttitudeEKF", "FilterpyAttitudeEKF", "PositionEKF", "FilterpyPositionEKF", "CascadeEstimator",
            "EstimateOutputs", "VisionUpdate", "EstimatorConfig", "accel_transform", "coupling_block", "wrap_pi"]
@@ -27,15 +27,4 @@ _LAZY = {
     "wrap_pi": "qsim.numerics",
 }
 
-
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'qsim.estimation' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)

@@ -6,7 +6,7 @@ sensors and by scenario validation) loads without mujoco or numba.
 
 from __future__ import annotations
 
-import importlib
+from qsim._lazy import lazy_exports
 
 __all__ = ["AnalyticPlant", "MujocoPlant", "Plant", "PlantState", "full_dynamics", "simplified_dynamics", "make_plant"]
 
@@ -19,18 +19,7 @@ _LAZY = {
     "MujocoPlant": "qsim.plant.mujoco_plant",
 }
 
-
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'qsim.plant' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 
 def make_plant(kind: str, params=None, dt: float = 1e-3, **kwargs):
