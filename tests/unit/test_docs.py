@@ -5,8 +5,8 @@ in their tables; and their Python code blocks run (from the repository's root, a
 
 from __future__ import annotations
 
-import importlib
 import itertools
+import pkgutil
 import re
 import subprocess
 import sys
@@ -83,19 +83,6 @@ def test_repository_paths_in_backticks_exist(page):
     assert not missing, f"{page.name} names files that do not exist: {missing}"
 
 
-def _resolve(dotted: str):
-    parts = dotted.split(".")
-    for i in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:i]))
-        except ImportError:
-            continue
-        for attr in parts[i:]:
-            obj = getattr(obj, attr)
-        return obj
-    raise ImportError(dotted)
-
-
 def test_qsim_apis_named_in_the_pages_exist():
     names = set()
     for page in PAGES:
@@ -109,7 +96,7 @@ def test_qsim_apis_named_in_the_pages_exist():
     missing = []
     for n in sorted(names):
         try:
-            _resolve(n)
+            pkgutil.resolve_name(n)
         except (ImportError, AttributeError) as exc:
             missing.append(f"{n} ({exc})")
     assert not missing, f"APIs the docs name that do not exist: {missing}"

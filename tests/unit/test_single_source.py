@@ -4,8 +4,8 @@ to the same closed-loop series."""
 
 from __future__ import annotations
 
-import importlib
 import os
+import pkgutil
 import re
 import subprocess
 import sys
@@ -20,26 +20,13 @@ CODE = {p: p.read_text() for p in sorted((ROOT / "qsim").rglob("*.py"))}
 _EQ = re.compile(r"eqs?\.\s*((?:\(\d+[a-z]?\)(?:\s*(?:[-–,/]|and|or|with)\s*)?)+)")
 
 
-def _resolve(dotted: str):
-    parts = dotted.split(".")
-    for i in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:i]))
-        except ImportError:
-            continue
-        for name in parts[i:]:
-            obj = getattr(obj, name)
-        return obj
-    raise ImportError(dotted)
-
-
 def test_every_function_named_in_equations_md_exists():
     names = sorted(set(re.findall(r"`(qsim(?:\.\w+)+)`", DOC)))
     assert len(names) > 30, f"expected the table to name the implementing functions, found {len(names)}"
     missing = []
     for name in names:
         try:
-            _resolve(name)
+            pkgutil.resolve_name(name)
         except (ImportError, AttributeError) as e:
             missing.append(f"{name} ({e})")
     assert not missing, f"docs/equations.md names functions that do not exist: {missing}"
