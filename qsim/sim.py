@@ -22,7 +22,8 @@ from qsim.control.fused import ROW_WIDTH, make_fused_step
 from qsim.control.loop import controller_series, make_control_step, make_controller
 from qsim.estimation.loop import SERIES as PLUGIN_ESTIMATOR_SERIES
 from qsim.estimation.loop import PluginEstimation
-from qsim.guidance import PathTracker, ReferenceFilter
+from qsim.guidance import PathTracker
+from qsim.guidance.build import make_guidance
 from qsim.links import Link, make_links
 from qsim.plant import make_plant
 from qsim.scenario import Scenario
@@ -186,7 +187,7 @@ def simulate(scenario: Scenario, *, seed: int = 0, plant=None, profile: bool = F
     events: list[tuple[float, str]] = []
     plant, faults, aero_diag = _plant_for(sc, seed, plant, plant_params, events)
     ctrl = make_controller(sc, ctrl_params)
-    tracker, filt = _guidance(sc)
+    tracker, filt = make_guidance(sc)
     n = int(round(sc.duration / sc.control_dt))
     extra = controller_series(ctrl) | (PLUGIN_ESTIMATOR_SERIES if sc.estimator and sc.estimator_name != "cascade" else {})
     # long-run mode (series_rate, qsim.series): B is a working block that restarts each time it is full (block row r
@@ -302,15 +303,6 @@ def _plant_for(sc: Scenario, seed: int, plant, plant_params, events: list):
 def _restore(plant, faults) -> None:
     if faults is not None and faults.plant_faults:
         plant.restore()
-
-
-def _guidance(sc: Scenario) -> tuple[PathTracker, ReferenceFilter]:
-    """The path tracker (62)-(63) and the reference filter, started at the initial position and yaw."""
-    yaw0 = sc.initial_rpy[2]
-    tracker = PathTracker.from_start(sc.initial_position, yaw0, sc.waypoints, dzeta0=sc.dzeta0, dpsi0=sc.dpsi0)
-    filt = ReferenceFilter(p_w=sc.filter_pole, Ts=sc.control_dt, channels=4)
-    filt.reset((*sc.initial_position, yaw0))
-    return tracker, filt
 
 
 def _estimation_for(sc: Scenario, seed: int, plant, ctrl_params, n: int, B: np.ndarray, S: dict, cols: dict, faults,
