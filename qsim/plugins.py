@@ -104,11 +104,11 @@ class Registry:
             raise ValueError(f"{what}: expected {'an' if what[0] in 'aeiou' else 'a'} {what} name or module:Class, "
                              f"got {name!r}")
         name = self.aliases.get(name, name)
-        if name in self.builtin:
-            return load(self.builtin[name], what)
         if name in self.registered:
-            return self.registered[name]
-        if ":" in name:
+            return self.registered[name]  # checked by register()
+        if name in self.builtin:  # a built-in passes the same check as any plugin
+            cls = load(self.builtin[name], what)
+        elif ":" in name:
             cls = load(name, what)
         else:
             eps = self.entry_points()

@@ -114,7 +114,7 @@ class Reduction:
     """Running accumulators of every series-derived summary metric (:data:`SERIES_KEYS`), fed block by block.
 
     ``add(S, k0)`` takes a block of rows (``S``: series arrays of the block's rows, row 0 being the run's sample
-    ``k0``), in order; :meth:`metrics` gives the summary keys, which ``qsim.sim._metrics``,
+    ``k0``), in order; :meth:`metrics` gives the summary keys, which ``qsim.metrics``,
     ``_estimator_metrics``, ``PluginEstimation.metrics`` and ``qsim.faults.metrics.fault_metrics`` place in the
     summary. The default mode feeds the whole run as one block, long-run mode block by block (see the module
     docstring for what is exact); ``tests/unit/test_series_reduction.py`` holds the full-series formulas as
@@ -199,7 +199,7 @@ class Reduction:
             self.settle_t = float(t[i + 1]) if i + 1 < L else None
 
     def _estimation(self, S: dict, t) -> None:
-        from qsim.sim import _attitude_error
+        from qsim.estimation.seam import attitude_error as _attitude_error
 
         self.est_pos.add(S["est_position"] - S["position"])
         self.est_vel.add(S["est_velocity"] - S["velocity"])
@@ -350,8 +350,8 @@ class LongRun:
     """The loop's long-run mode: a working block of ``rows`` full-rate rows, reduced into a :class:`Reduction`
     and sampled into the kept series every time it is full (see the module docstring).
 
-    ``kept``: the kept series (``qsim.sim._alloc`` views of ``ceil(n / every)`` rows); ``flushed``: the kept rows
-    sent to the recorder so far; ``row0``: the sample of the working block's row 0 (``qsim.sim._Rows`` moves it).
+    ``kept``: the kept series (``qsim.result.alloc`` views of ``ceil(n / every)`` rows); ``flushed``: the kept rows
+    sent to the recorder so far; ``row0``: the sample of the working block's row 0 (``qsim.checks.Rows`` moves it).
     """
 
     def __init__(self, sc, n: int, rows: int, reduction: Reduction, kept: dict) -> None:

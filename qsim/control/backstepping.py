@@ -32,6 +32,8 @@ override flies in ``qsim run``; an edit of ``law.py`` changes both.
 
 from __future__ import annotations
 
+import dataclasses
+
 import functools
 import math
 from dataclasses import dataclass, field, fields
@@ -225,7 +227,17 @@ class Backstepping:
     (see the module docstring for overriding them).
     """
 
-    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig()) -> None:
+    full_command = True  # every sample gives Ω_d, lift, torques and η_d (the loop checks them finite)
+
+    def __init__(self, params: QuadParams, config: ControllerConfig = ControllerConfig(),
+                 settings: ControllerConfig | None = None) -> None:
+        """``Backstepping(params, config)``, or as every controller of :mod:`qsim.control.api` is built,
+        ``Backstepping(params, Ts, settings)``: ``settings`` (a :class:`ControllerConfig`, the scenario's
+        ``controller_settings`` validated) with its ``Ts`` set to the control period ``Ts``."""
+        if isinstance(config, (int, float)) and not isinstance(config, bool):
+            Ts, config = float(config), settings if settings is not None else ControllerConfig()
+            if isinstance(config, ControllerConfig) and config.Ts != Ts:
+                config = dataclasses.replace(config, Ts=Ts)
         if not isinstance(params, QuadParams):
             raise ValueError(f"Backstepping: params expected a QuadParams, got {type(params).__name__}")
         if not isinstance(config, ControllerConfig):

@@ -22,8 +22,6 @@ _NAN3 = (math.nan,) * 3
 def make_controller(sc, params):
     """The scenario's controller with the controller's nominal ``params``."""
     cls, settings = sc.controller_spec()
-    if sc.is_backstepping:
-        return cls(params, settings)
     return cls(params, sc.control_dt, settings)
 
 

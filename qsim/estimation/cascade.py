@@ -126,9 +126,20 @@ class CascadeEstimator:
             both filters and the transform in numpy float32 (paper Section 8); outputs are float32 then.
     """
 
-    def __init__(self, params: QuadParams, config: EstimatorConfig | None = None, *, rpy0=(0.0, 0.0, 0.0),
+    # the estimator protocol (qsim.estimation.api): the kinds it consumes, update(kind, t, values), estimate(t);
+    # the loop flies it on its own block (the compiled adapter with its covariance ring, qsim.estimation.seam)
+    kinds = ("imu", "pose")
+    block = "qsim.estimation.seam:CascadeSeam"
+    Settings = EstimatorConfig
+
+    def __init__(self, params: QuadParams, config: EstimatorConfig | None = None, initial=None,
+                 rng: np.random.Generator | None = None, *, rpy0=(0.0, 0.0, 0.0),
                  position0=(0.0, 0.0, 0.0), velocity0_W=(0.0, 0.0, 0.0), max_latency_s: float = 0.0,
-                 rng: np.random.Generator | None = None, precision: str = "float64") -> None:
+                 precision: str = "float64") -> None:
+        """``initial``: a :class:`qsim.estimation.api.Initial` (the protocol's way to give the start state); it
+        sets ``rpy0``, ``position0`` and ``velocity0_W``."""
+        if initial is not None:
+            rpy0, position0, velocity0_W = initial.rpy, initial.position_W, initial.velocity_W
         if precision not in ("float64", "float32"):
             raise ValueError(f"precision: expected 'float64' or 'float32', got {precision!r}")
         c = config if config is not None else EstimatorConfig()
@@ -363,6 +374,22 @@ class CascadeEstimator:
             self._save(i)
             self.replayed_steps += 1
         return True
+
+    def update(self, kind: str, t_measured: float, values: tuple) -> None:
+        """The protocol's entry: an ``"imu"`` sample (ω_s, a_s) or a ``"pose"`` sample (ζ, η) measured at
+        ``t_measured`` (:meth:`imu_values`, :meth:`vision_values`); other kinds are not the cascade's."""
+        if kind == "imu":
+            self.imu_values(t_measured, values)
+        elif kind == "pose":
+            self.vision_values(t_measured, values)
+
+    def estimate(self, t: float):
+        """The protocol's output: :meth:`outputs` as a :class:`qsim.estimation.api.Estimate` (ζ̂, R_t(η̂) v̂,
+        η̂, R_r⁻¹(η̂) ω̂; the rotor speeds are the tachometer's)."""
+        from qsim.estimation.api import Estimate
+
+        o = self.outputs()
+        return Estimate(tuple(o[0]), tuple(o[1]), tuple(o[2]), tuple(o[3]))
 
     def outputs(self) -> EstimateOutputs:
         """Estimates for the controller at the newest IMU time (see module docstring)."""

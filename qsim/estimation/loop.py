@@ -31,8 +31,10 @@ class PluginEstimation:
     """Sensors, links and a protocol estimator at the controller seam (the interface of ``sim._Estimation``)."""
 
     checked_columns = 9  # ζ̂, ζ̇̂, η̂ must be finite (a plugin need not estimate biases)
+    series = SERIES  # the series this block adds to the result
+    reduction_kind = "plugin"  # qsim.series.Reduction: est_nees / est_nis
 
-    def __init__(self, sc, seed: int, plant, ctrl_params, n: int, block: np.ndarray, columns: dict,
+    def __init__(self, sc, seed: int, plant, ctrl_params, n: int, block: np.ndarray, S: dict, columns: dict,
                  links: dict | None = None, faults=None, events: list | None = None) -> None:
         from qsim.sensors import SensorSuite, make_sensor, sensor_rng
 
@@ -130,6 +132,10 @@ class PluginEstimation:
                 nu, S = np.asarray(r[0], float), np.asarray(r[1], float)
                 B[k, self._nis0] = float(nu @ np.linalg.solve(S, nu))
         return ControlInput(tuple(e.position_W), tuple(e.velocity_W), tuple(e.rpy), tuple(e.rpy_rate), tuple(om))
+
+    def vision_stats(self):
+        """Not kept for a plugin estimator (the vision-update metrics are the cascade's)."""
+        return None
 
     def fill(self, k0: int, k1: int, S: dict) -> None:
         """Nothing to do: each row's σ and NEES are written when the row is (the loop's interface)."""

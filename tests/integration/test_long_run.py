@@ -124,18 +124,18 @@ def test_recorder_gets_the_kept_rows_in_order(small_blocks):
 
 
 def test_long_run_allocates_a_working_block_and_the_kept_rows(small_blocks, monkeypatch):
-    """The loop's per-row arrays (qsim.sim._alloc: the block and the kept series; the estimator's covariance
+    """The loop's per-row arrays (qsim.result.alloc, as the loop calls it: the block and the kept series; the estimator's covariance
     ring) in long-run mode: 100 working rows and ceil(n / every) kept rows, whatever the duration."""
-    import qsim.sim
+    import qsim.closed_loop
 
     sizes = []
-    real = qsim.sim._alloc
+    real = qsim.closed_loop.alloc
 
     def spy(n, extra=None):
         sizes.append(n)
         return real(n, extra)
 
-    monkeypatch.setattr(qsim.sim, "_alloc", spy)
+    monkeypatch.setattr(qsim.closed_loop, "alloc", spy)
     sc = load_scenario("point").with_overrides({"plant": "analytic", "estimator": "on", "duration": 6.0,
                                                 "series_rate": 5.0}, variants=())
     res = simulate(sc)

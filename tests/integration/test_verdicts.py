@@ -1,6 +1,6 @@
 """Every way a run can go bad ends in a verdict: non-finite values, MuJoCo warnings and resets, tracking failure.
 
-The loop checks finished rows in blocks (qsim.sim.CHECK_ROWS) and the plant's clock every period; a bad row
+The loop checks finished rows in blocks (qsim.result.CHECK_ROWS) and the plant's clock every period; a bad row
 ends the run as crashed with the reason and the time of the first bad row, and the series ends with that row.
 """
 
@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import qsim.sim as sim
+from qsim.estimation.seam import CascadeSeam
 from qsim import Scenario, simulate
 from qsim.plant.analytic import AnalyticPlant
 from qsim.runner import run_exit_code
@@ -51,7 +52,7 @@ def test_non_finite_row_ends_the_run_at_that_row(monkeypatch, column, what, row)
 
 
 def test_non_finite_estimate_ends_the_run(monkeypatch):
-    real = sim._Estimation.consume
+    real = CascadeSeam.consume
 
     def consume(self, k, tc, om):
         x = real(self, k, tc, om)
@@ -59,7 +60,7 @@ def test_non_finite_estimate_ends_the_run(monkeypatch):
             self.B[k, sim.COLUMNS["est_position"][0] + 1] = np.inf
         return x
 
-    monkeypatch.setattr(sim._Estimation, "consume", consume)
+    monkeypatch.setattr(CascadeSeam, "consume", consume)
     res = simulate(SHORT.with_overrides({"estimator": True}), seed=1)
     m = res.metrics
     assert m["crash_reason"] == "estimate is not finite (NaN or inf)" and m["crash_time_s"] == pytest.approx(0.77), m

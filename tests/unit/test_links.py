@@ -169,7 +169,7 @@ def _route_reference(direct, received):
     """The seam's routing as a stable sort by (imu, vision, rest; t_measured) of all samples: the calls the
     estimator gets and the tachometer sample the controller keeps."""
     from qsim.sensors.base import Measurement
-    from qsim.sim import _ROUTE_ORDER
+    from qsim.estimation.seam import _ROUTE_ORDER
 
     ms = list(direct)
     for name, got in received.items():
@@ -189,7 +189,7 @@ def test_link_routing_equals_a_stable_sort_by_route_order(data):
     from types import SimpleNamespace
 
     from qsim.sensors.base import Measurement
-    from qsim.sim import _GROUP, _Estimation
+    from qsim.estimation.seam import _GROUP, CascadeSeam as _Estimation
 
     times = st.sampled_from([0.0, 0.001, 0.002, 0.003, 0.004])
     paths = data.draw(st.lists(st.sampled_from(["imu", "vision", "tachometer"]), unique=True))

@@ -12,7 +12,8 @@ import pytest
 
 from qsim import Scenario
 from qsim.series import SERIES_KEYS, Reduction
-from qsim.sim import _alloc, _attitude_error
+from qsim.estimation.seam import attitude_error as _attitude_error
+from qsim.result import alloc as _alloc
 
 TS = 0.01
 N = 900

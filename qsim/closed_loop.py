@@ -1,0 +1,535 @@
+"""The closed loop: plant → (sensors → estimator) → guidance → controller → motors, one control period at a time.
+
+:class:`ClosedLoop` builds every block of a :class:`~qsim.scenario.Scenario` once and flies it one control period
+per :meth:`ClosedLoop.step`; :func:`qsim.simulate` is a ClosedLoop stepped to the end. The period follows the
+paper's loop (docs/equations.md, "The closed loop"): at each control sample k it reads the plant, lets the sensors
+sample, forms the controller input (the estimator's output, or the true state), lets the path tracker pick the
+target, runs the reference and the controller and holds the voltages for one control period. A run is fully
+determined by the scenario and the seed.
+
+Between two calls of :meth:`~ClosedLoop.step` the loop rests at a **control instant**: the plant has been read, the
+sensors have sampled and :attr:`~ClosedLoop.estimate` is what the controller will fly on; ``step()`` runs the
+controller on it, advances the plant over the period and stops at the next control instant. The recorder, the
+profiler, the crash and divergence checks and the long-run reduction are sinks of the rows (:mod:`qsim.checks`,
+:mod:`qsim.series`) or wrappers of the blocks; the loop names no block.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from qsim.checks import BlockCheck, Rows, termination, warning_counters
+from qsim.control import ControlInput
+from qsim.control.loop import controller_series, make_control_step, make_controller
+from qsim.guidance.build import make_guidance
+from qsim.links import Link, make_links
+from qsim.metrics import profile_us, run_metrics
+from qsim.plant import make_plant
+from qsim.result import COLUMNS, Recorder, Result, alloc
+from qsim.scenario import Scenario
+from qsim.schema import result_schema
+
+__all__ = ["ClosedLoop", "Period"]
+
+_TRUTH_END = COLUMNS["rotor_speeds"][1]  # t … rotor_speeds
+_AERO0, _AERO1 = COLUMNS["wind"][0], COLUMNS["thrust_change"][1]  # the plant's aero_diag row
+
+# the block each callable of the loop is profiled as (profile=True wraps them; the loop is the same)
+_PROFILED_AS = {"observe": "plant", "advance": "plant", "sample": "sensors", "seam": "estimator",
+                "guide": "guidance", "control": "controller"}
+
+
+class Period(NamedTuple):
+    """One control period's schedule, built once per run (docs/equations.md "The closed loop", paper Section 8).
+
+    At the row's time t the plant is read and the sensors sample; with an acquisition window the plant runs on
+    with the voltages it holds, the sensors that are faster than control sampling at the ``pre`` offsets, to the
+    control instant t + ``control``, where the estimator's output (or the true state) goes to the path tracker
+    and the controller; the command goes to the motors (or their link), and the plant runs to t + ``Ts``, the
+    sensors sampling at the ``post`` offsets. The position and attitude loops run every ``n_pos`` and ``n_att``
+    control samples, the rotor loop every sample."""
+
+    Ts: float
+    control: float
+    pre: tuple[float, ...]
+    post: tuple[float, ...]
+    n_pos: int
+    n_att: int
+
+    @classmethod
+    def of(cls, sc: Scenario, sensors: bool) -> "Period":
+        """``sensors``: the sensors fly (the estimator is on), so the sub-period sampling instants exist."""
+        Ts, cd = sc.control_dt, sc.control_delay_s
+        acq = sc.acquisition_dt or Ts
+        offsets = [j * acq for j in range(1, int(round(Ts / acq)))] if sensors else []
+        return cls(Ts, cd, tuple(o for o in offsets if o <= cd + 1e-12), tuple(o for o in offsets if o > cd + 1e-12),
+                   *sc.loop_periods())
+
+
+class ClosedLoop:
+    """One run of ``scenario``, steppable one control period at a time.
+
+    ``seed`` seeds every random source (sensors, links, the estimator's sampled initial error, the wind; the
+    true-state loop without links has none); ``plant``: optionally a ready plant (otherwise built from the
+    scenario's kind and parameters, once: :meth:`reset` reuses it); ``recorder``: a :class:`~qsim.result.Recorder`
+    sink (rows go to it in checked chunks, and it is closed exactly once per run, also after a crash, an
+    interrupt or an exception); ``profile``: time each block and report µs per control period in
+    ``metrics["profile_us"]`` (each block is wrapped by a timer; the loop is the same).
+
+    After construction (or :meth:`reset`) the loop is at the first control instant: :attr:`t` = 0,
+    :attr:`state` the true initial state, :attr:`estimate` the controller's input. :meth:`step` flies one period
+    and returns False once the run has ended (its duration reached, a crash, an interrupt); :attr:`done` says the
+    same. :meth:`result` is the :class:`~qsim.result.Result` of what has flown so far (the full result, with the
+    recording closed, once :attr:`done`).
+
+    Attributes besides those: :attr:`k` (the control sample the loop rests at), :attr:`n` (the run's samples),
+    :attr:`controller`, :attr:`tracker`, :attr:`reference`, :attr:`plant` (the blocks), :attr:`series` (the live
+    series: rows [0, k) are written), :attr:`events`.
+    """
+
+    def __init__(self, scenario: Scenario, seed: int = 0, plant=None, recorder: Recorder | None = None, *,
+                 profile: bool = False) -> None:
+        _check_call(scenario, seed, recorder)
+        scenario.check_memory()
+        self.scenario = scenario
+        self._given_plant = plant
+        self._bare = None  # the plant built by the first reset (reused by later ones)
+        self._recorder = recorder
+        self._profile = bool(profile)
+        self._result: Result | None = None
+        self._open = False  # a run is under way (its recorder open, its faults installed)
+        self.reset(seed)
+
+    # ------------------------------------------------------------------------------------------------ build
+    def reset(self, seed: int | None = None) -> "ClosedLoop":
+        """Start the run again (with ``seed``, or the last one) from the scenario's initial state: every block
+        rebuilt except the plant, which is reset; the loop then rests at the first control instant."""
+        if seed is not None:
+            _check_call(self.scenario, seed, None)
+            self.seed = int(seed)
+        if self._open:  # a run still under way: close its recording with what it computed
+            self._close(None)
+        sc, seed = self.scenario, self.seed
+        self._result = None
+        plant_params, ctrl_params = sc.plant_params(), sc.controller_params()
+        self._plant_params = plant_params
+        self.events = events = []
+        given = self._given_plant if self._given_plant is not None else self._bare
+        plant, faults, aero_diag = _plant_for(sc, seed, given, plant_params, events)
+        if self._given_plant is None and self._bare is None:
+            self._bare = plant._p if faults is not None and faults.plant_faults else plant
+        self.plant, self._faults, self._aero_diag = plant, faults, aero_diag
+        self.controller = ctrl = make_controller(sc, ctrl_params)
+        self.tracker, self.reference = tracker, filt = make_guidance(sc)
+        n = self.n = int(round(sc.duration / sc.control_dt))
+        est_cls = _estimation_class(sc)
+        extra = controller_series(ctrl) | (est_cls.series if est_cls is not None else {})
+        # long-run mode (series_rate, qsim.series): B is a working block that restarts each time it is full (block
+        # row r is sample base + r); by default it holds the whole run
+        B, S, cols = alloc(n if sc.series_rate is None else _working_rows(n), extra)
+        self._B, self._S, self.schema = B, S, result_schema(cols, extra)
+        links = make_links(sc.links, seed, sc.physics_dt)
+        motor_link = links.pop("motors", None)
+        if links and est_cls is None:
+            raise ValueError(f"links: the sensor paths ({', '.join(links)}) need the estimator on (estimator = true)")
+        est = None if est_cls is None else est_cls(sc, seed, plant, ctrl_params, len(B), B, S, cols, links, faults,
+                                                   events)
+        self.estimation, self._motor_link = est, motor_link
+        long_run = _long_run(sc, n, est, faults, extra) if sc.series_rate is not None else None
+        self._long_run = long_run
+        period = self._period = Period.of(sc, sensors=est is not None)
+        check = BlockCheck(B, 0 if est is None else est.checked_columns, warning_counters(plant), plant,
+                           sc.control_dt, full_command=ctrl_full_command(ctrl))
+        self._rows = rows = Rows(check, self._recorder, est, S, events, n, long_run, B)
+        self._cost = cost = dict.fromkeys(("plant", "sensors", "estimator", "guidance", "controller", "recorder"), 0.0)
+        control = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, sc.control_dt,
+                                    sc.control_delay_s, ctrl_params, long_run.row0 if long_run is not None else None)
+        blocks = _blocks(plant, est, ctrl, tracker, control, events,
+                         termination(check, sc, getattr(plant, "ground_contact_speed", None)), period.control)
+        if self._profile:  # each block timed by a wrapper; the loop itself is the same
+            kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
+            blocks = {name: fn and _timed(fn, cost, kinds[name]) for name, fn in blocks.items()}
+            rows.end_block = _timed(rows.end_block, cost, "recorder")
+        self._blocks = blocks
+        self._open = True
+        rec = self._recorder
+        if rec is not None:
+            if hasattr(rec, "set_schema"):
+                rec.set_schema(self.schema)
+            rec.begin(sc, S if long_run is None else long_run.kept, plant_params)
+        # the loop's own state: the sample it rests at, the block row of sample 0 of the working block, the voltages
+        # the motors hold (the plants hold the hover voltage after reset), the controller input of this instant
+        self.k, self._base, self._crash = 0, 0, None
+        self._u_held = (plant_params.hover_voltage,) * 4
+        self._x = self._truth = None
+        self._off = 0.0
+        self._wall = 0.0
+        self.done = False
+        self._guarded(self._to_control_instant)
+        return self
+
+    # ------------------------------------------------------------------------------------------------ the loop
+    def step(self) -> bool:
+        """Fly one control period: the controller on :attr:`estimate`, the plant over the period, the next
+        control instant. Returns False once the run has ended (then :attr:`done`); Ctrl-C ends it as the crash
+        "interrupted"; any other exception closes the run (its recording with what was computed) and is raised."""
+        if self.done:
+            return False
+        self._guarded(self._period_rest)
+        return not self.done
+
+    def run(self) -> Result:
+        """Step to the end; the :class:`~qsim.result.Result` (what :func:`qsim.simulate` returns)."""
+        while self.step():
+            pass
+        return self.result()
+
+    def _guarded(self, fn) -> None:
+        wall0 = time.perf_counter()
+        try:
+            fn()
+        except KeyboardInterrupt:
+            self._crash = (self.k * self._period.Ts, "interrupted")
+            self.done = True
+        except BaseException:
+            self._close(None)
+            raise
+        finally:
+            self._wall += time.perf_counter() - wall0
+
+    def _to_control_instant(self) -> None:
+        """Row k up to its control instant: read the plant (a crash ends the run here), the sensors sample, the
+        plant runs through the acquisition window, the estimator's output (or the true state) is the input."""
+        observe, sample, seam, advance = (self._blocks[b] for b in ("observe", "sample", "seam", "advance"))
+        Ts, cd, pre, _, _, _ = self._period
+        k, B, plant, motor_link = self.k, self._B, self.plant, self._motor_link
+        t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
+        r = k - self._base
+        s, truth, crash = observe(t)
+        if self._aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
+            B[r, _AERO0:_AERO1] = self._aero_diag
+        if crash is not None:
+            B[r, 0:_TRUTH_END] = truth
+            self._crash, self.done = crash, True
+            return
+        if sample is not None:
+            sample(r, s, t, True)
+        off = 0.0
+        if cd:
+            u_held = self._u_held
+            for o in pre:
+                u_held = advance(plant, o - off, motor_link, u_held, t + off)
+                off = o
+                sample(r, plant.state, t + o, False)
+            self._u_held = advance(plant, cd - off, motor_link, u_held, t + off)
+            off = cd
+        self._off, self._truth = off, truth
+        self._x = seam(r, t + cd, s)
+
+    def _period_rest(self) -> None:
+        """From row k's control instant: guidance and controller, the command held (or sent), the plant to the
+        period's end (sensors sampling on the way), the rows' checks; then row k + 1 to its control instant."""
+        guide, control, sample, advance = (self._blocks[b] for b in ("guide", "control", "sample", "advance"))
+        Ts, cd, _, post, n_pos, n_att = self._period
+        k, B, plant, motor_link, x = self.k, self._B, self.plant, self._motor_link, self._x
+        t, r, off = k * Ts, k - self._base, self._off
+        u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
+        B[r, 0:_TRUTH_END] = self._truth
+        if motor_link is None:
+            u_held = u
+        else:
+            motor_link.send(t + cd, u)
+            u_held = self._u_held
+        for o in post:
+            u_held = advance(plant, o - off, motor_link, u_held, t + off)
+            off = o
+            sample(r, plant.state, t + o, False)
+        self._u_held = advance(plant, Ts - off, motor_link, u_held, t + off)
+        rows = self._rows
+        if k + 1 >= rows.due:
+            bad = rows.end_block(k + 1)
+            if bad is not None:
+                self._crash, self.k = bad
+                self.done = True
+                return
+            self._base = rows.base
+        self.k = k + 1
+        if self.k >= self.n:
+            self.done = True
+            return
+        self._to_control_instant()
+
+    # ------------------------------------------------------------------------------------------------ views
+    @property
+    def t(self) -> float:
+        """The time of the control sample the loop rests at [s] (its control instant is ``t + control_delay_s``)."""
+        return self.k * self._period.Ts
+
+    @property
+    def state(self):
+        """The plant's true state now (:class:`~qsim.plant.PlantState`)."""
+        return self.plant.state
+
+    @property
+    def estimate(self) -> ControlInput | None:
+        """What the controller flies on at this control instant: the estimator's output (or the true state);
+        None once the run has ended at a crash row."""
+        return self._x
+
+    @property
+    def series(self) -> dict[str, np.ndarray]:
+        """The run's live series (column views of its block): rows [0, :attr:`k`) are written."""
+        return self._S
+
+    @property
+    def crash(self) -> tuple[float, str] | None:
+        """``(t, reason)`` of the run's end by a crash or an interrupt so far, else None."""
+        return self._crash
+
+    # ------------------------------------------------------------------------------------------------ result
+    def result(self) -> Result:
+        """The :class:`~qsim.result.Result` of what has flown: once :attr:`done`, the run's full result (the
+        rows after the last block checked, the recording flushed and closed, computed once); before, the rows
+        [0, :attr:`k`) with their metrics (the run goes on; not in long-run mode, whose reduction is its own)."""
+        if self._result is not None:
+            return self._result
+        if not self.done:
+            return self._partial()
+        return self._finish()
+
+    def _finish(self) -> Result:
+        sc, rows, long_run, tracker, est = self.scenario, self._rows, self._long_run, self.tracker, self.estimation
+        faults, plant, wall = self._faults, self.plant, self._wall
+        _restore(plant, faults)  # the nominal vehicle again, for whoever reuses the plant
+        k = self.k if self._crash is not None else self.n
+        m, crash = rows.finish(k, self._crash)
+        self._crash = crash
+        if long_run is None:
+            series = {key: arr[:m] for key, arr in self._S.items()}
+        else:  # the kept rows
+            series = {key: arr[:long_run.kept_rows(m)] for key, arr in long_run.kept.items()}
+        events = self.events
+        if crash is not None:
+            events.append((crash[0], f"crash: {crash[1]}"))
+        # every summary metric of the series comes from one reduction of all rows (qsim.series): long-run mode fed
+        # it block by block as the run went; by default the whole run is its one block
+        reduction = long_run.reduction if long_run is not None else _reduction(sc, est, faults)
+        if long_run is None:
+            reduction.add(series, 0)
+        vision = est.vision_stats() if est is not None else None
+        reduced = reduction.metrics(crash, wall, float(tracker.waypoints[-1, 3]), vision)
+        metrics = run_metrics(sc, reduced, tracker, self.controller, crash, wall, est, self._motor_link, faults,
+                              plant)
+        if self._profile:
+            metrics["profile_us"] = profile_us(self._cost, wall, m)
+        result = Result(sc, self.seed, series, metrics, events, self.schema)
+        self._result = result
+        self._open = False
+        rec = self._recorder
+        if rec is not None:
+            f0, f1 = (rows.flushed, m) if long_run is None else (long_run.flushed, len(series["t"]))
+            if f1 > f0:
+                rec.flush(f0, f1, events)
+            rec.end(result)
+        return result
+
+    def _partial(self) -> Result:
+        """Rows [0, k) so far, reduced afresh (the run is not touched)."""
+        sc, est = self.scenario, self.estimation
+        if self._long_run is not None:
+            raise ValueError("result: a run in long-run mode (series_rate) has its result once it is done; "
+                             "step it to the end first")
+        m = self.k
+        if est is not None:
+            est.fill(self._rows.flushed, m, self._S)
+        series = {key: arr[:m] for key, arr in self._S.items()}
+        reduction = _reduction(sc, est, self._faults)
+        reduction.add(series, 0)
+        vision = est.vision_stats() if est is not None else None
+        reduced = reduction.metrics(None, self._wall, float(self.tracker.waypoints[-1, 3]), vision)
+        metrics = run_metrics(sc, reduced, self.tracker, self.controller, None, self._wall, est, self._motor_link,
+                              self._faults, self.plant)
+        return Result(sc, self.seed, {key: a.copy() for key, a in series.items()}, metrics, list(self.events),
+                      self.schema)
+
+    def _close(self, result) -> None:
+        """An aborted run: the nominal plant again, the recording closed with what it holds."""
+        if not self._open:
+            return
+        self._open = False
+        _restore(self.plant, self._faults)
+        if self._recorder is not None:
+            self._recorder.end(result)
+
+    def interrupt(self) -> None:
+        """End the run at the sample it rests at, as the crash "interrupted" (what Ctrl-C inside a step does)."""
+        if not self.done:
+            self._crash = (self.k * self._period.Ts, "interrupted")
+            self.done = True
+
+    def close(self) -> None:
+        """End the run here: a run still under way has its recording closed (as after an interrupt)."""
+        if self._open and self._result is None:
+            self._close(None)
+
+
+def ctrl_full_command(ctrl) -> bool:
+    """Whether ``ctrl`` declares every command column (Ω_d, lift, torques, attitude reference) each sample, so the
+    block check asks them to be finite (the paper's controller does); otherwise only the voltages are checked."""
+    return bool(getattr(type(ctrl), "full_command", False))
+
+
+# ---------------------------------------------------------------------------------------------------- builders
+def _check_call(scenario, seed, recorder) -> None:
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a qsim.Scenario, got {type(scenario).__name__} {scenario!r:.80}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    if recorder is not None and not all(hasattr(recorder, a) for a in ("begin", "flush", "end", "chunk_rows")):
+        raise TypeError(f"recorder: expected a qsim.Recorder (begin, flush, end, chunk_rows), got {recorder!r:.80}")
+
+
+def _working_rows(n: int) -> int:
+    from qsim.series import WORKING_ROWS
+
+    return min(n, WORKING_ROWS)
+
+
+def _reduction(sc: Scenario, est, faults):
+    """The accumulators of every series-derived summary metric (:class:`qsim.series.Reduction`) for this run."""
+    from qsim.series import Reduction
+
+    return Reduction(sc, None if est is None else est.reduction_kind, getattr(est, "outages", ()), faults)
+
+
+def _long_run(sc: Scenario, n: int, est, faults, extra: dict):
+    """Long-run mode's reduction and kept series (:mod:`qsim.series`)."""
+    from qsim.series import LongRun
+
+    return LongRun(sc, n, _working_rows(n), _reduction(sc, est, faults), alloc(-(-n // sc.series_every), extra)[1])
+
+
+def _plant_for(sc: Scenario, seed: int, plant, plant_params, events: list):
+    """The run's plant (built, or the given one set to this run's aerodynamics and seed), reset to the initial
+    state, wrapped by the plant faults when there are any; (plant, fault config or None, the aerodynamics row)."""
+    if plant is None:
+        extra = {"model_path": sc.model_path()} if sc.plant == "mujoco" else {}
+        aero = sc.aero_settings()
+        if aero.active:  # the wind's random stream comes from the run's seed
+            extra.update(aero=aero, seed=seed)
+        plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
+    elif hasattr(plant, "set_aero") and (sc.aero_settings().active or getattr(plant, "aero", None) is not None):
+        plant.set_aero(sc.aero_settings(), seed)  # a reused plant (campaign workers): this run's options and seed
+    aero_diag = getattr(plant, "aero_diag", None)  # the bare plant's row of wind, airspeed and drag (or None)
+    faults = sc.fault_config() if sc.faults else None  # None: the bare plant and sensors (no per-step cost)
+    if faults is not None and faults.plant_faults:
+        from qsim.faults.plant import FaultyPlant
+
+        plant = FaultyPlant(plant, faults, events, sc.physics_dt)
+    plant.reset(position=sc.initial_position, rpy=sc.initial_rpy, velocity=sc.initial_velocity,
+                body_rates=sc.initial_body_rates)
+    return plant, faults, aero_diag
+
+
+def _restore(plant, faults) -> None:
+    if faults is not None and faults.plant_faults:
+        plant.restore()
+
+
+def _estimation_class(sc: Scenario):
+    """The estimation block of the scenario's estimator (None on the true state): the estimator class's own
+    block when it declares one (``block``: the paper's cascade, on its compiled adapter), else the block every
+    estimator of :mod:`qsim.estimation.api` flies through."""
+    if not sc.estimator:
+        return None
+    from qsim.estimation.api import estimator_class
+    from qsim.estimation.loop import PluginEstimation
+
+    cls = estimator_class(sc.estimator_name)
+    block = getattr(cls, "block", None)
+    if block is None:
+        return PluginEstimation
+    if isinstance(block, str):
+        from qsim.plugins import load
+
+        block = load(block, "estimator")
+    return block
+
+
+def _timed(fn, cost: dict, key: str):
+    """``fn``, adding its wall time to ``cost[key]`` (profiling wraps blocks; the loop does not know)."""
+    clock = time.perf_counter
+
+    def timed(*args):
+        c0 = clock()
+        out = fn(*args)
+        cost[key] += clock() - c0
+        return out
+
+    return timed
+
+
+def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: float) -> dict:
+    """The loop's blocks, built once per run, each a plain call:
+
+    - ``observe(t) -> (state, truth row, crash)``: read the plant and apply the termination predicates;
+    - ``sample(k, state, t, first)``: the sensors due at t sample (None on the true state);
+    - ``seam(k, tc, state) -> ControlInput``: the estimator's output at the control instant (or the true state);
+    - ``guide(x, t) -> target``: the path tracker's target selection (62)-(63), its events noted;
+    - ``control(x, target, k, run_position, run_attitude) -> u``: reference filter and controller;
+    - ``advance(plant, dt, link, u_held, t0) -> u_held``: the plant (and the motor link) over dt."""
+    def observe(t):
+        s = plant.state
+        truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
+        return s, (t, *truth), terminated(s, truth, t)
+
+    update = tracker.update
+
+    def guide(x, t):
+        target = update(x.position_W, x.rpy[2])
+        if tracker.event is not None:
+            events.append((t, f"waypoint {tracker.event} reached"))
+        return target
+
+    if est is not None:
+        consume = est.consume
+
+        def seam(k, tc, s):
+            return consume(k, tc, getattr(ctrl, "omega_d_prev", None))
+    elif cd:  # the true state at the control instant, after the acquisition window
+        from_state = ControlInput.from_plant_state
+
+        def seam(k, tc, s):
+            return from_state(plant.state)
+    else:
+        from_state = ControlInput.from_plant_state
+
+        def seam(k, tc, s):
+            return from_state(s)
+
+    return {"observe": observe, "sample": est.sample if est is not None else None, "seam": seam, "guide": guide,
+            "control": control, "advance": _advance}
+
+
+def _advance(plant, dt: float, link: Link | None, u_held, t0: float):
+    """Step the plant by ``dt`` from ``t0``, switching to each motor command the link delivers on the way
+    (at its arrival, a physics-step instant). Returns the voltages held at the end."""
+    t, t1 = t0, t0 + dt
+    if link is not None:
+        while True:
+            a = link.next_arrival()
+            if a is None or a > t1 + 1e-9:
+                break
+            if a > t + 1e-9:
+                plant.step(u_held, a - t)
+                t = a
+            for item in link.receive(a):
+                if item[2] is not None:
+                    u_held = item[2]
+    if t1 - t > 1e-9:
+        plant.step(u_held, t1 - t)
+    return u_held

@@ -1,0 +1,270 @@
+"""The paper's two EKFs at the controller seam: sensors → (links) → :class:`~qsim.estimation.CascadeEstimator`
+on its compiled adapter, with the estimator's per-row series (estimates, covariance diagonals, NEES, innovations).
+
+:class:`CascadeSeam` is the cascade's estimation block (the interface of
+:class:`qsim.estimation.loop.PluginEstimation`, which serves every other estimator).
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+
+import numpy as np
+
+from qsim.control import ControlInput
+from qsim.result import COLUMNS, COV_RING_ROWS
+from qsim.scenario import Scenario
+
+__all__ = ["CascadeSeam", "attitude_error", "nees"]
+
+_EST0 = COLUMNS["est_position"][0]
+_UPD0 = COLUMNS["ekf1_innovation"][0]
+
+
+class CascadeSeam:
+    """The sensors and the EKF cascade at the controller seam, with the estimator's per-step series.
+
+    ``step`` samples the sensors (true biases first: the sample at t_k carries the bias b_k), feeds the
+    estimator, and returns the controller's input: η̂, R_r⁻¹(η̂) ω̂, ζ̂, R_t(η̂) v̂ and the tachometer's Ω
+    (the last sample; before any, the previous Ω_d, or the hover speed at the first step). ``fill``
+    computes the covariance diagonals and NEES of finished rows in bulk.
+    """
+
+    series: dict = {}  # no series beyond the loop's own (the cascade's columns are in qsim.result.SERIES)
+    checked_columns = 15  # ζ̂, ζ̇̂, η̂, b̂_ω, b̂_a must be finite in every row
+    reduction_kind = "cascade"  # qsim.series.Reduction: the EKFs' NEES, NIS and bias errors
+
+    def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray, S: dict,
+                 columns: dict, links: dict | None = None, faults=None, events: list | None = None) -> None:
+        from qsim.sensors import SensorSuite, make_sensor, sensor_rng
+
+        cfgs = sc.sensor_configs()
+        suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
+                            base_period_s=sc.acquisition_dt or sc.control_dt)
+        suite.bind(plant)
+        spike = 0.0
+        if faults is not None and faults.sensor_faults:
+            from qsim.faults.sensors import install_sensor_faults
+
+            install_sensor_faults(suite, faults, seed, events if events is not None else [])
+            spike = faults.vision.latency_spike_s if faults.vision is not None else 0.0
+        self.suite = suite
+        self.imu = suite.sensors.get("imu")
+        vis = cfgs["vision"]
+        self.vision_rate = vis.rate_hz if vis.enabled else None
+        self.outages = vis.outages if vis.enabled else ()
+        from qsim.estimation import CascadeEstimator  # here: a run on the true state needs none of it
+
+        self.est = CascadeEstimator(ctrl_params, sc.estimator_config(), rpy0=sc.initial_rpy,
+                                    position0=sc.initial_position, velocity0_W=sc.initial_velocity,
+                                    max_latency_s=(vis.latency_s + spike + (links["vision"].config.max_delay(sc.physics_dt)
+                                                                    if links and "vision" in links else 0.0))
+                                    if vis.enabled else 0.0,
+                                    rng=sensor_rng(seed, "estimator"), precision=sc.precision)
+        # per row: Σ of EKF1 (36), Σ of EKF2 (81), v̂ (3) in one block (the compiled estimator writes a row
+        # in the kernel call that forms its outputs); P1, P2, v_H are views of it. The block is a ring of
+        # COV_RING_ROWS rows: every time it is full, fill() reduces its rows to their series (σ, NEES), so a long
+        # run does not keep 120 floats per row (346 MB per simulated hour); ring row r is block row base + r.
+        R = min(n, COV_RING_ROWS)
+        self.H = np.full((R, 120), np.nan)
+        self.P1 = self.H[:, 0:36].reshape(R, 6, 6)
+        self.P2 = self.H[:, 36:117].reshape(R, 9, 9)
+        self.v_H = self.H[:, 117:120]
+        assert np.shares_memory(self.P1, self.H) and np.shares_memory(self.P2, self.H)
+        self.ring, self.base, self.filled = R, 0, 0
+        self.S = S  # the run's series: the ring is reduced into them
+        self.Bv = block  # block rows from base on (the compiled record writes its row r of this view)
+        self.omega_meas = None
+        self.hover = (ctrl_params.hover_speed,) * 4
+        self._seen = 0
+        self.B = block
+        block[:, COLUMNS["vision_fused"][0]] = 0.0
+        self.links = dict(links or {})
+        self.held = {name: 0 for name in self.links}
+        self._senders = {name: link.send for name, link in self.links.items()}
+        # receiving side, in the links' order: (path, receive, its route group: 0 imu, 1 vision, 2 tachometer)
+        self._routes = [(name, link.receive, _GROUP.get(name)) for name, link in self.links.items()]
+        self._direct: list = []
+        self._multi = False  # _direct holds samples of more than one poll
+        self._nan3 = (math.nan,) * 3
+        self._bias = self._nan3 * 2
+
+    def vision_stats(self):
+        """(vision rate [Hz], vision updates) for the summary's vision metrics, None without vision."""
+        return (self.vision_rate, self.est.vision_updates) if self.vision_rate else None
+
+    def metrics(self, reduced: dict) -> dict:
+        """The estimator's summary fields: the series-derived ones from ``reduced``, the counts from the
+        sensors and the estimator."""
+        from qsim.metrics import cascade_metrics
+
+        return cascade_metrics(reduced, self)
+
+    def sample(self, k: int, s, t: float, first: bool = False) -> None:
+        """The sensors due at t sample the state; their measurements go into their links (or straight on,
+        collected until the next control instant). ``first``: t is the row's time (record the true biases)."""
+        imu = self.imu
+        if first:  # the biases the row's IMU sample carries
+            self._bias = imu.biases if imu is not None else self._nan3 * 2
+        ms = self.suite.poll(s, t)
+        if self.links:
+            direct = self._direct
+            senders = self._senders
+            for m in ms:
+                tm, t_av, name, vals, _ = m
+                send = senders.get(name)
+                if send is None:
+                    direct.append(m)
+                else:
+                    send(t_av, vals, tm, name)
+        elif self._direct:
+            self._direct.extend(ms)
+            self._multi = True
+        else:
+            self._direct = ms
+
+    def consume(self, k: int, tc: float, omega_d_prev) -> ControlInput:
+        """At the control instant ``tc``: what has arrived goes to the estimator; returns the controller input."""
+        est = self.est
+        ms = self._direct
+        self._direct = []
+        if self.links:
+            self._route_links(ms, tc)
+        else:
+            if self._multi:  # samples of several polls (one poll's are already in route order: imu, vision, ...)
+                ms.sort(key=_ROUTE_ORDER)
+                self._multi = False
+            for m in ms:  # validated (suite or above); route without re-checking
+                name, v = m.name, m.values
+                if name == "imu":
+                    est.imu_values(m.t_measured, v)
+                elif name == "vision":
+                    est.vision_values(m.t_measured, v)
+                elif name == "tachometer":
+                    self.omega_meas = v
+        om = self.omega_meas or omega_d_prev or self.hover
+        r = k - self.base
+        if r == self.ring:  # the covariance ring is full: reduce it to its series, start over
+            self._drain(k)
+            r = 0
+        # outputs, this row's estimates, covariances and update diagnostics: one kernel call
+        fused = est.vision_updates != self._seen
+        self._seen = est.vision_updates
+        o = est.record(self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
+        return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
+
+    def _route_links(self, ms: list, tc: float) -> None:
+        """What has arrived by ``tc`` (links) and the samples of the paths without a link (``ms``) go to the
+        estimator in route order: the IMU samples in time order, then vision in time order; the last
+        tachometer sample in time order is the one the controller gets (the order a stable sort by
+        ``_ROUTE_ORDER`` of them all gives)."""
+        est = self.est
+        groups = imus, viss, tachs = [], [], []  # items as links deliver them: (t_available, t_measured, values, name)
+        for m in ms:
+            gi = _GROUP.get(m.name)
+            if gi is not None:
+                groups[gi].append((m.t_available, m.t_measured, m.values, m.name))
+        isf = math.isfinite
+        for name, receive, gi in self._routes:
+            fresh = False
+            for item in receive(tc):
+                vals = item[2]
+                if vals is None:
+                    continue
+                if isf(sum(vals)) or all(isf(v) for v in vals):
+                    if gi is not None:
+                        groups[gi].append(item)
+                    fresh = True
+                else:  # a finite value beyond float32's range arrives as inf: never fused
+                    self.suite.rejected[name] += 1
+            if not fresh:
+                self.held[name] += 1
+        if len(imus) > 1:
+            imus.sort(key=_T_MEASURED)
+        for _, tm, v, _ in imus:
+            est.imu_values(tm, v)
+        if viss:
+            if len(viss) > 1:
+                viss.sort(key=_T_MEASURED)
+            for _, tm, v, _ in viss:
+                est.vision_values(tm, v)
+        if tachs:
+            if len(tachs) > 1:
+                tachs.sort(key=_T_MEASURED)
+            self.omega_meas = tachs[-1][2]
+
+    def rewind(self) -> None:
+        """Long-run mode: the (refilled with NaN) working block starts over at row 0."""
+        self.B[:, COLUMNS["vision_fused"][0]] = 0.0
+        self.H[:] = np.nan
+        self.base = self.filled = 0
+        self.Bv = self.B
+
+    def _drain(self, k: int) -> None:
+        """Rows [base, k) are done: reduce them to their series, then the ring holds rows from k on."""
+        self.fill(self.filled, k, self.S)
+        self.H[:] = np.nan  # a row never written (a crash row) stays NaN, as in a block of its own
+        self.base = k
+        self.Bv = self.B[k:]
+
+    def fill(self, k0: int, k1: int, S: dict) -> None:
+        """Covariance diagonals and NEES of rows [k0, k1) (vectorised; rows already reduced are skipped)."""
+        k0 = max(k0, self.filled)
+        if k1 <= k0:
+            return
+        if k1 - self.base > self.ring:  # a crash row just past a full ring: reduce the ring first
+            end = self.base + self.ring
+            self.fill(k0, end, S)
+            self._drain(end)
+            return self.fill(end, k1, S)
+        assert k0 >= self.base, (k0, k1, self.base)
+        self.filled = k1
+        b = self.base
+        P1, P2 = self.P1[k0 - b:k1 - b], self.P2[k0 - b:k1 - b]
+        S["ekf1_std"][k0:k1] = np.sqrt(np.diagonal(P1, axis1=1, axis2=2))
+        S["ekf2_std"][k0:k1] = np.sqrt(np.diagonal(P2, axis1=1, axis2=2))
+        e_att = attitude_error(S["est_rpy"][k0:k1], S["rpy"][k0:k1])
+        e1 = np.concatenate([e_att, S["est_gyro_bias"][k0:k1] - S["gyro_bias"][k0:k1]], axis=1)
+        v_H = np.einsum("nji,nj->ni", R_t_batch(S["rpy"][k0:k1]), S["velocity"][k0:k1])  # R_tᵀ ζ̇
+        e2 = np.concatenate([self.v_H[k0 - b:k1 - b] - v_H, S["est_accel_bias"][k0:k1] - S["accel_bias"][k0:k1],
+                             S["est_position"][k0:k1] - S["position"][k0:k1]], axis=1)
+        S["nees_ekf1"][k0:k1] = nees(P1, e1)
+        S["nees_ekf2"][k0:k1] = nees(P2, e2)
+
+
+_GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # route order; CascadeSeam._route_links's groups
+_T_MEASURED = operator.itemgetter(1)
+_new_tuple = tuple.__new__
+
+
+def _ROUTE_ORDER(m) -> tuple:
+    """IMU samples first (in time order), then vision, then the rest: the estimator predicts before it corrects."""
+    return (_GROUP.get(m.name, 2), m.t_measured)
+
+
+def attitude_error(est: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """η̂ − η per row (n, 3), the yaw difference wrapped into [−π, π)."""
+    e = est - true
+    e[:, 2] = np.mod(e[:, 2] + np.pi, 2 * np.pi) - np.pi
+    return e
+
+
+def nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:
+    ok = np.all(np.isfinite(e), axis=1)
+    out = np.full(len(e), np.nan)
+    if ok.any():
+        out[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(P[ok], e[ok][..., None])[..., 0])
+    return out
+
+
+def R_t_batch(rpy: np.ndarray) -> np.ndarray:
+    """R_t (eq. (1)) for each row of ``rpy`` (n, 3) → (n, 3, 3)."""
+    cf, sf = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    ct, st = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cp, sp = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    return np.stack([
+        np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], axis=1),
+        np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], axis=1),
+        np.stack([-st, sf * ct, cf * ct], axis=1),
+    ], axis=1)
