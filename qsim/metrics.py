@@ -3,7 +3,6 @@ what the blocks count (tracker, controller, estimator, links, faults)."""
 
 from __future__ import annotations
 
-from qsim.guidance import PathTracker
 from qsim.links import Link
 from qsim.scenario import Scenario
 
@@ -19,7 +18,7 @@ def run_metrics(sc: Scenario, reduced: dict, tracker, ctrl, crash, wall: float, 
     from qsim.faults.metrics import fault_metrics
 
     metrics = _metrics(sc, reduced, tracker, ctrl, crash, wall)
-    metrics.update(est.metrics(reduced) if est is not None else cascade_metrics(reduced, None))
+    metrics.update(est.metrics(reduced) if est is not None else dict.fromkeys(ESTIMATOR_KEYS))
     metrics.update({key: reduced[key] for key in _AERO_KEYS})
     metrics.update(_link_metrics(est, motor_link))
     metrics.update(fault_metrics(reduced, faults, plant, est))
@@ -35,7 +34,7 @@ def profile_us(cost: dict, wall: float, rows: int) -> dict:
     return us
 
 
-def _link_metrics(est: "CascadeSeam | None", motor_link: Link | None) -> dict:
+def _link_metrics(est, motor_link: Link | None) -> dict:
     links = dict(est.links) if est is not None else {}
     if motor_link is not None:
         links["motors"] = motor_link
@@ -57,25 +56,14 @@ def _link_metrics(est: "CascadeSeam | None", motor_link: Link | None) -> dict:
     }
 
 
-def cascade_metrics(reduced: dict, est) -> dict:
-    """The cascade's fields: the series-derived ones from ``reduced``, the counts from the estimator."""
-    keys = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
-            "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
-            "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps",
-            "imu_samples_used")
-    if est is None:
-        return dict.fromkeys(keys)
-    ce = est.est
-    out = {key: reduced[key] for key in keys[:11]}
-    out.update({
-        "rejected_measurements": int(sum(est.suite.rejected.values()) + sum(ce.rejected.values()) + ce.stale),
-        "late_vision_replayed_steps": int(ce.replayed_steps),
-        "imu_samples_used": int(ce.imu_samples),
-    })
-    return out
+# the estimator fields of the summary; None when the loop flies on the true state
+ESTIMATOR_KEYS = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
+                  "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
+                  "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps",
+                  "imu_samples_used")
 
 
-def _metrics(sc: Scenario, reduced: dict, tracker: PathTracker, ctrl, crash, wall: float) -> dict:
+def _metrics(sc: Scenario, reduced: dict, tracker, ctrl, crash, wall: float) -> dict:
     """The tracking fields: the series-derived ones from ``reduced``, the counts from the tracker and controller."""
     r = reduced
     return {

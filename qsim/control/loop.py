@@ -47,7 +47,7 @@ def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_o
     fast = getattr(ctrl, "make_fused_step", None)
     if fast is not None:
         return fast(filt, block, col)
-    from qsim.control.backstepping import Reference
+    from qsim.control import Reference
 
     u_min, u_max = params.rotor.u_min, params.rotor.u_max
     multirate = bool(getattr(ctrl, "multirate", False))

@@ -97,9 +97,16 @@ class CascadeSeam:
     def metrics(self, reduced: dict) -> dict:
         """The estimator's summary fields: the series-derived ones from ``reduced``, the counts from the
         sensors and the estimator."""
-        from qsim.metrics import cascade_metrics
+        from qsim.metrics import ESTIMATOR_KEYS
 
-        return cascade_metrics(reduced, self)
+        keys, ce = ESTIMATOR_KEYS, self.est
+        out = {key: reduced[key] for key in keys[:11]}
+        out.update({
+            "rejected_measurements": int(sum(self.suite.rejected.values()) + sum(ce.rejected.values()) + ce.stale),
+            "late_vision_replayed_steps": int(ce.replayed_steps),
+            "imu_samples_used": int(ce.imu_samples),
+        })
+        return out
 
     def sample(self, k: int, s, t: float, first: bool = False) -> None:
         """The sensors due at t sample the state; their measurements go into their links (or straight on,

@@ -15,7 +15,7 @@ import numpy as np
 
 from qsim import _jit
 from qsim._jit import kernel
-from qsim.kinematics import rpy_of_quat, rr_inv_apply, unit_quat_rt_entries, wrap
+from qsim.kinematics import rpy_of_quat, rr_inv_apply, unit_quat_rt_entries
 
 __all__ = ["forces", "state_vector", "AVAILABLE", "install_callback", "register", "unregister"]
 
@@ -77,7 +77,9 @@ def state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
     Returns the continuous Ψ."""
     w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
     phi, theta, psi = rpy_of_quat(w, x, y, z)
-    yaw = yaw_prev + wrap(psi - yaw_prev)
+    # Ψ = ψ + 2πn with n the whole turns of Ψ_prev: one rounding, not Ψ_prev + wrap(ψ − Ψ_prev), whose result moved
+    # by an ulp with the reference, so a second read of the same state (any caller looking at it) changed the run
+    yaw = psi + 2.0 * math.pi * math.floor((yaw_prev - psi) / (2.0 * math.pi) + 0.5)
     p, q, r = qvel[3], qvel[4], qvel[5]
     out[0], out[1], out[2] = qpos[0], qpos[1], qpos[2]
     out[3], out[4], out[5] = qvel[0], qvel[1], qvel[2]

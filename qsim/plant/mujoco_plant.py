@@ -268,7 +268,6 @@ class MujocoPlant:
         self._qvel[3:6] = w
         self._qvel[6:10] = om
         self._yaw = eta[2]
-        self._yaw_ref, self._yaw_t = self._yaw, None  # the unwrapping reference of reads at time _yaw_t
         self._u = [self.params.hover_voltage] * 4
         self._uarr[:] = self._u
         self._u_src = None
@@ -364,13 +363,7 @@ class MujocoPlant:
     def state(self) -> PlantState:
         self.forward()
         v = np.empty(26)
-        # Ψ is unwrapped against the last read at an earlier time, so that reading the state again at the same
-        # time gives the same value bit for bit (unwrapping against its own result moved Ψ by an ulp: a caller
-        # that looked at the state between two control periods changed the run)
-        t = self.data.time
-        if t != self._yaw_t:
-            self._yaw_ref, self._yaw_t = self._yaw, t
-        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw_ref, v))
+        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v))
         return PlantState.from_vector(float(self.data.time), v)
 
     def ground_contact_speed(self) -> float | None:
