@@ -24,6 +24,7 @@ import numpy as np
 
 from qsim.checks import BlockCheck, Rows, termination, warning_counters
 from qsim.control import ControlInput
+from qsim.control.api import Capabilities
 from qsim.control.loop import controller_series, make_control_step, make_controller
 from qsim.guidance.build import make_guidance
 from qsim.links import Link, make_links
@@ -124,10 +125,11 @@ class ClosedLoop:
             self._bare = plant._p if faults is not None and faults.plant_faults else plant
         self.plant, self._faults, self._aero_diag = plant, faults, aero_diag
         self.controller = ctrl = make_controller(sc, ctrl_params)
+        caps = Capabilities.of(ctrl)  # what it declares beyond step, read once
         self.tracker, self.reference = tracker, filt = make_guidance(sc)
         n = self.n = int(round(sc.duration / sc.control_dt))
         est_cls = _estimation_class(sc)
-        extra = controller_series(ctrl) | (est_cls.series if est_cls is not None else {})
+        extra = controller_series(caps) | (est_cls.series if est_cls is not None else {})
         # long-run mode (series_rate, qsim.series): B is a working block that restarts each time it is full (block
         # row r is sample base + r); by default it holds the whole run
         B, S, cols = alloc(n if sc.series_rate is None else _working_rows(n), extra)
@@ -143,12 +145,12 @@ class ClosedLoop:
         self._long_run = long_run
         period = self._period = Period.of(sc, sensors=est is not None)
         check = BlockCheck(B, 0 if est is None else est.checked_columns, warning_counters(plant), plant,
-                           sc.control_dt, full_command=ctrl_full_command(ctrl))
+                           sc.control_dt, full_command=caps.full_command)
         self._rows = rows = Rows(check, self._recorder, est, S, events, n, long_run, B)
         self._cost = cost = dict.fromkeys(("plant", "sensors", "estimator", "guidance", "controller", "recorder"), 0.0)
         control = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, sc.control_dt,
-                                    sc.control_delay_s, ctrl_params, long_run.row0 if long_run is not None else None)
-        blocks = _blocks(plant, est, ctrl, tracker, control, events,
+                                    sc.control_delay_s, ctrl_params, long_run.row0 if long_run is not None else None, caps)
+        blocks = _blocks(plant, est, ctrl if caps.omega_d_prev else None, tracker, control, events,
                          termination(check, sc, getattr(plant, "ground_contact_speed", None)), period.control)
         if self._profile:  # each block timed by a wrapper; the loop itself is the same
             kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
@@ -377,12 +379,6 @@ class ClosedLoop:
             self._close(None)
 
 
-def ctrl_full_command(ctrl) -> bool:
-    """Whether ``ctrl`` declares every command column (Ω_d, lift, torques, attitude reference) each sample, so the
-    block check asks them to be finite (the paper's controller does); otherwise only the voltages are checked."""
-    return bool(getattr(type(ctrl), "full_command", False))
-
-
 # ---------------------------------------------------------------------------------------------------- builders
 def _check_call(scenario, seed, recorder) -> None:
     if not isinstance(scenario, Scenario):
@@ -446,11 +442,10 @@ def _estimation_class(sc: Scenario):
     estimator of :mod:`qsim.estimation.api` flies through."""
     if not sc.estimator:
         return None
-    from qsim.estimation.api import estimator_class
+    from qsim.estimation.api import Capabilities, estimator_class
     from qsim.estimation.loop import PluginEstimation
 
-    cls = estimator_class(sc.estimator_name)
-    block = getattr(cls, "block", None)
+    block = Capabilities.of(estimator_class(sc.estimator_name)).block
     if block is None:
         return PluginEstimation
     if isinstance(block, str):
@@ -497,9 +492,14 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
 
     if est is not None:
         consume = est.consume
+        if ctrl is not None:  # it declares Ω_d of the previous sample: the rotor speeds before any tachometer's
 
-        def seam(k, tc, s):
-            return consume(k, tc, getattr(ctrl, "omega_d_prev", None))
+            def seam(k, tc, s):
+                return consume(k, tc, ctrl.omega_d_prev)
+        else:
+
+            def seam(k, tc, s):
+                return consume(k, tc, None)
     elif cd:  # the true state at the control instant, after the acquisition window
         from_state = ControlInput.from_plant_state
 

@@ -66,6 +66,9 @@ ESTIMATOR_KEYS = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rm
 def _metrics(sc: Scenario, reduced: dict, tracker, ctrl, crash, wall: float) -> dict:
     """The tracking fields: the series-derived ones from ``reduced``, the counts from the tracker and controller."""
     r = reduced
+    from qsim.control.api import Capabilities
+
+    counters = Capabilities.of(ctrl).counters
     return {
         "position_rms_m": r["position_rms_m"],
         "position_max_m": r["position_max_m"],
@@ -78,8 +81,8 @@ def _metrics(sc: Scenario, reduced: dict, tracker, ctrl, crash, wall: float) -> 
         "waypoints_total": len(sc.waypoints),
         "max_tilt_rad": r["max_tilt_rad"],
         "saturation_fraction": r["saturation_fraction"],
-        "tilt_limited_count": int(getattr(ctrl, "tilt_limited_count", 0)),
-        "lift_clamped_count": int(getattr(ctrl, "lift_clamped_count", 0)),
+        "tilt_limited_count": int(ctrl.tilt_limited_count) if "tilt_limited_count" in counters else 0,
+        "lift_clamped_count": int(ctrl.lift_clamped_count) if "lift_clamped_count" in counters else 0,
         "crashed": crash is not None and crash[1] != "interrupted",
         "tracking_failed": r["tracking_failed"],
         "crash_reason": None if crash is None else crash[1],

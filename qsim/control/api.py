@@ -32,7 +32,7 @@ from typing import Any, Mapping, NamedTuple, Protocol, Sequence, runtime_checkab
 
 from qsim.plugins import Registry
 
-__all__ = ["State", "ControlOutput", "Controller", "RotorMixer", "register_controller", "controller_class",
+__all__ = ["State", "ControlOutput", "Controller", "Capabilities", "RotorMixer", "register_controller", "controller_class",
            "controller_names", "build_settings", "BUILTIN", "ENTRY_POINT_GROUP", "DEFAULT_SERIES"]
 
 ENTRY_POINT_GROUP = "qsim.controllers"
@@ -97,6 +97,45 @@ class Controller(Protocol):
     def __init__(self, params, Ts: float, settings) -> None: ...
 
     def step(self, state: State, ref) -> ControlOutput | Sequence[float]: ...
+
+
+class Capabilities(NamedTuple):
+    """The optional parts of the controller protocol a class declares (class attributes; defaults in brackets),
+    read once when a run is built, so the loop never probes a controller as it flies:
+
+    * ``multirate`` [False]: ``step(state, ref, run_position, run_attitude)`` gets the loop schedule;
+    * ``make_fused_step`` [None]: ``make_fused_step(filt, block, col)``, the loop's one-call fast path;
+    * ``series`` [{}]: the diagnostics it returns, ``{name: (width, unit, frame, description)}``;
+    * ``full_command`` [False]: every sample fills Ω_d, lift, torques and the attitude reference (then the loop
+      checks them finite, as it always checks the voltages);
+    * ``omega_d_prev`` [not declared]: Ω_d of the previous sample (a property, None before the first), the rotor
+      speeds an estimator seam without a tachometer hands on;
+    * ``tilt_limited_count``, ``lift_clamped_count`` [not declared]: counters the summary reports.
+    """
+
+    multirate: bool
+    fused: Any
+    series: Mapping[str, tuple]
+    full_command: bool
+    omega_d_prev: bool
+    counters: tuple[str, ...]
+
+    @classmethod
+    def of(cls, ctrl) -> "Capabilities":
+        """What ``ctrl`` (an instance) declares; a one-line ValueError when a declaration has the wrong type."""
+        kind = type(ctrl)
+        multirate = getattr(kind, "multirate", False)
+        if not isinstance(multirate, bool):
+            raise ValueError(f"controller {kind.__name__}: multirate expected True or False, got {multirate!r}")
+        full = getattr(kind, "full_command", False)
+        if not isinstance(full, bool):
+            raise ValueError(f"controller {kind.__name__}: full_command expected True or False, got {full!r}")
+        fused = getattr(ctrl, "make_fused_step", None)
+        if fused is not None and not callable(fused):
+            raise ValueError(f"controller {kind.__name__}: make_fused_step expected a method, got {fused!r}")
+        counters = tuple(c for c in ("tilt_limited_count", "lift_clamped_count") if hasattr(ctrl, c))
+        return cls(multirate, fused, dict(getattr(ctrl, "series", None) or {}), full,
+                   hasattr(kind, "omega_d_prev"), counters)
 
 
 _PLUGINS = Registry("controller", ENTRY_POINT_GROUP, BUILTIN, lambda c: callable(getattr(c, "step", None)),

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from qsim.control.api import State
+from qsim.control.api import Capabilities, ControlOutput, State
 from qsim.control.fused import ROW_WIDTH
 
 __all__ = ["make_controller", "make_control_step", "controller_series"]
@@ -28,7 +28,8 @@ def make_controller(sc, params):
 def controller_series(ctrl) -> dict:
     """The diagnostics ``ctrl`` declares: ``{name: (width, unit, frame, description)}`` (validated)."""
     out = {}
-    for name, spec in dict(getattr(ctrl, "series", None) or {}).items():
+    caps = ctrl if isinstance(ctrl, Capabilities) else Capabilities.of(ctrl)
+    for name, spec in caps.series.items():
         width = spec[0] if isinstance(spec, (tuple, list)) else spec
         if not isinstance(name, str) or not name or isinstance(width, bool) or not isinstance(width, int) or width < 1:
             raise ValueError(f"controller series: expected name: (width >= 1, unit, frame, description), "
@@ -38,20 +39,22 @@ def controller_series(ctrl) -> dict:
     return out
 
 
-def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_offset: float, params, row0=None):
+def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_offset: float, params, row0=None,
+                      caps: Capabilities | None = None):
     """``step(x, target, k, run_position, run_attitude) -> u_volts`` for any controller (see the module
     docstring); ``k`` is the block's row. ``columns``: the result's column ranges (for the declared diagnostics);
     ``t_offset``: the control instant's offset in the period (the acquisition window); ``params``: the nominal
     model (voltage bounds); ``row0``: a one-item list, the control sample of block row 0 (0 when None; the
-    loop's long-run mode moves it on as its working block restarts)."""
-    fast = getattr(ctrl, "make_fused_step", None)
-    if fast is not None:
-        return fast(filt, block, col)
+    loop's long-run mode moves it on as its working block restarts); ``caps``: what the controller declares
+    (:class:`~qsim.control.api.Capabilities`, read here when not given)."""
+    caps = caps if caps is not None else Capabilities.of(ctrl)
+    if caps.fused is not None:
+        return caps.fused(filt, block, col)
     from qsim.control import Reference
 
     u_min, u_max = params.rotor.u_min, params.rotor.u_max
-    multirate = bool(getattr(ctrl, "multirate", False))
-    diag = [(name, *columns[name]) for name in controller_series(ctrl)]
+    multirate = caps.multirate
+    diag = [(name, *columns[name]) for name in controller_series(caps)]
     from_input = State.from_input
     fast_filter = filt.impl == "fast"
     if hasattr(filt, "load"):
@@ -66,26 +69,23 @@ def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_o
             filt.step(target)
         s = from_input(x, (row0[0] + k) * Ts + t_offset)
         out = ctrl.step(s, ref, run_position, run_attitude) if multirate else ctrl.step(s, ref)
-        u = getattr(out, "u_volts", out)
-        u = tuple(float(v) for v in u)
+        full = isinstance(out, ControlOutput)
+        u = tuple(float(v) for v in (out.u_volts if full else out))
         if len(u) != 4:
             raise ValueError(f"controller: step must return 4 motor voltages, got {len(u)}")
         uc = tuple(min(u_max, max(u_min, v)) for v in u)  # the drivers' range
-        sat = getattr(out, "saturated", None)
+        sat = out.saturated if full else None
         if sat is None:
             sat = uc != u
         elif not isinstance(sat, bool):
             sat = any(sat)
-        od = getattr(out, "omega_d", None)
-        f = getattr(out, "lift", None)
-        T = getattr(out, "torques", None)
-        rd = getattr(out, "rpy_d", None)
+        od, f, T, rd = (out.omega_d, out.lift, out.torques, out.rpy_d) if full else (None, None, None, None)
         block[k, col:col + ROW_WIDTH] = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *uc,
                                          *(_NAN4 if od is None else od), math.nan if f is None else f,
                                          *(_NAN3 if T is None else T), *(_NAN3 if rd is None else rd),
                                          1.0 if sat else 0.0)
         if diag:
-            d = getattr(out, "diagnostics", None) or {}
+            d = (out.diagnostics if full else None) or {}
             for name, c0, c1 in diag:
                 v = d.get(name)
                 if v is not None:

@@ -26,11 +26,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol, Sequence, runtime_checkable
+from typing import Any, NamedTuple, Protocol, Sequence, runtime_checkable
 
 from qsim.plugins import Registry
 
-__all__ = ["Initial", "Estimate", "Estimator", "register_estimator", "estimator_class", "estimator_names",
+__all__ = ["Initial", "Estimate", "Estimator", "Capabilities", "register_estimator", "estimator_class", "estimator_names",
            "TruthEstimator", "ComplementaryEstimator", "ComplementarySettings", "ENTRY_POINT_GROUP", "BUILTIN"]
 
 ENTRY_POINT_GROUP = "qsim.estimators"
@@ -64,6 +64,27 @@ class Estimator(Protocol):
     def update(self, kind: str, t_measured: float, values: tuple) -> None: ...
 
     def estimate(self, t: float) -> Estimate: ...
+
+
+class Capabilities(NamedTuple):
+    """The optional parts of the estimator protocol a class declares (read once when a run is built):
+
+    * ``covariance()`` → a 9×9 array over (ζ, ζ̇, η), or None: the result gets ``est_std`` and ``est_nees``;
+    * ``innovation()`` → (ν, S) of a measurement update since the last call, or None: ``est_nis``;
+    * ``block`` (a class attribute): the estimation block the loop flies it on, a class or ``"module:Class"``
+      (the paper's cascade declares its compiled adapter); without it, :class:`qsim.estimation.loop.PluginEstimation`.
+    """
+
+    covariance: bool
+    innovation: bool
+    block: Any
+
+    @classmethod
+    def of(cls, est) -> "Capabilities":
+        """What ``est`` (a class or an instance) declares."""
+        kind = est if isinstance(est, type) else type(est)
+        block = kind.__dict__.get("block") if "block" in kind.__dict__ else getattr(kind, "block", None)
+        return cls(callable(getattr(kind, "covariance", None)), callable(getattr(kind, "innovation", None)), block)
 
 
 _PLUGINS = Registry("estimator", ENTRY_POINT_GROUP, BUILTIN,

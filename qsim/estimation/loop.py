@@ -15,7 +15,7 @@ from collections import Counter
 import numpy as np
 
 from qsim.control import ControlInput
-from qsim.estimation.api import Initial, build_settings, estimator_class
+from qsim.estimation.api import Capabilities, Estimate, Initial, build_settings, estimator_class
 
 __all__ = ["PluginEstimation", "SERIES"]
 
@@ -67,8 +67,8 @@ class PluginEstimation:
         c = columns
         self._e0 = c["est_position"][0]
         self._b0, self._b1 = c["gyro_bias"][0], c["accel_bias"][1]
-        self._cov = callable(getattr(self.est, "covariance", None))
-        self._inn = callable(getattr(self.est, "innovation", None))
+        caps = Capabilities.of(self.est)
+        self._cov, self._inn = caps.covariance, caps.innovation
         self._std0, self._nees0 = c["est_std"][0], c["est_nees"][0]
         self._x_true = np.full(9, np.nan)  # (ζ, ζ̇, η) of the row's state: the truth its NEES is taken against
         self._nis0 = c["est_nis"][0]
@@ -112,7 +112,7 @@ class PluginEstimation:
             est.update(kind, tm, v)
             self.received[kind] += 1
         e = est.estimate(tc)
-        om = e.rotor_speeds if getattr(e, "rotor_speeds", None) is not None else (
+        om = e.rotor_speeds if isinstance(e, Estimate) and e.rotor_speeds is not None else (
             self.omega_meas or omega_d_prev or self.hover)
         B, e0 = self.B, self._e0
         B[k, e0:e0 + 9] = (*e.position_W, *e.velocity_W, *e.rpy)
