@@ -22,7 +22,9 @@ SHORT = Scenario(name="short", waypoints=[(0.0, 0.0, 1.0, 0.0)], duration=2.0, p
 
 def _poisoned_fused(column: str, row: int, monkeypatch):
     """make_fused_step whose row ``row`` gets NaN in ``column`` (a reference or a command column)."""
-    real = sim.make_fused_step
+    import qsim.control.fused as fused
+
+    real = fused.make_fused_step
 
     def make(filt, ctrl, B, col):
         f = real(filt, ctrl, B, col)
@@ -35,7 +37,7 @@ def _poisoned_fused(column: str, row: int, monkeypatch):
             return u
         return step
 
-    monkeypatch.setattr(sim, "make_fused_step", make)
+    monkeypatch.setattr(fused, "make_fused_step", make)  # what Backstepping.make_fused_step calls
 
 
 @pytest.mark.parametrize("column, what", [("ref_velocity", "reference"), ("target", "reference"),
@@ -191,7 +193,7 @@ def test_covariance_ring_gives_the_series_of_a_whole_block(monkeypatch, t_bad):
     sc = SHORT.with_overrides({"estimator": True, "duration": 2.5})
 
     def run(ring):
-        monkeypatch.setattr(sim, "COV_RING_ROWS", ring)
+        monkeypatch.setattr("qsim.estimation.seam.COV_RING_ROWS", ring)
         plant = None
         if t_bad is not None:
             plant = _NanPlant(QuadParams(), dt=1e-3)
