@@ -49,8 +49,7 @@ def main(argv=None) -> int:
     ap.add_argument("--random", action="store_true", help="uniform random actions instead of the PD policy")
     args = ap.parse_args(argv)
     env = gymnasium.make("qsim/Quadrotor-v0", scenario=args.scenario, duration=args.duration)
-    base = env.unwrapped
-    a_hover = float(base.volts_to_action([base.scenario.controller_params().hover_voltage] * 4)[0])
+    a_hover = float(env.unwrapped.hover_action[0])  # the action of the hover voltage
     env.action_space.seed(0)
     for episode in range(args.episodes):
         obs, info = env.reset(seed=episode)

@@ -139,7 +139,8 @@ class QuadrotorEnv(gymnasium.Env):
 
     Attributes: :attr:`loop` (the :class:`~qsim.ClosedLoop`; ``loop.result()`` is the episode's
     :class:`~qsim.result.Result`, with every series :func:`qsim.simulate` gives), :attr:`scenario` (what the
-    loop flies), :attr:`u_min`, :attr:`u_max` [V]."""
+    loop flies), :attr:`u_min`, :attr:`u_max` [V], :attr:`hover_action` (the action of the hover voltage u_h,
+    four equal values)."""
 
     metadata = {"render_modes": []}
 
@@ -166,7 +167,7 @@ class QuadrotorEnv(gymnasium.Env):
         p = sc.controller_params()
         self.u_min, self.u_max = float(p.rotor.u_min), float(p.rotor.u_max)
         self._mid, self._half = 0.5 * (self.u_min + self.u_max), 0.5 * (self.u_max - self.u_min)
-        self._a_hover = self.volts_to_action((p.hover_voltage,) * 4)
+        self.hover_action = self.volts_to_action((p.hover_voltage,) * 4)
         self._first_seed = None if seed is None else int(seed)
         self.loop = ClosedLoop(sc, 0 if seed is None else int(seed))
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float64)
@@ -279,7 +280,7 @@ class QuadrotorEnv(gymnasium.Env):
         s, w = self.loop.state, self.reward_weights
         rp, _, ryaw = self._reference()
         e = s.position_W - np.array(rp)
-        du = a - self._a_hover
+        du = a - self.hover_action
         return -float(w["position"] * float(e @ e) + w["yaw"] * _wrap(float(s.rpy[2]) - ryaw) ** 2
                       + w["action"] * float(du @ du) / 4.0)
 
