@@ -40,6 +40,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from qsim.control import layout as L
+from qsim.guidance.reference import Reference  # the leaf module; re-exported here for compatibility
 from qsim.params import QuadParams
 
 __all__ = [
@@ -167,28 +168,6 @@ class ControlInput(NamedTuple):
         """From a :class:`qsim.plant.PlantState` (numpy arrays → lists of floats)."""
         return cls(s.position_W.tolist(), s.velocity_W.tolist(), s.rpy.tolist(), s.rpy_rate.tolist(),
                    s.rotor_speeds.tolist())
-
-
-class Reference(NamedTuple):
-    """Desired ξ_d, ξ̇_d, ξ̈_d in K_E [m, m/s, m/s²] and Ψ_d, Ψ̇_d, Ψ̈_d [rad, rad/s, rad/s²]."""
-
-    pos: Sequence[float]
-    vel: Sequence[float]
-    acc: Sequence[float]
-    yaw: float
-    yaw_rate: float
-    yaw_acc: float
-
-    @classmethod
-    def from_filter(cls, outputs) -> "Reference":
-        """From :meth:`qsim.guidance.ReferenceFilter.outputs` with channels (x, y, z, Ψ)."""
-        y, yd, ydd = outputs
-        return _new_tuple(cls, (y[:3], yd[:3], ydd[:3], y[3], yd[3], ydd[3]))
-
-    @classmethod
-    def hold(cls, pos, yaw: float) -> "Reference":
-        """A constant set point (all derivatives zero)."""
-        return cls(tuple(float(v) for v in pos), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(yaw), 0.0, 0.0)
 
 
 class PositionOutput(NamedTuple):

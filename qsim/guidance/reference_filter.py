@@ -28,7 +28,7 @@ import numpy as np
 
 from qsim import _jit
 from qsim._jit import kernel
-from qsim.control.backstepping import Reference
+from qsim.guidance.reference import NO_HIGHER, Reference
 
 __all__ = ["ReferenceFilter", "continuous_matrices", "zoh_matrices", "advance_channel", "channel_outputs"]
 
@@ -286,7 +286,7 @@ class ReferenceFilter:
         ``r``: the same as ``Reference.from_filter(self.outputs()); self.step(r)`` in one call.
 
         Not validated (hot path): 4 channels; ``r`` must hold 4 floats."""
-        return _new_tuple(Reference, self._k_reference_step(self._x, self._c, r[0], r[1], r[2], r[3]))
+        return _new_tuple(Reference, self._k_reference_step(self._x, self._c, r[0], r[1], r[2], r[3]) + NO_HIGHER)
 
     @property
     def state(self) -> list[list[float]]:
