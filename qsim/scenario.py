@@ -20,7 +20,7 @@ __all__ = ["Scenario", "VARIANT_KEYS"]
 
 VARIANT_KEYS = ("controller", "plant", "params")
 _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "sensors", "estimator_settings", "links",
-                 "controller_settings", "faults", "wind", "turbulence", "aero"}
+                 "controller_settings", "faults", "wind", "turbulence", "aero", "trajectory"}
 _AERO_TABLES = ("wind", "turbulence", "aero")  # keys wind.FIELD, turbulence.FIELD, aero.FIELD (qsim.plant.aero)
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
 _CONTROLLER_SETTINGS = ("variant", "yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
@@ -148,6 +148,15 @@ class Scenario:
             rate divided by a whole number, e.g. 1) = long-run mode: the loop keeps a working block of 1000
             rows, reduces the summary metrics as it goes (exact, :mod:`qsim.series`) and keeps (and records)
             the series of every ``1 / (series_rate · control_dt)``-th sample (``--series-rate HZ``).
+        trajectory: None (default) = the paper's guidance: the path tracker (62)-(63) through ``waypoints`` and
+            the smoothing filter W(s) (64). A table = a flat-output trajectory as the reference (position to snap,
+            yaw, yaw rate and acceleration at t_k = k control_dt; :mod:`qsim.guidance.trajectory`): ``kind`` =
+            ``"minsnap"`` (through ``waypoints``; ``speed`` [m/s] or ``segment_times`` [s], ``yaw``),
+            ``"circle"`` (``radius`` [m], ``speed`` [m/s], ``laps``, ``ramp_s`` [s], ``yaw``) or ``"lissajous"``
+            (the figure-eight; ``amplitude = [A, B]`` [m], ``period`` [s], ``laps``, ``ramp_s``, ``yaw``); keys
+            ``trajectory.KEY`` (``--set trajectory.kind=circle``; ``trajectory=none`` goes back). The closed
+            curves start at ``initial_position`` and do not use the waypoints (the summary's final error is still
+            measured to the last one). See docs/scenarios.md "Trajectories".
     """
 
     name: str
@@ -192,6 +201,7 @@ class Scenario:
     ground_effect: bool = False
     faults: Mapping[str, Any] = field(default_factory=dict)
     series_rate: float | None = None
+    trajectory: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         for name in ("name", "description"):
@@ -363,6 +373,15 @@ class Scenario:
             raise ValueError(f"faults: expected a table of fault tables (motor, battery, ...), got {self.faults!r}")
         object.__setattr__(self, "faults", {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()})
         self.fault_config()
+        tr = self.trajectory
+        if isinstance(tr, str) and tr.lower() in ("none", "off"):  # --set trajectory=none: the path tracker again
+            tr = None
+        if tr is not None:
+            from qsim.guidance.trajectory import trajectory_spec
+
+            trajectory_spec(tr, len(self.waypoints))  # raises the one-line error naming trajectory.KEY
+            tr = dict(tr)
+        object.__setattr__(self, "trajectory", tr)
         self.runs()  # each variant validated now too
 
     def runs(self) -> list[tuple[str, "Scenario"]]:
@@ -572,8 +591,16 @@ class Scenario:
         links = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.links.items()}
         aero_tables = {name: dict(getattr(self, name)) for name in _AERO_TABLES}
         faults = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
+        traj = dict(self.trajectory) if self.trajectory is not None else None
         for key, value in overrides.items():
-            if key.startswith("faults."):
+            if key == "trajectory":  # a whole table, or none
+                traj = dict(dotted(value)) if isinstance(value, Mapping) else value
+            elif key.startswith("trajectory."):
+                if not key[len("trajectory."):]:
+                    raise ValueError(f"--set: expected trajectory.KEY, got {key!r}")
+                traj = {} if not isinstance(traj, Mapping) else traj
+                traj[key[len("trajectory."):]] = value
+            elif key.startswith("faults."):
                 parts = key.split(".")
                 if len(parts) == 2 and parts[1] == "threshold_m":
                     faults["threshold_m"] = value
@@ -619,7 +646,7 @@ class Scenario:
                 raise ValueError(
                     f"--set: unknown key {key!r}; expected a scenario field ({', '.join(sorted(names - _NOT_SETTABLE))}), "
                     f"params.GROUP.FIELD, controller_params.GROUP.FIELD, controller_settings.FIELD, sensors.SENSOR.FIELD, estimator.FIELD, "
-                    f"links.PATH[.FIELD], faults.GROUP.FIELD, wind.FIELD, turbulence.FIELD or aero.FIELD"
+                    f"links.PATH[.FIELD], faults.GROUP.FIELD, trajectory.KEY, wind.FIELD, turbulence.FIELD or aero.FIELD"
                 )
         kw["sensors"] = sensors
         kw["estimator_settings"] = est
@@ -627,6 +654,7 @@ class Scenario:
         kw["links"] = links
         kw.update(aero_tables)
         kw["faults"] = faults
+        kw["trajectory"] = traj
         kw["param_overrides"] = plant_ov
         kw["controller_param_overrides"] = ctrl_ov
         return dataclasses.replace(self, **kw)
@@ -651,6 +679,10 @@ class Scenario:
         if self.series_rate is None:  # likewise the long-run mode (qsim.series)
             d.pop("series_rate")
         d["faults"] = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.faults.items()}
+        if self.trajectory is None:  # likewise the paper's guidance: no trajectory key
+            d.pop("trajectory")
+        else:
+            d["trajectory"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.trajectory.items()}
         return d
 
 

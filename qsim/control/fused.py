@@ -93,7 +93,7 @@ def make_fused_step(filt, ctrl: Backstepping, block, col: int):
         filt.load()  # its compiled calls now, not in the first step
 
     def fused_step_composed(x, target, k, run_position, run_attitude):
-        ref = filt.reference_step(target) if filt.impl == "fast" else None
+        ref = filt.reference_step(target) if filt.impl != "python" else None  # the filter or a trajectory
         if ref is None:
             from qsim.control.backstepping import Reference
             ref = Reference.from_filter(filt.outputs())

@@ -55,7 +55,7 @@ def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_o
     multirate = bool(getattr(ctrl, "multirate", False))
     diag = [(name, *columns[name]) for name in controller_series(ctrl)]
     from_input = State.from_input
-    fast_filter = filt.impl == "fast"
+    fast_filter = filt.impl != "python"  # a reference with reference_step (the 4-channel filter, a trajectory)
     if hasattr(filt, "load"):
         filt.load()  # its compiled calls now, not in the first step
     row0 = [0] if row0 is None else row0

@@ -1,0 +1,36 @@
+"""figure8: an aggressive Lissajous figure-eight flown on a flat-output trajectory, backstepping and SE(3), on the
+true state and on the EKFs (the trajectory guidance block, docs/scenarios.md "Trajectories").
+
+ξ(θ) = ξ₀ + (A sin θ, B sin 2θ, 0) with A = 1.5 m, B = 0.75 m, one lap per 4.5 s (ω = 1.40 rad/s), two laps, the
+phase ramped in and out over 2 s: peak reference speed ω √(A² + 4B²) = 2.96 m/s (at the crossing), peak lateral
+acceleration 4Bω² = 5.85 m/s² ≈ 0.6 g (at the lobes' tips). The controllers get the exact derivatives (SE(3) its
+desired body rate from the jerk).
+"""
+
+from qsim import Scenario
+from qsim.runner import main_for
+
+AMPLITUDE_M, PERIOD_S, LAPS, RAMP_S, Z0_M = (1.5, 0.75), 4.5, 2, 2.0, 1.0
+
+SCENARIO = Scenario(
+    name="figure8",
+    description=f"aggressive figure-eight trajectory ({AMPLITUDE_M[0]} x {AMPLITUDE_M[1]} m, {PERIOD_S} s per lap, "
+                f"3 m/s, 0.6 g): backstepping and SE(3), true state and EKFs",
+    waypoints=((0.0, 0.0, Z0_M, 0.0),),  # the curve starts and ends here (the summary's final error)
+    initial_position=(0.0, 0.0, Z0_M),
+    duration=14.0,
+    trajectory={"kind": "lissajous", "amplitude": list(AMPLITUDE_M), "period": PERIOD_S, "laps": LAPS,
+                "ramp_s": RAMP_S},
+    variants=(("backstepping", {"controller": "backstepping", "estimator": False}),
+              ("se3", {"controller": "se3", "estimator": False}),
+              ("backstepping_ekf", {"controller": "backstepping", "estimator": True}),
+              ("se3_ekf", {"controller": "se3", "estimator": True})),
+)
+
+
+def main(argv=None) -> int:
+    return main_for(SCENARIO, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
