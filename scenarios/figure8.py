@@ -12,19 +12,28 @@ from qsim.runner import main_for
 
 AMPLITUDE_M, PERIOD_S, LAPS, RAMP_S, Z0_M = (1.5, 0.75), 4.5, 2, 2.0, 1.0
 
+# Stiffer than the defaults (the paper's Table 3 gains and SE(3)'s 10 rad/s attitude loop lag a 0.6 g figure-eight by
+# tens of cm): measured in docs/scenarios.md "Trajectories"
+BACKSTEPPING = {"controller": "backstepping", "controller_settings.gains.A_xi1": [4.0, 4.0, 4.0],
+                "controller_settings.gains.A_xi2": [4.0, 4.0, 4.0], "controller_settings.gains.A_eta1": [20.0, 20.0, 12.0],
+                "controller_settings.gains.A_eta2": [15.0, 15.0, 8.0]}
+SE3 = {"controller": "se3", "controller_settings.attitude_frequency": [20.0, 20.0, 10.0],
+       "controller_settings.attitude_damping": 0.7}
+
 SCENARIO = Scenario(
     name="figure8",
     description=f"aggressive figure-eight trajectory ({AMPLITUDE_M[0]} x {AMPLITUDE_M[1]} m, {PERIOD_S} s per lap, "
                 f"3 m/s, 0.6 g): backstepping and SE(3), true state and EKFs",
     waypoints=((0.0, 0.0, Z0_M, 0.0),),  # the curve starts and ends here (the summary's final error)
     initial_position=(0.0, 0.0, Z0_M),
-    duration=14.0,
+    duration=13.0,
+    tilt_limit_deg=45.0,  # the lobes need 31° of tilt, the transients more (backstepping's roll/pitch limit)
     trajectory={"kind": "lissajous", "amplitude": list(AMPLITUDE_M), "period": PERIOD_S, "laps": LAPS,
                 "ramp_s": RAMP_S},
-    variants=(("backstepping", {"controller": "backstepping", "estimator": False}),
-              ("se3", {"controller": "se3", "estimator": False}),
-              ("backstepping_ekf", {"controller": "backstepping", "estimator": True}),
-              ("se3_ekf", {"controller": "se3", "estimator": True})),
+    variants=(("backstepping", {**BACKSTEPPING, "estimator": False}),
+              ("se3", {**SE3, "estimator": False}),
+              ("backstepping_ekf", {**BACKSTEPPING, "estimator": True}),
+              ("se3_ekf", {**SE3, "estimator": True})),
 )
 
 

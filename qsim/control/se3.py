@@ -16,10 +16,23 @@ Frames: qsim's K_E has z **up** (EQUATIONS.md §2.1), Lee et al.'s inertial fram
     e_R = ½ (R_cᵀ R − Rᵀ R_c)^∨,  e_Ω = Ω − Rᵀ R_c Ω_c                               (10), (11)
     M = −k_R e_R − k_Ω e_Ω + Ω × J Ω − J (Ω̂ Rᵀ R_c Ω_c − Rᵀ R_c Ω̇_c)                (16)
 
-Ω_c = (R_cᵀ Ṙ_c)^∨ needs the jerk of the reference, which qsim's second-order reference filter does not give; as
-RotorPy's ``SE3Control`` does, Ω_c = (0, 0, Ψ̇_d) and Ω̇_c = (0, 0, Ψ̈_d) (exact in hover, an approximation when
-the reference accelerates). The rotors' gyroscopic torque is not modelled by the law (the paper's baseline);
-f is kept ≥ 0 (rotors do not reverse).
+Ω_c = (R_cᵀ Ṙ_c)^∨ needs the jerk of the reference. A flat-output trajectory (:mod:`qsim.guidance.trajectory`)
+gives it (``ref.jerk``, and ``ref.snap`` for Ω̇_c): then Ω_c and Ω̇_c are the derivatives of R_c along the reference
+with the feedback part of F held (the flatness map of Mellinger & Kumar, ICRA 2011, eq. (7)-(8), in Lee's R_c):
+with n = ‖F‖/m, b₃ = b₃c, x_C = b₁d, y_C = (−sin Ψ_d, cos Ψ_d, 0), u = b₃ × x_C,
+
+    ḃ₃ = (ξ⃛_d − (b₃·ξ⃛_d) b₃) / n,   Ω_c,1 = −b₂c·ḃ₃,   Ω_c,2 = b₁c·ḃ₃,   Ω_c,3 = −b₁c·u̇ / ‖u‖,
+    u̇ = ḃ₃ × x_C + Ψ̇_d b₃ × y_C                                                       (flat map, rates)
+    b̈₃ = (ξ⁗_d − n̈ b₃ − 2 ṅ ḃ₃) / n,  ṅ = b₃·ξ⃛_d,  n̈ = ḃ₃·ξ⃛_d + b₃·ξ⁗_d,
+    Ω̇_c,1 = Ω_c,3 Ω_c,2 − b₂c·b̈₃,   Ω̇_c,2 = −Ω_c,3 Ω_c,1 + b₁c·b̈₃,
+    Ω̇_c,3 = −(ḃ₁·u̇ + b₁c·ü)/‖u‖ + (b₁c·u̇)(b₂c·u̇)/‖u‖²,  ḃ₁ = −Ω_c,2 b₃ + Ω_c,3 b₂c,
+    ü = b̈₃ × x_C + 2Ψ̇_d ḃ₃ × y_C + b₃ × (Ψ̈_d y_C − Ψ̇_d² x_C)                           (accelerations)
+
+exact on the reference (e_x = e_v = 0, where F/m = ξ̈_d + g e₃); for a level circle at speed v with the heading
+on the tangent Ω_c = ω (0, −sin α, cos α), ω = v/r, tan α = v²/(r g), and Ω̇_c = 0. Without a jerk (the reference
+filter W(s) gives none), as RotorPy's ``SE3Control`` does, Ω_c = (0, 0, Ψ̇_d) and Ω̇_c = (0, 0, Ψ̈_d) (exact in
+hover, an approximation when the reference accelerates); a jerk without a snap keeps Ω̇_c = (0, 0, Ψ̈_d). The
+rotors' gyroscopic torque is not modelled by the law (the paper's baseline); f is kept ≥ 0 (rotors do not reverse).
 
 Gains from natural frequencies and damping: k_x = m ω_x², k_v = 2 ζ_x m ω_x; per body axis i,
 k_R,i = J_i ω_R,i², k_Ω,i = 2 ζ_R J_i ω_R,i (diagonal gains, as the paper allows for J diagonal).
@@ -32,7 +45,7 @@ from dataclasses import dataclass
 
 from qsim.control.api import ControlOutput, RotorMixer
 
-__all__ = ["SE3Controller", "SE3Settings", "vee_error"]
+__all__ = ["SE3Controller", "SE3Settings", "vee_error", "flat_rates"]
 
 
 def _positive(name: str, v, n: int | None = None):
@@ -54,6 +67,8 @@ class SE3Settings:
     position_frequency [rad/s], position_damping [-]: k_x = m ω², k_v = 2 ζ m ω.
     attitude_frequency [rad/s] per body axis (roll, pitch, yaw), attitude_damping [-]: k_R, k_Ω per axis.
     acc_feedforward: use ẍ_d and Ψ̈_d (True).  yaw_allocation: ``"paper"`` or ``"reaction"`` (as backstepping's).
+    jerk_feedforward: with acc_feedforward, Ω_c from the reference's jerk and Ω̇_c from its snap when it has them
+        (True; the module docstring's flatness map). False (or a reference without them): Ω_c = (0, 0, Ψ̇_d).
     """
 
     position_frequency: float = 1.8
@@ -62,6 +77,7 @@ class SE3Settings:
     attitude_damping: float = 1.0
     acc_feedforward: bool = True
     yaw_allocation: str = "paper"
+    jerk_feedforward: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_frequency", _positive("position_frequency", self.position_frequency))
@@ -70,6 +86,9 @@ class SE3Settings:
         object.__setattr__(self, "attitude_damping", _positive("attitude_damping", self.attitude_damping))
         if not isinstance(self.acc_feedforward, bool):
             raise ValueError(f"controller_settings.acc_feedforward: expected true or false, got {self.acc_feedforward!r}")
+        if not isinstance(self.jerk_feedforward, bool):
+            raise ValueError(f"controller_settings.jerk_feedforward: expected true or false, "
+                             f"got {self.jerk_feedforward!r}")
         if self.yaw_allocation not in ("paper", "reaction"):
             raise ValueError(f"controller_settings.yaw_allocation: expected 'paper' or 'reaction', "
                              f"got {self.yaw_allocation!r}")
@@ -99,6 +118,41 @@ def _mtm(A, B):
 
 def _mv(A, v):
     return tuple(A[i][0] * v[0] + A[i][1] * v[1] + A[i][2] * v[2] for i in range(3))
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def flat_rates(n: float, b1, b2, b3, yaw: float, yaw_rate: float, yaw_acc: float, jerk, snap=None):
+    """(Ω_c, Ω̇_c) in R_c's axes from the flatness map of the module docstring: n = ‖F‖/m [m/s²], R_c's columns b₁c,
+    b₂c, b₃c, Ψ_d and its rates, the jerk ξ⃛_d [m/s³] and optionally the snap ξ⁗_d [m/s⁴] in K_E. Ω̇_c is None
+    without a snap."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    xC, yC = (cy, sy, 0.0), (-sy, cy, 0.0)
+    j = jerk
+    nd = _dot(b3, j)
+    db3 = tuple((j[i] - nd * b3[i]) / n for i in range(3))
+    u = _cross(b3, xC)
+    mu = math.sqrt(_dot(u, u))
+    c1, c2 = _cross(db3, xC), _cross(b3, yC)
+    du = tuple(c1[i] + yaw_rate * c2[i] for i in range(3))
+    w1, w2, w3 = -_dot(b2, db3), _dot(b1, db3), -_dot(b1, du) / mu
+    if snap is None:
+        return (w1, w2, w3), None
+    s = snap
+    ndd = _dot(db3, j) + _dot(b3, s)
+    ddb3 = tuple((s[i] - ndd * b3[i] - 2.0 * nd * db3[i]) / n for i in range(3))
+    dw1 = w3 * w2 - _dot(b2, ddb3)
+    dw2 = -w3 * w1 + _dot(b1, ddb3)
+    db1 = tuple(-w2 * b3[i] + w3 * b2[i] for i in range(3))
+    d1, d2 = _cross(ddb3, xC), _cross(db3, yC)
+    ddxC = (yaw_acc * yC[0] - yaw_rate * yaw_rate * xC[0], yaw_acc * yC[1] - yaw_rate * yaw_rate * xC[1], 0.0)
+    d3 = _cross(b3, ddxC)
+    ddu = tuple(d1[i] + 2.0 * yaw_rate * d2[i] + d3[i] for i in range(3))
+    b1du = _dot(b1, du)
+    dw3 = -(_dot(db1, du) + _dot(b1, ddu)) / mu + b1du * _dot(b2, du) / (mu * mu)
+    return (w1, w2, w3), (dw1, dw2, dw3)
 
 
 def vee_error(Rc, R):
@@ -157,8 +211,15 @@ class SE3Controller:
         eR = vee_error(Rc, R)  # (10)
         Om = state.omega_B
         RtRc = _mtm(R, Rc)  # Rᵀ R_c
-        Wc = _mv(RtRc, (0.0, 0.0, ref.yaw_rate))  # Rᵀ R_c Ω_c
-        dWc = _mv(RtRc, (0.0, 0.0, ref.yaw_acc if ff else 0.0))  # Rᵀ R_c Ω̇_c
+        Om_c, dOm_c = (0.0, 0.0, ref.yaw_rate), (0.0, 0.0, ref.yaw_acc if ff else 0.0)
+        jerk = getattr(ref, "jerk", None) if ff and self.settings.jerk_feedforward else None
+        nF = math.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2]) / m
+        if jerk is not None and nF > 1e-9 and any(c):  # the flatness map (module docstring)
+            Om_c, dOm = flat_rates(nF, b1, b2, b3, ref.yaw, ref.yaw_rate, ref.yaw_acc, jerk, getattr(ref, "snap", None))
+            if dOm is not None:
+                dOm_c = dOm
+        Wc = _mv(RtRc, Om_c)  # Rᵀ R_c Ω_c
+        dWc = _mv(RtRc, dOm_c)  # Rᵀ R_c Ω̇_c
         eW = tuple(Om[i] - Wc[i] for i in range(3))  # (11)
         J = self.J
         JOm = (J[0] * Om[0], J[1] * Om[1], J[2] * Om[2])
