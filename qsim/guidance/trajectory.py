@@ -294,7 +294,7 @@ class ClosedCurve:
         dd = 2.0 * (c1[0] * c2[0] + c1[1] * c2[1])
         g = n / d
         g1 = (dn * d - n * dd) / (d * d)
-        yaw = self.yaw0 + self.tangent_angle(th) - self.start_tangent
+        yaw = self.yaw0 + (self.tangent_angle(th) - self.start_tangent)  # exactly Ψ₀ at θ = 0
         return FlatOutput(pos, vel, acc, jerk, snap, yaw, g * t1, g1 * t1 * t1 + g * t2)
 
     def sample(self, t: float) -> FlatOutput:
