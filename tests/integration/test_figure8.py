@@ -57,7 +57,7 @@ def test_figure8_reference_is_aggressive(flights, label):
 
 
 def test_se3_tracks_the_figure8_better_with_the_jerk():
-    """Ω_c from the jerk (the default) against Ω_c = (0, 0, Ψ̇_d): the jerk-less law lags the tilt (measured 0.126
+    """Ω_c from the jerk (the default) against Ω_c = (0, 0, Ψ̇_d): the jerk-less law lags the tilt (measured 0.088
     m rms against 0.015 m with these gains on the true state)."""
     sc = dict(load_scenario("figure8").runs())["se3"]
     with_jerk = simulate(sc).metrics
