@@ -81,6 +81,9 @@ def test_run_accepts_a_script_path(tmp_path):
         (["run", "path", "--controller", "fancy"], ["controller", "unknown controller", "'fancy'", "se3"]),
         (["run", "path", "--controller", "se3", "--set", "controller_settings.gains.A_xi1=[1, 1, 1]"],
          ["controller_settings", "'gains.A_xi1'", "SE3Controller"]),
+        (["run", "point", "--set", "trajectory.kind=spline"], ["trajectory.kind", "minsnap", "'spline'"]),
+        (["run", "figure8", "--set", "trajectory.period=-2"], ["trajectory.period", "positive", "-2"]),
+        (["run", "point", "--set", "trajectory.kind=circle", "--set", "trajectory.laps=[1]"], ["trajectory.laps"]),
     ],
 )
 def test_bad_scenario_input_exit_2_one_line(args, words):
