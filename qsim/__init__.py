@@ -23,6 +23,8 @@ _LAZY = {
     "PlantState": "qsim.plant",
     "make_plant": "qsim.plant",
     "Scenario": "qsim.scenario",
+    "load_scenario": "qsim.scenario_lookup",
+    "list_scenarios": "qsim.scenario_lookup",
     "register_controller": "qsim.control.api",
     "Controller": "qsim.control.api",
     "ControlOutput": "qsim.control.api",

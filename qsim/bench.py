@@ -151,7 +151,7 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     """Closed loop on the true state (MuJoCo 1 kHz, controller and guidance 100 Hz), the ``point``
     scenario: real-time factor of ``simulate`` as users run it, and (from a separate profiled run)
     the cost per control period of each block."""
-    from qsim.runner import load_scenario
+    from qsim.scenario_lookup import load_scenario
 
     sc = load_scenario("point").with_overrides({"duration": float(seconds)})
     rtf, prof = _loop_figures(sc, repeats)
@@ -174,7 +174,7 @@ def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None 
     controller at 100 Hz (the ``path`` scenario with the estimator, Table 4 noise). Real-time factor of the
     plain run (best of ``repeats``) and µs per control period of each block from a profiled run.
     ``links="can"``: every path over a CAN link (framing, gate) with the control step 2 ms after sampling."""
-    from qsim.runner import load_scenario
+    from qsim.scenario_lookup import load_scenario
 
     ov = {"duration": float(seconds), "estimator": True}
     if links:
@@ -193,7 +193,7 @@ def bench_record(seconds: float = 30.0, repeats: int = 3, scenario: str = "path"
     import tempfile
     from pathlib import Path
 
-    from qsim.runner import load_scenario
+    from qsim.scenario_lookup import load_scenario
     from qsim.sim import simulate
     from viz.options import ViewOptions
     from viz.recorder import Session

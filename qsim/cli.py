@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "main_for", "build_parser", "add_run_args", "scenario_from_args", "view_from_args"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -22,20 +22,72 @@ class _Parser(argparse.ArgumentParser):
 
 def _params_from_args(args):
     from qsim.params import load_params
-    from qsim.runner import parse_value
+    from qsim.values import parse_assignments
 
-    overrides = {}
-    for item in args.set or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-        key = key.removeprefix("params.")
-        overrides[key] = parse_value(value)
+    overrides = {key.removeprefix("params."): v for key, v in parse_assignments(args.set or []).items()}
     base = args.params
     toml_file = None
     if base not in ("paper", "coherent"):
         toml_file, base = base, "paper"
     return load_params(base, overrides, toml_file)
+
+
+def add_run_args(ap: argparse.ArgumentParser) -> None:
+    """The options of ``qsim run`` (and of a scenario script's ``main``) after the scenario."""
+    ap.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
+    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ap.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
+    ap.add_argument("--controller", metavar="NAME",
+                    help="controller: backstepping (the paper's; full and simplified name its variants), se3, a "
+                         "registered name, or module:Class for your own (e.g. examples.pd:PDController)")
+    ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
+    ap.add_argument("--estimator", metavar="on|off|NAME",
+                    help="on: fly on the EKFs fed by the sensors; off: on the true state; NAME: on that estimator "
+                         "(cascade, truth, complementary, a registered name or module:Class) (default: the scenario's)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key, e.g. --set filter_pole=2 --set params.vehicle.m=1.5 "
+                         "--set controller_params.rotor.d=2.813e-7 (repeatable)")
+    ap.add_argument("--summary", metavar="FILE.json", help="write the summary as JSON")
+    ap.add_argument("--profile", action="store_true",
+                    help="time each block (plant, sensors, estimator, guidance, controller) per control period")
+    ap.add_argument("--precision", choices=("float64", "float32"),
+                    help="controller and EKFs in this precision (float32: the summary adds the difference to float64)")
+    ap.add_argument("--series-rate", type=float, metavar="HZ",
+                    help="long runs: keep (and record) the series at HZ, a whole divisor of the control rate; the "
+                         "summary stays exact and memory stays bounded (default: every control sample)")
+    ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    g = ap.add_argument_group("looking at the run (nothing is recorded unless asked)")
+    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: rerun FILE.rrd")
+    g.add_argument("--spawn", action="store_true", help="stream the run to a native rerun viewer (needs a display)")
+    g.add_argument("--serve", action="store_true", help="host a rerun web viewer and stream the run to it; Ctrl-C stops it")
+    g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="address --serve listens on (default 127.0.0.1: this machine only)")
+    g.add_argument("--connect", metavar="URL", help="stream the run to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--plots", metavar="DIR", help="write the report figures (PNG, cf. the paper's Fig. 3-6) into DIR")
+
+
+def scenario_from_args(sc, args):
+    """``sc`` with the ``qsim run`` options of ``args`` applied (``--set`` items, then the named options)."""
+    from qsim.values import parse_assignments
+
+    ov = parse_assignments(args.set)
+    for key in ("duration", "plant", "controller", "params", "estimator", "precision", "series_rate"):
+        v = getattr(args, key, None)
+        if v is not None:
+            ov[key] = v
+    if args.seed is not None and args.seed < 0:
+        raise ValueError(f"--seed: expected a non-negative integer, got {args.seed}")
+    return sc.with_overrides(ov) if ov else sc
+
+
+def view_from_args(args):
+    """The ``--record/--spawn/--serve/--connect/--plots`` options, or None when none is given."""
+    if not any(getattr(args, k, None) for k in ("record", "spawn", "serve", "connect", "plots")) \
+            and getattr(args, "bind", "127.0.0.1") == "127.0.0.1":
+        return None
+    from viz.options import ViewOptions
+
+    return ViewOptions.from_args(args)
 
 
 def _add_param_args(p: argparse.ArgumentParser) -> None:
@@ -97,7 +149,8 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from qsim.runner import load_scenario, run_exit_code, run_scenario, scenario_from_args, view_from_args
+    from qsim.runner import run_exit_code, run_scenario
+    from qsim.scenario_lookup import load_scenario
 
     sc = scenario_from_args(load_scenario(args.scenario), args)
     if not args.quiet:
@@ -148,7 +201,7 @@ def _cmd_compile(args) -> int:
 
 
 def _cmd_list(args) -> int:
-    from qsim.runner import list_scenarios
+    from qsim.scenario_lookup import list_scenarios
 
     items = list_scenarios()
     w = max(map(len, items), default=0)
@@ -168,8 +221,6 @@ def build_parser() -> argparse.ArgumentParser:
     cc.add_argument("--model", default=None, metavar="FILE.xml", help="MJCF file (default models/quadrotor.xml)")
     cc.add_argument("--json", metavar="FILE", help="write the table as JSON")
     cc.set_defaults(func=_cmd_crosscheck)
-
-    from qsim.runner import add_run_args
 
     r = sub.add_parser("run", help="run a scenario headless and print its metrics summary")
     r.add_argument("scenario", help="built-in name (see qsim list) or a path to a scenario script")
@@ -235,6 +286,29 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("qsim: interrupted" + (" (SIGTERM)" if interrupts.received() else ""), file=sys.stderr)
         return interrupts.exit_code()
+
+
+def main_for(sc, argv: list[str] | None = None) -> int:
+    """``main()`` of a scenario script: the options of ``qsim run`` for this one scenario."""
+    from qsim import interrupts
+    from qsim.runner import run_exit_code, run_scenario
+
+    interrupts.install()
+    ap = _Parser(prog=f"python scenarios/{sc.name}.py", description=sc.description)
+    add_run_args(ap)
+    args = ap.parse_args(argv)
+    try:
+        out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet,
+                           view=view_from_args(args), profile=args.profile)
+    except ValueError as exc:
+        if os.environ.get("QSIM_DEBUG"):
+            raise
+        print(f"qsim: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("qsim: interrupted", file=sys.stderr)
+        return interrupts.exit_code()
+    return run_exit_code(sc, out)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ def compile_all(seconds: float = 1.0) -> dict:
     its first ``seconds`` (its whole flight if shorter), in this process, seed 0. Returns ``compiled`` (functions
     compiled, nested ones included: 0 on a warm cache), ``seconds`` spent compiling, ``runs`` flown and
     ``wall_s``. A function only an unusual configuration reaches still compiles on first use, with the note."""
-    from qsim.runner import list_scenarios, load_scenario
+    from qsim.scenario_lookup import list_scenarios, load_scenario
     from qsim.sim import simulate
 
     announce_compiles()

@@ -1,235 +1,25 @@
-"""Running scenarios from the command line or a scenario script: lookup, overrides, summary.
+"""Running a scenario with its summary: what ``qsim run NAME`` and ``python scenarios/NAME.py`` do once their
+arguments are read (:mod:`qsim.cli` reads them).
 
-``qsim run NAME`` and ``python scenarios/NAME.py`` both end in :func:`run_scenario`, which prints a
-short table and writes the summary JSON (also when the flight crashed).
+:func:`run_scenario` flies the scenario and its variants, prints a short table and writes the summary JSON
+(also when the flight crashed); :func:`run_exit_code` is the command's exit code. The scenario lookup lives in
+:mod:`qsim.scenario_lookup` and the summary fields in :mod:`qsim.summary`; their names are importable from here
+too, for the scripts and tests written against this module.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib.util
 import json
-import math
 from pathlib import Path
 from typing import Any
 
-from qsim._resources import data_dir
 from qsim.scenario import Scenario
+from qsim.scenario_lookup import SCENARIO_DIR, list_scenarios, load_scenario
+from qsim.summary import SUMMARY_FIELDS, format_summary
 
-__all__ = ["SCENARIO_DIR", "list_scenarios", "load_scenario", "add_run_args", "scenario_from_args",
-           "view_from_args", "run_scenario", "run_exit_code", "check_before_flying", "main_for", "SUMMARY_FIELDS"]
-
-SCENARIO_DIR = data_dir("scenarios")  # the checkout's scenarios/, or the wheel's package data
-
-# field: (unit, description), in the order the table prints them
-SUMMARY_FIELDS = {
-    "position_rms_m": ("m", "RMS of ‖ζ − ζ_d‖ against the smoothed reference"),
-    "position_max_m": ("m", "max of ‖ζ − ζ_d‖ against the smoothed reference"),
-    "yaw_rms_rad": ("rad", "RMS of Ψ − Ψ_d against the smoothed reference"),
-    "final_position_error_m": ("m", "‖ζ − last waypoint‖ at the end"),
-    "final_yaw_error_rad": ("rad", "|Ψ − last waypoint's Ψ| at the end"),
-    "settling_time_s": ("s", "time after which ζ stays within 1 cm of the last waypoint (null: never)"),
-    "waypoints_reached": ("", "waypoints whose switching condition (62)-(63) was met"),
-    "waypoints_total": ("", "waypoints in the scenario"),
-    "max_tilt_rad": ("rad", "max angle between z_B and z_E"),
-    "saturation_fraction": ("", "fraction of control samples with a motor voltage at its limit"),
-    "crashed": ("", "the run diverged (NaN state or tilt beyond 90°)"),
-    "tracking_failed": ("", "crashed, or the max tracking error exceeded the scenario's tracking_fail_m (0.5 m)"),
-    # estimator (— when the loop runs on the true state)
-    "est_position_rms_m": ("m", "RMS of ‖ζ̂ − ζ‖ (EKF2 position vs truth)"),
-    "est_velocity_rms_mps": ("m/s", "RMS of ‖ζ̇̂ − ζ̇‖ (R_t(η̂) v̂ vs truth, K_E)"),
-    "est_attitude_rms_rad": ("rad", "RMS of ‖η̂ − η‖ (EKF1, yaw wrapped)"),
-    "gyro_bias_error_radps": ("rad/s", "final ‖b̂_ω − b_ω‖"),
-    "accel_bias_error_mps2": ("m/s²", "final ‖b̂_a − b_a‖"),
-    "nees_mean_ekf1": ("", "time-averaged NEES of EKF1 (6 when consistent)"),
-    "nees_mean_ekf2": ("", "time-averaged NEES of EKF2 (9 when consistent)"),
-    "nis_mean_ekf1": ("", "mean NIS of EKF1's vision updates (3 when consistent)"),
-    "nis_mean_ekf2": ("", "mean NIS of EKF2's vision updates (3 when consistent)"),
-    "vision_dropout_s": ("s", "vision samples scheduled but not fused × vision period"),
-    "dropout_recovery_s": ("s", "after the last vision outage: time until ‖ζ̂ − ζ‖ ≤ 3σ (σ before the outage)"),
-    "rejected_measurements": ("", "malformed (NaN, wrong length) or too-late samples, never fused"),
-    # links and precision (paper Section 8)
-    "link_frames_lost": ("", "messages or CAN frames lost on the links"),
-    "link_mixed_sets": ("", "ungated CAN sets that mixed frames of different measurement sets"),
-    "link_stale_sets": ("", "incomplete CAN sets discarded by the integrity gate"),
-    "imu_held_steps": ("", "control steps without a new IMU sample through its link (the last one held)"),
-    "float64_diff_position_max_m": ("m", "float32 run: max ‖ζ − ζ(float64)‖ on the same seed"),
-    "float64_diff_est_position_max_m": ("m", "float32 run: max ‖ζ̂ − ζ̂(float64)‖"),
-    "float64_diff_u_max_V": ("V", "float32 run: max |u − u(float64)|"),
-    # aerodynamics beyond eq. (10) (— when every option is off)
-    "max_wind_speed_mps": ("m/s", "max ‖w‖ of the wind at the vehicle (steady + gust + turbulence)"),
-    "max_airspeed_mps": ("m/s", "max ‖ζ̇ − w‖"),
-    "max_drag_force_N": ("N", "max ‖body drag + rotor drag‖"),
-    "max_thrust_change_N": ("N", "max |Σ_i ΔT_i| from axial inflow and ground effect"),
-    # faults (— without faults; see docs/faults.md)
-    "fault_onset_s": ("s", "earliest fault onset"),
-    "fault_exceeded_after_s": ("s", "from the onset until ‖ζ − ζ_d‖ first exceeds faults.threshold_m (—: never)"),
-    "fault_outcome": ("", "held (never exceeded), recovered (back within the threshold), degraded, crashed"),
-    "fault_max_error_after_m": ("m", "max ‖ζ − ζ_d‖ after the onset"),
-    "fault_recovered_after_s": ("s", "from the onset until the error is back within the threshold for good"),
-    "battery_hover_lost_s": ("s", "first time the pack voltage fell below the hover voltage"),
-    "battery_limited_fraction": ("", "fraction of plant steps with a motor command above the pack voltage"),
-    "battery_final_soc": ("", "pack state of charge at the end"),
-    "battery_min_voltage_V": ("V", "lowest pack terminal voltage"),
-    "battery_charge_Ah": ("Ah", "charge drawn from the pack"),
-    "vision_gated": ("", "vision samples rejected by the χ² innovation gate"),
-    "vision_outliers": ("", "vision outliers injected"),
-    "vision_latency_spikes": ("", "vision samples delayed by a latency spike"),
-    "imu_saturated_samples": ("", "IMU samples with a reading clipped at its range"),
-    "sim_time_s": ("s", "simulated time"),
-    "wall_time_s": ("s", "wall-clock time of the loop"),
-    "real_time_factor": ("", "sim_time_s / wall_time_s"),
-}
-
-
-# fields that only some runs have (None otherwise): the table leaves them out when no run has them
-_OPTIONAL = {
-    "est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
-    "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
-    "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "link_frames_lost", "link_mixed_sets",
-    "link_stale_sets", "imu_held_steps", "float64_diff_position_max_m", "float64_diff_est_position_max_m",
-    "float64_diff_u_max_V", "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N",
-    "float64_diff_u_max_V", "fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
-    "fault_recovered_after_s", "battery_hover_lost_s", "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V",
-    "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
-}
-
-
-def list_scenarios() -> dict[str, str]:
-    """Built-in scenario names → one-line description (read from the scripts' SCENARIO)."""
-    out = {}
-    for path in sorted(SCENARIO_DIR.glob("*.py")):
-        if path.name.startswith("_"):
-            continue
-        try:
-            out[path.stem] = _load_script(path).description
-        except Exception as exc:  # a broken script should not hide the others
-            out[path.stem] = f"(cannot load: {exc})"
-    return out
-
-
-def _load_script(path: Path) -> Scenario:
-    spec = importlib.util.spec_from_file_location(f"qsim_scenario_{path.stem}", path)
-    if spec is None or spec.loader is None:
-        raise ValueError(f"scenario: cannot import {str(path)!r}")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    sc = getattr(module, "SCENARIO", None)
-    if not isinstance(sc, Scenario):
-        raise ValueError(f"scenario script {str(path)!r}: expected a module-level SCENARIO = qsim.Scenario(...)")
-    return sc
-
-
-def load_scenario(name_or_path: str) -> Scenario:
-    """A built-in name (``point``) or a path to a scenario script (``my/flight.py``)."""
-    p = Path(name_or_path)
-    if p.suffix == ".py":
-        if not p.is_file():
-            raise ValueError(f"scenario: expected an existing scenario script, got {name_or_path!r}")
-        return _load_script(p)
-    path = SCENARIO_DIR / f"{name_or_path}.py"
-    if not path.is_file() or name_or_path.startswith("_"):
-        names = ", ".join(sorted(list_scenarios()))
-        raise ValueError(f"scenario: unknown name {name_or_path!r}; expected one of {names} or a path to a .py script")
-    return _load_script(path)
-
-
-def add_run_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
-    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    ap.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
-    ap.add_argument("--controller", metavar="NAME",
-                    help="controller: backstepping (the paper's; full and simplified name its variants), se3, a "
-                         "registered name, or module:Class for your own (e.g. examples.pd:PDController)")
-    ap.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
-    ap.add_argument("--estimator", metavar="on|off|NAME",
-                    help="on: fly on the EKFs fed by the sensors; off: on the true state; NAME: on that estimator "
-                         "(cascade, truth, complementary, a registered name or module:Class) (default: the scenario's)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a scenario key, e.g. --set filter_pole=2 --set params.vehicle.m=1.5 "
-                         "--set controller_params.rotor.d=2.813e-7 (repeatable)")
-    ap.add_argument("--summary", metavar="FILE.json", help="write the summary as JSON")
-    ap.add_argument("--profile", action="store_true",
-                    help="time each block (plant, sensors, estimator, guidance, controller) per control period")
-    ap.add_argument("--precision", choices=("float64", "float32"),
-                    help="controller and EKFs in this precision (float32: the summary adds the difference to float64)")
-    ap.add_argument("--series-rate", type=float, metavar="HZ",
-                    help="long runs: keep (and record) the series at HZ, a whole divisor of the control rate; the "
-                         "summary stays exact and memory stays bounded (default: every control sample)")
-    ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    g = ap.add_argument_group("looking at the run (nothing is recorded unless asked)")
-    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: rerun FILE.rrd")
-    g.add_argument("--spawn", action="store_true", help="stream the run to a native rerun viewer (needs a display)")
-    g.add_argument("--serve", action="store_true", help="host a rerun web viewer and stream the run to it; Ctrl-C stops it")
-    g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
-                   help="address --serve listens on (default 127.0.0.1: this machine only)")
-    g.add_argument("--connect", metavar="URL", help="stream the run to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    g.add_argument("--plots", metavar="DIR", help="write the report figures (PNG, cf. the paper's Fig. 3-6) into DIR")
-
-
-def parse_value(text: str) -> Any:
-    """A --set value: TOML syntax (numbers, true/false, [lists], "strings") or a bare word."""
-    import tomllib
-
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def scenario_from_args(sc: Scenario, args) -> Scenario:
-    ov: dict[str, Any] = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-        ov[key.strip()] = parse_value(value.strip())
-    for key in ("duration", "plant", "controller", "params", "estimator", "precision", "series_rate"):
-        v = getattr(args, key, None)
-        if v is not None:
-            ov[key] = v
-    if args.seed is not None and args.seed < 0:
-        raise ValueError(f"--seed: expected a non-negative integer, got {args.seed}")
-    return sc.with_overrides(ov) if ov else sc
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        if v == 0.0 or not math.isfinite(v):
-            return f"{v:g}"
-        return f"{v:.4g}" if 1e-3 <= abs(v) < 1e5 else f"{v:.3e}"
-    return str(v)
-
-
-def format_summary(results: dict[str, dict], keys=()) -> str:
-    """The metrics table, one column per run; ``keys``: only these metrics (default: SUMMARY_FIELDS)."""
-    labels = list(results)
-    rows = [("metric", *labels)]
-    if keys:
-        fields = {k: SUMMARY_FIELDS.get(k, ("", "")) for k in keys}
-    else:  # leave out the optional groups no run has (the estimator's fields on the true state, ...)
-        fields = {k: v for k, v in SUMMARY_FIELDS.items()
-                  if k not in _OPTIONAL or any(results[l].get(k) is not None for l in labels)}
-    for key, (unit, _) in fields.items():
-        rows.append((f"{key}" + (f" [{unit}]" if unit else ""), *(_fmt(results[l].get(key)) for l in labels)))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-def view_from_args(args):
-    """The ``--record/--spawn/--serve/--connect/--plots`` options, or None when none is given."""
-    if not any(getattr(args, k, None) for k in ("record", "spawn", "serve", "connect", "plots")) \
-            and getattr(args, "bind", "127.0.0.1") == "127.0.0.1":
-        return None
-    from viz.options import ViewOptions
-
-    return ViewOptions.from_args(args)
+__all__ = ["run_scenario", "run_exit_code", "check_before_flying",
+           # re-exported from qsim.scenario_lookup and qsim.summary
+           "SCENARIO_DIR", "list_scenarios", "load_scenario", "SUMMARY_FIELDS", "format_summary"]
 
 
 def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, quiet: bool = False,
@@ -409,32 +199,3 @@ def _serve_until_interrupted(session, quiet: bool) -> None:
     finally:
         signal.signal(signal.SIGTERM, previous)
         session.stop_server()
-
-
-def main_for(sc: Scenario, argv: list[str] | None = None) -> int:
-    """``main()`` of a scenario script: the options of ``qsim run`` for this one scenario."""
-    import os
-    import sys
-
-    from qsim.cli import _Parser
-
-    from qsim import interrupts
-
-    interrupts.install()
-    ap = _Parser(prog=f"python scenarios/{sc.name}.py", description=sc.description)
-    add_run_args(ap)
-    args = ap.parse_args(argv)
-    try:
-        out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet,
-                           view=view_from_args(args), profile=args.profile)
-    except ValueError as exc:
-        if os.environ.get("QSIM_DEBUG"):
-            raise
-        print(f"qsim: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        from qsim import interrupts
-
-        print("qsim: interrupted", file=sys.stderr)
-        return interrupts.exit_code()
-    return run_exit_code(sc, out)

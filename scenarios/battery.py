@@ -11,7 +11,7 @@ See docs/faults.md.
 """
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 SCENARIO = Scenario(
     name="battery",

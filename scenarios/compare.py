@@ -1,7 +1,7 @@
 """compare: the point task with the full (38) and the simplified (39) controller side by side (Fig. 5)."""
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 SCENARIO = Scenario(
     name="compare",

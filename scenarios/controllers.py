@@ -3,7 +3,7 @@
 and off."""
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 SCENARIO = Scenario(
     name="controllers",

@@ -7,7 +7,8 @@ drifting estimate, and when vision returns the estimate is pulled back. The summ
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 

@@ -8,7 +8,7 @@ effect. Ground contact faster than 0.5 m/s would end the run as a crash; the lan
 """
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 Z0 = 0.031  # CoG height resting on the floor (collision box half-height 0.03 m) plus 1 mm
 

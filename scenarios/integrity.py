@@ -8,7 +8,8 @@ gyro of one sample with the accelerometer of another, and the motor drivers mix 
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 

@@ -9,7 +9,8 @@ error above 0.5 m).
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 _PATHS = ("imu", "vision", "tachometer", "motors")

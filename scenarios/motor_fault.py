@@ -10,7 +10,7 @@ recording. See docs/faults.md.
 """
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 _F = {"faults.motor.motor": 2, "faults.motor.time_s": 6.0}
 

@@ -7,7 +7,8 @@ their Table 4 tuning, so 3× shows what a filter tuned for the nominal sensors d
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 

@@ -8,7 +8,8 @@ See docs/faults.md.
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 _O = {"faults.vision.outlier_m": 0.5, "faults.vision.time_s": 5.0}

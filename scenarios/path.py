@@ -6,7 +6,7 @@ A 2 m square at changing height, turning +90° of yaw per leg, so the yaw leaves
 import math
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 SCENARIO = Scenario(
     name="path",

@@ -9,7 +9,7 @@ holds with a steady tilt. See docs/faults.md.
 """
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 _P = {"faults.payload.time_s": 4.0}
 

@@ -1,7 +1,7 @@
 """point: reach one spatial point with a given yaw from hover at the origin (paper Section 7, Fig. 3-4)."""
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 SCENARIO = Scenario(
     name="point",

@@ -4,7 +4,8 @@ end; the float32 column reports its distance to the float64 run (``float64_diff_
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 

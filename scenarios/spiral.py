@@ -3,7 +3,7 @@
 import math
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 RADIUS_M, TURNS, PER_TURN, CLIMB_PER_TURN_M, Z0_M = 1.0, 2, 8, 0.5, 0.5
 

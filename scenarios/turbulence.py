@@ -9,7 +9,8 @@ intensity, and the line below it the first intensity at which tracking fails.
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 AERO = {"aero.rotor_drag": 1.0, "aero.axial_inflow": 1.0}

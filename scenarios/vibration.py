@@ -9,7 +9,7 @@ by its white-noise R_a (σ_a = 0.01 m/s²). The summary shows what it does to th
 """
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 SCENARIO = Scenario(
     name="vibration",

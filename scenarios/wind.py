@@ -9,7 +9,8 @@ the gust (2 m/s across the path at t = 15 s, 4 m long), and the same with rotor 
 """
 
 from qsim import Scenario
-from qsim.runner import load_scenario, main_for
+from qsim.cli import main_for
+from qsim.scenario_lookup import load_scenario
 
 PATH = load_scenario("path")
 STEADY = {"wind.speed": [1.0, 0.5, 0.0]}

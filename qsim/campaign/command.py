@@ -26,18 +26,13 @@ def cmd_sweep(args) -> int:
     from pathlib import Path
 
     from qsim.campaign import load_spec, run_campaign
-    from qsim.runner import parse_value
+    from qsim.values import parse_assignments
 
     if args.dask and args.workers is not None:
         raise ValueError(f"--workers: not used with --dask (the cluster has its own workers), got --workers {args.workers}")
     if args.resume and args.force:
         raise ValueError("--resume: expected either --resume or --force, got both")
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-        overrides[key.strip()] = parse_value(value.strip())
+    overrides = parse_assignments(args.set)
     if args.seeds is not None and args.seeds < 1:
         raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
     spec = load_spec(args.spec, seeds=args.seeds, overrides=overrides)

@@ -12,7 +12,7 @@ from typing import Iterable
 
 __all__ = ["metric_axis", "key_axis", "metric_name"]
 
-# short names of the summary metrics (the full descriptions are qsim.runner.SUMMARY_FIELDS)
+# short names of the summary metrics (the full descriptions are qsim.summary.SUMMARY_FIELDS)
 _NAMES = {
     "position_rms_m": "tracking error RMS ‖ζ − ζ_d‖",
     "position_max_m": "max tracking error ‖ζ − ζ_d‖",
@@ -90,7 +90,7 @@ def metric_name(metric: str) -> str:
     """A short name of ``metric`` (its key when qsim has none)."""
     if metric in _NAMES:
         return _NAMES[metric]
-    from qsim.runner import SUMMARY_FIELDS
+    from qsim.summary import SUMMARY_FIELDS
 
     if metric in SUMMARY_FIELDS:
         return SUMMARY_FIELDS[metric][1]
@@ -99,7 +99,7 @@ def metric_name(metric: str) -> str:
 
 def metric_axis(metric: str, values: Iterable = ()) -> tuple[str, float]:
     """Label and display scale for a metric axis, given the values to be drawn."""
-    from qsim.runner import SUMMARY_FIELDS
+    from qsim.summary import SUMMARY_FIELDS
 
     unit = SUMMARY_FIELDS[metric][0] if metric in SUMMARY_FIELDS else _unit_from_suffix(metric)
     unit, scale = _scaled(unit, values)

@@ -196,7 +196,7 @@ def _int(name: str, v: Any, lo: int) -> int:
 
 
 def _resolve_scenario(ref: Any, base_dir: Path | None) -> Scenario:
-    from qsim.runner import load_scenario
+    from qsim.scenario_lookup import load_scenario
 
     if not isinstance(ref, str) or not ref:
         raise ValueError(f"scenario: expected a built-in scenario name or a script path, got {ref!r}")

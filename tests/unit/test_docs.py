@@ -111,7 +111,7 @@ def test_readme_and_docs_fields_and_keys_exist():
     import dataclasses
 
     from qsim import Scenario
-    from qsim.runner import SUMMARY_FIELDS
+    from qsim.summary import SUMMARY_FIELDS
 
     fields = {f.name for f in dataclasses.fields(Scenario)}
     assert {"tracking_fail_m", "noise_scale", "filter_pole"} <= fields, fields

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from qsim.runner import add_run_args, view_from_args
+from qsim.cli import add_run_args, view_from_args
 from viz.options import DEFAULT_BIND, ViewOptions
 
 
