@@ -12,44 +12,21 @@ Used by ``qsim crosscheck`` and by ``tests/integration/test_crosscheck.py``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Callable
 
 import mujoco
 import numpy as np
 
+from qsim.crosscheck_aero import AERO_CHECKS
+from qsim.crosscheck_rows import Row
+from qsim.crosscheck_rows import rel as _rel
+from qsim.crosscheck_rows import row as _row
 from qsim.params import SPIN, QuadParams
 from qsim.plant.analytic import AnalyticPlant, full_dynamics, rotor_forces
 from qsim.plant.mujoco_plant import MujocoPlant
 
 __all__ = ["Row", "CHECKS", "run_crosscheck", "format_table", "rows_to_json"]
-
-
-@dataclass
-class Row:
-    effect: str
-    quantity: str
-    analytic: float
-    mujoco: float
-    deviation: float
-    tolerance: float | None  # None: reported, not checked
-    unit: str
-    reason: str
-
-    @property
-    def passed(self) -> bool | None:
-        if self.tolerance is None:
-            return None
-        return bool(math.isfinite(self.deviation) and self.deviation <= self.tolerance)
-
-
-def _row(effect, quantity, analytic, mujoco_value, tol, unit, reason, deviation=None) -> Row:
-    dev = abs(mujoco_value - analytic) if deviation is None else deviation
-    return Row(effect, quantity, float(analytic), float(mujoco_value), float(dev), tol, unit, reason)
-
-
-def _rel(a: float, b: float) -> float:
-    return abs(b - a) / abs(a)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -355,10 +332,7 @@ CHECKS: dict[str, Callable[..., list[Row]]] = {
     "free_flight": check_free_flight,
     "rotor_imbalance": lambda p, dt, make_mj=MujocoPlant: _imbalance_rows(p, dt, make_mj),
 }
-# the aerodynamic options beyond eq. (10) against their closed forms (qsim/crosscheck_aero.py)
-from qsim.crosscheck_aero import AERO_CHECKS  # noqa: E402
-
-CHECKS.update(AERO_CHECKS)
+CHECKS.update(AERO_CHECKS)  # the aerodynamic options beyond eq. (10) against their closed forms
 
 
 def _imbalance_rows(p: QuadParams, dt: float, make_mj) -> list[Row]:

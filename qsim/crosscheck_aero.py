@@ -16,15 +16,10 @@ import math
 
 import numpy as np
 
+from qsim.crosscheck_rows import row as _row
 from qsim.params import QuadParams
 
 __all__ = ["AERO_CHECKS"]
-
-
-def _row(*a, **k):
-    from qsim.crosscheck import _row as row
-
-    return row(*a, **k)
 
 
 def _plant(p: QuadParams, dt: float, model=None, **aero):

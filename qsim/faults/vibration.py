@@ -63,7 +63,8 @@ def imbalance_vibration(p, e: float = 2e-4, rotor: int = 1, T: float = 1.0, dt: 
 
 
 def check_rotor_imbalance(p, dt: float, make_mj=None) -> list:
-    from qsim.crosscheck import _rel, _row
+    from qsim.crosscheck_rows import rel as _rel
+    from qsim.crosscheck_rows import row as _row
 
     e = 2e-4
     r = imbalance_vibration(p, e, 1, 1.0, dt, make_mj)

@@ -1,4 +1,5 @@
-"""The MuJoCo control callback ``mjcb_control`` as a cached numba ``cfunc`` (see ``qsim.plant._kernels``).
+"""The MuJoCo control callback ``mjcb_control`` as a cached numba ``cfunc`` (see ``qsim.plant._kernels``; installed
+by ``qsim.plant.mujoco_plant.install_callback``).
 
 On import it registers the address of the callback's table (``_kernels._REGISTRY``) under the external
 symbol the code below reads, then compiles or loads the callback. Nothing in the machine code depends on

@@ -17,7 +17,7 @@ from qsim import _jit
 from qsim._jit import kernel
 from qsim.kinematics import rpy_of_quat, rr_inv_apply, unit_quat_rt_entries, wrap
 
-__all__ = ["forces", "state_vector", "AVAILABLE", "install_callback", "register", "unregister"]
+__all__ = ["forces", "state_vector", "AVAILABLE", "register", "unregister"]
 
 
 @kernel
@@ -118,52 +118,15 @@ def state_vector_signature() -> tuple:
 # Python round trip per step. The callback is process-global, so it acts only on the (model, data) pairs
 # registered here by a plant: a table of raw addresses (model, data, qpos, qvel, qfrc_applied, ctrl, the
 # plant's held voltages u and its constants c) that the plant adds at construction and removes when it is
-# garbage-collected. Any other MjData stepped in the process is left alone. qsim installs the callback only
-# when no other is installed, and a plant checks before each step that it is still installed (otherwise
-# it steps with the Python loop).
+# garbage-collected. Any other MjData stepped in the process is left alone. The callback itself is
+# ``qsim.plant._callback.control`` (it reads this table); ``qsim.plant.mujoco_plant.install_callback`` installs
+# it only when no other is installed, and a plant checks before each step that it is still installed (otherwise
+# it steps with the Python loop). This module never imports ``_callback``: the table is here, the cfunc there.
 
 _ROWS = 256  # row 0: [number of rows in use]; rows 1..: one registered plant each
 _REGISTRY = np.zeros((_ROWS, 8), dtype=np.int64)
 _LOCK = threading.Lock()
-_CALLBACK = None  # the ctypes function object handed to MuJoCo (kept alive here)
-_FAILED = False
-
-
 _SYMBOL = "qsim_mjcb_control_registry"  # the registry's address, resolved by name when the callback is linked
-
-
-def _build_callback():
-    """The compiled callback's ctypes function object, compiled once per install and then loaded from numba's
-    cache (``cfunc(cache=True)``; about 2 s to compile cold, milliseconds to load).
-
-    The callback must not bake this process's registry address into its machine code (a cached copy would
-    point at another process's memory). It reads the registry through an external symbol instead: the code
-    declares ``qsim_mjcb_control_registry`` and the JIT linker resolves it, in each process, to the address
-    registered with ``llvmlite.binding.add_symbol`` (in ``_callback``) before the code is compiled or loaded."""
-    from qsim.plant import _callback  # registers the symbol, then compiles or loads the cfunc
-
-    return _callback.control.ctypes
-
-
-def install_callback():
-    """Install qsim's control callback if no other is installed. Returns the installed ctypes function
-    object, or None when it cannot be used (numba missing, the compile failed, another callback is there)."""
-    global _CALLBACK, _FAILED
-    import mujoco
-
-    with _LOCK:
-        if _CALLBACK is None and not _FAILED and AVAILABLE:
-            try:
-                _CALLBACK = _build_callback()
-            except Exception:  # pragma: no cover - a numba/LLVM problem: fall back to the Python loop
-                _FAILED = True
-        if _CALLBACK is None:
-            return None
-        current = mujoco.get_mjcb_control()
-        if current is None:
-            mujoco.set_mjcb_control(_CALLBACK)
-            return _CALLBACK
-        return _CALLBACK if current is _CALLBACK else None
 
 
 def register(model, data, qpos, qvel, qfrc, ctrl, u, c) -> int | None:

@@ -15,7 +15,7 @@ The force code is ``qsim.plant._kernels.forces`` (one source) on cached views of
 ``kernel="callback"`` (the default) it runs inside MuJoCo's own step loop as its control callback, and
 :meth:`MujocoPlant.step` is a single ``mj_step(model, data, nstep)``; ``kernel="numba"`` calls it compiled
 from a Python loop, ``kernel="python"`` runs the same function interpreted. The callback is process-global
-but acts only on the plants registered with it (see ``_kernels``); when another control callback is
+but acts only on the plants registered with it (the table of ``_kernels``, :func:`install_callback`); when another control callback is
 installed the plant uses the Python loop. All three give bit-identical trajectories (tested); the costs are
 in docs/performance.md. Free-joint generalised forces:
 translational part in K_E at the frame origin (the CoG), rotational part in K_H.
@@ -53,6 +53,45 @@ _get_callback = mujoco.get_mjcb_control
 
 ROTOR_NAMES = ("rotor1", "rotor2", "rotor3", "rotor4")
 MOTOR_NAMES = ("motor1", "motor2", "motor3", "motor4")
+
+
+# qsim's MuJoCo control callback (``_callback.control``, reading the plant table of ``_kernels``), installed
+# once per process by the first plant with kernel="callback"
+_CALLBACK = None  # the ctypes function object handed to MuJoCo (kept alive here)
+_FAILED = False
+
+
+def _build_callback():
+    """The compiled callback's ctypes function object, compiled once per install and then loaded from numba's
+    cache (``cfunc(cache=True)``; about 2 s to compile cold, milliseconds to load).
+
+    The callback must not bake this process's registry address into its machine code (a cached copy would
+    point at another process's memory). It reads the registry through an external symbol instead: the code
+    declares ``qsim_mjcb_control_registry`` and the JIT linker resolves it, in each process, to the address
+    registered with ``llvmlite.binding.add_symbol`` (in ``_callback``) before the code is compiled or loaded."""
+    from qsim.plant import _callback  # registers the symbol, then compiles or loads the cfunc
+
+    return _callback.control.ctypes
+
+
+def install_callback():
+    """Install qsim's control callback if no other is installed. Returns the installed ctypes function
+    object, or None when it cannot be used (numba missing, the compile failed, another callback is there)."""
+    global _CALLBACK, _FAILED
+
+    with _kernels._LOCK:
+        if _CALLBACK is None and not _FAILED and _kernels.AVAILABLE:
+            try:
+                _CALLBACK = _build_callback()
+            except Exception:  # pragma: no cover - a numba/LLVM problem: fall back to the Python loop
+                _FAILED = True
+        if _CALLBACK is None:
+            return None
+        current = mujoco.get_mjcb_control()
+        if current is None:
+            mujoco.set_mjcb_control(_CALLBACK)
+            return _CALLBACK
+        return _CALLBACK if current is _CALLBACK else None
 
 
 def load_model(path: str | Path | None = None) -> mujoco.MjModel:
@@ -213,7 +252,7 @@ class MujocoPlant:
         self._cb = None
         self.reset()
         if self.kernel == "callback":
-            self._cb = _kernels.install_callback()
+            self._cb = install_callback()
             row = _kernels.register(m, self.data, self._qpos, self._qvel, self._qfrc, self._ctrl, self._uarr,
                                     self._carr) if self._cb is not None else None
             if row is None:  # another control callback is installed, or the table is full

@@ -206,10 +206,10 @@ from numba.core import event
 with event.install_recorder("numba:compile") as rec:
     from qsim.cli import main
     code = main(["run", "point", "--estimator", "on", "--duration", "0.2", "--quiet"])
-from qsim.plant import _callback, _kernels
+from qsim.plant import _callback, mujoco_plant
 compiled = sorted({e.data["dispatcher"].py_func.__qualname__ for _, e in rec.buffer if e.is_start})
 print(json.dumps({"code": code, "compiled": compiled, "callback_cache_hits": _callback.control.cache_hits,
-                  "callback_installed": _kernels._CALLBACK is not None}))
+                  "callback_installed": mujoco_plant._CALLBACK is not None}))
 """
 
 
