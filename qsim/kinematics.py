@@ -6,7 +6,11 @@ Used by the plants, the controller, the estimator and the sensors. The scalar fu
 they run as Python. They take the sines and cosines their caller already has, so a block computes each
 trigonometric value once; they are dtype-generic (float64 or float32 in, the same type out). The matrix
 forms (:func:`R_t`, :func:`R_r`, :func:`R_r_inv`, :func:`R_r_dot`) are numpy arrays built from the same
-scalar functions, for set-up code and tests.
+scalar functions, for set-up code and tests; :func:`R_t_batch` is R_t for many attitudes at once (reductions
+over a series), the same expressions of :func:`rt_entries` evaluated on arrays.
+
+Angles are wrapped one way everywhere (:func:`wrap`; :func:`wrap_angle` for floats and arrays): into
+[−π, π) as (a + π) mod 2π − π, the modulo being the floor modulo (Python's and numba's ``%``, ``np.mod``).
 
 Conventions (EQUATIONS.md §2.1): η = (Φ, Θ, Ψ) roll, pitch, yaw in Z-Y-X order;
 R_t = R_z(Ψ) R_y(Θ) R_x(Φ) maps K_H (body) components to K_E (world) components.
@@ -19,13 +23,15 @@ import math
 
 import numpy as np
 
-from qsim._jit import kernel
+from qsim._jit import kernel, like
 
 __all__ = [
     "rt_entries", "rr_apply", "rr_inv_apply", "rr_dot_apply", "unit_quat_rt_entries", "rpy_of_quat", "wrap",
-    "R_t", "R_r", "R_r_inv", "R_r_dot", "quat_from_rpy", "rpy_from_quat", "rpy_from_R", "R_from_quat",
+    "R_t", "R_t_batch", "R_r", "R_r_inv", "R_r_dot", "quat_from_rpy", "rpy_from_quat", "rpy_from_R", "R_from_quat",
     "wrap_angle",
 ]
+
+_TWO_PI = 2.0 * math.pi
 
 
 # ---------------------------------------------------------------------------------------------- compiled
@@ -83,11 +89,16 @@ def rpy_of_quat(w, x, y, z):
 
 @kernel
 def wrap(a):
-    """An angle wrapped into (−π, π] (C fmod)."""
-    a = np.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
+    """An angle ``a`` [rad] wrapped into [−π, π): (a + π) mod 2π − π [rad].
+
+    ``mod`` is the floor modulo (Python's and numba's ``%``, numpy's ``np.mod``): the exact fmod remainder,
+    moved into [0, 2π), so the only roundings are those of a + π and of the final − π. The one wrapping of qsim
+    (the plant's continuous yaw, the yaw innovation of the EKFs and their gate, the yaw errors of the metrics
+    and NEES). In ``a``'s precision: a float32 stays float32 (π and 2π are rounded to float32 first).
+    Interpreted (``wrap.py_func``, or NUMBA_DISABLE_JIT=1) the same expression wraps a numpy array
+    elementwise: :func:`wrap_angle`."""
+    pi = like(a, math.pi)
+    return (a + pi) % like(a, _TWO_PI) - pi
 
 
 # ------------------------------------------------------------------------------- matrices (set-up, tests)
@@ -106,6 +117,19 @@ def _columns(apply, *args) -> np.ndarray:
 def R_t(rpy) -> np.ndarray:
     """Rotation K_H → K_E of eq. (1). ``rpy``: (Φ, Θ, Ψ) [rad]. Returns (3, 3)."""
     return np.array(rt_entries(*_trig(rpy))).reshape(3, 3)
+
+
+def R_t_batch(rpy) -> np.ndarray:
+    """R_t of eq. (1) for each attitude of ``rpy`` (..., 3) [rad] (rows (Φ, Θ, Ψ), e.g. a series (n, 3)) →
+    (..., 3, 3): :func:`rt_entries`'s expressions on arrays of np.cos/np.sin, so each matrix equals
+    ``R_t(rpy[i])`` to rounding (np.cos and math.cos may differ in the last bit)."""
+    rpy = np.asarray(rpy, dtype=float)
+    if rpy.ndim == 0 or rpy.shape[-1] != 3:
+        raise ValueError(f"R_t_batch: expected attitudes of shape (..., 3), got shape {rpy.shape}")
+    phi, theta, psi = rpy[..., 0], rpy[..., 1], rpy[..., 2]
+    entries = getattr(rt_entries, "py_func", rt_entries)(np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta),
+                                                        np.cos(psi), np.sin(psi))
+    return np.stack(entries, axis=-1).reshape(rpy.shape[:-1] + (3, 3))
 
 
 def R_r(rpy) -> np.ndarray:
@@ -156,6 +180,12 @@ def rpy_from_R(R) -> tuple[float, float, float]:
     return (math.atan2(R[2][1], R[2][2]), math.asin(max(-1.0, min(1.0, -R[2][0]))), math.atan2(R[1][0], R[0][0]))
 
 
-def wrap_angle(a: float) -> float:
-    """Wrap an angle into (−π, π]."""
-    return float(wrap(float(a)))
+def wrap_angle(a):
+    """:func:`wrap` for Python code: ``a`` [rad] into [−π, π) as (a + π) mod 2π − π. A number gives a float;
+    an array (any shape; float32 stays float32, integers become float64) gives an array, elementwise. The same
+    expression as the compiled :func:`wrap` (run as Python), so the two agree bit for bit."""
+    f = getattr(wrap, "py_func", wrap)
+    if np.ndim(a) == 0:
+        return float(f(float(a)))
+    a = np.asarray(a)
+    return f(a if a.dtype.kind == "f" else a.astype(float))

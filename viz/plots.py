@@ -158,6 +158,8 @@ def fig_consistency(res, title: str):
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
+    from qsim.kinematics import wrap_angle
+
     S = res.series
     t = S["t"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.01
@@ -168,8 +170,8 @@ def fig_consistency(res, title: str):
     for j, (name, est_key, true_key, std_key, off, scale, unit, axes, nees_key, dof) in enumerate(cols):
         for i, a in enumerate(axes):
             e = S[est_key][:, i] - S[true_key][:, i]
-            if j == 1:  # yaw error wrapped into [−π, π)
-                e = (e + np.pi) % (2 * np.pi) - np.pi
+            if j == 1:  # attitude errors wrapped into [−π, π)
+                e = wrap_angle(e)
             e = e * scale
             s3 = 3 * S[std_key][:, off + i] * scale
             ok = np.isfinite(e) & np.isfinite(s3)

@@ -76,11 +76,11 @@ class SE3Settings:
 
 
 def _R(phi: float, th: float, psi: float):
-    """R_t(η) of eq. (1) (Z-Y-X), rows."""
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
-    return ((ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
-            (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
-            (-st, sf * ct, cf * ct))
+    """R_t(η) of eq. (1) (Z-Y-X), rows: :func:`qsim.kinematics.rt_entries`."""
+    from qsim.kinematics import rt_entries  # compiled kinematics: loaded with the first step, not with the settings
+
+    r = rt_entries(math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi))
+    return (r[0:3], r[3:6], r[6:9])
 
 
 def _cross(a, b):

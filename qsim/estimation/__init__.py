@@ -10,14 +10,13 @@ from __future__ import annotations
 
 from qsim._lazy import lazy_exports
 
-__all__ = ["CascadeEstimator", "EstimateOutputs", "VisionUpdate", "EstimatorConfig", "wrap_pi"]
+__all__ = ["CascadeEstimator", "EstimateOutputs", "VisionUpdate", "EstimatorConfig"]
 
 _LAZY = {
     "CascadeEstimator": "qsim.estimation.cascade",
     "EstimateOutputs": "qsim.estimation.cascade",
     "VisionUpdate": "qsim.estimation.cascade",
     "EstimatorConfig": "qsim.estimation.config",
-    "wrap_pi": "qsim.numerics",
 }
 
 __getattr__, __dir__ = lazy_exports(__name__, _LAZY)

@@ -21,7 +21,7 @@ import numpy as np
 
 from qsim import _jit as _jit_mod
 from qsim._jit import cast, cos, exp, kernel, like, sin, single, sqrt, tan
-from qsim.kinematics import rr_inv_apply, rt_entries
+from qsim.kinematics import rr_inv_apply, rt_entries, wrap
 
 __all__ = ["AVAILABLE", "omega_hat", "accel_transform", "coupling_block", "ekf1_model", "ekf2_model", "ekf2_cross",
            "ekf1_covariance", "ekf2_covariance", "accumulate", "propagate", "update", "imu_step", "fuse", "outputs",
@@ -52,7 +52,6 @@ S_FJ, S_WJ, S_KJ, S_AJ, S_XJ, S_K1 = 335, 560, 785, 830, 1055, 1070
 NS = 1088
 # outputs: ζ̂ (3), R_t(η̂) v̂ (3), η̂ (3), R_r⁻¹(η̂) ω̂ (3), ω̂ (3)
 NOUT = 15
-_TWO_PI = 2.0 * math.pi
 
 
 def _sandwich(F, P, W, n):
@@ -477,15 +476,6 @@ def _update(P, x, xe, i0, nu, r, S_out, K, A):
     return nis
 
 
-def _wrap_pi(a):
-    """``qsim.numerics.wrap_pi``: angle in (−π, π] (fmod is exact, so numpy's equals math's), in a's precision."""
-    pi, two_pi = like(a, math.pi), like(a, _TWO_PI)
-    a = np.fmod(a + pi, two_pi)
-    if a <= 0.0:
-        a += two_pi
-    return a - pi
-
-
 def _imu_step(X, C, S, v, T, T_prev, R, slot):
     """``_propagate`` on the flat state X (layout above) with the previous IMU sample v (gyro, accelerometer:
     6 values); ω̂ of that sample becomes X's previous ω̂. With ``slot`` ≥ 0 the new state is copied to row
@@ -531,7 +521,7 @@ def _fuse(X, C, S, position, rpy):
     x0 = X[0]  # the measurement in X's precision
     nu1[0] = cast(x0, rpy[0]) - x1[0]
     nu1[1] = cast(x0, rpy[1]) - x1[1]
-    nu1[2] = wrap_pi(cast(x0, rpy[2]) - x1[2])
+    nu1[2] = wrap(cast(x0, rpy[2]) - x1[2])  # [−π, π), in X's precision
     nu2[0] = cast(x0, position[0]) - x2[6]
     nu2[1] = cast(x0, position[1]) - x2[7]
     nu2[2] = cast(x0, position[2]) - x2[8]
@@ -617,7 +607,6 @@ propagate = kernel(_propagate)
 update = kernel(_update)
 joint_predict = kernel(_joint_predict)
 joint_fuse = kernel(_joint_fuse)
-wrap_pi = kernel(_wrap_pi)
 imu_step = kernel(_imu_step)
 fuse = kernel(_fuse)
 outputs = kernel(_outputs)

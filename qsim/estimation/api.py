@@ -140,10 +140,6 @@ class ComplementarySettings:
             _check_gain(name, getattr(self, name))
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class ComplementaryEstimator:
     """A complementary attitude filter with vision position: the seam's third estimator, deliberately simple.
 
@@ -160,8 +156,9 @@ class ComplementaryEstimator:
                  rng=None) -> None:
         s = settings or ComplementarySettings()
         self.s, self.g = s, params.vehicle.g
-        from qsim.kinematics import R_t
+        from qsim.kinematics import R_t, rt_entries, wrap_angle  # here: the estimator seam loads without numba
 
+        self._rt_entries, self._wrap = rt_entries, wrap_angle
         self.As = R_t(params.imu.rpy).tolist()  # K_S → K_H
         self.b_eta, self.b_a = [0.0] * 3, [0.0] * 3
         init = initial or Initial((0.0,) * 3, (0.0,) * 3, (0.0,) * 3)
@@ -191,9 +188,8 @@ class ComplementaryEstimator:
             return
         cp, sp = math.cos(psi), math.sin(psi)
         # ζ̈ = R_t(η) a_s − g e₃ (eq. (1))
-        acc = (ct * cp * ax + (sf * st * cp - cf * sp) * ay + (cf * st * cp + sf * sp) * az,
-               ct * sp * ax + (sf * st * sp + cf * cp) * ay + (cf * st * sp - sf * cp) * az,
-               -st * ax + sf * ct * ay + cf * ct * az - self.g)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._rt_entries(cf, sf, ct, st, cp, sp)
+        acc = (r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, r20 * ax + r21 * ay + r22 * az - self.g)
         acc = [acc[i] - self.b_a[i] for i in range(3)]
         for i in range(3):
             self.p[i] += dt * self.v[i] + 0.5 * dt * dt * acc[i]
@@ -211,7 +207,7 @@ class ComplementaryEstimator:
             self.v[i] += 3.0 * wp * wp * dt * e
             self.b_a[i] -= wp ** 3 * dt * e
             de = values[3 + i] - self.eta[i]
-            de = _wrap(de) if i == 2 else de
+            de = self._wrap(de) if i == 2 else de
             self.eta[i] += min(1.0, 2.0 * wa * dt) * de
             self.b_eta[i] -= wa * wa * dt * de
 

@@ -19,7 +19,6 @@ with the posterior bias: ω̂_k = A_s (ω_m,k − b̂_k), η̇ = R_r⁻¹(η̂) 
 from __future__ import annotations
 
 import functools
-import math
 from collections import Counter, deque
 from typing import NamedTuple
 
@@ -28,7 +27,7 @@ import numpy as np
 from qsim.estimation import _kernels
 from qsim.estimation.config import EstimatorConfig
 from qsim.params import QuadParams
-from qsim.kinematics import R_t
+from qsim.kinematics import R_t, wrap_angle
 from qsim.sensors.base import Measurement, check_measurement
 
 __all__ = ["CascadeEstimator", "VisionUpdate", "EstimateOutputs"]
@@ -405,7 +404,7 @@ class CascadeEstimator:
         νᵀ(C P Cᵀ + R_z)⁻¹ν (EKF1 on η, EKF2 on ζ; 3 dof each) lie within ``gate_threshold``."""
         x1, x2 = self.ekf1.state, self.ekf2.state
         P1, P2 = np.asarray(self.ekf1.P, dtype=float), np.asarray(self.ekf2.P, dtype=float)
-        nu1 = np.array((rpy[0] - x1[0], rpy[1] - x1[1], math.remainder(rpy[2] - x1[2], 2.0 * math.pi)))
+        nu1 = np.array((rpy[0] - x1[0], rpy[1] - x1[1], wrap_angle(rpy[2] - x1[2])))  # as _kernels.fuse
         nu2 = np.array((position[0] - x2[6], position[1] - x2[7], position[2] - x2[8]))
         S1 = P1[0:3, 0:3] + float(self._r1) * np.eye(3)
         S2 = P2[6:9, 6:9] + float(self._r2) * np.eye(3)

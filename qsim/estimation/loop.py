@@ -16,6 +16,7 @@ import numpy as np
 
 from qsim.control import ControlInput
 from qsim.estimation.api import Initial, build_settings, estimator_class
+from qsim.kinematics import wrap_angle
 
 __all__ = ["PluginEstimation", "SERIES"]
 
@@ -121,7 +122,7 @@ class PluginEstimation:
                 P = np.asarray(P, dtype=float)
                 B[k, self._std0:self._std0 + 9] = np.sqrt(np.diagonal(P))
                 err = B[k, e0:e0 + 9] - self._x_true
-                err[8] = (err[8] + math.pi) % (2 * math.pi) - math.pi  # yaw error wrapped into [−π, π)
+                err[8] = wrap_angle(err[8])  # yaw error wrapped into [−π, π)
                 if np.isfinite(err).all() and np.isfinite(P).all():
                     B[k, self._nees0] = float(err @ np.linalg.solve(P, err))
         if self._inn:

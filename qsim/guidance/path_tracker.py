@@ -47,7 +47,9 @@ def unwrap_yaw(yaws) -> list[float]:
     for psi in yaws:
         psi = float(psi)
         if out:
-            turns = round((out[-1] + wrap_angle(psi - out[-1]) - psi) / (2.0 * math.pi))
+            # the step short way round in (−π, π] (−wrap(−x): wrap_angle's [−π, π) turned over, so that a turn
+            # of exactly π goes counter-clockwise, +π)
+            turns = round((out[-1] - wrap_angle(out[-1] - psi) - psi) / (2.0 * math.pi))
             psi += turns * 2.0 * math.pi
         out.append(psi)
     return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 from qsim._jit import kernel
+from qsim.kinematics import unit_quat_rt_entries
 
 __all__ = ["aero_forces", "shaping_filter", "AERO_CONSTANTS", "DIAG_WIDTH"]
 
@@ -53,16 +54,8 @@ def aero_forces(qpos, qvel, a, w, qfrc, diag):
     Writes the diagnostics (see DIAG_WIDTH)."""
     kd, kz, ge, Rr, l = a[0], a[1], a[2], a[3], a[4]
     ktx, kty, ktz, b = a[5], a[6], a[7], a[8]
-    qw, qx, qy, qz = qpos[3], qpos[4], qpos[5], qpos[6]
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    # R_t (K_H → K_E) of the plant's unit quaternion (w, x, y, z)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = unit_quat_rt_entries(qpos[3], qpos[4], qpos[5], qpos[6])
     wx, wy, wz = w[0], w[1], w[2]
     ax, ay, az = qvel[0] - wx, qvel[1] - wy, qvel[2] - wz  # air-relative velocity, K_E
     # in K_H

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from qsim.numerics import wrap_pi
+from qsim.kinematics import wrap_angle as wrap_pi
 
 __all__ = ["FilterpyAttitudeEKF", "FilterpyPositionEKF"]
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from qsim.estimation import _kernels
 from qsim.kinematics import rt_entries
-from qsim.numerics import wrap_pi
+from qsim.kinematics import wrap_angle as wrap_pi
 
 __all__ = ["AttitudeEKF", "PositionEKF", "accel_transform"]
 

@@ -7,7 +7,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qsim.kinematics import R_from_quat, R_r, R_r_dot, R_r_inv, R_t, quat_from_rpy, rpy_from_quat, rpy_from_R, wrap_angle
+from qsim.kinematics import (R_from_quat, R_r, R_r_dot, R_r_inv, R_t, R_t_batch, quat_from_rpy, rpy_from_quat,
+                             rpy_from_R, wrap, wrap_angle)
 
 angles = st.tuples(
     st.floats(-math.pi + 1e-6, math.pi - 1e-6),
@@ -83,7 +84,48 @@ def test_body_rates_from_euler_rates_numerically():
 
 
 def test_wrap_angle():
-    assert wrap_angle(math.pi) == math.pi
-    assert abs(wrap_angle(-math.pi) - math.pi) < 1e-15
+    """One convention: [−π, π), (a + π) mod 2π − π (floor modulo)."""
+    assert wrap_angle(math.pi) == -math.pi
+    assert wrap_angle(-math.pi) == -math.pi
+    assert wrap_angle(0.0) == 0.0
     assert abs(wrap_angle(3 * math.pi / 2) + math.pi / 2) < 1e-15
     assert abs(wrap_angle(0.1 + 4 * math.pi) - 0.1) < 1e-12
+    assert abs(wrap_angle(-0.1 - 4 * math.pi) + 0.1) < 1e-12
+    assert isinstance(wrap_angle(np.float32(1.0)), float) and isinstance(wrap_angle(3), float)
+
+
+def test_wrap_is_one_expression_for_floats_arrays_and_the_compiled_kernel():
+    """The compiled :func:`wrap`, :func:`wrap_angle` on floats and on arrays, and Python's own
+    ``(a + π) % 2π − π`` agree bit for bit; float32 stays float32; every result lies in [−π, π)."""
+    rng = np.random.default_rng(0)
+    a = np.concatenate([rng.normal(0.0, 1.0, 500), rng.normal(0.0, 50.0, 500), rng.uniform(-1e4, 1e4, 200),
+                        [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, np.nextafter(math.pi, 0.0)]])
+    ref = np.array([(x + math.pi) % (2.0 * math.pi) - math.pi for x in a.tolist()])
+    arr = wrap_angle(a)
+    assert arr.dtype == np.float64 and arr.shape == a.shape
+    assert np.array_equal(arr, ref)
+    assert np.array_equal(np.array([wrap_angle(x) for x in a]), ref)
+    assert np.array_equal(np.array([wrap(float(x)) for x in a]), ref)  # compiled (or interpreted) kernel
+    assert np.all((arr >= -math.pi) & (arr < math.pi))
+    a32 = a.astype(np.float32)
+    w32 = wrap_angle(a32)
+    assert w32.dtype == np.float32
+    assert np.array_equal(np.array([wrap(x) for x in a32], dtype=np.float32), w32)
+    assert np.array_equal(wrap_angle(a[:1200].reshape(3, -1)), arr[:1200].reshape(3, -1))
+
+
+def test_R_t_batch_equals_R_t_row_by_row():
+    rng = np.random.default_rng(1)
+    rpy = rng.normal(0.0, 2.0, (200, 3))
+    B = R_t_batch(rpy)
+    assert B.shape == (200, 3, 3)
+    np.testing.assert_allclose(B, np.array([R_t(r) for r in rpy]), rtol=0, atol=2e-16)
+    assert R_t_batch(rpy[0]).shape == (3, 3) and R_t_batch(rpy.reshape(4, 50, 3)).shape == (4, 50, 3, 3)
+    assert np.array_equal(R_t_batch(rpy.reshape(4, 50, 3)).reshape(200, 3, 3), B)
+    for bad in (np.zeros((5, 2)), 1.0):
+        try:
+            R_t_batch(bad)
+        except ValueError as e:
+            assert "(..., 3)" in str(e)
+        else:
+            raise AssertionError(f"R_t_batch accepted shape {np.shape(bad)}")
