@@ -1,6 +1,8 @@
 """Rotation conventions: Z-Y-X angles, quaternion order (w, x, y, z), R_r and its corrected inverse."""
 
 import math
+import re
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -129,3 +131,30 @@ def test_R_t_batch_equals_R_t_row_by_row():
             assert "(..., 3)" in str(e)
         else:
             raise AssertionError(f"R_t_batch accepted shape {np.shape(bad)}")
+
+
+# what a copy of angle wrapping or of eq. (1) looks like in the source
+_WRAP = re.compile(r"%\s*\(?\s*2(?:\.0)?\s*\*\s*(?:math|np)\.pi|\bfmod\(|math\.remainder\(|np\.(?:mod|remainder)\(")
+_RT = re.compile(r"\bct \* cp\b|\bsf \* st \* cp\b|1\.0 - 2\.0 \* \(qy \* qy \+ qz \* qz\)")
+# files still holding a copy, owned elsewhere: qsim/sim.py's _attitude_error (np.mod) and _R_t_batch go with the
+# split of sim.py (kinematics.wrap_angle and kinematics.R_t_batch are their bit-identical replacements)
+_COPIES_KNOWN = {"qsim/sim.py"}
+
+
+def test_R_t_and_angle_wrapping_are_written_once():
+    """Angle wrapping and eq. (1) live in ``qsim/kinematics.py`` only (``wrap``/``wrap_angle``, ``rt_entries``/
+    ``unit_quat_rt_entries``/``R_t_batch``); every other module under ``qsim/`` and ``viz/`` calls them."""
+    root = Path(__file__).resolve().parents[2]
+    found = {}
+    for path in sorted([*(root / "qsim").rglob("*.py"), *(root / "viz").rglob("*.py")]):
+        rel = path.relative_to(root).as_posix()
+        if rel == "qsim/kinematics.py":
+            continue
+        code = "\n".join(line.split("#")[0] for line in path.read_text().splitlines())  # comments may cite them
+        hits = [m.group(0) for rx in (_WRAP, _RT) for m in rx.finditer(code)]
+        if hits:
+            found[rel] = hits
+    new = {f: h for f, h in found.items() if f not in _COPIES_KNOWN}
+    assert not new, f"a copy of angle wrapping or R_t outside qsim/kinematics.py: {new}"
+    stale = _COPIES_KNOWN - set(found)
+    assert not stale, f"no copy left in {sorted(stale)}: delete it from _COPIES_KNOWN"
