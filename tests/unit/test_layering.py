@@ -17,9 +17,12 @@ half-built parent as a circle, and counting them would make every package that i
 circle by construction. An ``__init__`` that imports its submodules is the edge package → submodule, which is
 in the graph.
 
-**The CLI layer** is the modules that build the command line (argparse parsers, ``sys.argv``, exit codes):
-:data:`CLI_LAYER`. Everything else under ``qsim/`` is the library and must not import them; the CLI layer
-may import anything.
+**The CLI layer** (:data:`CLI_LAYER`) is the front end of the commands: ``qsim.cli`` (the argparse parsers,
+``main``, the scenario scripts' ``main_for``), ``qsim.campaign.command`` (the ``qsim sweep`` parser) and
+``qsim.runner`` (what ``qsim run`` does after parsing: the printed table, the exit code, serving the viewer).
+Only these use argparse. Everything else under ``qsim/`` is the library and never imports them: the scenario
+lookup (``qsim.scenario_lookup``), ``--set`` values (``qsim.values``) and the summary fields (``qsim.summary``)
+are library modules. The CLI layer may import anything, but no circle either.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "qsim"
 
-# the command-line layer: argparse front ends and the ``qsim sweep`` command; the library never imports them
+# the command-line layer (see the module docstring); the library never imports it
 CLI_LAYER = frozenset({"qsim.cli", "qsim.runner", "qsim.campaign.command"})
 
 # Import circles known and owned elsewhere, allowed until their owner breaks them (then delete the entry; the
