@@ -14,7 +14,7 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from qsim.kinematics import wrap_angle as wrap_pi
+from qsim.kinematics import wrap_angle
 
 __all__ = ["FilterpyAttitudeEKF", "FilterpyPositionEKF"]
 
@@ -68,7 +68,7 @@ class FilterpyAttitudeEKF(ExtendedKalmanFilter):
     @staticmethod
     def _residual(z, hx):
         d = z - hx
-        d[2, 0] = wrap_pi(float(d[2, 0]))
+        d[2, 0] = wrap_angle(float(d[2, 0]))
         return d
 
     def update(self, y, r: float):  # type: ignore[override]

@@ -18,7 +18,7 @@ import numpy as np
 
 from qsim.estimation import _kernels
 from qsim.kinematics import rt_entries
-from qsim.kinematics import wrap_angle as wrap_pi
+from qsim.kinematics import wrap_angle
 
 __all__ = ["AttitudeEKF", "PositionEKF", "accel_transform"]
 
@@ -63,7 +63,7 @@ class AttitudeEKF:
     def update(self, y, r: float):
         """Fuse a vision attitude y (rad) with R_z = r I₃. Returns (ν, S, NIS)."""
         x = self.x
-        nu = (y[0] - x[0], y[1] - x[1], wrap_pi(y[2] - x[2]))
+        nu = (y[0] - x[0], y[1] - x[1], wrap_angle(y[2] - x[2]))
         self.x, self.P, S, nis = _update(self.P, x, 0, nu, r, self._e)
         return np.array(nu), S, nis
 
