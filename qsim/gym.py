@@ -103,13 +103,15 @@ class ActionController:
 
 
 def _wrap(a: float) -> float:
-    """``a`` wrapped to [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """``a`` wrapped to [−π, π) (qsim.kinematics.wrap_angle)."""
+    from qsim.kinematics import wrap_angle
+
+    return wrap_angle(a)
 
 
 def _scenario(scenario, variant: str | None, duration: float | None) -> Scenario:
     if isinstance(scenario, (str, Path)):
-        from qsim.runner import load_scenario
+        from qsim.scenario_lookup import load_scenario
 
         scenario = load_scenario(str(scenario))
     if not isinstance(scenario, Scenario):

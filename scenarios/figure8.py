@@ -8,7 +8,7 @@ desired body rate from the jerk).
 """
 
 from qsim import Scenario
-from qsim.runner import main_for
+from qsim.cli import main_for
 
 AMPLITUDE_M, PERIOD_S, LAPS, RAMP_S, Z0_M = (1.5, 0.75), 4.5, 2, 2.0, 1.0
 

@@ -42,6 +42,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from qsim.control import layout as L
+from qsim.control.layout import step_signature  # noqa: F401  (with law.step's layout)
 from qsim.guidance.reference import Reference  # the leaf module; re-exported here for compatibility
 from qsim.params import QuadParams
 
@@ -411,13 +412,3 @@ def _law():
     from qsim.control import law
 
     return law  # to see an overriding subclass or monkeypatch
-
-
-@functools.lru_cache(maxsize=4)  # once per process and dtype: building numba types costs ~1 ms per run of a campaign
-def step_signature(dtype) -> tuple:
-    """Argument types of ``law.step`` for constants of ``dtype`` (the inputs are float64, cast on entry)."""
-    from numba import types
-
-    f8 = types.float64
-    return (types.Array(types.float32 if dtype == np.float32 else f8, 1, "C"), types.float64[::1],
-            types.boolean, types.boolean) + (f8,) * 28

@@ -22,7 +22,7 @@ import numpy as np
 from qsim import _jit
 from qsim._jit import kernel
 from qsim.control import law
-from qsim.control.backstepping import Backstepping, step_signature
+from qsim.control.layout import step_signature
 from qsim.guidance.reference_filter import outputs4, step4
 
 __all__ = ["make_fused_step", "fused", "ROW_WIDTH"]
@@ -67,7 +67,7 @@ def _signature(dtype) -> tuple:
     return s[:2] + (mat, arr, mat, types.intp, types.intp) + s[2:4] + (types.float64,) * 20
 
 
-def make_fused_step(filt, ctrl: Backstepping, block, col: int):
+def make_fused_step(filt, ctrl, block, col: int):
     """``fused(x, target, k, run_position, run_attitude) -> u_volts`` (see the module docstring).
 
     ``block``: a C-contiguous float64 array (rows, ≥ col + ROW_WIDTH) that receives row ``k``'s columns
@@ -95,7 +95,7 @@ def make_fused_step(filt, ctrl: Backstepping, block, col: int):
     def fused_step_composed(x, target, k, run_position, run_attitude):
         ref = filt.reference_step(target) if filt.impl != "python" else None  # the filter or a trajectory
         if ref is None:
-            from qsim.control.backstepping import Reference
+            from qsim.guidance.reference import Reference
             ref = Reference.from_filter(filt.outputs())
             filt.step(target)
         cmd = ctrl.step(x, ref, run_position, run_attitude)

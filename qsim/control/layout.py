@@ -1,6 +1,8 @@
 """Layout of the control law's arrays (no numba: importable by configuration code): the constants ``c`` /
 the step's state ``w`` (one array in the controller's precision) and the counters ``n`` (float64)."""
 
+import functools
+
 # --- constants, c[0:N_CONST]
 C_M, C_G = 0, 1  # m [kg], g [m/s²]
 C_KT = 2  # K_t diagonal (3) [N s/m]
@@ -31,3 +33,14 @@ SIZE = 63
 # --- counters n (float64): steps, tilt_limited, lift_clamped, saturated samples, saturated per motor (4)
 N_STEPS, N_TILT, N_LIFT, N_SAT, N_SAT_MOTOR = 0, 1, 2, 3, 4
 N_COUNT = 8
+
+
+@functools.lru_cache(maxsize=4)  # once per process and dtype: building numba types costs ~1 ms per run of a campaign
+def step_signature(dtype) -> tuple:
+    """Argument types of ``law.step`` for constants of ``dtype`` (the inputs are float64, cast on entry)."""
+    import numpy as np
+    from numba import types
+
+    f8 = types.float64
+    return (types.Array(types.float32 if dtype == np.float32 else f8, 1, "C"), types.float64[::1],
+            types.boolean, types.boolean) + (f8,) * 28

@@ -13,6 +13,7 @@ import operator
 import numpy as np
 
 from qsim.control import ControlInput
+from qsim.kinematics import R_t_batch, wrap_angle
 from qsim.result import COLUMNS, COV_RING_ROWS
 from qsim.scenario import Scenario
 
@@ -253,7 +254,7 @@ def _ROUTE_ORDER(m) -> tuple:
 def attitude_error(est: np.ndarray, true: np.ndarray) -> np.ndarray:
     """η̂ − η per row (n, 3), the yaw difference wrapped into [−π, π)."""
     e = est - true
-    e[:, 2] = np.mod(e[:, 2] + np.pi, 2 * np.pi) - np.pi
+    e[:, 2] = wrap_angle(e[:, 2])
     return e
 
 
@@ -263,15 +264,3 @@ def nees(P: np.ndarray, e: np.ndarray) -> np.ndarray:
     if ok.any():
         out[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(P[ok], e[ok][..., None])[..., 0])
     return out
-
-
-def R_t_batch(rpy: np.ndarray) -> np.ndarray:
-    """R_t (eq. (1)) for each row of ``rpy`` (n, 3) → (n, 3, 3)."""
-    cf, sf = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    ct, st = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cp, sp = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    return np.stack([
-        np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], axis=1),
-        np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], axis=1),
-        np.stack([-st, sf * ct, cf * ct], axis=1),
-    ], axis=1)
