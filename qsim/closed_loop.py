@@ -171,7 +171,7 @@ class ClosedLoop:
         self._off = 0.0
         self._wall = 0.0
         self.done = False
-        self._guarded(self._to_control_instant)
+        self._fly(0, start=True)
         return self
 
     # ------------------------------------------------------------------------------------------------ the loop
@@ -181,89 +181,96 @@ class ClosedLoop:
         "interrupted"; any other exception closes the run (its recording with what was computed) and is raised."""
         if self.done:
             return False
-        self._guarded(self._period_rest)
+        self._fly(1)
         return not self.done
 
     def run(self) -> Result:
-        """Step to the end; the :class:`~qsim.result.Result` (what :func:`qsim.simulate` returns)."""
-        while self.step():
-            pass
+        """Fly to the end (the same periods as :meth:`step` in a row); the :class:`~qsim.result.Result` (what
+        :func:`qsim.simulate` returns)."""
+        if not self.done:
+            self._fly(self.n - self.k)
         return self.result()
 
-    def _guarded(self, fn) -> None:
+    def _fly(self, periods: int, start: bool = False) -> None:
+        """The loop: ``periods`` control periods from the control instant of row k, each ending at the next
+        control instant (``start``: only bring row k to its control instant, as :meth:`reset` does).
+
+        A period's rest (from row k's control instant): guidance and controller on the input x, the command held
+        (or sent to the motor link), the plant to the period's end (sensors sampling on the way), the finished
+        rows' checks. Row k + 1 to its control instant: read the plant (a crash ends the run here), the sensors
+        sample, the plant runs through the acquisition window, the estimator's output (or the true state) is the
+        next input. The loop's state lives on the instance between calls and in locals within one."""
+        b = self._blocks
+        observe, sample, seam, guide, control, advance = (b["observe"], b["sample"], b["seam"], b["guide"],
+                                                          b["control"], b["advance"])
+        Ts, cd, pre, post, n_pos, n_att = self._period
+        B, plant, motor_link, rows, n, aero_diag = self._B, self.plant, self._motor_link, self._rows, self.n, \
+            self._aero_diag
+        send = motor_link.send if motor_link is not None else None
+        end_block = rows.end_block
+        k, base, u_held, off, truth, x = self.k, self._base, self._u_held, self._off, self._truth, self._x
+        crash = None
         wall0 = time.perf_counter()
         try:
-            fn()
+            while True:
+                if not start:  # the rest of row k's period
+                    t, r = k * Ts, k - base
+                    u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
+                    B[r, 0:_TRUTH_END] = truth
+                    if send is None:
+                        u_held = u
+                    else:
+                        send(t + cd, u)
+                    for o in post:
+                        u_held = advance(plant, o - off, motor_link, u_held, t + off)
+                        off = o
+                        sample(r, plant.state, t + o, False)
+                    u_held = advance(plant, Ts - off, motor_link, u_held, t + off)
+                    if k + 1 >= rows.due:
+                        bad = end_block(k + 1)
+                        if bad is not None:
+                            crash, k = bad
+                            break
+                        base = rows.base
+                    k += 1
+                    periods -= 1
+                    if k >= n:
+                        break
+                start = False
+                # row k to its control instant
+                t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
+                r = k - base
+                s, truth, crash = observe(t)
+                if aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
+                    B[r, _AERO0:_AERO1] = aero_diag
+                if crash is not None:
+                    B[r, 0:_TRUTH_END] = truth
+                    break
+                if sample is not None:
+                    sample(r, s, t, True)
+                off = 0.0
+                if cd:
+                    for o in pre:
+                        u_held = advance(plant, o - off, motor_link, u_held, t + off)
+                        off = o
+                        sample(r, plant.state, t + o, False)
+                    u_held = advance(plant, cd - off, motor_link, u_held, t + off)
+                    off = cd
+                x = seam(r, t + cd, s)
+                if periods <= 0:
+                    break
         except KeyboardInterrupt:
-            self._crash = (self.k * self._period.Ts, "interrupted")
-            self.done = True
+            crash = (k * Ts, "interrupted")
         except BaseException:
+            self._wall += time.perf_counter() - wall0
             self._close(None)
             raise
-        finally:
-            self._wall += time.perf_counter() - wall0
-
-    def _to_control_instant(self) -> None:
-        """Row k up to its control instant: read the plant (a crash ends the run here), the sensors sample, the
-        plant runs through the acquisition window, the estimator's output (or the true state) is the input."""
-        observe, sample, seam, advance = (self._blocks[b] for b in ("observe", "sample", "seam", "advance"))
-        Ts, cd, pre, _, _, _ = self._period
-        k, B, plant, motor_link = self.k, self._B, self.plant, self._motor_link
-        t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
-        r = k - self._base
-        s, truth, crash = observe(t)
-        if self._aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
-            B[r, _AERO0:_AERO1] = self._aero_diag
-        if crash is not None:
-            B[r, 0:_TRUTH_END] = truth
+        self._wall += time.perf_counter() - wall0
+        self.k, self._base, self._u_held, self._off, self._truth, self._x = k, base, u_held, off, truth, x
+        if crash is not None or k >= n:
             self._crash, self.done = crash, True
-            return
-        if sample is not None:
-            sample(r, s, t, True)
-        off = 0.0
-        if cd:
-            u_held = self._u_held
-            for o in pre:
-                u_held = advance(plant, o - off, motor_link, u_held, t + off)
-                off = o
-                sample(r, plant.state, t + o, False)
-            self._u_held = advance(plant, cd - off, motor_link, u_held, t + off)
-            off = cd
-        self._off, self._truth = off, truth
-        self._x = seam(r, t + cd, s)
-
-    def _period_rest(self) -> None:
-        """From row k's control instant: guidance and controller, the command held (or sent), the plant to the
-        period's end (sensors sampling on the way), the rows' checks; then row k + 1 to its control instant."""
-        guide, control, sample, advance = (self._blocks[b] for b in ("guide", "control", "sample", "advance"))
-        Ts, cd, _, post, n_pos, n_att = self._period
-        k, B, plant, motor_link, x = self.k, self._B, self.plant, self._motor_link, self._x
-        t, r, off = k * Ts, k - self._base, self._off
-        u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
-        B[r, 0:_TRUTH_END] = self._truth
-        if motor_link is None:
-            u_held = u
-        else:
-            motor_link.send(t + cd, u)
-            u_held = self._u_held
-        for o in post:
-            u_held = advance(plant, o - off, motor_link, u_held, t + off)
-            off = o
-            sample(r, plant.state, t + o, False)
-        self._u_held = advance(plant, Ts - off, motor_link, u_held, t + off)
-        rows = self._rows
-        if k + 1 >= rows.due:
-            bad = rows.end_block(k + 1)
-            if bad is not None:
-                self._crash, self.k = bad
-                self.done = True
-                return
-            self._base = rows.base
-        self.k = k + 1
-        if self.k >= self.n:
-            self.done = True
-            return
-        self._to_control_instant()
+            if crash is not None:
+                self._x = None
 
     # ------------------------------------------------------------------------------------------------ views
     @property
