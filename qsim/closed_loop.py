@@ -26,6 +26,7 @@ from qsim.checks import BlockCheck, Rows, termination, warning_counters
 from qsim.control import ControlInput
 from qsim.control.api import Capabilities
 from qsim.control.loop import controller_series, make_control_step, make_controller
+from qsim.errors import PluginFailure
 from qsim.guidance.build import make_guidance
 from qsim.links import Link, make_links
 from qsim.metrics import profile_us, run_metrics
@@ -166,6 +167,7 @@ class ClosedLoop:
         # the loop's own state: the sample it rests at, the block row of sample 0 of the working block, the voltages
         # the motors hold (the plants hold the hover voltage after reset), the controller input of this instant
         self.k, self._base, self._crash = 0, 0, None
+        self.failure: PluginFailure | None = None  # the plugin failure that ended the run, if one did
         self._u_held = (plant_params.hover_voltage,) * 4
         self._x = self._truth = None
         self._off = 0.0
@@ -261,6 +263,9 @@ class ClosedLoop:
                     break
         except KeyboardInterrupt:
             crash = (k * Ts, "interrupted")
+        except PluginFailure as e:  # a plugin raised or returned what its protocol does not allow: the verdict
+            crash, self.failure = (k * Ts, e.reason), e
+            B[k - base, 0:_TRUTH_END] = truth  # the row's state (observed before the plugin ran) ends the series
         except BaseException:
             self._wall += time.perf_counter() - wall0
             self._close(None)
@@ -335,7 +340,8 @@ class ClosedLoop:
                               plant)
         if self._profile:
             metrics["profile_us"] = profile_us(self._cost, wall, m)
-        result = Result(sc, self.seed, series, metrics, events, self.schema)
+        result = Result(sc, self.seed, series, metrics, events, self.schema,
+                        self.failure.cause if self.failure is not None else None)
         self._result = result
         self._open = False
         rec = self._recorder

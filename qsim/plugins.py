@@ -31,7 +31,11 @@ def _import(mod: str):
             raise ImportError(f"no file {mod!r}")
         module = ilu.module_from_spec(spec)
         sys.modules[name] = module
-        spec.loader.exec_module(module)
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[name]  # a later load tries the file again, not the half-run module
+            raise
         return module
     try:
         return importlib.import_module(mod)
@@ -51,7 +55,17 @@ def load(spec: str, what: str):
         for part in attr.split("."):
             obj = getattr(obj, part)
     except (ImportError, AttributeError) as e:
-        raise ValueError(f"{what}: cannot load {spec!r} ({type(e).__name__}: {e})") from None
+        from qsim.errors import where
+
+        at = where(e)
+        raise ValueError(f"{what}: cannot load {spec!r} ({type(e).__name__}{' at ' + at if at else ''}: {e})") \
+            from None
+    except Exception as e:  # the module itself fails: a syntax error, an exception at import
+        from qsim.errors import where
+
+        at = where(e)
+        msg = e.msg if isinstance(e, SyntaxError) else str(e)
+        raise ValueError(f"{what}: cannot load {spec!r}: {type(e).__name__} at {at or '?'}: {msg}") from None
     return obj
 
 

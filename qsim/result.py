@@ -69,6 +69,7 @@ class Result:
     metrics: dict
     events: list[tuple[float, str]] = field(default_factory=list)
     schema: dict = field(default_factory=dict)  # name -> qsim.schema.SeriesSpec (unit, frame, description, columns)
+    failure: BaseException | None = None  # a plugin's own exception that ended the run (metrics["crash_reason"] says it)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.series[key]

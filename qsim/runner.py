@@ -10,6 +10,7 @@ too, for the scripts and tests written against this module.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -75,13 +76,12 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     if not quiet:
         print(f"qsim run {sc.name} (seed {seed}, plant {sc.plant}, params {sc.params}): {sc.description}")
         print(format_summary(results, sc.summary_metrics))
-        for label, m in results.items():
-            if m["crashed"]:
-                print(f"CRASH [{label}] at t = {m['crash_time_s']:.2f} s: {m['crash_reason']}")
+        # the verdicts come last: a plugin's own traceback (qsim's frames cut), then the one-line crash
+        verdicts = [(label, m) for label, m in results.items() if m["crashed"]]
         failed = [label for label, m in results.items() if m.get("tracking_failed")]
         if sc.variants and failed:
             print(f"first variant whose tracking failed (crash or max error > {sc.tracking_fail_m:g} m): {failed[0]}")
-        elif not sc.variants and failed:
+        elif not sc.variants and failed and not results[failed[0]]["crashed"]:
             print(f"TRACKING FAILED: max tracking error {results[failed[0]]['position_max_m']:.3g} m "
                   f"> tracking_fail_m = {sc.tracking_fail_m:g} m")
         if sc.sweep_to_failure and sc.variants:
@@ -112,6 +112,16 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
                 print(f"  skipped {name}: {why}")
         if summary:
             print(f"summary written to {summary}")
+        for label, m in verdicts:
+            failure = done[label].failure
+            if failure is not None:
+                from qsim.errors import user_traceback
+
+                tb = user_traceback(failure)
+                if tb:
+                    print(tb.rstrip(), file=sys.stderr)
+                    sys.stderr.flush()
+            print(f"CRASH [{label}] at t = {m['crash_time_s']:.2f} s: {m['crash_reason']}")
     if session is not None and session.server is not None:
         _serve_until_interrupted(session, quiet)
     return out

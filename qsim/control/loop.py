@@ -12,6 +12,7 @@ import math
 
 from qsim.control.api import Capabilities, ControlOutput, State
 from qsim.control.fused import ROW_WIDTH
+from qsim.errors import PluginFailure, describe_value, where
 
 __all__ = ["make_controller", "make_control_step", "controller_series"]
 
@@ -22,7 +23,12 @@ _NAN3 = (math.nan,) * 3
 def make_controller(sc, params):
     """The scenario's controller with the controller's nominal ``params``."""
     cls, settings = sc.controller_spec()
-    return cls(params, sc.control_dt, settings)
+    try:
+        return cls(params, sc.control_dt, settings)
+    except Exception as e:  # the plugin cannot be built: bad input, before anything flies
+        at = where(e)
+        raise ValueError(f"controller: {cls.__name__}(...) failed{' at ' + at if at else ''}: "
+                         f"{type(e).__name__}: {e}") from None
 
 
 def controller_series(ctrl) -> dict:
@@ -37,6 +43,24 @@ def controller_series(ctrl) -> dict:
         spec = tuple(spec) if isinstance(spec, (tuple, list)) else (width,)
         out[name] = (width, *(tuple(spec[1:]) + ("", "", ""))[:3])
     return out
+
+
+def voltages(u, name: str, t: float) -> tuple:
+    """The four motor voltages a controller returned, as floats; :class:`~qsim.errors.PluginFailure` (the run's
+    verdict, never a clipped value) when they are not 4 finite real numbers."""
+    isf = math.isfinite
+    try:
+        if isinstance(u, (str, bytes)) or len(u) != 4:
+            raise TypeError
+        v = tuple(float(a) for a in u)
+        if any(isinstance(a, (bool, str, bytes, complex)) for a in u):
+            raise TypeError
+    except (TypeError, ValueError):
+        raise PluginFailure(f"controller {name} returned {describe_value(u)} at t = {t:.3f} s, expected 4 motor "
+                            f"voltages [V] (or a ControlOutput)") from None
+    if not (isf(v[0]) and isf(v[1]) and isf(v[2]) and isf(v[3])):
+        raise PluginFailure(f"controller {name} returned non-finite voltages {v} at t = {t:.3f} s") from None
+    return v
 
 
 def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_offset: float, params, row0=None,
@@ -61,18 +85,22 @@ def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_o
         filt.load()  # its compiled calls now, not in the first step
     row0 = [0] if row0 is None else row0
 
+    name = type(ctrl).__name__
+
     def step(x, target, k, run_position, run_attitude):
         if fast_filter:
             ref = filt.reference_step(target)
         else:
             ref = Reference.from_filter(filt.outputs())
             filt.step(target)
-        s = from_input(x, (row0[0] + k) * Ts + t_offset)
-        out = ctrl.step(s, ref, run_position, run_attitude) if multirate else ctrl.step(s, ref)
+        t = (row0[0] + k) * Ts + t_offset
+        s = from_input(x, t)
+        try:
+            out = ctrl.step(s, ref, run_position, run_attitude) if multirate else ctrl.step(s, ref)
+        except Exception as e:  # the plugin's own failure: the run's verdict, with its traceback kept
+            raise PluginFailure(f"controller {name} raised {type(e).__name__}: {e} at t = {t:.3f} s", e) from e
         full = isinstance(out, ControlOutput)
-        u = tuple(float(v) for v in (out.u_volts if full else out))
-        if len(u) != 4:
-            raise ValueError(f"controller: step must return 4 motor voltages, got {len(u)}")
+        u = voltages(out.u_volts if full else out, name, t)
         uc = tuple(min(u_max, max(u_min, v)) for v in u)  # the drivers' range
         sat = out.saturated if full else None
         if sat is None:
@@ -80,16 +108,21 @@ def make_control_step(ctrl, filt, block, col: int, columns: dict, Ts: float, t_o
         elif not isinstance(sat, bool):
             sat = any(sat)
         od, f, T, rd = (out.omega_d, out.lift, out.torques, out.rpy_d) if full else (None, None, None, None)
-        block[k, col:col + ROW_WIDTH] = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *uc,
-                                         *(_NAN4 if od is None else od), math.nan if f is None else f,
-                                         *(_NAN3 if T is None else T), *(_NAN3 if rd is None else rd),
-                                         1.0 if sat else 0.0)
-        if diag:
-            d = (out.diagnostics if full else None) or {}
-            for name, c0, c1 in diag:
-                v = d.get(name)
-                if v is not None:
-                    block[k, c0:c1] = v
+        try:
+            block[k, col:col + ROW_WIDTH] = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, *target, *uc,
+                                             *(_NAN4 if od is None else od), math.nan if f is None else f,
+                                             *(_NAN3 if T is None else T), *(_NAN3 if rd is None else rd),
+                                             1.0 if sat else 0.0)
+            if diag:
+                d = (out.diagnostics if full else None) or {}
+                for key, c0, c1 in diag:
+                    v = d.get(key)
+                    if v is not None:
+                        block[k, c0:c1] = v
+        except (TypeError, ValueError) as e:
+            raise PluginFailure(f"controller {name} returned a ControlOutput that does not fit its series "
+                                f"(omega_d 4, lift 1, torques 3, rpy_d 3, declared diagnostics: {e}) at "
+                                f"t = {t:.3f} s") from None
         return uc
 
     return step

@@ -16,6 +16,8 @@ import numpy as np
 
 from qsim.control import ControlInput
 from qsim.estimation.api import Capabilities, Estimate, Initial, build_settings, estimator_class
+from qsim.errors import PluginFailure, describe_value, where
+from qsim.estimation.records import TruthSample, record_type
 from qsim.kinematics import wrap_angle
 
 __all__ = ["PluginEstimation", "SERIES"]
@@ -26,6 +28,44 @@ SERIES = {
     "est_nees": (1, "-", "", "eᵀP⁻¹e of (ζ̂, ζ̇̂, η̂) against the truth (expected value 9 when consistent)"),
     "est_nis": (1, "-", "", "νᵀS⁻¹ν of a measurement update (NaN otherwise)"),
 }
+
+
+_new_tuple = tuple.__new__
+
+
+def _kinds(est, name: str) -> tuple:
+    """The estimator's declared ``kinds``: a tuple of non-empty strings, else a one-line ValueError."""
+    kinds = getattr(est, "kinds", None)
+    if isinstance(kinds, str) or not isinstance(kinds, (tuple, list)) or not kinds \
+            or not all(isinstance(k, str) and k for k in kinds):
+        raise ValueError(f"estimator: {name}.kinds expected a non-empty tuple of measurement kinds "
+                         f"(imu, pose, rotor_speeds, truth, ...), got {kinds!r}")
+    return tuple(kinds)
+
+
+def _checked_estimate(e, name: str, tc: float) -> tuple:
+    """(ζ̂, ζ̇̂, η̂, η̇̂, Ω or None) of an estimate, as tuples of floats; the verdict
+    (:class:`~qsim.errors.PluginFailure`) when it is not an Estimate of finite 3-vectors."""
+    if not isinstance(e, Estimate):
+        raise PluginFailure(f"estimator {name} returned {describe_value(e)} at t = {tc:.3f} s, expected an "
+                            f"Estimate(position_W, velocity_W, rpy, rpy_rate[, rotor_speeds])")
+    out = []
+    for field, n in (("position_W", 3), ("velocity_W", 3), ("rpy", 3), ("rpy_rate", 3), ("rotor_speeds", 4)):
+        v = getattr(e, field)
+        if v is None and field == "rotor_speeds":
+            out.append(None)
+            continue
+        try:
+            if isinstance(v, (str, bytes)) or len(v) != n:
+                raise TypeError
+            t = tuple(float(a) for a in v)
+        except (TypeError, ValueError):
+            raise PluginFailure(f"estimator {name} returned an Estimate whose {field} is {describe_value(v)} at "
+                                f"t = {tc:.3f} s, expected {n} numbers") from None
+        if not all(math.isfinite(a) for a in t):
+            raise PluginFailure(f"estimator {name} returned a non-finite {field} {t} at t = {tc:.3f} s") from None
+        out.append(t)
+    return tuple(out)
 
 
 class PluginEstimation:
@@ -52,11 +92,30 @@ class PluginEstimation:
         vis = cfgs["vision"]
         self.vision_rate = vis.rate_hz if vis.enabled else None
         cls = estimator_class(sc.estimator_name)
-        self.est = cls(ctrl_params, build_settings(cls, sc.estimator_settings),
-                       Initial(sc.initial_position, sc.initial_velocity, sc.initial_rpy, 0.0), sensor_rng(seed, "estimator"))
-        kinds = tuple(self.est.kinds)
+        self.name = name = cls.__name__
+        settings = build_settings(cls, sc.estimator_settings)
+        try:
+            self.est = cls(ctrl_params, settings, Initial(sc.initial_position, sc.initial_velocity, sc.initial_rpy, 0.0),
+                           sensor_rng(seed, "estimator"))
+        except Exception as e:  # the plugin cannot be built: bad input, before anything flies
+            at = where(e)
+            raise ValueError(f"estimator: {name}(...) failed{' at ' + at if at else ''}: "
+                             f"{type(e).__name__}: {e}") from None
+        kinds = _kinds(self.est, name)
+        self.kind_of = {sname: getattr(s, "kind", sname) for sname, s in suite.sensors.items()}
+        there = [*dict.fromkeys(self.kind_of.values()), "truth"]
+        for kind in kinds:
+            if kind not in there:
+                import difflib
+
+                close = difflib.get_close_matches(kind, there, 1) or (["pose"] if kind in ("vision", "camera") else [])
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ValueError(f"estimator: {name} asks for the measurement kind {kind!r}, which no enabled "
+                                 f"sensor gives here{hint}; expected kinds from {', '.join(there)}")
         self.order = {k: i for i, k in enumerate(kinds)}
-        self.kind_of = {name: getattr(s, "kind", name) for name, s in suite.sensors.items()}
+        # each sensor's samples reach the estimator as the named record of its kind (qsim.estimation.records)
+        self.record_of = {sname: record_type(self.kind_of[sname], tuple(s.fields))
+                          for sname, s in suite.sensors.items() if self.kind_of[sname] in self.order}
         self.truth = "truth" in self.order
         self.received: Counter = Counter()  # samples given to the estimator, by kind
         self.links = dict(links or {})
@@ -102,37 +161,66 @@ class PluginEstimation:
         tach = [it for it in items if kind_of.get(it[2]) == "rotor_speeds"]
         if tach:
             self.omega_meas = max(tach, key=lambda it: it[0])[1]
-        todo = [(order[kind_of.get(it[2], it[2])], it[0], it[1], kind_of.get(it[2], it[2])) for it in items
-                if kind_of.get(it[2], it[2]) in order]
+        rec = self.record_of
+        todo = [(order[kind_of[it[2]]], it[0], _new_tuple(rec[it[2]], it[1]), kind_of[it[2]]) for it in items
+                if it[2] in rec]
         todo.sort(key=lambda it: (it[0], it[1]))
         if self.truth:
             s = self.plant.state
-            todo.append((-1, tc, (*s.position_W.tolist(), *s.velocity_W.tolist(), *s.rpy.tolist(),
-                                  *s.rpy_rate.tolist(), *s.rotor_speeds.tolist()), "truth"))
-        for _, tm, v, kind in todo:
-            est.update(kind, tm, v)
-            self.received[kind] += 1
-        e = est.estimate(tc)
-        om = e.rotor_speeds if isinstance(e, Estimate) and e.rotor_speeds is not None else (
-            self.omega_meas or omega_d_prev or self.hover)
+            todo.append((-1, tc, TruthSample(*s.position_W.tolist(), *s.velocity_W.tolist(), *s.rpy.tolist(),
+                                             *s.rpy_rate.tolist(), *s.rotor_speeds.tolist()), "truth"))
+        name = self.name
+        try:
+            for _, tm, v, kind in todo:
+                est.update(kind, tm, v)
+                self.received[kind] += 1
+            e = est.estimate(tc)
+        except Exception as exc:  # the plugin's own failure: the run's verdict, with its traceback kept
+            raise PluginFailure(f"estimator {name} raised {type(exc).__name__}: {exc} at t = {tc:.3f} s", exc) from exc
+        x = _checked_estimate(e, name, tc)
+        om = x[4] if x[4] is not None else (self.omega_meas or omega_d_prev or self.hover)
         B, e0 = self.B, self._e0
-        B[k, e0:e0 + 9] = (*e.position_W, *e.velocity_W, *e.rpy)
+        B[k, e0:e0 + 9] = (*x[0], *x[1], *x[2])
         B[k, self._b0:self._b1] = self._bias
         if self._cov:  # σ and NEES of this row at once: no covariance is kept per row
-            P = est.covariance()
+            P = self._call(est.covariance, "covariance", tc)
             if P is not None:
-                P = np.asarray(P, dtype=float)
+                P = self._matrix(P, "covariance()", 9, tc)
                 B[k, self._std0:self._std0 + 9] = np.sqrt(np.diagonal(P))
                 err = B[k, e0:e0 + 9] - self._x_true
                 err[8] = wrap_angle(err[8])  # yaw error wrapped into [−π, π)
                 if np.isfinite(err).all() and np.isfinite(P).all():
                     B[k, self._nees0] = float(err @ np.linalg.solve(P, err))
         if self._inn:
-            r = est.innovation()
+            r = self._call(est.innovation, "innovation", tc)
             if r is not None:
-                nu, S = np.asarray(r[0], float), np.asarray(r[1], float)
-                B[k, self._nis0] = float(nu @ np.linalg.solve(S, nu))
-        return ControlInput(tuple(e.position_W), tuple(e.velocity_W), tuple(e.rpy), tuple(e.rpy_rate), tuple(om))
+                try:
+                    nu = np.asarray(r[0], float).reshape(-1)
+                except (TypeError, ValueError, IndexError):
+                    raise PluginFailure(f"estimator {name} innovation() returned {describe_value(r)} at t = "
+                                        f"{tc:.3f} s, expected (ν, S)") from None
+                S = self._matrix(r[1], "innovation()'s S", len(nu), tc)
+                if np.isfinite(nu).all():
+                    B[k, self._nis0] = float(nu @ np.linalg.solve(S, nu))
+        return ControlInput(x[0], x[1], x[2], x[3], tuple(om))
+
+    def _call(self, fn, what: str, tc: float):
+        try:
+            return fn()
+        except Exception as exc:
+            raise PluginFailure(f"estimator {self.name} {what}() raised {type(exc).__name__}: {exc} at "
+                                f"t = {tc:.3f} s", exc) from exc
+
+    def _matrix(self, P, what: str, n: int, tc: float) -> np.ndarray:
+        """``P`` as an n×n float array; the verdict when it is not one (a non-finite one gives no NEES/NIS)."""
+        try:
+            P = np.asarray(P, dtype=float)
+        except (TypeError, ValueError):
+            P = None
+        if P is None or P.shape != (n, n):
+            raise PluginFailure(f"estimator {self.name} {what} returned {describe_value(P)} at t = {tc:.3f} s, "
+                                f"expected a {n}×{n} matrix") from None
+        return P
 
     def vision_stats(self):
         """Not kept for a plugin estimator (the vision-update metrics are the cascade's)."""
