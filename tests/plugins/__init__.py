@@ -1,0 +1,1 @@
+"""Plugins the tests fly: controllers and estimators that misbehave on purpose."""
