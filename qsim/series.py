@@ -149,6 +149,7 @@ class Reduction:
         self.fault_t0 = onsets[0][0] if onsets else None
         self.fault_thr = faults.threshold_m if faults is not None else None
         self.f_count, self.f_max, self.f_first, self.f_after, self.f_over, self.f_ended_over = 0, None, None, None, False, False
+        self.f_last = None  # the tracking error of the last row after the onset [m]
 
     # ---------------------------------------------------------------------------------------------------
     def add(self, S: dict, k0: int) -> None:
@@ -238,6 +239,7 @@ class Reduction:
         tt = t[valid]
         self.f_count += len(ee)
         self.f_max = _nanmax(self.f_max, np.max(ee))
+        self.f_last = float(ee[-1])
         if self.f_over and self.f_ended_over:  # the row after the previous block's last exceeding one
             self.f_after = float(tt[0])
         over = np.nonzero(ee > self.fault_thr)[0]
@@ -335,6 +337,8 @@ class Reduction:
                     f["fault_outcome"] = "crashed"
                 elif not self.f_over:
                     f["fault_outcome"] = "held"
+                elif self.f_ended_over and self.f_last > self.fail_m:
+                    f["fault_outcome"] = "diverged"  # it left the run's failure bound and is still out there
                 elif self.f_ended_over:
                     f["fault_outcome"] = "degraded"
                 else:

@@ -54,7 +54,7 @@ SUMMARY_FIELDS = {
     # faults (— without faults; see docs/faults.md)
     "fault_onset_s": ("s", "earliest fault onset"),
     "fault_exceeded_after_s": ("s", "from the onset until ‖ζ − ζ_d‖ first exceeds faults.threshold_m (—: never)"),
-    "fault_outcome": ("", "held (never exceeded), recovered (back within the threshold), degraded, crashed"),
+    "fault_outcome": ("", "held (never exceeded), recovered (back within the threshold), degraded (beyond it at the end), diverged (beyond tracking_fail_m at the end), crashed"),
     "fault_max_error_after_m": ("m", "max ‖ζ − ζ_d‖ after the onset"),
     "fault_recovered_after_s": ("s", "from the onset until the error is back within the threshold for good"),
     "battery_hover_lost_s": ("s", "first time the pack voltage fell below the hover voltage"),

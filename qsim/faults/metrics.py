@@ -17,7 +17,8 @@ def fault_metrics(reduced: dict, fc, plant, est) -> dict:
     * ``fault_exceeded_after_s``: from the onset to the first sample whose error exceeds the threshold (None:
       never);
     * ``fault_outcome``: ``crashed``; ``recovered`` (it exceeded, then the error was back within the threshold
-      at the end and stayed there); ``held`` (never exceeded); ``degraded`` (still beyond at the end);
+      at the end and stayed there); ``held`` (never exceeded); ``degraded`` (still beyond at the end); ``diverged``
+      (beyond the scenario's ``tracking_fail_m`` at the end: a fly-away);
     * ``fault_recovered_after_s``: from the onset to the last crossing back within the threshold (recovered only).
 
     The four that come from the series are ``reduced``'s (``qsim.series.Reduction``, which computes them);

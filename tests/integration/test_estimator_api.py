@@ -138,3 +138,17 @@ def test_complementary_filter_flies_point_on_mujoco_close_to_the_cascade():
     assert not com["crashed"] and com["samples_by_kind"]["imu"] == 2000 and com["samples_by_kind"]["pose"] == 500, com
     assert com["est_position_rms_m"] < 2 * cas["est_position_rms_m"], (com["est_position_rms_m"], cas["est_position_rms_m"])
     assert com["position_max_m"] < 2 * cas["position_max_m"], (com["position_max_m"], cas["position_max_m"])
+
+
+def test_the_alpha_beta_example_flies_path_on_named_records():
+    """examples/alpha_beta.py, a user plugin on the named records (sample.gyro, .accel, .position, .rpy): path,
+    20 s on MuJoCo, seed 0: 15.6 mm estimate RMS and a 97 mm maximum tracking error when measured (the cascade:
+    13.2 and 41 mm); bounds with margin."""
+    from qsim import simulate
+    from qsim.scenario_lookup import load_scenario
+
+    sc = load_scenario("path").with_overrides({"duration": 20.0, "estimator": "examples.alpha_beta:AlphaBeta"},
+                                              variants=())
+    m = simulate(sc, seed=0).metrics
+    assert not m["crashed"] and m["est_position_rms_m"] < 0.025 and m["position_max_m"] < 0.15, m
+    assert m["samples_by_kind"]["imu"] > 1900 and m["samples_by_kind"]["pose"] > 450, m["samples_by_kind"]

@@ -111,3 +111,12 @@ def test_imu_bias_step_enters_the_recorded_truth_at_the_onset_row():
     assert np.all(d[t < 1.5 - 1e-9] == 0.0), np.abs(d[t < 1.5 - 1e-9]).max()
     assert np.allclose(d[t >= 1.5 - 1e-9], step, atol=1e-12, rtol=0), d[t >= 1.5 - 1e-9][:2]
     assert any(abs(tt - 1.5) < 1e-9 and "IMU bias step" in text for tt, text in faulty.events), faulty.events
+
+
+def test_a_fly_away_is_diverged_and_a_steady_offset_degraded():
+    """motor_fault: a 1 % loss of effectiveness leaves a steady 0.27 m offset (beyond the 0.1 m fault threshold,
+    within tracking_fail_m = 0.5 m): degraded; a 10 % loss drifts off tens of metres: diverged."""
+    runs = dict(load_scenario("motor_fault").runs())
+    small, large = simulate(runs["loss 1%"]).metrics, simulate(runs["loss 10%"]).metrics
+    assert small["fault_outcome"] == "degraded" and small["position_max_m"] < 0.5, small["position_max_m"]
+    assert large["fault_outcome"] == "diverged" and large["position_max_m"] > 10.0, large["position_max_m"]

@@ -129,7 +129,7 @@ def _tracking(sc, S, final_yaw, crash, wall):
     }
 
 
-def _fault(S, fc, crash):
+def _fault(S, fc, crash, fail_m=0.5):
     t0, thr = fc.onsets()[0][0], fc.threshold_m
     t = S["t"]
     valid = np.isfinite(S["ref_yaw"]) & (t >= t0 - 1e-9)
@@ -145,6 +145,8 @@ def _fault(S, fc, crash):
             out["fault_outcome"] = "crashed"
         elif not len(over):
             out["fault_outcome"] = "held"
+        elif over[-1] == len(ee) - 1 and ee[-1] > fail_m:
+            out["fault_outcome"] = "diverged"
         elif over[-1] == len(ee) - 1:
             out["fault_outcome"] = "degraded"
         else:
@@ -161,7 +163,7 @@ def _full(sc, S, crash=None):
               "max_airspeed_mps": _finite_max(S["airspeed"]),
               "max_drag_force_N": _finite_max(np.linalg.norm(S["drag_force"], axis=1)),
               "max_thrust_change_N": _finite_max(np.abs(S["thrust_change"]))})
-    m.update(_fault(S, _Faults(), crash))
+    m.update(_fault(S, _Faults(), crash, sc.tracking_fail_m))
     m.update({"est_position_rms_m": _rms_norm(S["est_position"] - S["position"]),
               "est_velocity_rms_mps": _rms_norm(S["est_velocity"] - S["velocity"]),
               "est_attitude_rms_rad": _rms_norm(_attitude_error(S["est_rpy"], S["rpy"])),
