@@ -12,7 +12,7 @@ import numpy as np
 from qsim.result import CHECK_ROWS, COLUMNS
 from qsim.scenario import Scenario
 
-__all__ = ["CRASH_CONTACT_SPEED", "BlockCheck", "Rows", "termination", "warning_counters"]
+__all__ = ["CRASH_CONTACT_SPEED", "BlockCheck", "Rows", "termination"]
 
 CRASH_CONTACT_SPEED = 0.5  # m/s: touching the floor faster than this is a crash, not a landing
 
@@ -109,13 +109,6 @@ def termination(check: "BlockCheck", sc: Scenario, contact):
         return None
 
     return terminated
-
-
-def warning_counters(plant):
-    """The MuJoCo plant's warning counters (a live view of ``data.warning.number``), None for other plants."""
-    w = getattr(getattr(plant, "data", None), "warning", None)
-    num = getattr(w, "number", None)
-    return num if isinstance(num, np.ndarray) else None
 
 
 class BlockCheck:

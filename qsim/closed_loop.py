@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from qsim.checks import BlockCheck, Rows, termination, warning_counters
+from qsim.checks import BlockCheck, Rows, termination
 from qsim.control import ControlInput
 from qsim.control.api import Capabilities
 from qsim.control.loop import controller_series, make_control_step, make_controller
@@ -31,6 +31,7 @@ from qsim.guidance.build import make_guidance
 from qsim.links import Link, make_links
 from qsim.metrics import profile_us, run_metrics
 from qsim.plant import make_plant
+from qsim.plant.base import Capabilities as PlantCapabilities
 from qsim.result import COLUMNS, Recorder, Result, alloc
 from qsim.scenario import Scenario
 from qsim.schema import result_schema
@@ -145,14 +146,15 @@ class ClosedLoop:
         long_run = _long_run(sc, n, est, faults, extra) if sc.series_rate is not None else None
         self._long_run = long_run
         period = self._period = Period.of(sc, sensors=est is not None)
-        check = BlockCheck(B, 0 if est is None else est.checked_columns, warning_counters(plant), plant,
+        pcaps = PlantCapabilities.of(plant)
+        check = BlockCheck(B, 0 if est is None else est.checked_columns, pcaps.warnings, plant,
                            sc.control_dt, full_command=caps.full_command)
         self._rows = rows = Rows(check, self._recorder, est, S, events, n, long_run, B)
         self._cost = cost = dict.fromkeys(("plant", "sensors", "estimator", "guidance", "controller", "recorder"), 0.0)
         control = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, sc.control_dt,
                                     sc.control_delay_s, ctrl_params, long_run.row0 if long_run is not None else None, caps)
         blocks = _blocks(plant, est, ctrl if caps.omega_d_prev else None, tracker, control, events,
-                         termination(check, sc, getattr(plant, "ground_contact_speed", None)), period.control)
+                         termination(check, sc, pcaps.ground_contact_speed), period.control)
         if self._profile:  # each block timed by a wrapper; the loop itself is the same
             kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
             blocks = {name: fn and _timed(fn, cost, kinds[name]) for name, fn in blocks.items()}
@@ -412,7 +414,7 @@ def _reduction(sc: Scenario, est, faults):
     """The accumulators of every series-derived summary metric (:class:`qsim.series.Reduction`) for this run."""
     from qsim.series import Reduction
 
-    return Reduction(sc, None if est is None else est.reduction_kind, getattr(est, "outages", ()), faults)
+    return Reduction(sc, None if est is None else est.reduction_kind, () if est is None else est.outages, faults)
 
 
 def _long_run(sc: Scenario, n: int, est, faults, extra: dict):
@@ -431,9 +433,11 @@ def _plant_for(sc: Scenario, seed: int, plant, plant_params, events: list):
         if aero.active:  # the wind's random stream comes from the run's seed
             extra.update(aero=aero, seed=seed)
         plant = make_plant(sc.plant, plant_params, sc.physics_dt, **extra)
-    elif hasattr(plant, "set_aero") and (sc.aero_settings().active or getattr(plant, "aero", None) is not None):
-        plant.set_aero(sc.aero_settings(), seed)  # a reused plant (campaign workers): this run's options and seed
-    aero_diag = getattr(plant, "aero_diag", None)  # the bare plant's row of wind, airspeed and drag (or None)
+    else:
+        caps = PlantCapabilities.of(plant)
+        if caps.set_aero is not None and (sc.aero_settings().active or caps.aero is not None):
+            caps.set_aero(sc.aero_settings(), seed)  # a reused plant (campaign workers): this run's options, seed
+    aero_diag = PlantCapabilities.of(plant).aero_diag  # the bare plant's row of wind, airspeed and drag (or None)
     faults = sc.fault_config() if sc.faults else None  # None: the bare plant and sensors (no per-step cost)
     if faults is not None and faults.plant_faults:
         from qsim.faults.plant import FaultyPlant

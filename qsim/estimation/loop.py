@@ -74,6 +74,7 @@ class PluginEstimation:
     checked_columns = 9  # ζ̂, ζ̇̂, η̂ must be finite (a plugin need not estimate biases)
     series = SERIES  # the series this block adds to the result
     reduction_kind = "plugin"  # qsim.series.Reduction: est_nees / est_nis
+    outages = ()  # the vision outages the reduction measures recovery from (the cascade's metrics)
 
     def __init__(self, sc, seed: int, plant, ctrl_params, n: int, block: np.ndarray, S: dict, columns: dict,
                  links: dict | None = None, faults=None, events: list | None = None) -> None:

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
 from qsim.params import QuadParams
 
-__all__ = ["PlantState", "Plant", "check_reset_args", "steps_per_interval"]
+__all__ = ["PlantState", "Plant", "Capabilities", "check_reset_args", "steps_per_interval"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,30 @@ class Plant(Protocol):
 
     @property
     def time(self) -> float: ...
+
+
+class Capabilities(NamedTuple):
+    """The optional parts of the plant protocol a plant declares, read once when a run is built:
+
+    * ``set_aero(aero, seed)`` and ``aero`` (the options in force): the aerodynamics beyond eq. (10) (the MuJoCo
+      plant); ``aero_diag``: the row of wind, airspeed, drag force and thrust change it updates in place;
+    * ``ground_contact_speed()`` → the frame's speed while it touches another body, else None (a scene with a
+      floor);
+    * ``data.warning``: MuJoCo's warning counters (``warning.number``, a live array).
+    """
+
+    set_aero: Any
+    aero: Any
+    aero_diag: Any
+    ground_contact_speed: Any
+    warnings: Any
+
+    @classmethod
+    def of(cls, plant) -> "Capabilities":
+        w = getattr(getattr(plant, "data", None), "warning", None)
+        num = getattr(w, "number", None)
+        return cls(getattr(plant, "set_aero", None), getattr(plant, "aero", None), getattr(plant, "aero_diag", None),
+                   getattr(plant, "ground_contact_speed", None), num if isinstance(num, np.ndarray) else None)
 
 
 def check_reset_args(position, rpy, velocity, body_rates, rotor_speeds, hover_speed: float):
