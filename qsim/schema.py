@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-__all__ = ["SeriesSpec", "LOOP", "result_schema", "column_units", "label", "describe"]
+__all__ = ["SeriesSpec", "LOOP", "COMPONENTS", "result_schema", "column_units", "components", "label", "describe"]
 
 
 class SeriesSpec(NamedTuple):
@@ -22,6 +22,11 @@ class SeriesSpec(NamedTuple):
     description: str
     columns: tuple[int, int] = (0, 0)  # [first, end) in the result's block
     block: str = "loop"  # who declared it
+    names: tuple[str, ...] = ()  # one name per column for legends ("x", "y", "z"); () = "name[j]"
+
+    def component_names(self) -> tuple[str, ...]:
+        """The name of each column for a legend: the declared ones, else ``name[j]`` (``name`` for one column)."""
+        return self.names if len(self.names) == self.width else _numbered(self.name, self.width)
 
     def column_units(self) -> tuple[str, ...]:
         """The unit of each column: ``unit`` holds one unit for all, one per column ("m, m, m, rad"), or one per
@@ -72,22 +77,65 @@ LOOP = {
     "thrust_change": ("N", "", "Σ (T_i − b Ω_i²) from inflow and ground effect"),
 }
 
+_XYZ = ("x", "y", "z")
+_RPY = ("roll Φ", "pitch Θ", "yaw Ψ")
+# name: the column names of a series (legends); a declared series may give its own (a fifth element)
+COMPONENTS = {
+    "position": _XYZ, "velocity": _XYZ, "rpy": _RPY, "omega_B": _XYZ,
+    "rotor_speeds": ("Ω1", "Ω2", "Ω3", "Ω4"), "u_volts": ("u1", "u2", "u3", "u4"), "omega_d": ("Ω1,d", "Ω2,d", "Ω3,d", "Ω4,d"),
+    "ref_position": _XYZ, "ref_velocity": _XYZ, "ref_acceleration": _XYZ, "target": ("x", "y", "z", "yaw Ψ"),
+    "torques": _XYZ, "rpy_d": _RPY,
+    "est_position": _XYZ, "est_velocity": _XYZ, "est_rpy": _RPY, "est_gyro_bias": _XYZ, "est_accel_bias": _XYZ,
+    "gyro_bias": _XYZ, "accel_bias": _XYZ,
+    "ekf1_std": _RPY + ("gyro bias x", "gyro bias y", "gyro bias z"),
+    "ekf2_std": ("v x", "v y", "v z", "accel bias x", "accel bias y", "accel bias z", "x", "y", "z"),
+    "ekf1_innovation": _RPY, "ekf2_innovation": _XYZ, "ekf1_innovation_std": _RPY, "ekf2_innovation_std": _XYZ,
+    "wind": _XYZ, "drag_force": _XYZ,
+    # the protocol estimator block's series (qsim.estimation.loop.SERIES), when it does not name them
+    "est_std": _XYZ + ("ẋ", "ẏ", "ż") + _RPY,
+}
+
+
+def _numbered(name: str, width: int) -> tuple[str, ...]:
+    return (name,) if width == 1 else tuple(f"{name}[{j}]" for j in range(width))
+
+
+def components(schema: dict, name: str, width: int | None = None) -> tuple[str, ...]:
+    """The column names of series ``name`` for a legend: the schema's (declared or :data:`COMPONENTS`), else
+    ``name[j]``. ``width``: the number of columns when the schema does not have the series."""
+    spec = schema.get(name) if schema else None
+    if spec is not None:
+        return spec.component_names()
+    known = COMPONENTS.get(name, ())
+    if width is None:
+        width = len(known) or 1
+    return known if len(known) == width else _numbered(name, width)
+
 
 def result_schema(columns: dict[str, tuple[int, int]], declared: dict[str, tuple] | None = None,
                   block: str = "plugin") -> dict[str, SeriesSpec]:
     """``{name: SeriesSpec}`` in column order: the loop's series (units from :data:`LOOP`; a series some block
     added without declaring it gets empty unit and description) and the ``declared`` ones
-    (``{name: (width, unit, frame, description)}``)."""
+    (``{name: (width, unit, frame, description[, column names])}``; without names, :data:`COMPONENTS`' if it
+    has the series)."""
     declared = dict(declared or {})
     out = {}
     for name, (c0, c1) in sorted(columns.items(), key=lambda kv: kv[1][0]):
         if name in declared:
-            _, unit, frame, doc = (tuple(declared[name]) + ("", "", ""))[:4]
+            _, unit, frame, doc, names = (tuple(declared[name]) + ("", "", "", ()))[:5]
             column_units(unit, c1 - c0, f"series {name!r}")  # a unit string that fits no column rule fails here
-            out[name] = SeriesSpec(name, c1 - c0, unit, frame, doc, (c0, c1), block)
+            if names:
+                names = tuple(names)
+                if len(names) != c1 - c0 or not all(isinstance(x, str) for x in names):
+                    raise ValueError(f"series {name!r}: expected {c1 - c0} column names (strings), got {names!r}")
+            else:
+                names = COMPONENTS.get(name, ()) if len(COMPONENTS.get(name, ())) == c1 - c0 else ()
+            out[name] = SeriesSpec(name, c1 - c0, unit, frame, doc, (c0, c1), block, names)
         else:
             unit, frame, doc = LOOP.get(name, ("", "", ""))
-            out[name] = SeriesSpec(name, c1 - c0, unit, frame, doc, (c0, c1), "loop")
+            names = COMPONENTS.get(name, ())
+            out[name] = SeriesSpec(name, c1 - c0, unit, frame, doc, (c0, c1), "loop",
+                                   names if len(names) == c1 - c0 else ())
     return out
 
 
@@ -118,5 +166,6 @@ def label(schema: dict, name: str, column: int = 0, symbol: str | None = None) -
 def describe(schema: dict) -> dict[str, dict]:
     """The schema as plain data for a JSON summary: ``{name: {width, unit, frame, description, columns, block}}``."""
     return {name: {"width": s.width, "unit": s.unit, "units": list(s.column_units()), "frame": s.frame,
-                   "description": s.description, "columns": list(s.columns), "block": s.block}
+                   "description": s.description, "columns": list(s.columns), "block": s.block,
+                   "components": list(s.component_names())}
             for name, s in schema.items()}

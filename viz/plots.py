@@ -22,8 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from qsim.schema import label as _label
+from viz.estimates import estimator_view
 
-__all__ = ["write_figures", "moving_mean", "FIG_SIZE_PX", "DPI", "DIAGNOSTICS_PER_PAGE"]
+__all__ = ["write_figures", "fig_estimate", "fig_consistency", "fig_diagnostics", "diagnostic_panels",
+           "declared_series", "estimator_view", "moving_mean", "FIG_SIZE_PX", "DPI", "DIAGNOSTICS_PER_PAGE"]
 
 DIAGNOSTICS_PER_PAGE = 6  # panels of the diagnostics figure; more declared series go on further pages
 
@@ -140,79 +142,135 @@ def fig_motors(res, title: str):
     return fig
 
 
-def _chi2_band(dof: int, p: float = 0.95) -> tuple[float, float]:
-    from scipy.stats import chi2
-
-    return float(chi2.ppf((1 - p) / 2, dof)), float(chi2.ppf((1 + p) / 2, dof))
+def _view(res, view):
+    return view if view is not None else estimator_view(res)
 
 
-def fig_consistency(res, title: str):
-    """What an estimation engineer looks at first: the estimate error of each axis against its ±3σ
-    band (EKF2 position, EKF1 attitude), and each filter's NEES against its χ² 95 % band.
+def _milli(schema, series: str, column: int) -> tuple[float, str]:
+    """Errors of a σ-sized quantity in thousandths of the series' unit (m → mm, rad → mrad, m/s → mm/s)."""
+    unit = _unit(schema, series, column)
+    return (1e3, f"m{unit}") if unit in ("m", "rad", "m/s", "rad/s") else (1.0, unit)
 
-    The per-sample NEES of a consistent filter is χ²(n) (n = 9 for EKF2, 6 for EKF1), so about 95 % of
-    the samples lie in the band; the moving mean shows a drift, the legend the fraction inside. Each
-    error panel gives the fraction of samples inside ±3σ (99.7 % for a consistent Gaussian error).
+
+def _unit(schema, series: str, column: int) -> str:
+    lab = _label(schema, series, column, "_")
+    return lab[3:-1] if lab.startswith("_ [") else ""
+
+
+def _where(q) -> str:
+    """ "EKF2 position ζ" of the cascade, "position ζ" of a single estimator."""
+    return q.name
+
+
+def _chi2_panel(a, trace, t, dt: float, p: float = 0.95) -> None:
+    """One NEES or NIS trace against its χ²(dof) two-sided ``p`` band (the band's artist labelled with ``p``
+    and its bounds), log scale; the title gives the fraction inside and the mean."""
+    v = trace.values
+    ok = np.isfinite(v)
+    band = trace.band(p)
+    pts = {"ls": "none", "marker": ".", "ms": 3, "alpha": 0.7} if trace.sparse else {"lw": 0.4, "alpha": 0.5}
+    what = "update" if trace.sparse else "sample"
+    if band is not None:
+        lo, hi = band
+        a.axhspan(lo, hi, color="tab:green", alpha=0.15, lw=0,
+                  label=f"χ²({trace.dof}) {100 * p:g} % band [{lo:.2f}, {hi:.2f}]")
+    a.plot(t[ok], v[ok], color="0.45", label=f"{trace.kind} per {what}", **pts)
+    a.plot(t, moving_mean(v, int(round(2.0 / dt))), color="tab:green", lw=1.6, label="2 s moving mean")
+    mean = float(np.mean(v[ok])) if ok.any() else float("nan")
+    n = f"{int(ok.sum())} updates" if trace.sparse else f"{int(ok.sum())} samples"
+    if band is not None:
+        a.axhline(trace.dof, color="tab:green", ls="--", lw=1.0, label=f"{trace.dof} (expected mean)")
+        inside = float(np.mean((v[ok] >= lo) & (v[ok] <= hi))) if ok.any() else float("nan")
+        a.set_title(f"{trace.name}: {100 * inside:.1f} % of {n} in the\nχ²({trace.dof}) {100 * p:g} % band "
+                    f"[{lo:.2f}, {hi:.2f}]\nmean {mean:.2f} ({trace.dof} expected)", fontsize=8)
+        a.set_ylabel(f"{trace.name} ({trace.dof} {'states' if trace.kind == 'NEES' else 'dof'})")
+    else:
+        a.set_title(f"{trace.name}: mean {mean:.2f} of {n}\nno band: the run does not record the dof", fontsize=8)
+        a.set_ylabel(trace.name)
+    if (v[ok] > 0).any():
+        a.set_yscale("log")
+
+
+def fig_consistency(res, title: str, view=None):
+    """What an estimation engineer looks at first: the estimate error of each axis against its ±3σ band, and
+    each NEES and NIS against its χ² 95 % band — for any estimator, from :func:`viz.estimates.estimator_view`
+    (the cascade: EKF2 position, EKF1 attitude, NEES and NIS of each EKF; a protocol estimator with a
+    covariance: position, velocity, attitude and one NEES over (ζ, ζ̇, η), and its NIS). Only what the run has
+    is drawn: an estimator without a covariance has no error panels, one without innovations no NIS panel.
+
+    The per-sample NEES of a consistent filter is χ²(n) (n = 9 for EKF2 and for a protocol estimator, 6 for
+    EKF1), so about 95 % of the samples lie in the band; the NIS at each update is χ²(m) (m = 3 for each EKF of
+    the cascade). The moving mean shows a drift, the title the fraction inside. Each error panel gives the
+    fraction of samples inside ±3σ (99.7 % for a consistent Gaussian error).
     """
     plt = _plt()
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    from qsim.kinematics import wrap_angle
-
-    S = res.series
-    t = S["t"]
+    v = _view(res, view)
+    schema = _schema(res)
+    t = v.t
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.01
-    fig, ax = plt.subplots(4, 2, figsize=(FIG_SIZE_PX[0] / DPI, 1.2 * FIG_SIZE_PX[1] / DPI), sharex=True,
-                           layout="constrained")
-    cols = (("EKF2 position", "est_position", "position", "ekf2_std", 6, 1e3, "mm", "xyz", "nees_ekf2", 9),
-            ("EKF1 attitude", "est_rpy", "rpy", "ekf1_std", 0, 1e3, "mrad", ("Φ", "Θ", "Ψ"), "nees_ekf1", 6))
-    for j, (name, est_key, true_key, std_key, off, scale, unit, axes, nees_key, dof) in enumerate(cols):
-        for i, a in enumerate(axes):
-            e = S[est_key][:, i] - S[true_key][:, i]
-            if j == 1:  # attitude errors wrapped into [−π, π)
-                e = wrap_angle(e)
-            e = e * scale
-            s3 = 3 * S[std_key][:, off + i] * scale
-            ok = np.isfinite(e) & np.isfinite(s3)
-            inside = float(np.mean(np.abs(e[ok]) <= s3[ok])) if ok.any() else float("nan")
-            ax[i, j].fill_between(t, -s3, s3, color=_C["band"], alpha=0.55, lw=0)
-            ax[i, j].plot(t, e, color=_C["estimate"], lw=0.7)
-            ax[i, j].axhline(0.0, color="k", lw=0.6)
-            ax[i, j].set_ylabel(f"{name.split()[1]} {a}: error [{unit}]")
-            head = f"{name}, " if i == 0 else ""
-            ax[i, j].set_title(f"{head}{a}: {100 * inside:.1f} % of samples inside ±3σ (99.7 % if consistent)",
-                               fontsize=9)
+    qs, traces = v.with_std(), list(v.chi2)
+    if not qs and not traces:
+        raise ValueError(f"consistency figure: {v.missing('consistency')}")
+    fig = plt.figure(figsize=(FIG_SIZE_PX[0] / DPI, 1.2 * FIG_SIZE_PX[1] / DPI), layout="constrained")
+    rows = max((q.estimate.shape[1] for q in qs), default=0)
+    if qs and traces:
+        gs = fig.add_gridspec(2, 1, height_ratios=(rows, 1.25))
+        top, bottom = gs[0].subgridspec(rows, len(qs)), gs[1].subgridspec(1, len(traces))
+    else:
+        top = fig.add_gridspec(rows, len(qs)) if qs else None
+        bottom = None if qs else fig.add_gridspec(1, len(traces))
+    first = None
+    for j, q in enumerate(qs):
+        e = q.error
+        for i, comp in enumerate(q.components):
+            a = fig.add_subplot(top[i, j], sharex=first)
+            first = first or a
+            scale, unit = _milli(schema, q.series, i)
+            ei = e[:, i] * scale
+            s3 = 3 * q.std[:, i] * scale
+            ok = np.isfinite(ei) & np.isfinite(s3)
+            inside = float(np.mean(np.abs(ei[ok]) <= s3[ok])) if ok.any() else float("nan")
+            a.fill_between(t, -s3, s3, color=_C["band"], alpha=0.55, lw=0)
+            a.plot(t, ei, color=_C["estimate"], lw=0.7)
+            a.axhline(0.0, color="k", lw=0.6)
+            a.set_ylabel(f"{comp} error [{unit}]" if unit else f"{comp} error")
+            head = f"{_where(q)}, " if i == 0 else ""
+            a.set_title(f"{head}{comp}: {100 * inside:.1f} % inside ±3σ", fontsize=9)
             if ok.any():  # the steady band, not the first seconds' wide prior, sets the scale
                 later = t >= t[0] + 0.1 * (t[-1] - t[0])
-                lim = 1.25 * max(float(np.percentile(np.abs(e[ok]), 99.9)),
+                lim = 1.25 * max(float(np.percentile(np.abs(ei[ok]), 99.9)),
                                  float(np.percentile(s3[ok & later], 99)) if (ok & later).any() else 0.0)
                 if lim > 0:
-                    ax[i, j].set_ylim(-lim, lim)
-        nees = S[nees_key]
-        lo, hi = _chi2_band(dof)
-        ok = np.isfinite(nees)
-        inside = float(np.mean((nees[ok] >= lo) & (nees[ok] <= hi))) if ok.any() else float("nan")
-        a = ax[3, j]
-        a.axhspan(lo, hi, color="tab:green", alpha=0.15, lw=0)
-        a.plot(t, nees, color="0.5", lw=0.4, alpha=0.5)
-        a.plot(t, moving_mean(nees, int(round(2.0 / dt))), color="tab:green", lw=1.6)
-        a.axhline(dof, color="tab:green", ls="--", lw=1.0)
-        a.set_yscale("log")
-        a.set_ylabel(f"NEES {name.split()[0]} ({dof} states)")
-        a.set_title(f"{100 * inside:.1f} % in the χ²({dof}) 95 % band [{lo:.2f}, {hi:.2f}]; "
-                    f"mean {np.mean(nees[ok]) if ok.any() else float('nan'):.2f} ({dof} expected)", fontsize=9)
-        a.set_xlabel("t [s]")
-    for a in ax.flat:
+                    a.set_ylim(-lim, lim)
+            a.grid(alpha=0.3)
+            if i == len(q.components) - 1 and not traces:
+                a.set_xlabel("t [s]")
+    for j, tr in enumerate(traces):
+        a = fig.add_subplot(bottom[0, j], sharex=first)
+        first = first or a
+        _chi2_panel(a, tr, t, dt)
         a.grid(alpha=0.3)
-    handles = [Line2D([], [], color=_C["estimate"], lw=1.0, label="estimate − truth"),
-               Patch(color=_C["band"], alpha=0.55, label="± 3σ (the filter's own covariance)"),
-               Line2D([], [], color="0.5", lw=0.6, label="NEES per sample"),
-               Line2D([], [], color="tab:green", lw=1.6, label="NEES, 2 s moving mean"),
-               Patch(color="tab:green", alpha=0.15, label="χ²(n) 95 % band of one sample"),
-               Line2D([], [], color="tab:green", ls="--", lw=1.0, label="n (expected mean)")]
+        a.set_xlabel("t [s]")
+    handles = []
+    if qs:
+        handles += [Line2D([], [], color=_C["estimate"], lw=1.0, label="estimate − truth"),
+                    Patch(color=_C["band"], alpha=0.55,
+                          label="± 3σ (the filter's own covariance; 99.7 % of the samples inside if consistent)")]
+    if traces:
+        kinds = " / ".join(dict.fromkeys(tr.kind for tr in traces))
+        handles += [Line2D([], [], color="0.45", lw=0.6, marker=".", ms=3, label=f"{kinds} per sample / update"),
+                    Line2D([], [], color="tab:green", lw=1.6, label="2 s moving mean")]
+        if any(tr.dof is not None for tr in traces):
+            handles += [Patch(color="tab:green", alpha=0.15, label="χ²(dof) 95 % band of one sample"),
+                        Line2D([], [], color="tab:green", ls="--", lw=1.0, label="dof (expected mean)")]
     fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
-    fig.suptitle(f"Estimation consistency: errors against ±3σ, NEES against χ² — {title}")
+    who = f" ({v.estimator})" if v.estimator not in (None, "estimator") else ""
+    parts = (["errors against ±3σ"] if qs else []) + ([" and ".join(dict.fromkeys(tr.kind for tr in traces))
+                                                        + " against χ²"] if traces else [])
+    fig.suptitle(f"Estimation consistency{who}: {', '.join(parts)} — {title}")
     return fig
 
 
@@ -262,59 +320,125 @@ def fig_path3d(runs: dict, title: str):
     return fig
 
 
-def fig_estimate(res, title: str):
+def fig_estimate(res, title: str, view=None):
+    """ζ̂, ζ̇̂, η̂ (those the estimator gives) against the truth, one column each, with ± 3σ when it gives a
+    covariance; the columns and legends come from :func:`viz.estimates.estimator_view` and the schema."""
     plt = _plt()
-    S = res.series
-    t = S["t"]
-    fig, ax = plt.subplots(3, 2, figsize=_FIGSIZE, sharex=True, layout="constrained")
-    for i, a in enumerate("xyz"):
-        est, std = S["est_position"][:, i], S["ekf2_std"][:, 6 + i]
-        ax[i, 0].fill_between(t, est - 3 * std, est + 3 * std, color=_C["band"], alpha=0.6, lw=0, label="± 3σ")
-        ax[i, 0].plot(t, S["position"][:, i], color=_C["truth"], lw=1.3, label=f"{a} (truth)")
-        ax[i, 0].plot(t, est, color=_C["estimate"], lw=1.0, label=f"{a} estimate")
-        ax[i, 0].set_ylabel(_label(_schema(res), "est_position", i, a))
-    for i, (a, sym) in enumerate(zip(("roll", "pitch", "yaw"), ("Φ", "Θ", "Ψ"))):
-        est, std = S["est_rpy"][:, i], S["ekf1_std"][:, i]
-        ax[i, 1].fill_between(t, est - 3 * std, est + 3 * std, color=_C["band"], alpha=0.6, lw=0, label="± 3σ")
-        ax[i, 1].plot(t, S["rpy"][:, i], color=_C["truth"], lw=1.3, label=f"{sym} (truth)")
-        ax[i, 1].plot(t, est, color=_C["estimate"], lw=1.0, label=f"{sym} estimate")
-        ax[i, 1].set_ylabel(_label(_schema(res), "est_rpy", i, f"{a} {sym}"))
-    for a in ax.flat:
-        a.grid(alpha=0.3)
-        a.legend(loc="best", fontsize=8)
-    ax[2, 0].set_xlabel("t [s]")
-    ax[2, 1].set_xlabel("t [s]")
-    fig.suptitle(f"Estimate vs truth with 3σ bands (EKF2 position, EKF1 attitude) — {title}")
+    v = _view(res, view)
+    qs = v.kinematic()
+    if not qs:
+        raise ValueError(f"estimate figure: {v.missing('estimate')}")
+    schema = _schema(res)
+    t = v.t
+    rows = max(q.estimate.shape[1] for q in qs)
+    fig, ax = plt.subplots(rows, len(qs), figsize=_FIGSIZE, sharex=True, layout="constrained", squeeze=False)
+    for j, q in enumerate(qs):
+        for i, comp in enumerate(q.components):
+            a = ax[i, j]
+            est = q.estimate[:, i]
+            if q.std is not None:
+                std = q.std[:, i]
+                a.fill_between(t, est - 3 * std, est + 3 * std, color=_C["band"], alpha=0.6, lw=0, label="± 3σ")
+            a.plot(t, q.truth[:, i], color=_C["truth"], lw=1.3, label=f"{comp} (truth)")
+            a.plot(t, est, color=_C["estimate"], lw=1.0, label=f"{comp} estimate")
+            a.set_ylabel(_label(schema, q.series, i, comp))
+            if i == 0:
+                a.set_title(_where(q) + ("" if q.std is not None else " (no σ)"), fontsize=10)
+            a.grid(alpha=0.3)
+            a.legend(loc="best", fontsize=8)
+        for i in range(q.estimate.shape[1], rows):
+            ax[i, j].set_visible(False)
+        ax[q.estimate.shape[1] - 1, j].set_xlabel("t [s]")
+    who = f" ({v.estimator})" if v.estimator not in (None, "estimator") else ""
+    band = " with 3σ bands" if any(q.std is not None for q in qs) else " (the estimator gives no covariance)"
+    fig.suptitle(f"Estimate vs truth{who}{band} — {title}")
     return fig
 
 
 def declared_series(res) -> list:
-    """The series of ``res`` that a block other than the loop declared (controller or estimator diagnostics)."""
-    return [spec for spec in _schema(res).values() if spec.block != "loop"]
+    """The series of ``res`` that a block other than the loop declared (controller or estimator diagnostics)
+    and that have a finite sample (an all-NaN series has no panel)."""
+    S = res.series
+    return [spec for spec in _schema(res).values()
+            if spec.block != "loop" and spec.name in S and np.isfinite(np.asarray(S[spec.name], dtype=float)).any()]
 
 
-def fig_diagnostics(res, specs: list, title: str):
-    """One panel per declared series (each column a line), labelled with its name, unit and description."""
+def diagnostic_panels(res, view=None) -> list:
+    """The panels of the diagnostics figure: the estimator's bias estimates and innovations (from
+    :func:`viz.estimates.estimator_view`, whichever estimator flew), then every declared series with data."""
+    v = _view(res, view)
+    return [*v.biases(), *v.innovations, *declared_series(res)]
+
+
+def _panel_series(a, t, S, spec, schema) -> None:
+    vals = np.asarray(S[spec.name], dtype=float).reshape(len(t), -1)
+    names = spec.component_names()
+    units = spec.column_units()
+    for j in range(vals.shape[1]):
+        ok = np.isfinite(vals[:, j])
+        if not ok.any():
+            continue
+        style = {"ls": "none", "marker": ".", "ms": 3} if ok.mean() < 0.5 else {"lw": 1.2}  # sparse: points
+        a.plot(t[ok], vals[ok, j], color=_ROT[j % 4] if vals.shape[1] <= 4 else None, label=names[j], **style)
+    a.set_ylabel(_label(schema, spec.name, 0, spec.name) if len(set(units)) == 1 else f"{spec.name} [{spec.unit}]")
+    a.set_title(f"{spec.description} ({spec.block}{', ' + spec.frame if spec.frame else ''})", fontsize=9)
+    if vals.shape[1] > 1:
+        a.legend(loc="best", fontsize=7, ncol=min(vals.shape[1], 5))
+
+
+def _panel_bias(a, t, q, schema) -> None:
+    for i, comp in enumerate(q.components):
+        c = _ROT[i % 4]
+        est = q.estimate[:, i]
+        if q.std is not None:
+            a.fill_between(t, est - 3 * q.std[:, i], est + 3 * q.std[:, i], color=c, alpha=0.12, lw=0)
+        if q.truth is not None:
+            a.plot(t, q.truth[:, i], color=c, ls="--", lw=1.0)
+        a.plot(t, est, color=c, lw=1.3, label=comp)
+    a.set_ylabel(_label(schema, q.series, 0, q.title))
+    extra = ", ± 3σ shaded" if q.std is not None else ""
+    a.set_title(f"{_where(q)}: estimate (solid) vs truth (dashed){extra}", fontsize=9)
+    a.legend(loc="best", fontsize=7, ncol=len(q.components))
+
+
+def _panel_innovation(a, t, inn, schema) -> None:
+    for i, comp in enumerate(inn.components):
+        c = _ROT[i % 4]
+        ok = np.isfinite(inn.values[:, i])
+        a.plot(t[ok], inn.values[ok, i], color=c, ls="none", marker=".", ms=3, label=comp)
+        if inn.std is not None:
+            s_ok = np.isfinite(inn.std[:, i])
+            a.plot(t[s_ok], 3 * inn.std[s_ok, i], color=c, lw=0.8, ls=":")
+            a.plot(t[s_ok], -3 * inn.std[s_ok, i], color=c, lw=0.8, ls=":")
+    a.axhline(0.0, color="k", lw=0.6)
+    a.set_ylabel(_label(schema, inn.series, 0, "ν"))
+    extra = ", ± 3√S dotted" if inn.std is not None else ""
+    a.set_title(f"{inn.name}: ν at each update{extra}", fontsize=9)
+    a.legend(loc="best", fontsize=7, ncol=len(inn.components))
+
+
+def fig_diagnostics(res, panels: list, title: str):
+    """One panel per item of ``panels`` (:func:`diagnostic_panels`: a bias estimate, an innovation, or a
+    declared series, each column a line named from the schema), labelled with its name, unit and description."""
+    from viz.estimates import Innovation, Quantity
+
+    if not panels:
+        raise ValueError("diagnostics figure: expected at least one panel")
     plt = _plt()
     S = res.series
-    t = S["t"]
-    fig, ax = plt.subplots(len(specs), 1, figsize=_FIGSIZE, sharex=True, layout="constrained", squeeze=False)
-    for a, spec in zip(ax[:, 0], specs):
-        v = np.asarray(S[spec.name], dtype=float).reshape(len(t), -1)
-        units = spec.column_units()
-        for j in range(v.shape[1]):
-            ok = np.isfinite(v[:, j])
-            style = {"ls": "none", "marker": ".", "ms": 3} if ok.mean() < 0.5 else {"lw": 1.2}  # sparse: points
-            a.plot(t[ok], v[ok, j], color=_ROT[j % 4], label=f"{spec.name}[{j}]" if v.shape[1] > 1 else spec.name,
-                   **style)
-        a.set_ylabel(_label(_schema(res), spec.name, 0, spec.name) if len(set(units)) == 1 else
-                     f"{spec.name} [{spec.unit}]")
-        a.set_title(f"{spec.description} ({spec.block}{', ' + spec.frame if spec.frame else ''})", fontsize=9)
+    t = np.asarray(S["t"], dtype=float).reshape(-1)
+    schema = _schema(res)
+    fig, ax = plt.subplots(len(panels), 1, figsize=_FIGSIZE, sharex=True, layout="constrained", squeeze=False)
+    for a, item in zip(ax[:, 0], panels):
+        if isinstance(item, Quantity):
+            _panel_bias(a, t, item, schema)
+        elif isinstance(item, Innovation):
+            _panel_innovation(a, t, item, schema)
+        else:
+            _panel_series(a, t, S, item, schema)
         a.grid(alpha=0.3)
-        if v.shape[1] > 1:
-            a.legend(loc="best", fontsize=7, ncol=min(v.shape[1], 5))
     ax[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Declared diagnostics — {title}")
+    fig.suptitle(f"Diagnostics — {title}")
     return fig
 
 
@@ -336,21 +460,24 @@ def write_figures(runs: dict, out_dir: str | Path, name: str | None = None) -> d
         sub = f"{title}, {label}" if many else title
         _save(fig_position_attitude(res, sub), out / f"fig3_position_attitude{sfx}.png", files)
         _save(fig_motors(res, sub), out / f"fig4_motors{sfx}.png", files)
-        S = res.series
-        if _finite_rows(S, "est_position", "ekf2_std", "est_rpy", "ekf1_std").any():
-            _save(fig_estimate(res, sub), out / f"estimate_vs_truth{sfx}.png", files)
-            _save(fig_consistency(res, sub), out / f"estimation_consistency{sfx}.png", files)
-        else:
-            why = "the estimator series are all NaN (this loop ran on the true state)"
-            skipped[f"estimate_vs_truth{sfx}.png"] = why
-            skipped[f"estimation_consistency{sfx}.png"] = why
-        specs = declared_series(res)
-        pages = [specs[i:i + DIAGNOSTICS_PER_PAGE] for i in range(0, len(specs), DIAGNOSTICS_PER_PAGE)]
+        view = estimator_view(res)  # one view of whichever estimator flew: every estimation figure reads it
+        for fig_name, key, draw in ((f"estimate_vs_truth{sfx}.png", "estimate", fig_estimate),
+                                    (f"estimation_consistency{sfx}.png", "consistency", fig_consistency)):
+            why = view.missing(key)
+            if why is None:
+                _save(draw(res, sub, view), out / fig_name, files)
+            else:
+                skipped[fig_name] = why
+        panels = diagnostic_panels(res, view)
+        pages = [panels[i:i + DIAGNOSTICS_PER_PAGE] for i in range(0, len(panels), DIAGNOSTICS_PER_PAGE)]
         for p, page in enumerate(pages):
             psfx = f"_{p + 1}" if len(pages) > 1 else ""
             _save(fig_diagnostics(res, page, sub), out / f"diagnostics{sfx}{psfx}.png", files)
         if not pages:
-            skipped[f"diagnostics{sfx}.png"] = "no block declared series of its own (qsim.schema)"
+            why = view.missing("diagnostics")
+            skipped[f"diagnostics{sfx}.png"] = (
+                "no block declared series with data (qsim.schema) and the loop ran on the true state (estimator off)"
+                if not view.flew else f"{why}, and no block declared series with data (qsim.schema)")
     if many:
         _save(fig_tracking_errors(runs, title), out / "fig5_tracking_errors.png", files)
     else:

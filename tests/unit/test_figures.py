@@ -69,7 +69,7 @@ def test_consistency_figure_counts_inside_the_bands():
     # consistent errors: ~99.7 % inside ±3σ per axis (1000 samples: ≥ 98.5 % with probability > 0.999)
     fracs = [float(s.split(": ")[1].split(" %")[0]) for s in titles if "inside ±3σ" in s]
     assert len(fracs) == 6 and min(fracs) >= 98.5, titles
-    nees = [float(s.split(" %")[0]) for s in titles if "χ²(" in s]
+    nees = [float(s.split(": ")[1].split(" %")[0]) for s in titles if "χ²(" in s]
     assert len(nees) == 2 and all(90.0 <= f <= 99.0 for f in nees), f"χ²(n) samples: ~95 % in band, got {titles}"
     # an overconfident filter (errors 3× its σ) shows it: far fewer inside, NEES mean ≈ 9n
     bad = _titles(fig_consistency(_Res(3.0), "test"))

@@ -93,4 +93,24 @@ def test_describe_is_plain_data():
     spec = SeriesSpec("x", 2, "m, s", "K_E", "doc", (3, 5), "plugin")
     d = describe({"x": spec})
     assert json.loads(json.dumps(d)) == {"x": {"width": 2, "unit": "m, s", "units": ["m", "s"], "frame": "K_E",
-                                               "description": "doc", "columns": [3, 5], "block": "plugin"}}
+                                               "description": "doc", "columns": [3, 5], "block": "plugin",
+                                               "components": ["x[0]", "x[1]"]}}
+
+
+def test_column_names_come_from_the_schema_for_legends():
+    """The loop's series name their columns (COMPONENTS), a declared series may name its own (a fifth element),
+    and a series without names gets name[j]."""
+    from qsim.schema import components
+
+    schema = result_schema({"est_position": (0, 3), "rpy": (3, 6), "est_std": (6, 15), "d": (15, 17),
+                            "e": (17, 19), "u": (19, 20)},
+                           {"est_std": (9, "m, m/s, rad", "K_E", "σ"), "d": (2, "-", "", "a pair", ("left", "right")),
+                            "e": (2, "-", "", "no names"), "u": (1, "-", "", "one")})
+    assert components(schema, "est_position") == ("x", "y", "z")
+    assert components(schema, "rpy") == ("roll Φ", "pitch Θ", "yaw Ψ")
+    assert components(schema, "est_std")[3:6] == ("ẋ", "ẏ", "ż") and len(components(schema, "est_std")) == 9
+    assert components(schema, "d") == ("left", "right")
+    assert components(schema, "e") == ("e[0]", "e[1]") and components(schema, "u") == ("u",)
+    assert components({}, "ekf2_innovation", 3) == ("x", "y", "z"), "a result without a schema: the loop's names"
+    with pytest.raises(ValueError, match=r"series 'd': expected 2 column names"):
+        result_schema({"d": (0, 2)}, {"d": (2, "-", "", "a pair", ("only one",))})
