@@ -157,6 +157,11 @@ def _unit(schema, series: str, column: int) -> str:
     return lab[3:-1] if lab.startswith("_ [") else ""
 
 
+def _of(view) -> str:
+    """" of the cascade estimator" for a title (nothing for a hand-made result without its scenario)."""
+    return f" of the {view.estimator} estimator" if view.estimator not in (None, "estimator") else ""
+
+
 def _where(q) -> str:
     """ "EKF2 position ζ" of the cascade, "position ζ" of a single estimator."""
     return q.name
@@ -267,10 +272,9 @@ def fig_consistency(res, title: str, view=None):
             handles += [Patch(color="tab:green", alpha=0.15, label="χ²(dof) 95 % band of one sample"),
                         Line2D([], [], color="tab:green", ls="--", lw=1.0, label="dof (expected mean)")]
     fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
-    who = f" ({v.estimator})" if v.estimator not in (None, "estimator") else ""
     parts = (["errors against ±3σ"] if qs else []) + ([" and ".join(dict.fromkeys(tr.kind for tr in traces))
                                                         + " against χ²"] if traces else [])
-    fig.suptitle(f"Estimation consistency{who}: {', '.join(parts)} — {title}")
+    fig.suptitle(f"Estimation consistency{_of(v)}: {', '.join(parts)} — {title}")
     return fig
 
 
@@ -349,9 +353,8 @@ def fig_estimate(res, title: str, view=None):
         for i in range(q.estimate.shape[1], rows):
             ax[i, j].set_visible(False)
         ax[q.estimate.shape[1] - 1, j].set_xlabel("t [s]")
-    who = f" ({v.estimator})" if v.estimator not in (None, "estimator") else ""
-    band = " with 3σ bands" if any(q.std is not None for q in qs) else " (the estimator gives no covariance)"
-    fig.suptitle(f"Estimate vs truth{who}{band} — {title}")
+    band = " with 3σ bands" if any(q.std is not None for q in qs) else ", no covariance (no σ)"
+    fig.suptitle(f"Estimate vs truth{_of(v)}{band} — {title}")
     return fig
 
 
