@@ -4,15 +4,21 @@
     fig4_motors[_<variant>].png             per motor: u_i and Ω_i (with Ω_i,d), raw under a 0.5 s mean (Fig. 4)
     fig5_tracking_errors.png                ζ − ζ_d and Ψ − Ψ_d of each variant (compare: full vs simplified) (Fig. 5)
     fig6_path3d.png                         3-D path of each variant with the reference and waypoints  (Fig. 6 / 9)
-    estimate_vs_truth[_<variant>].png       ζ̂, η̂ ± 3σ against ζ, η, when the estimator series are finite
-    estimation_consistency[_<variant>].png  ζ̂ − ζ, η̂ − η per axis in their ±3σ bands; NEES of EKF2/EKF1 vs χ²
-    diagnostics[_<variant>][_<page>].png    every series a plugin block declared (qsim.schema), one panel each
+    estimate_vs_truth[_<variant>].png       ζ̂, ζ̇̂, η̂ against ζ, ζ̇, η, ± 3σ where the estimator gives σ
+    estimation_consistency[_<variant>].png  each axis' error in its ±3σ band; each NEES and NIS against its χ² 95 % band
+    diagnostics[_<variant>][_<page>].png    bias estimates vs truth, innovations ± 3√S, then every series a block
+                                            declared (qsim.schema) that has data, one panel each
+
+The three estimation figures read one view of whichever estimator flew (:func:`viz.estimates.estimator_view`:
+the cascade and a protocol estimator take the same path); a panel without data is not drawn, and a figure with
+nothing to draw is skipped with the true reason (the estimator off, or an estimator without a covariance).
+Legends name the columns from the schema (x, y, z; roll Φ, pitch Θ, yaw Ψ).
 
 Axis labels take their units from the run's declared series (``Result.schema``, qsim.schema), so a series a
 controller or estimator plugin declares is drawn with its own name, unit and description without touching viz/.
 
 Every figure is FIG_SIZE_PX pixels (the consistency figure 20 % taller). A figure that cannot be drawn from the runs (Fig. 5 without
-variants, the estimate without an estimator) is skipped with the reason in the returned dict.
+variants, the estimate on the true state) is skipped with the reason in the returned dict.
 """
 
 from __future__ import annotations
@@ -55,13 +61,6 @@ def _save(fig, path: Path, files: list[str]) -> None:
     fig.savefig(path, dpi=DPI)
     _plt().close(fig)
     files.append(str(path))
-
-
-def _finite_rows(S, *names) -> np.ndarray:
-    ok = np.ones(len(S["t"]), dtype=bool)
-    for n in names:
-        ok &= np.isfinite(S[n]).reshape(len(ok), -1).all(axis=1)
-    return ok
 
 
 def fig_position_attitude(res, title: str):

@@ -405,7 +405,7 @@ def test_plots_writes_the_figures(tmp_path):
         p = Path(f)
         assert p.stat().st_size > 10_000, (p, p.stat().st_size)
         assert _png_size(p) == FIG_SIZE_PX, (p, _png_size(p))
-    assert "estimate_vs_truth_full.png" in fig["skipped"] and "NaN" in fig["skipped"]["estimate_vs_truth_full.png"]
+    assert "ran on the true state" in fig["skipped"]["estimate_vs_truth_full.png"], fig["skipped"]
     assert "recording" not in out
 
 
