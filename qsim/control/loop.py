@@ -41,7 +41,7 @@ def controller_series(ctrl) -> dict:
             raise ValueError(f"controller series: expected name: (width >= 1, unit, frame, description), "
                              f"got {name!r}: {spec!r}")
         spec = tuple(spec) if isinstance(spec, (tuple, list)) else (width,)
-        out[name] = (width, *(tuple(spec[1:]) + ("", "", ""))[:3])
+        out[name] = (width, *(tuple(spec[1:]) + ("", "", "", ()))[:4])  # unit, frame, description, column names
     return out
 
 

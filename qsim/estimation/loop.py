@@ -27,6 +27,7 @@ SERIES = {
     "est_std": (9, "m, m/s, rad", "K_E", "√diag P of the estimator's covariance over (ζ, ζ̇, η)"),
     "est_nees": (1, "-", "", "eᵀP⁻¹e of (ζ̂, ζ̇̂, η̂) against the truth (expected value 9 when consistent)"),
     "est_nis": (1, "-", "", "νᵀS⁻¹ν of a measurement update (NaN otherwise)"),
+    "est_nis_dof": (1, "-", "", "the size of ν at a measurement update: the χ² dof of est_nis (NaN otherwise)"),
 }
 
 
@@ -132,7 +133,7 @@ class PluginEstimation:
         self._cov, self._inn = caps.covariance, caps.innovation
         self._std0, self._nees0 = c["est_std"][0], c["est_nees"][0]
         self._x_true = np.full(9, np.nan)  # (ζ, ζ̇, η) of the row's state: the truth its NEES is taken against
-        self._nis0 = c["est_nis"][0]
+        self._nis0, self._dof0 = c["est_nis"][0], c["est_nis_dof"][0]
 
     def sample(self, k: int, s, t: float, first: bool = False) -> None:
         if first:
@@ -203,6 +204,7 @@ class PluginEstimation:
                 S = self._matrix(r[1], "innovation()'s S", len(nu), tc)
                 if np.isfinite(nu).all():
                     B[k, self._nis0] = float(nu @ np.linalg.solve(S, nu))
+                    B[k, self._dof0] = float(len(nu))
         return ControlInput(x[0], x[1], x[2], x[3], tuple(om))
 
     def _call(self, fn, what: str, tc: float):

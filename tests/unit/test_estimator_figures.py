@@ -128,7 +128,7 @@ def test_the_view_reads_whichever_series_the_estimator_gave(runs):
     assert [(q.key, q.source) for q in p.with_std()] == [("position", None), ("velocity", None), ("attitude", None)]
     assert np.allclose(p.quantity("velocity").std, NoisyTruthEstimator.SIGMA[3:6])
     assert [(tr.series, tr.dof) for tr in p.nees] == [("est_nees", 9)]
-    assert [(tr.series, tr.dof) for tr in p.nis] == [("est_nis", None)], "the run does not record S's size"
+    assert [(tr.series, tr.dof) for tr in p.nis] == [("est_nis", 6)], "the run records S's size (est_nis_dof)"
     assert p.nis[0].sparse and not p.nees[0].sparse
 
 
@@ -175,7 +175,7 @@ def test_estimate_figure_names_components_and_draws_3sigma_only_with_a_covarianc
     assert np.array_equal(line.get_ydata(), runs[est].series["est_position"][:, 0])
 
 
-@pytest.mark.parametrize("est, dofs", [("cascade", [9, 6, 3, 3]), ("test-noisy-truth", [9])])
+@pytest.mark.parametrize("est, dofs", [("cascade", [9, 6, 3, 3]), ("test-noisy-truth", [9, 6])])
 def test_consistency_figure_has_the_chi2_band_of_each_dof(runs, est, dofs):
     fig = fig_consistency(runs[est], "t")
     _assert_no_empty_axes(fig, est)
@@ -193,15 +193,21 @@ def test_consistency_figure_has_the_chi2_band_of_each_dof(runs, est, dofs):
 
 
 def test_a_protocol_nis_gets_its_band_once_the_run_records_the_dof(runs):
-    """est_nis carries no dof today (qsim.estimation.loop does not record S's size): the panel is drawn without a
-    band and says so. With the dof in the metrics (``est_nis_dof``) or per update (an ``est_nis_dof`` series,
-    split by dof) the band is χ²(m) of that m."""
+    """The run records S's size per update (the ``est_nis_dof`` series): the band is χ²(m) of that m; without it
+    (a result from before, or another source) the panel is drawn without a band and says so; with the dof in the
+    metrics (``est_nis_dof``) or per update (split by dof) the band follows it."""
     import copy
 
     res = runs["test-noisy-truth"]
-    fig = fig_consistency(res, "t")
+    (ax,) = [a for a in _chi2_axes(fig_consistency(res, "t")) if a.get_ylabel().startswith("NIS")]
+    (lo, hi), = _bands(ax).values()
+    assert (lo, hi) == pytest.approx((chi2.ppf(0.025, 6), chi2.ppf(0.975, 6)))
+    r0 = copy.copy(res)
+    r0.series = {k: v for k, v in res.series.items() if k != "est_nis_dof"}
+    fig = fig_consistency(r0, "t")
     nis = [a for a in _chi2_axes(fig) if a.get_ylabel().startswith("NIS")]
     assert len(nis) == 1 and not _bands(nis[0]) and "does not record the dof" in nis[0].get_title()
+    res = r0
     r2 = copy.copy(res)
     r2.metrics = {**res.metrics, "est_nis_dof": 6}
     (ax,) = [a for a in _chi2_axes(fig_consistency(r2, "t")) if a.get_ylabel().startswith("NIS")]
@@ -225,7 +231,7 @@ def test_diagnostics_draw_the_estimators_biases_innovations_and_declared_series(
 
     p = runs["test-noisy-truth"]
     panels = diagnostic_panels(p)
-    assert [s.name for s in panels] == ["est_std", "est_nees", "est_nis"]
+    assert [s.name for s in panels] == ["est_std", "est_nees", "est_nis", "est_nis_dof"]
     fig = fig_diagnostics(p, panels, "t")
     _assert_no_empty_axes(fig, "plugin diagnostics")
     assert {"x", "ẋ", "yaw Ψ"} <= _legend_texts(fig), _legend_texts(fig)
@@ -236,4 +242,5 @@ def test_a_declared_series_that_is_all_nan_has_no_panel(runs):
     from viz.plots import declared_series
 
     assert [s.name for s in declared_series(runs["truth"])] == []
-    assert [s.name for s in declared_series(runs["test-noisy-truth"])] == ["est_std", "est_nees", "est_nis"]
+    assert [s.name for s in declared_series(runs["test-noisy-truth"])] == ["est_std", "est_nees", "est_nis",
+                                                                          "est_nis_dof"]
