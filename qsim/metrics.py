@@ -60,7 +60,11 @@ def _link_metrics(est, motor_link: Link | None) -> dict:
 ESTIMATOR_KEYS = ("est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
                   "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
                   "vision_dropout_s", "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps",
-                  "imu_samples_used")
+                  "imu_samples_used", "nees_mean_attitude", "nees_mean_gyro_bias", "nees_mean_velocity",
+                  "nees_mean_accel_bias", "nees_mean_position")
+# those the reduction of the series gives (the others are the estimator's counts)
+ESTIMATOR_SERIES_KEYS = tuple(k for k in ESTIMATOR_KEYS if k not in
+                              ("rejected_measurements", "late_vision_replayed_steps", "imu_samples_used"))
 
 
 def _metrics(sc: Scenario, reduced: dict, tracker, ctrl, crash, wall: float) -> dict:

@@ -16,7 +16,7 @@ __all__ = ["check_file_target", "check_dir_target", "available_memory", "format_
 
 # float64 columns per control sample the loop keeps: qsim.sim's series block (qsim.sim asserts it matches its
 # layout); the estimator's covariances (Σ of EKF1 and EKF2, v̂_H: 120 columns) live in a ring of a fixed size
-ROW_COLUMNS = 108
+ROW_COLUMNS = 158
 EST_ROW_COLUMNS = 120
 EST_RING_BYTES = 8 * EST_ROW_COLUMNS * 1000
 WORKING_ROWS = 1000  # rows of the loop's working block in long-run mode (series_rate; qsim.series)

@@ -56,7 +56,22 @@ SERIES = {
     "airspeed": 1,            # ‖ζ̇ − w‖ [m/s]
     "drag_force": 3,          # body drag on the air-relative velocity + rotor drag [N], K_E
     "thrust_change": 1,       # Σ_i (T_i − b Ω_i²) from axial inflow and ground effect [N]
+    # the estimator's covariance, block by block (3×3 row-major; NaN on the true state), and the NEES of each block
+    # against the truth (3 dof each; expected value 3 when consistent): a user can compute any block NEES
+    "cov_attitude": 9,        # Σ of EKF1 over η [rad²]
+    "cov_gyro_bias": 9,       # Σ of EKF1 over the gyro bias [(rad/s)²], K_S
+    "cov_velocity": 9,        # Σ of EKF2 over v [(m/s)²], K_H (the body frame EKF2 estimates v in)
+    "cov_accel_bias": 9,      # Σ of EKF2 over the accelerometer bias [(m/s²)²], K_S
+    "cov_position": 9,        # Σ of EKF2 over ζ [m²], K_E
+    "nees_attitude": 1,
+    "nees_gyro_bias": 1,
+    "nees_velocity": 1,
+    "nees_accel_bias": 1,
+    "nees_position": 1,
 }
+# the covariance blocks and block NEES: (series, filter, first state, last state + 1), filter 1 = EKF1, 2 = EKF2
+COV_BLOCKS = (("attitude", 1, 0, 3), ("gyro_bias", 1, 3, 6), ("velocity", 2, 0, 3), ("accel_bias", 2, 3, 6),
+              ("position", 2, 6, 9))
 
 
 @dataclass

@@ -75,6 +75,16 @@ LOOP = {
     "airspeed": ("m/s", "", "‖ζ̇ − w‖"),
     "drag_force": ("N", "K_E", "body and rotor drag"),
     "thrust_change": ("N", "", "Σ (T_i − b Ω_i²) from inflow and ground effect"),
+    "cov_attitude": ("rad²", "", "Σ of EKF1 over η (3×3, row-major)"),
+    "cov_gyro_bias": ("rad²/s²", "K_S", "Σ of EKF1 over the gyro bias (3×3, row-major)"),
+    "cov_velocity": ("m²/s²", "K_H", "Σ of EKF2 over v (3×3, row-major)"),
+    "cov_accel_bias": ("m²/s⁴", "K_S", "Σ of EKF2 over the accelerometer bias (3×3, row-major)"),
+    "cov_position": ("m²", "K_E", "Σ of EKF2 over ζ (3×3, row-major)"),
+    "nees_attitude": ("", "", "eᵀΣ⁻¹e of EKF1's attitude block (3 when consistent)"),
+    "nees_gyro_bias": ("", "", "eᵀΣ⁻¹e of EKF1's gyro-bias block (3 when consistent)"),
+    "nees_velocity": ("", "", "eᵀΣ⁻¹e of EKF2's velocity block (3 when consistent)"),
+    "nees_accel_bias": ("", "", "eᵀΣ⁻¹e of EKF2's accelerometer-bias block (3 when consistent)"),
+    "nees_position": ("", "", "eᵀΣ⁻¹e of EKF2's position block (3 when consistent)"),
 }
 
 _XYZ = ("x", "y", "z")

@@ -2,7 +2,7 @@
 
 Every summary metric computed from the series (tracking, estimator, aerodynamic and fault metrics) is
 :class:`Reduction`'s: its accumulators are the one place those formulas are written. By default
-:func:`qsim.simulate` keeps every control sample's row (108 float64 columns, 311 MB per simulated hour at
+:func:`qsim.simulate` keeps every control sample's row (158 float64 columns, 455 MB per simulated hour at
 10 ms) and reduces them after the run, the whole run as one block. With the scenario's ``series_rate``
 (Hz; ``--series-rate HZ``) it keeps a **working block** of :data:`WORKING_ROWS` full-rate rows instead: each
 time the block is full (and at the end) :meth:`LongRun.reduce` folds its rows into the running accumulators of
@@ -37,9 +37,13 @@ SERIES_KEYS = (
     "est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
     "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2",
     "vision_dropout_s", "dropout_recovery_s", "nees_mean", "nis_mean",
+    "nees_mean_attitude", "nees_mean_gyro_bias", "nees_mean_velocity", "nees_mean_accel_bias", "nees_mean_position",
     "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N",
     "fault_max_error_after_m", "fault_exceeded_after_s", "fault_outcome", "fault_recovered_after_s",
 )
+
+# the per-block NEES series of the cascade (3 dof each), reduced to their time means nees_mean_<block>
+BLOCK_NEES = ("nees_attitude", "nees_gyro_bias", "nees_velocity", "nees_accel_bias", "nees_position")
 
 SETTLE_TOL_M = 0.01  # the settling tolerance: within 1 cm of the final waypoint
 
@@ -139,7 +143,7 @@ class Reduction:
         # estimator
         self.est_pos, self.est_vel, self.est_att = _SumSq(), _SumSq(), _SumSq()
         self.means = {key: _FiniteMean() for key in ("nees_ekf1", "nees_ekf2", "ekf1_nis", "ekf2_nis",
-                                                     "est_nees", "est_nis")}
+                                                     "est_nees", "est_nis", *BLOCK_NEES)}
         # per outage: [start, end, pre-window σ values, σ0, recovery time]
         self.outages = [[float(a), float(b), [], None, None, False] for a, b in outages]
         # aero
@@ -313,13 +317,15 @@ class Reduction:
                 "accel_bias_error_mps2": final_norm("est_accel_bias", "accel_bias"),
                 "nees_mean_ekf1": self.means["nees_ekf1"].mean(),
                 "nees_mean_ekf2": self.means["nees_ekf2"].mean(),
+                **{f"nees_mean_{key[5:]}": self.means[key].mean() for key in BLOCK_NEES},
                 "nis_mean_ekf1": self.means["ekf1_nis"].mean(),
                 "nis_mean_ekf2": self.means["ekf2_nis"].mean(),
                 "vision_dropout_s": dropout,
                 "dropout_recovery_s": recovery,
             })
         elif self.estimator == "plugin":
-            out.update({"nees_mean": self.means["est_nees"].mean(), "nis_mean": self.means["est_nis"].mean()})
+            out.update({"nees_mean": self.means["est_nees"].mean(), "nis_mean": self.means["est_nis"].mean(),
+                        **{f"nees_mean_{key[5:]}": self.means[key].mean() for key in BLOCK_NEES}})
         out.update({
             "max_wind_speed_mps": self.aero["wind"].value,
             "max_airspeed_mps": self.aero["airspeed"].value,

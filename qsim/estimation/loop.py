@@ -27,6 +27,8 @@ SERIES = {
     "est_std": (9, "m, m/s, rad", "K_E", "√diag P of the estimator's covariance over (ζ, ζ̇, η)"),
     "est_nees": (1, "-", "", "eᵀP⁻¹e of (ζ̂, ζ̇̂, η̂) against the truth (expected value 9 when consistent)"),
     "est_nis": (1, "-", "", "νᵀS⁻¹ν of a measurement update (NaN otherwise)"),
+    "est_cov": (81, "m², m²/s², rad² (and cross terms)", "K_E", "the estimator's covariance P over (ζ, ζ̇, η), "
+                "9×9 row-major (NaN without covariance())"),
     "est_nis_dof": (1, "-", "", "the size of ν at a measurement update: the χ² dof of est_nis (NaN otherwise)"),
 }
 
@@ -132,6 +134,9 @@ class PluginEstimation:
         caps = Capabilities.of(self.est)
         self._cov, self._inn = caps.covariance, caps.innovation
         self._std0, self._nees0 = c["est_std"][0], c["est_nees"][0]
+        self._cov0 = c["est_cov"][0]
+        # the block NEES (ζ, ζ̇, η: 3 dof each) go to the loop's block series, as the cascade's do
+        self._blocks = ((c["nees_position"][0], 0), (c["nees_velocity"][0], 3), (c["nees_attitude"][0], 6))
         self._x_true = np.full(9, np.nan)  # (ζ, ζ̇, η) of the row's state: the truth its NEES is taken against
         self._nis0, self._dof0 = c["est_nis"][0], c["est_nis_dof"][0]
 
@@ -191,8 +196,12 @@ class PluginEstimation:
                 B[k, self._std0:self._std0 + 9] = np.sqrt(np.diagonal(P))
                 err = B[k, e0:e0 + 9] - self._x_true
                 err[8] = wrap_angle(err[8])  # yaw error wrapped into [−π, π)
+                B[k, self._cov0:self._cov0 + 81] = P.reshape(81)
                 if np.isfinite(err).all() and np.isfinite(P).all():
                     B[k, self._nees0] = float(err @ np.linalg.solve(P, err))
+                    for c0, i in self._blocks:
+                        e3 = err[i:i + 3]
+                        B[k, c0] = float(e3 @ np.linalg.solve(P[i:i + 3, i:i + 3], e3))
         if self._inn:
             r = self._call(est.innovation, "innovation", tc)
             if r is not None:
@@ -237,12 +246,14 @@ class PluginEstimation:
         the counts from the sensors and the estimator."""
         out = dict.fromkeys(("gyro_bias_error_radps", "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2",
                              "nis_mean_ekf1", "nis_mean_ekf2", "vision_dropout_s", "dropout_recovery_s",
-                             "late_vision_replayed_steps"))
+                             "late_vision_replayed_steps", "nees_mean_attitude", "nees_mean_gyro_bias",
+                             "nees_mean_velocity", "nees_mean_accel_bias", "nees_mean_position"))
         out.update({
             "est_position_rms_m": reduced["est_position_rms_m"],
             "est_velocity_rms_mps": reduced["est_velocity_rms_mps"],
             "est_attitude_rms_rad": reduced["est_attitude_rms_rad"],
             "nees_mean": reduced["nees_mean"],
+            **{key: reduced[key] for key in ("nees_mean_position", "nees_mean_velocity", "nees_mean_attitude")},
             "nis_mean": reduced["nis_mean"],
             "rejected_measurements": int(sum(self.suite.rejected.values())),
             "imu_samples_used": int(self.received.get("imu", 0)),

@@ -14,7 +14,7 @@ import numpy as np
 
 from qsim.control import ControlInput
 from qsim.kinematics import R_t_batch, wrap_angle
-from qsim.result import COLUMNS, COV_RING_ROWS
+from qsim.result import COLUMNS, COV_BLOCKS, COV_RING_ROWS
 from qsim.scenario import Scenario
 
 __all__ = ["CascadeSeam", "attitude_error", "nees"]
@@ -98,10 +98,11 @@ class CascadeSeam:
     def metrics(self, reduced: dict) -> dict:
         """The estimator's summary fields: the series-derived ones from ``reduced``, the counts from the
         sensors and the estimator."""
-        from qsim.metrics import ESTIMATOR_KEYS
+        from qsim.metrics import ESTIMATOR_KEYS, ESTIMATOR_SERIES_KEYS
 
-        keys, ce = ESTIMATOR_KEYS, self.est
-        out = {key: reduced[key] for key in keys[:11]}
+        ce = self.est
+        out = dict.fromkeys(ESTIMATOR_KEYS)
+        out.update({key: reduced[key] for key in ESTIMATOR_SERIES_KEYS})
         out.update({
             "rejected_measurements": int(sum(self.suite.rejected.values()) + sum(ce.rejected.values()) + ce.stale),
             "late_vision_replayed_steps": int(ce.replayed_steps),
@@ -239,6 +240,11 @@ class CascadeSeam:
                              S["est_position"][k0:k1] - S["position"][k0:k1]], axis=1)
         S["nees_ekf1"][k0:k1] = nees(P1, e1)
         S["nees_ekf2"][k0:k1] = nees(P2, e2)
+        for name, which, i0, i1 in COV_BLOCKS:  # each 3×3 diagonal block and its own NEES
+            P, e = (P1, e1) if which == 1 else (P2, e2)
+            Pb = P[:, i0:i1, i0:i1]
+            S[f"cov_{name}"][k0:k1] = Pb.reshape(len(Pb), 9)
+            S[f"nees_{name}"][k0:k1] = nees(np.ascontiguousarray(Pb), np.ascontiguousarray(e[:, i0:i1]))
 
 
 _GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # route order; CascadeSeam._route_links's groups

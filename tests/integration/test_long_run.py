@@ -190,8 +190,10 @@ def test_cli_series_rate():
 def test_series_bytes_long_run():
     sc = load_scenario("point").with_overrides({"duration": 3600.0, "series_rate": 1.0, "estimator": "on"})
     need, per_s = sc.series_bytes()
-    assert per_s == 8 * 108 * 1.0, per_s
-    assert need == pytest.approx(3600 * 864 + 8 * 108 * 1000 + 8 * 120 * 1000), need
+    row = 8 * 158  # a row: 158 float64 columns (SERIES, with the covariance blocks and block NEES)
+    assert per_s == row * 1.0, per_s
+    # kept rows at 1 Hz for an hour, the 1000-row working block, the estimator's 1000-row covariance ring
+    assert need == pytest.approx(3600 * row + row * 1000 + 8 * 120 * 1000), need
 
 
 def test_a_consistency_campaign_refuses_series_rate():

@@ -231,7 +231,7 @@ def test_diagnostics_draw_the_estimators_biases_innovations_and_declared_series(
 
     p = runs["test-noisy-truth"]
     panels = diagnostic_panels(p)
-    assert [s.name for s in panels] == ["est_std", "est_nees", "est_nis", "est_nis_dof"]
+    assert [s.name for s in panels] == ["est_std", "est_nees", "est_nis", "est_cov", "est_nis_dof"]
     fig = fig_diagnostics(p, panels, "t")
     _assert_no_empty_axes(fig, "plugin diagnostics")
     assert {"x", "ẋ", "yaw Ψ"} <= _legend_texts(fig), _legend_texts(fig)
@@ -243,4 +243,4 @@ def test_a_declared_series_that_is_all_nan_has_no_panel(runs):
 
     assert [s.name for s in declared_series(runs["truth"])] == []
     assert [s.name for s in declared_series(runs["test-noisy-truth"])] == ["est_std", "est_nees", "est_nis",
-                                                                          "est_nis_dof"]
+                                                                          "est_cov", "est_nis_dof"]

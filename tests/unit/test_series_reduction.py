@@ -169,6 +169,8 @@ def _full(sc, S, crash=None):
               "est_attitude_rms_rad": _rms_norm(_attitude_error(S["est_rpy"], S["rpy"])),
               "nees_mean_ekf1": _finite_mean(S["nees_ekf1"]), "nees_mean_ekf2": _finite_mean(S["nees_ekf2"]),
               "nis_mean_ekf1": _finite_mean(S["ekf1_nis"]), "nis_mean_ekf2": _finite_mean(S["ekf2_nis"]),
+              **{f"nees_mean_{b}": _finite_mean(S[f"nees_{b}"])
+                 for b in ("attitude", "gyro_bias", "velocity", "accel_bias", "position")},
               "dropout_recovery_s": _recovery(S, [(3.0, 4.0)])})
     return m
 
