@@ -314,6 +314,9 @@ class Scenario:
             raise ValueError(f"tracking_fail_m: expected a positive number of m, got {tf!r}")
         object.__setattr__(self, "tracking_fail_m", float(tf))
         object.__setattr__(self, "summary_metrics", tuple(self.summary_metrics))
+        from qsim.summary import check_metric_names
+
+        check_metric_names("summary_metrics", self.summary_metrics)
         sr = self.series_rate
         if sr is not None:
             if not _is_real(sr) or not math.isfinite(sr) or not sr > 0:
@@ -363,11 +366,14 @@ class Scenario:
         if aero.ground_effect and self.model == "":
             raise ValueError("ground_effect: expected model = 'scene' (or a model with a floor at z = 0), "
                              "got the free-space model ''")
+        self._check_gust_acts(aero)
         self.controller_spec()
         # validate the parameter overrides now, so a bad key fails before anything runs
         self.plant_params()
         self.controller_params()
-        self._check_latencies(self.sensor_configs(), self.link_configs())
+        sensors = self.sensor_configs()
+        self._check_latencies(sensors, self.link_configs())
+        self._check_estimator_has_sensors(sensors)
         self.estimator_spec()
         if not isinstance(self.faults, Mapping):
             raise ValueError(f"faults: expected a table of fault tables (motor, battery, ...), got {self.faults!r}")
@@ -414,6 +420,33 @@ class Scenario:
 
         need, per_s = self.series_bytes()
         check_series_memory(need * runs, per_s, "this run" if runs == 1 else f"{runs} runs", available)
+
+    def _check_gust_acts(self, aero) -> None:
+        """A gust (amplitude ≠ 0) must start within the run and last at least two physics steps (the plant samples
+        the 1 − cos shape at its step: a shorter gust may never be seen)."""
+        if aero.gust_amplitude == 0.0:
+            return
+        if aero.gust_onset >= self.duration:
+            raise ValueError(f"wind.gust.onset: expected an onset before the end of the run (duration = "
+                             f"{self.duration:g} s), got {aero.gust_onset:g}")
+        need = 2.0 * self.physics_dt * aero.V_c
+        if aero.gust_length < need * (1 - 1e-9):
+            raise ValueError(f"wind.gust.length: expected at least {need:g} m (the gust lasts length / V_c = length / "
+                             f"{aero.V_c:g} m/s, at least 2 physics steps of {self.physics_dt:g} s), "
+                             f"got {aero.gust_length:g}")
+
+    def _check_estimator_has_sensors(self, sensors: dict) -> None:
+        """The estimator on with every sensor disabled flies on nothing (the truth estimator needs none)."""
+        if not self.estimator or any(getattr(c, "enabled", True) for c in sensors.values()):
+            return
+        if self.estimator_name != "cascade":
+            from qsim.estimation.api import estimator_class
+
+            if all(k == "truth" for k in getattr(estimator_class(self.estimator_name), "kinds", ("?",))):
+                return
+        raise ValueError(f"sensors: the estimator flies on no sensor; expected at least one of "
+                         f"{', '.join(sensors)} enabled (sensors.SENSOR.enabled = true) or estimator = false, "
+                         f"got all disabled")
 
     def _check_latencies(self, sensors: dict, links: dict) -> None:
         """A sample that arrives after the run ends is a mistake, not a result."""
@@ -574,7 +607,26 @@ class Scenario:
         if fc.sensor_faults and not self.estimator:
             raise ValueError(f"faults.{'imu' if fc.imu is not None else 'vision'}: sensor faults need the estimator on "
                              f"(estimator = true)")
+        self._check_faults_act(fc)
         return fc
+
+    def _check_faults_act(self, fc) -> None:
+        """A fault that cannot act within the run is a mistake, not a result: refused with the field to change."""
+        for t, name in fc.onsets():
+            if name != "battery" and t >= self.duration - 1e-9 * self.duration:
+                raise ValueError(f"faults.{name}.time_s: expected an onset before the end of the run (duration = "
+                                 f"{self.duration:g} s; shorten the onset or lengthen the run), got {t:g}")
+        v = fc.vision
+        if v is not None and v.latency_spike_prob > 0.0:
+            if v.latency_spike_s <= 0.0:
+                raise ValueError(f"faults.vision.latency_spike_s: expected a positive extra latency with "
+                                 f"latency_spike_prob = {v.latency_spike_prob:g} (a spike of 0 s delays nothing), "
+                                 f"got {v.latency_spike_s:g}")
+            lat = float(getattr(self.sensor_configs()["vision"], "latency_s", 0.0))
+            if v.time_s + lat + v.latency_spike_s >= self.duration:
+                raise ValueError(f"faults.vision.latency_spike_s: expected a spiking sample to arrive within the run "
+                                 f"(onset {v.time_s:g} s + vision latency {lat:g} s + spike < duration = "
+                                 f"{self.duration:g} s), got {v.latency_spike_s:g}")
 
     def with_overrides(self, overrides: Mapping[str, Any], **direct) -> "Scenario":
         """Copy with keys replaced. Keys: any field name, ``params.GROUP.FIELD`` (plant and

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["SUMMARY_FIELDS", "OPTIONAL_FIELDS", "format_summary"]
+__all__ = ["SUMMARY_FIELDS", "OPTIONAL_FIELDS", "METRIC_KEYS", "RUNNER_KEYS", "NON_NUMERIC_KEYS", "check_metric_names",
+           "format_summary"]
 
 # field: (unit, description), in the order the table prints them
 SUMMARY_FIELDS = {
@@ -61,7 +62,8 @@ SUMMARY_FIELDS = {
     "battery_limited_fraction": ("", "fraction of plant steps with a motor command above the pack voltage"),
     "battery_final_soc": ("", "pack state of charge at the end"),
     "battery_min_voltage_V": ("V", "lowest pack terminal voltage"),
-    "battery_charge_Ah": ("Ah", "charge drawn from the pack"),
+    "battery_charge_Ah": ("Ah", "charge drawn from the pack (never more than it held)"),
+    "battery_empty_s": ("s", "time the pack ran empty: the run ends there (—: never)"),
     "vision_gated": ("", "vision samples rejected by the χ² innovation gate"),
     "vision_outliers": ("", "vision outliers injected"),
     "vision_latency_spikes": ("", "vision samples delayed by a latency spike"),
@@ -81,8 +83,52 @@ OPTIONAL_FIELDS = {
     "float64_diff_u_max_V", "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N",
     "float64_diff_u_max_V", "fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
     "fault_recovered_after_s", "battery_hover_lost_s", "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V",
-    "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
+    "battery_charge_Ah", "battery_empty_s", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
 }
+
+
+# every key of a run's ``Result.metrics`` (qsim.metrics.run_metrics), in its order: the names a scenario's
+# summary_metrics and a campaign's metrics and margins.error_metric may use (tests/unit/test_refusals.py checks this
+# list against the keys of an actual run, so it cannot rot)
+METRIC_KEYS = (
+    "position_rms_m", "position_max_m", "position_max_axis_m", "yaw_rms_rad", "final_position_error_m",
+    "final_yaw_error_rad", "settling_time_s", "waypoints_reached", "waypoints_total", "max_tilt_rad",
+    "saturation_fraction", "tilt_limited_count", "lift_clamped_count", "crashed", "tracking_failed", "crash_reason",
+    "crash_time_s", "rotor_speed_range_radps", "voltage_range_V", "sim_time_s", "wall_time_s", "real_time_factor",
+    "est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
+    "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2", "vision_dropout_s",
+    "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps", "imu_samples_used",
+    "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N", "links", "link_frames_lost",
+    "link_overflow", "link_stale_sets", "link_mixed_sets", "imu_held_steps", "fault_onset_s", "fault_exceeded_after_s",
+    "fault_outcome", "fault_max_error_after_m", "fault_recovered_after_s", "battery_hover_lost_s",
+    "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V", "battery_charge_Ah", "battery_empty_s",
+    "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples",
+)
+# what ``qsim run`` adds to a float32 run's metrics (its float64 twin on the same seed), and ``profile=True``'s
+RUNNER_KEYS = ("float64_diff_position_max_m", "float64_diff_est_position_max_m", "float64_diff_u_max_V",
+               "float64_diff_position_rms_m", "profile_us")
+# the metrics that are not one number (flags, text, lists, tables): no error metric of a margins figure
+NON_NUMERIC_KEYS = frozenset({"crashed", "tracking_failed", "crash_reason", "position_max_axis_m",
+                              "rotor_speed_range_radps", "voltage_range_V", "links", "fault_outcome", "profile_us"})
+
+
+def check_metric_names(field: str, names, *, numeric: bool = False, patterns: bool = False) -> None:
+    """Raise a one-line ``ValueError`` naming ``field`` for a metric name that no run has (with the closest names);
+    ``numeric``: only metrics that are one number; ``patterns``: fnmatch patterns, each must match some metric."""
+    import difflib
+    import fnmatch
+
+    known = [k for k in (*METRIC_KEYS, *RUNNER_KEYS) if not (numeric and k in NON_NUMERIC_KEYS)]
+    for name in names:
+        if name in known or (patterns and any(fnmatch.fnmatchcase(k, name) for k in known)):
+            continue
+        close = difflib.get_close_matches(name, known, n=3, cutoff=0.6)
+        if numeric and name in NON_NUMERIC_KEYS:
+            what = "a metric that is one number"
+        else:
+            what = "a metric of the run's summary" + (" (or a pattern matching one)" if patterns else "")
+        hint = f"; did you mean {', '.join(close)}?" if close else " (the names: docs/scenarios.md, qsim.summary.METRIC_KEYS)"
+        raise ValueError(f"{field}: expected {what}, got {name!r}{hint}")
 
 
 def _fmt(v) -> str:

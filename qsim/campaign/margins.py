@@ -60,8 +60,9 @@ class MarginsConfig:
         return asdict(self)
 
 
-def parse_margins(table: Any, swept: Sequence[str]) -> MarginsConfig:
-    """Validate a ``[margins]`` table against the swept keys."""
+def parse_margins(table: Any, swept: Sequence[str], values: Mapping[str, Sequence[Any]] | None = None) -> MarginsConfig:
+    """Validate a ``[margins]`` table against the swept keys and (``values``: swept key → its values) every value
+    of the swept key, so a setting that does not fit the sweep fails before the first run, not after the last."""
     if not isinstance(table, Mapping):
         raise ValueError(f"margins: expected a table (effect, unit, magnitude, worse, error_metric), got {table!r}")
     for k in table:
@@ -85,6 +86,25 @@ def parse_margins(table: Any, swept: Sequence[str]) -> MarginsConfig:
         raise ValueError(f"margins.worse: expected 'higher' or 'lower', got {cfg.worse!r}")
     if not isinstance(cfg.error_metric, str):
         raise ValueError(f"margins.error_metric: expected a metric name, got {cfg.error_metric!r}")
+    from qsim.summary import check_metric_names
+
+    check_metric_names("margins.error_metric", [cfg.error_metric], numeric=True)
+    if values is not None and key in values:
+        mags = []
+        for v in values[key]:
+            try:
+                m = _magnitude(cfg, v)
+            except (TypeError, ValueError, IndexError, KeyError):
+                m = None
+            if m is None or not math.isfinite(m):
+                hint = {"value": "a number", "norm": "a list of numbers"}.get(cfg.magnitude, f"a nested list with "
+                                                                               f"{cfg.magnitude[5:]} in it")
+                raise ValueError(f"margins.magnitude: expected {hint} for magnitude = {cfg.magnitude!r} from every "
+                                 f"value of the swept key {key!r}, got {v!r}")
+            mags.append(m)
+        if len(set(mags)) < 2:
+            raise ValueError(f"margins.key: expected a sweep of at least 2 different magnitudes of {key!r} (a margin "
+                             f"brackets a failure between two), got {sorted(set(mags))}")
     return cfg
 
 

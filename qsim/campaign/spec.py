@@ -314,6 +314,9 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
     metrics = data.get("metrics", list(DEFAULT_METRICS))
     if not isinstance(metrics, list) or not metrics or not all(isinstance(m, str) and m for m in metrics):
         raise ValueError(f"metrics: expected a non-empty list of metric names, got {metrics!r}")
+    from qsim.summary import check_metric_names
+
+    check_metric_names("metrics", metrics, patterns=True)
     overrides = data.get("overrides", {}) or {}
     if not isinstance(overrides, dict):
         raise ValueError(f"overrides: expected a table of scenario keys, got {overrides!r}")
@@ -345,6 +348,11 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
         if d.key in seen:
             raise ValueError(f"sweep: key {d.key!r} is swept twice; expected each key once")
         seen.add(d.key)
+    margins = None
+    if "margins" in data:  # before any point is built: a [margins] table that does not fit the sweep fails first
+        from qsim.campaign.margins import parse_margins
+
+        margins = parse_margins(data["margins"], [d.key for d in dims], {d.key: d.values for d in dims})
 
     n_points = math.prod(len(d.values) for d in dims)
     if n_points > MAX_POINTS or n_points * seeds > MAX_RUNS:  # counted before any is built (that alone would hang)
@@ -373,11 +381,6 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None, source:
             i = p.index * seeds + r
             seed = seed_ints[r] if seed_mode == "common" else seed_ints[i]
             runs.append(Run(i, p.index, r, seed, run_id(p.scenario, seed, model_sha)))
-    margins = None
-    if "margins" in data:
-        from qsim.campaign.margins import parse_margins
-
-        margins = parse_margins(data["margins"], [d.key for d in dims])
     return CampaignSpec(name, description, source, scenario_ref, base, overrides, dims, seeds, root_seed,
                         seed_mode, tuple(metrics), bands, tuple(points), tuple(runs), consistency, margins)
 
