@@ -12,7 +12,7 @@ import numpy as np
 from qsim.result import CHECK_ROWS, COLUMNS
 from qsim.scenario import Scenario
 
-__all__ = ["CRASH_CONTACT_SPEED", "BlockCheck", "Rows", "termination", "warning_counters"]
+__all__ = ["CRASH_CONTACT_SPEED", "BlockCheck", "PlantEnd", "Rows", "termination", "warning_counters"]
 
 CRASH_CONTACT_SPEED = 0.5  # m/s: touching the floor faster than this is a crash, not a landing
 
@@ -83,12 +83,20 @@ class Rows:
         return m, crash
 
 
+class PlantEnd(str):
+    """The reason the plant itself ends the run (e.g. ``"battery empty at t = 12.34 s (...)"``): what the plant's
+    contact callable returns in place of a speed once it can fly no more (:class:`qsim.faults.plant.FaultyPlant`)."""
+
+    __slots__ = ()
+
+
 def termination(check: "BlockCheck", sc: Scenario, contact):
     """The run's termination predicates on the state at a control sample, built once per run:
     ``terminated(s, truth, t)`` is the crash ``(t, reason)`` of the first that holds, None while none does. In
     order: a non-finite state, a tilt beyond 90°, MuJoCo having reset the simulation (its clock fell behind the
     loop's by more than half a physics step), ground contact faster than :data:`CRASH_CONTACT_SPEED` (``contact``: the
-    plant's contact speed, or None). (Rows with a non-finite reference, command or estimate, and MuJoCo warnings,
+    plant's contact speed, or None; it may return a :class:`PlantEnd` instead: the plant ended the run, e.g. its
+    battery is empty, and that is the reason). (Rows with a non-finite reference, command or estimate, and MuJoCo warnings,
     are :class:`BlockCheck`'s.) A closure: a plain function call per sample."""
     cos, isfinite = math.cos, math.isfinite
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
@@ -104,8 +112,11 @@ def termination(check: "BlockCheck", sc: Scenario, contact):
             return check.reset(t, s.t)
         if contact is not None:
             speed = contact()
-            if speed is not None and speed > CRASH_CONTACT_SPEED:
-                return (t, f"ground contact at {speed:.2f} m/s")
+            if speed is not None:
+                if speed.__class__ is PlantEnd:
+                    return (t, str(speed))
+                if speed > CRASH_CONTACT_SPEED:
+                    return (t, f"ground contact at {speed:.2f} m/s")
         return None
 
     return terminated

@@ -8,6 +8,11 @@ The pack (``faults.battery``):
 with C the capacity [Ah] and P the power the drivers draw. When OCV² < 4 R_b P the pack cannot deliver P at
 any voltage; it then sits at its maximum-power point V = OCV/2 (the drivers get less than they ask for).
 
+The pack holds soc0 · C and no more: the charge drawn never exceeds it. The step that would draw more gets only
+what is left (the voltage of its start, the charge clamped: at most one plant step's draw, ≈ 0.1 A s at hover),
+and the pack is then **empty**: the cells' cut-off disconnects it, V = 0 from then on (:attr:`Pack.empty`); the
+run ends there (``qsim.faults.plant.FaultyPlant``: crash reason "battery empty at t = … s").
+
 How this ties to the motor model (13)-(14) (EQUATIONS.md §2.4, "(13) with L = 0"): (14) is a DC motor with
 k_u = k_m/(R I_r) and k_Ω,1 = k_e k_m/(R I_r). Assumptions:
 
@@ -91,19 +96,25 @@ class Pack:
         self.R_b = cfg.resistance_ohm
         self.eta = cfg.esc_efficiency
         self.km, self.R = motor_constants(rotor)
-        self.soc = cfg.soc0
+        self.soc0 = self.soc = cfg.soc0
         self.voltage = self.cells * ocv_cell(self.soc)  # no load yet
+        self.min_voltage = self.voltage  # the lowest terminal voltage while the pack delivered
         self.current = 0.0
         self.power = 0.0
         self.collapsed = False  # the draw exceeded the pack's maximum power at least once
-        self.charge_As = 0.0
+        self.empty = False  # every charge it held has been drawn: the cut-off disconnected it (V = 0)
+        self.charge_As = 0.0  # drawn so far: never more than soc0 · C
 
     def ocv(self) -> float:
         return self.cells * ocv_cell(self.soc)
 
     def draw(self, u, omega, dt: float) -> float:
         """Motors at voltages ``u`` and speeds ``omega`` for ``dt`` seconds: the terminal voltage during the
-        step (B1) from the state at its start, then SoC advanced by (B2). Returns that voltage."""
+        step (B1) from the state at its start, then SoC advanced by (B2). Returns that voltage (0 once
+        :attr:`empty`). The step that would draw more than is left draws what is left, and the pack is empty."""
+        if self.empty:
+            self.voltage = self.current = self.power = 0.0
+            return 0.0
         km, R = self.km, self.R
         P = (motor_power(u[0], omega[0], km, R) + motor_power(u[1], omega[1], km, R)
              + motor_power(u[2], omega[2], km, R) + motor_power(u[3], omega[3], km, R)) / self.eta
@@ -113,7 +124,17 @@ class Pack:
             I = V / self.R_b  # the maximum-power point: I = OCV/(2 R_b)
         else:
             I = P / V if V > 0.0 else 0.0
+        q = I * dt
+        left = self.soc0 * self.C_As - self.charge_As
+        if q >= left:  # what is left: the pack is empty at the end of this step
+            q, I = left, left / dt
+            self.empty = True
+            self.charge_As = self.soc0 * self.C_As
+            self.soc = 0.0
+        else:
+            self.charge_As += q
+            self.soc = max(0.0, self.soc0 - self.charge_As / self.C_As)
         self.voltage, self.current, self.power = V, I, P
-        self.soc = max(0.0, self.soc - I * dt / self.C_As)  # an empty pack stays at OCV(0)
-        self.charge_As += I * dt
+        if V < self.min_voltage:
+            self.min_voltage = V
         return V

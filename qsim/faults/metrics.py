@@ -6,7 +6,7 @@ __all__ = ["FAULT_KEYS", "fault_metrics"]
 
 FAULT_KEYS = ("fault_onset_s", "fault_exceeded_after_s", "fault_outcome", "fault_max_error_after_m",
               "fault_recovered_after_s", "battery_hover_lost_s", "battery_limited_fraction", "battery_final_soc", "battery_min_voltage_V",
-              "battery_charge_Ah", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples")
+              "battery_charge_Ah", "battery_empty_s", "vision_gated", "vision_outliers", "vision_latency_spikes", "imu_saturated_samples")
 
 
 def fault_metrics(reduced: dict, fc, plant, est) -> dict:
@@ -38,9 +38,9 @@ def fault_metrics(reduced: dict, fc, plant, est) -> dict:
         out["battery_hover_lost_s"] = plant.hover_lost_s
         out["battery_final_soc"] = float(pack.soc)
         out["battery_limited_fraction"] = plant.pack_limited / plant.pack_steps if plant.pack_steps else 0.0
-        log = plant.pack_log
-        out["battery_min_voltage_V"] = float(min(r[1] for r in log)) if log else float(pack.voltage)
+        out["battery_min_voltage_V"] = float(pack.min_voltage)  # while it delivered (0 V after the cut-off)
         out["battery_charge_Ah"] = float(pack.charge_As / 3600.0)
+        out["battery_empty_s"] = plant.empty_s
     if est is not None:
         counts = getattr(est.suite, "fault_counts", {})
         if "vision" in counts:

@@ -9,7 +9,9 @@ physics steps), writes the event, and then:
   τ_i = I_r(k_u u_i − …) + dΩ_i² (k_u only ever multiplies u_i); ``out``: u_i = 0 (the driver delivers nothing;
   the rotor spins down under (14)'s own losses); ``stuck``: u_i held at ``voltage_V`` (or at the voltage
   commanded at the onset);
-* the battery (``qsim.faults.battery``) caps every motor voltage at the pack's terminal voltage;
+* the battery (``qsim.faults.battery``) caps every motor voltage at the pack's terminal voltage; when it has given
+  all the charge it held it is empty (0 V): the run ends at the next control sample, as the crash "battery empty
+  at t = … s" (through :meth:`FaultyPlant.ground_contact_speed`, the loop's termination check);
 * a payload changes the frame body's mass, CoM (``body_ipos``) and inertia (``body_inertia``/``body_iquat``,
   about the new CoM) in MuJoCo, then ``mj_setConst`` re-derives what depends on them (the dynamic state is kept
   exactly); on the analytic plant only the mass changes (an offset needs MuJoCo);
@@ -63,6 +65,9 @@ class FaultyPlant:
         self.pack = Pack(faults.battery, r) if faults.battery is not None else None
         self.pack_log: list = []  # (t, V, I, SoC) per step while a battery is configured
         self.hover_lost_s = None  # first time the pack voltage fell below the hover voltage
+        self.empty_s = None  # when the pack ran empty (the run ends then)
+        self._end = None  # the qsim.checks.PlantEnd reason once it has
+        self._contact = getattr(plant, "ground_contact_speed", None)
         self.pack_steps = self.pack_limited = 0  # plant steps; those where a command exceeded the pack voltage
         self._u_hover = plant.params.hover_voltage
         self._motor = None  # (index, kind, factor, voltage) once active
@@ -87,6 +92,14 @@ class FaultyPlant:
     @property
     def time(self):
         return self._p.time
+
+    def ground_contact_speed(self):
+        """The bare plant's contact speed (None without one); once the pack is empty the reason the run ends there
+        (a :class:`qsim.checks.PlantEnd`, which the loop's termination check reports as the crash)."""
+        if self._end is not None:
+            return self._end
+        f = self._contact
+        return f() if f is not None else None
 
     def hold(self, u_volts) -> None:
         self._p.hold(self._apply(u_volts, 0.0, commit=False))
@@ -159,7 +172,21 @@ class FaultyPlant:
                 self.hover_lost_s = t
                 self.events.append((t, f"battery: pack voltage {V:.2f} V below the hover voltage "
                                        f"{self._u_hover:.2f} V (SoC {pack.soc:.3f})"))
+            if pack.empty and self.empty_s is None:
+                self._empty(t + dt)
         return tuple(u)
+
+    def _empty(self, t: float) -> None:
+        from qsim.checks import PlantEnd
+
+        pack = self.pack
+        self.empty_s = t
+        if self.hover_lost_s is None:  # 0 V from now on
+            self.hover_lost_s = t
+        mAh = pack.charge_As / 3.6
+        held = f"{mAh:.4g} mAh drawn, all a {pack.cfg.capacity_Ah * 1e3:.4g} mAh pack held from SoC {pack.soc0:g}"
+        self._end = PlantEnd(f"battery empty at t = {t:.2f} s ({held})")
+        self.events.append((t, f"battery: empty ({held}); the cells' cut-off disconnects it (0 V)"))
 
     def _activate(self, name: str, u_volts) -> None:
         f = self.faults
