@@ -6,7 +6,8 @@ and every motor voltage capped at V. Hover draws P_h = 4 u_h (u_h − k_m Ω_h)/
 hover while V ≥ u_h = 17.245 V, i.e. down to OCV ≈ 17.80 V (3.56 V per cell, SoC ≈ 0.077) with
 R_b = 0.05 Ω. Starting at SoC 0.5 with 0.25 Ah, the pack's own equations (quadrature of dSoC/dt at P_h)
 put that at 35.80 s; the summary reports when
-(``battery_hover_lost_s``), when the altitude error first exceeds 0.1 m and what followed (the vehicle sinks).
+(``battery_hover_lost_s``), when the altitude error first exceeds 0.1 m and what followed (the vehicle sinks), and
+when the pack has given all the 0.125 Ah it held (``battery_empty_s``, 42.38 s): its cut-off ends the run there.
 See docs/faults.md.
 """
 
@@ -22,7 +23,7 @@ SCENARIO = Scenario(
     faults={"battery": {"cells": 5, "capacity_Ah": 0.25, "soc0": 0.5, "resistance_ohm": 0.05}},
     summary_metrics=("position_rms_m", "position_max_m", "saturation_fraction", "battery_hover_lost_s", "battery_limited_fraction",
                      "fault_exceeded_after_s", "fault_outcome", "battery_min_voltage_V", "battery_final_soc",
-                     "battery_charge_Ah", "crashed"),
+                     "battery_charge_Ah", "battery_empty_s", "crashed"),
 )
 
 

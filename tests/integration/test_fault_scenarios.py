@@ -10,6 +10,7 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from qsim.faults.battery import motor_constants, motor_power, ocv_cell, terminal_voltage
+from qsim import Scenario
 from qsim.params import QuadParams
 from qsim.runner import load_scenario
 from qsim.sim import simulate
@@ -36,6 +37,69 @@ def test_battery_loses_hover_when_the_pack_model_says():
     assert m["battery_hover_lost_s"] == pytest.approx(t_pred, rel=5e-3, abs=0.01), (m["battery_hover_lost_s"], t_pred)
     assert m["fault_exceeded_after_s"] is not None and m["fault_exceeded_after_s"] > t_pred, (m, t_pred)
     assert m["battery_limited_fraction"] > 0.0 and m["battery_min_voltage_V"] < QuadParams().hover_voltage
+
+
+def _empty_prediction(cells, C_Ah, soc0, R_b, p=QuadParams()):
+    """When a pack that holds hover to the end (V ≥ u_h at SoC 0) runs empty at P_h: ∫₀^soc0 3600 C V(s)/P_h ds."""
+    km, R = motor_constants(p.rotor)
+    Ph = 4 * motor_power(p.hover_voltage, p.hover_speed, km, R)
+    V = lambda s: terminal_voltage(cells * ocv_cell(s), R_b, Ph)[0]  # noqa: E731
+    assert V(0.0) > p.hover_voltage
+    t, _ = quad(lambda s: C_Ah * 3600 * V(s) / Ph, 0.0, soc0, points=[0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8])
+    return t
+
+
+# hover at 1 m on a full 6S pack (R_b 0.05 Ω; the capacity set per test)
+HOVER = Scenario(name="hover_6s", waypoints=((0.0, 0.0, 1.0, 0.0),), initial_position=(0.0, 0.0, 1.0), duration=3.0,
+                 plant="analytic", faults={"battery": {"cells": 6, "resistance_ohm": 0.05}})
+
+
+def test_a_pack_too_small_for_the_flight_ends_it_at_once():
+    """1 nAh (6S: the empty pack's 19.6 V is above the hover voltage, so only its charge can end the flight): the
+    first plant step draws all of it, the run ends at the next sample with the battery's reason, and the pack
+    gave its 1 nAh and no more (it used to 'hold' for the whole run, drawing 84 million times its capacity)."""
+    for plant in ("analytic", "mujoco"):
+        r = simulate(HOVER.with_overrides({"plant": plant, "faults.battery.capacity_Ah": 1e-9}))
+        m = r.metrics
+        assert m["crashed"] and m["crash_time_s"] == 0.01 and m["battery_empty_s"] == 0.01, m
+        assert m["crash_reason"].startswith("battery empty at t = 0.01 s"), m["crash_reason"]
+        assert m["battery_charge_Ah"] <= 1e-9 and m["battery_final_soc"] == 0.0, m
+        assert m["fault_outcome"] == "crashed" and m["tracking_failed"], m
+        assert any("battery: empty" in text for _, text in r.events), r.events
+        assert len(r["t"]) == 2
+
+
+def test_endurance_is_the_pack_equations_and_monotone_in_capacity():
+    """6S packs from full at hover (analytic plant): the pack runs empty when the quadrature of (B1)-(B2) at P_h
+    says (at most 0.5 % + one 10 ms plant step later: the step that empties it ends the run, and each step draws at
+    the voltage of its start), the charge drawn is the capacity,
+    and the time the pack lasts never falls as the capacity grows (a pack that outlasts the run: the duration)."""
+    caps = (1e-9, 0.5e-3, 1e-3, 2e-3, 3e-3, 4e-3, 6e-3, 1.0)
+    lasted = []
+    for C in caps:
+        m = simulate(HOVER.with_overrides({"faults.battery.capacity_Ah": C})).metrics
+        t = m["battery_empty_s"]
+        if C < 1.0:
+            t_pred = _empty_prediction(6, C, 1.0, 0.05)
+            assert t_pred - 1e-9 <= t <= t_pred * 1.005 + 0.01, (C, t, t_pred)  # the step that empties it ends there
+            assert m["battery_charge_Ah"] == pytest.approx(C, rel=1e-12) and m["battery_charge_Ah"] <= C
+        else:
+            assert t is None and not m["crashed"] and m["battery_charge_Ah"] < C, m
+        lasted.append(HOVER.duration if t is None else t)
+    assert lasted == sorted(lasted) and len(set(lasted)) == len(lasted), dict(zip(caps, lasted))
+
+
+def test_documented_battery_scenario_runs_the_pack_empty():
+    """``battery`` (45 s): hover lost at 35.80 s (the 0.5 % test above, at full length), then the vehicle sinks on
+    the falling pack until every charge it held (0.125 Ah of 0.25 Ah from SoC 0.5) is drawn: the run ends there,
+    with the battery's reason."""
+    m = simulate(load_scenario("battery")).metrics
+    t_pred, _ = _hover_lost_prediction(5, 0.25, 0.5, 0.05)
+    assert m["battery_hover_lost_s"] == pytest.approx(t_pred, rel=5e-3) and abs(m["battery_hover_lost_s"] - 35.80) < 0.01
+    assert m["battery_charge_Ah"] == pytest.approx(0.125, rel=1e-12) and m["battery_charge_Ah"] <= 0.125
+    assert m["battery_hover_lost_s"] < m["battery_empty_s"] < 45.0, m
+    assert m["crash_time_s"] == pytest.approx(m["battery_empty_s"], abs=1e-9), m
+    assert m["crash_reason"].startswith(f"battery empty at t = {m['battery_empty_s']:.2f} s"), m["crash_reason"]
 
 
 @pytest.mark.parametrize("dm", [0.14, -0.14])
@@ -88,10 +152,12 @@ def test_fault_scenario_full_length(name):
     sc = load_scenario(name)
     ms = {label: simulate(v).metrics for label, v in sc.runs()}
     first = next(iter(ms.values()))
-    assert not first["crashed"], first
-    if name == "battery":
+    if name == "battery":  # the pack runs empty before the end: that ends the run (the test above)
         t_pred, _ = _hover_lost_prediction(5, 0.25, 0.5, 0.05)
         assert first["battery_hover_lost_s"] == pytest.approx(t_pred, rel=5e-3), (first["battery_hover_lost_s"], t_pred)
+        assert first["crash_reason"].startswith("battery empty"), first["crash_reason"]
+    else:
+        assert not first["crashed"], first
     if name == "motor_fault":
         assert ms["out"]["fault_outcome"] == "crashed" and ms["loss 1%"]["fault_outcome"] != "crashed", ms
     if name == "outliers":

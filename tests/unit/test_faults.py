@@ -201,6 +201,27 @@ def test_pack_terminal_voltage_and_charge():
     assert not ok and V == 10.0
 
 
+def test_pack_gives_what_it_holds_and_no_more():
+    """A 1 mAh 6S pack at 200 W: the charge drawn never exceeds soc0 · C; the step that would draw more gets what
+    is left and the pack is empty (SoC 0); from then on it gives 0 V and no current."""
+    from qsim.faults.config import BatteryFault
+
+    cfg = BatteryFault(cells=6, capacity_Ah=1e-3, soc0=0.8, resistance_ohm=0.05)
+    pack = Pack(cfg, QuadParams().rotor)
+    km, R, w = pack.km, pack.R, 300.0
+    u = (km * w + math.sqrt((km * w) ** 2 + 4 * R * 50.0)) / 2  # 200 W over the four motors
+    held = 0.8 * 1e-3 * 3600
+    steps = 0
+    while not pack.empty:
+        assert pack.draw((u,) * 4, (w,) * 4, 0.01) > 19.0  # 6 × 3.27 V empty, less R_b I
+        assert pack.charge_As <= held
+        steps += 1
+    assert pack.charge_As == held and pack.soc == 0.0
+    assert held / (200.0 / 19.0 * 0.01) < steps < held / (200.0 / 25.2 * 0.01) + 1, steps  # I = P/V, V in (19, 25.2)
+    assert pack.draw((u,) * 4, (w,) * 4, 0.01) == 0.0 and pack.current == 0.0 and pack.charge_As == held
+    assert 0.0 < pack.min_voltage < 6 * 3.3
+
+
 def test_ocv_table_and_inverse():
     for s, v in LIPO_OCV:
         assert ocv_cell(s) == pytest.approx(v) and soc_at_ocv_cell(v) == pytest.approx(s)
