@@ -427,8 +427,9 @@ class Scenario:
         if aero.gust_amplitude == 0.0:
             return
         if aero.gust_onset >= self.duration:
+            default = "" if "gust.onset" in self.wind else "; the default onset is 5 s"
             raise ValueError(f"wind.gust.onset: expected an onset before the end of the run (duration = "
-                             f"{self.duration:g} s; the default onset is 5 s), got {aero.gust_onset:g}")
+                             f"{self.duration:g} s{default}), got {aero.gust_onset:g}")
         need = 2.0 * self.physics_dt * aero.V_c
         if aero.gust_length < need * (1 - 1e-9):
             raise ValueError(f"wind.gust.length: expected at least {need:g} m (the gust lasts length / V_c = length / "

@@ -10,6 +10,8 @@ import pytest
 from qsim.runner import SCENARIO_DIR, list_scenarios
 
 SCRIPTS = sorted(p for p in SCENARIO_DIR.glob("*.py") if not p.name.startswith("_"))
+# a short run in which every shipped fault and gust acts (1 s is refused there: the onset would be after the end)
+DURATION = {"motor_fault": "6.5", "outliers": "5.5", "payload": "4.5", "wind": "15.5"}
 
 
 def run(*args, **kw):
@@ -18,7 +20,8 @@ def run(*args, **kw):
 
 @pytest.fixture(scope="module")
 def script_runs(tmp_path_factory):
-    """Every script run as ``python scenarios/NAME.py --duration 1 --summary FILE``, two processes at a time
+    """Every script run as ``python scenarios/NAME.py --duration 1 --summary FILE`` (or just past its faults' onsets:
+    :data:`DURATION`), two processes at a time
     where there are two cores (each is a fresh interpreter; most of its time is start-up): {script: (return
     code, stdout, stderr, summary file)}."""
     import os
@@ -28,7 +31,7 @@ def script_runs(tmp_path_factory):
 
     def one(script):
         out = d / f"{script.stem}.json"
-        r = run(sys.executable, str(script), "--duration", "1", "--summary", str(out))
+        r = run(sys.executable, str(script), "--duration", DURATION.get(script.stem, "1"), "--summary", str(out))
         return script, (r.returncode, r.stdout, r.stderr, out)
 
     workers = max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1))

@@ -16,6 +16,20 @@ import sys
 import numpy as np
 
 
+def shortened(sc, duration: float):
+    """``sc`` flown for at most ``duration`` s, without the faults and the gust whose onset that leaves after the end
+    (a setting that cannot act is refused: they never acted in the short run, so its series are those they had)."""
+    d = min(duration, sc.duration)
+    faults = {k: v for k, v in sc.faults.items()
+              if not (isinstance(v, dict) and k != "battery" and float(v.get("time_s", 0.0)) >= d)}
+    if set(faults) <= {"threshold_m"}:
+        faults = {}
+    wind = dict(sc.wind)
+    if wind.get("gust.amplitude") and sc.aero_settings().gust_onset >= d:
+        wind = {k: v for k, v in wind.items() if not k.startswith("gust.")}
+    return dataclasses.replace(sc, duration=d, faults=faults, wind=wind)
+
+
 def configurations(duration: float = 4.0) -> list:
     from qsim.runner import list_scenarios, load_scenario
 
@@ -23,7 +37,7 @@ def configurations(duration: float = 4.0) -> list:
     for name in sorted(list_scenarios()):
         sc = load_scenario(name)
         for label, v in sc.runs():
-            out.append((f"{name}[{label}]", dataclasses.replace(v, duration=min(duration, v.duration))))
+            out.append((f"{name}[{label}]", shortened(v, duration)))
     base = load_scenario("path")
     short = dataclasses.replace(base, duration=min(duration, base.duration))
     out += [

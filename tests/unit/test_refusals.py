@@ -204,6 +204,10 @@ def test_a_bad_margins_spec_fails_before_any_run_is_flown(tmp_path, monkeypatch,
     (["run", "path", "--set", "sensors.imu.enabled=false", "--set", "sensors.vision.enabled=false",
       "--set", "sensors.tachometer.enabled=false"], "qsim: error: sensors: the estimator flies on no sensor"),
     (["run", "point", "--set", 'summary_metrics=["positon_rms_m"]'], "qsim: error: summary_metrics: expected a metric"),
+    (["run", "motor_fault", "--duration", "1"], "qsim: error: faults.motor.time_s: expected an onset before the end "
+                                                 "of the run (duration = 1 s"),
+    (["run", "wind", "--duration", "1"], "qsim: error: wind.gust.onset: expected an onset before the end of the run "
+                                         "(duration = 1 s), got 15"),
 ])
 def test_cli_refuses_with_exit_2_and_one_line(args, start):
     p = subprocess.run([sys.executable, "-m", "qsim.cli", *args], capture_output=True, text=True, cwd=ROOT,
