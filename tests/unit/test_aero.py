@@ -45,9 +45,9 @@ def test_analytic_plant_refuses_the_options():
 
 
 def test_nested_and_dotted_keys_agree():
-    a = BASE.with_overrides({"wind.gust.amplitude": 1.5, "wind.gust.length": 3.0}).aero_settings()
+    a = BASE.with_overrides({"wind.gust.amplitude": 1.5, "wind.gust.length": 3.0, "wind.gust.onset": 0.5}).aero_settings()
     b = Scenario(name="t", waypoints=((0, 0, 0, 0),), duration=1.0,
-                 wind={"gust": {"amplitude": 1.5, "length": 3.0}}).aero_settings()
+                 wind={"gust": {"amplitude": 1.5, "length": 3.0, "onset": 0.5}}).aero_settings()
     assert a == b, f"{a} != {b}"
 
 
@@ -94,7 +94,7 @@ def test_gust_in_the_wind_field():
 
 
 def test_same_seed_same_wind_any_split():
-    s = BASE.with_overrides({"turbulence.intensity": 0.5, "wind.gust.amplitude": 1.0}).aero_settings()
+    s = BASE.with_overrides({"turbulence.intensity": 0.5, "wind.gust.amplitude": 1.0, "wind.gust.onset": 0.5}).aero_settings()
     a = WindField(s, 1e-3, seed=3).block(3000)
     wf = WindField(s, 1e-3, seed=3)
     b = np.concatenate([wf.block(1), wf.block(999), wf.block(2000)])
