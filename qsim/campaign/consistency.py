@@ -53,6 +53,9 @@ __all__ = ["ConsistencyConfig", "parse_consistency", "run_series", "save_series"
            "write_consistency_figures", "FILTERS"]
 
 FILTERS = (("ekf1", 6), ("ekf2", 9))  # (name, state dimension n)
+# the blocks of the filters' states, each with its own NEES series (3 dof): (name, filter, dimension)
+BLOCKS = (("attitude", "ekf1", 3), ("gyro_bias", "ekf1", 3), ("velocity", "ekf2", 3), ("accel_bias", "ekf2", 3),
+          ("position", "ekf2", 3))
 NZ = 3  # vision measurement dimension of each filter (attitude / position)
 
 
@@ -112,6 +115,9 @@ def run_series(series: Mapping[str, np.ndarray], lags: int, control_dt: float) -
     fused = np.asarray(series["vision_fused"]) == 1.0
     rows = np.nonzero(fused)[0]
     out: dict[str, np.ndarray] = {"control_dt": np.float64(control_dt), "vision_rows": rows.astype(np.int32)}
+    for name, _, _ in BLOCKS:
+        if f"nees_{name}" in series:
+            out[f"nees_{name}"] = np.asarray(series[f"nees_{name}"], dtype=np.float32)
     for name, _ in FILTERS:
         out[f"nees_{name}"] = np.asarray(series[f"nees_{name}"], dtype=np.float32)
         out[f"nis_{name}"] = np.asarray(series[f"{name}_nis"][rows], dtype=np.float32)
@@ -330,9 +336,41 @@ def analyze_point(runs: Sequence[Mapping[str, np.ndarray]], cfg: ConsistencyConf
         out["tests"][name] = {"anees": t_anees, "anis": t_anis, "whiteness": t_white}
         out["curves"][name] = curves
     out["consistent"] = all(t["passed"] for f in out["tests"].values() for t in f.values())
+    # per block (truth-based): the time-wise ANEES of each 3-state block against χ²(3N)/N, its own family
+    # (Bonferroni over the blocks); reported beside the six-test verdict, which they do not change
+    out["blocks"] = {}
+    for name, filt, n in BLOCKS:
+        if not all(f"nees_{name}" in r for r in runs):
+            continue
+        t_block, curve = _anees_test([r[f"nees_{name}"].astype(float) for r in runs], n, p,
+                                     cfg.alpha / len(BLOCKS), dt)
+        t_block["filter"] = filt
+        out["blocks"][name] = t_block
+        out["curves"][f"block_{name}"] = curve
+    out["blocks_consistent"] = bool(out["blocks"]) and all(t["passed"] for t in out["blocks"].values())
     if not keep_curves:
         out.pop("curves")
     return out
+
+
+def _anees_test(nees: Sequence[np.ndarray], n: int, p: float, alpha_each: float, dt: float):
+    """The time-wise ANEES test of an n-state (block) NEES over the runs: (test, curve (t, ANEES, lo, hi))."""
+    from scipy.stats import chi2
+
+    qlo, qhi = (1 - p) / 2, (1 + p) / 2
+    E = _stack(list(nees))
+    Nk = np.sum(np.isfinite(E), axis=0)
+    ok = Nk > 0
+    anees = np.full(E.shape[1], np.nan)
+    anees[ok] = np.nansum(E[:, ok], axis=0) / Nk[ok]
+    lo, hi = np.full(E.shape[1], np.nan), np.full(E.shape[1], np.nan)
+    lo[ok] = chi2.ppf(qlo, n * Nk[ok]) / Nk[ok]
+    hi[ok] = chi2.ppf(qhi, n * Nk[ok]) / Nk[ok]
+    inside = (anees[ok] >= lo[ok]) & (anees[ok] <= hi[ok])
+    t = _fraction_test(inside, p, alpha_each, E[:, ok] - anees[ok])
+    t.update(mean=float(np.mean(anees[ok])), expected=float(n),
+             below=float(np.mean(anees[ok] < lo[ok])), above=float(np.mean(anees[ok] > hi[ok])))
+    return t, (np.nonzero(ok)[0] * dt, anees[ok], lo[ok], hi[ok])
 
 
 def analyze(spec, rows: Sequence[dict], out_dir: str | Path) -> list[dict[str, Any]]:
@@ -377,6 +415,17 @@ def format_verdict(results: Sequence[dict]) -> str:
                 lines.append(f"    {name} {label:<22} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, "
                              f"K = {t['samples']}, K_eff = {t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}"
                              f"  [{info}]")
+        blocks = res.get("blocks") or {}
+        if blocks:
+            lines.append(f"    per block (truth-based, ANEES(k) in χ²(3N)/N, family-wise α = {res['alpha']:g}): "
+                         f"{'all pass' if res.get('blocks_consistent') else 'FAIL'}")
+            for name, t in blocks.items():
+                if t["fraction"] is None:
+                    lines.append(f"      {name:<11} no samples  FAIL")
+                    continue
+                lines.append(f"      {name:<11} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, K_eff = "
+                             f"{t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}  [mean {t['mean']:.3g} "
+                             f"(expect 3), ratio {t['mean'] / 3:.2f}, below/above {t['below']:.0%}/{t['above']:.0%}]")
     return "\n".join(lines)
 
 

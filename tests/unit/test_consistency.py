@@ -273,3 +273,32 @@ def test_a_spec_with_a_bad_consistency_table_fails_before_anything_runs():
     spec = parse_spec({"scenario": "point", "consistency": {"lags": 7}})
     assert spec.consistency == ConsistencyConfig(lags=7) and spec.describe()["consistency"]["lags"] == 7
     assert parse_spec({"scenario": "point"}).consistency is None
+
+
+def test_block_anees_sees_two_blocks_off_in_opposite_directions_that_cancel_in_the_full_nees():
+    """The issue's case: EKF2's velocity block over-covered (NEES ×0.72) and its accelerometer-bias block
+    under-covered (×1.28). Built from χ²(3) block samples (independent blocks, so the 9-state NEES is their sum):
+    the 9-state ANEES passes (its mean is 3(0.72 + 1.28 + 1) = 9), the two blocks fail, the position block passes;
+    with every block consistent all five pass (false alarm ≤ 1 % over seeds, this seed fixed)."""
+    from qsim.campaign.consistency import BLOCKS
+
+    def runs(scale):
+        rng = np.random.default_rng(7)
+        out = _synthetic_runs(rng, N=50, K=1200)
+        for r in out:
+            blocks = {name: rng.chisquare(3, 1200) * scale.get(name, 1.0) for name, _, _ in BLOCKS}
+            for name in blocks:
+                r[f"nees_{name}"] = blocks[name].astype(np.float32)
+            r["nees_ekf2"] = (blocks["velocity"] + blocks["accel_bias"] + blocks["position"]).astype(np.float32)
+        return out
+
+    cfg = ConsistencyConfig()
+    good = analyze_point(runs({}), cfg, keep_curves=False)
+    assert good["blocks_consistent"] and set(good["blocks"]) == {b for b, _, _ in BLOCKS}, good["blocks"]
+    bad = analyze_point(runs({"velocity": 0.72, "accel_bias": 1.28}), cfg, keep_curves=False)
+    b = bad["blocks"]
+    assert not b["velocity"]["passed"] and b["velocity"]["below"] > 0.5, b["velocity"]
+    assert not b["accel_bias"]["passed"] and b["accel_bias"]["above"] > 0.5, b["accel_bias"]
+    assert b["position"]["passed"] and b["attitude"]["passed"]
+    assert bad["tests"]["ekf2"]["anees"]["passed"], "the 9-state ANEES is blind to the cancelling blocks"
+    assert not bad["blocks_consistent"]
