@@ -104,6 +104,7 @@ METRIC_KEYS = (
     "est_position_rms_m", "est_velocity_rms_mps", "est_attitude_rms_rad", "gyro_bias_error_radps",
     "accel_bias_error_mps2", "nees_mean_ekf1", "nees_mean_ekf2", "nis_mean_ekf1", "nis_mean_ekf2", "vision_dropout_s",
     "dropout_recovery_s", "rejected_measurements", "late_vision_replayed_steps", "imu_samples_used",
+    "nees_mean_attitude", "nees_mean_gyro_bias", "nees_mean_velocity", "nees_mean_accel_bias", "nees_mean_position",
     "max_wind_speed_mps", "max_airspeed_mps", "max_drag_force_N", "max_thrust_change_N", "links", "link_frames_lost",
     "link_overflow", "link_stale_sets", "link_mixed_sets", "imu_held_steps", "fault_onset_s", "fault_exceeded_after_s",
     "fault_outcome", "fault_max_error_after_m", "fault_recovered_after_s", "battery_hover_lost_s",

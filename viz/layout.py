@@ -192,6 +192,13 @@ def _scalars() -> tuple[Scalar, ...]:
         scalar("timeseries/estimator/nees/ekf1", "nees_ekf1", (0,), ("NEES EKF1",), (COLORS["x"],), ""),
         scalar("timeseries/estimator/nees/ekf2", "nees_ekf2", (0,), ("NEES EKF2",), (COLORS["z"],), ""),
     ]
+    # each 3-state block: its NEES (3 when consistent) and the diagonal of its covariance block (variances)
+    for block, unit, color in (("attitude", "rad²", "x"), ("gyro_bias", "rad²/s²", "y"), ("velocity", "m²/s²", "z"),
+                               ("accel_bias", "m²/s⁴", "x"), ("position", "m²", "y")):
+        s += [scalar(f"timeseries/estimator/nees_block/{block}", f"nees_{block}", (0,), (f"NEES {block}",),
+                     (COLORS[color],), ""),
+              scalar(f"timeseries/estimator/variance/{block}", f"cov_{block}", (0, 4, 8), ("σ²₁", "σ²₂", "σ²₃"), _AX,
+                     unit)]
     # biases: true (from the IMU model) vs estimated ± 3σ (EKF1 gyro bias std ekf1_std[3:6], EKF2 accel bias ekf2_std[3:6])
     s += _triplet("biases/gyro", XYZ, "rad/s", "gyro_bias", None, "est_gyro_bias", ("ekf1_std", 3))
     s += _triplet("biases/accel", XYZ, "m/s²", "accel_bias", None, "est_accel_bias", ("ekf2_std", 3))
