@@ -309,6 +309,7 @@ def analyze_point(runs: Sequence[Mapping[str, np.ndarray]], cfg: ConsistencyConf
         hi[ok] = chi2.ppf(qhi, n * Nk[ok]) / Nk[ok]
         inside = (anees[ok] >= lo[ok]) & (anees[ok] <= hi[ok])
         t_anees = _fraction_test(inside, p, alpha_each, E[:, ok] - anees[ok])
+        t_anees.update(_run_level(E, n))
         t_anees.update(mean=float(np.mean(anees[ok])), expected=float(n),
                        band_full=[float(chi2.ppf(qlo, n * len(runs)) / len(runs)),
                                   float(chi2.ppf(qhi, n * len(runs)) / len(runs))],
@@ -353,6 +354,19 @@ def analyze_point(runs: Sequence[Mapping[str, np.ndarray]], cfg: ConsistencyConf
     return out
 
 
+def _run_level(E: np.ndarray, n: int, level: float = 0.95) -> dict:
+    """The run-level mean NEES: each run's time mean (runs are independent), their mean and its two-sided
+    ``level`` confidence interval (Student t over the N runs), and whether it covers the expected n."""
+    from scipy.stats import t as student
+
+    means = np.array([np.nanmean(row) for row in E if np.isfinite(row).any()])
+    if len(means) < 2:
+        return {"run_mean": float(means[0]) if len(means) else None, "run_mean_ci": None, "ci_covers": None}
+    m, s = float(np.mean(means)), float(np.std(means, ddof=1))
+    h = float(student.ppf((1 + level) / 2, len(means) - 1)) * s / math.sqrt(len(means))
+    return {"run_mean": m, "run_mean_ci": [m - h, m + h], "ci_covers": bool(m - h <= n <= m + h)}
+
+
 def _anees_test(nees: Sequence[np.ndarray], n: int, p: float, alpha_each: float, dt: float):
     """The time-wise ANEES test of an n-state (block) NEES over the runs: (test, curve (t, ANEES, lo, hi))."""
     from scipy.stats import chi2
@@ -368,6 +382,7 @@ def _anees_test(nees: Sequence[np.ndarray], n: int, p: float, alpha_each: float,
     hi[ok] = chi2.ppf(qhi, n * Nk[ok]) / Nk[ok]
     inside = (anees[ok] >= lo[ok]) & (anees[ok] <= hi[ok])
     t = _fraction_test(inside, p, alpha_each, E[:, ok] - anees[ok])
+    t.update(_run_level(E, n))
     t.update(mean=float(np.mean(anees[ok])), expected=float(n),
              below=float(np.mean(anees[ok] < lo[ok])), above=float(np.mean(anees[ok] > hi[ok])))
     return t, (np.nonzero(ok)[0] * dt, anees[ok], lo[ok], hi[ok])
@@ -390,42 +405,55 @@ def analyze(spec, rows: Sequence[dict], out_dir: str | Path) -> list[dict[str, A
 _TEST_LABEL = {"anees": "ANEES(k) in χ²({n}N)/N", "anis": "ANIS(k) in χ²(3N)/N", "whiteness": "ρ̄(1…{L}) white"}
 
 
+# what each part of the verdict can and cannot see, printed beside it
+TRUTH_BASED = ("truth-based (the error against the true state: only a simulation has it): sees an over- or "
+               "under-confident covariance of every state and every block; not whether the innovations are white")
+TRUTH_FREE = ("truth-free (the innovations only: what a real flight can run): sees the innovation covariance and its "
+              "colour; blind to errors the measurements do not show (a mis-tuned process noise, for one)")
+
+
+def _line(name: str, label: str, t: dict, key: str) -> str:
+    if t["fraction"] is None:
+        return f"      {name} {label:<22} no samples  FAIL"
+    if key == "whiteness":
+        info = (f"band ±{t['band']:.3g}, ρ̄(1) = {', '.join(f'{v:+.3f}' for v in t['rho_lag1'])}; "
+                f"single runs {t['single_run_fraction']:.0%} inside ±{t['single_run_band']:.3f}")
+    else:
+        info = f"mean {t['mean']:.3g} (expect {t['expected']:g}), below/above {t['below']:.0%}/{t['above']:.0%}"
+        ci = t.get("run_mean_ci")
+        if ci is not None:
+            info += (f"; run-level mean {t['run_mean']:.3g}, 95 % CI [{ci[0]:.3g}, {ci[1]:.3g}]"
+                     f"{'' if t['ci_covers'] else ' (misses ' + format(t['expected'], 'g') + ')'}")
+    return (f"      {name} {label:<22} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, K = {t['samples']}, "
+            f"K_eff = {t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}  [{info}]")
+
+
 def format_verdict(results: Sequence[dict]) -> str:
+    """The verdict per point, in two labelled parts (truth-based, truth-free), each with what it can and cannot
+    see; then the ANEES of each block (truth-based, a family of its own)."""
     if not results:
         return ""
     r0 = results[0]
     lines = [f"consistency (Bar-Shalom §5.4): {r0['confidence']:.0%} two-sided bands; a test passes when its "
              f"fraction inside ≥ the {r0['alpha'] / 6:.2g} quantile of Binomial(K_eff, {r0['confidence']:g})/K_eff "
-             f"(family-wise false alarm ≤ {r0['alpha']:g})"]
+             f"(family-wise false alarm ≤ {r0['alpha']:g} over the six tests)"]
     for res in results:
         verdict = "CONSISTENT" if res.get("consistent") else "INCONSISTENT"
         extra = f", {res['missing_series']} run(s) without series" if res.get("missing_series") else ""
         lines.append(f"  {res['label']}: {res['runs']} runs{extra} → {verdict}")
-        for name, n in FILTERS:
-            tests = res["tests"].get(name, {})
-            for key, t in tests.items():
-                label = _TEST_LABEL[key].format(n=n, L=res["lags"])
-                if t["fraction"] is None:
-                    lines.append(f"    {name} {label:<22} no samples  FAIL")
-                    continue
-                info = (f"mean {t['mean']:.3g} (expect {t['expected']:g}), below/above {t['below']:.0%}/{t['above']:.0%}"
-                        if key != "whiteness" else
-                        f"band ±{t['band']:.3g}, ρ̄(1) = {', '.join(f'{v:+.3f}' for v in t['rho_lag1'])}; "
-                        f"single runs {t['single_run_fraction']:.0%} inside ±{t['single_run_band']:.3f}")
-                lines.append(f"    {name} {label:<22} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, "
-                             f"K = {t['samples']}, K_eff = {t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}"
-                             f"  [{info}]")
+        for part, keys in ((TRUTH_BASED, ("anees",)), (TRUTH_FREE, ("anis", "whiteness"))):
+            lines.append(f"    {part}")
+            for name, n in FILTERS:
+                tests = res["tests"].get(name, {})
+                for key in keys:
+                    if key in tests:
+                        lines.append(_line(name, _TEST_LABEL[key].format(n=n, L=res["lags"]), tests[key], key))
         blocks = res.get("blocks") or {}
         if blocks:
             lines.append(f"    per block (truth-based, ANEES(k) in χ²(3N)/N, family-wise α = {res['alpha']:g}): "
                          f"{'all pass' if res.get('blocks_consistent') else 'FAIL'}")
             for name, t in blocks.items():
-                if t["fraction"] is None:
-                    lines.append(f"      {name:<11} no samples  FAIL")
-                    continue
-                lines.append(f"      {name:<11} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, K_eff = "
-                             f"{t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}  [mean {t['mean']:.3g} "
-                             f"(expect 3), ratio {t['mean'] / 3:.2f}, below/above {t['below']:.0%}/{t['above']:.0%}]")
+                lines.append(_line(f"{name:<11}", "", t, "anees").replace("      ", "      ", 1))
     return "\n".join(lines)
 
 
