@@ -108,8 +108,8 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
         fig = out.get("figures")
         if fig:
             print(f"figures written to {fig['dir']}: {', '.join(Path(f).name for f in fig['files'])}")
-            for name, why in fig["skipped"].items():
-                print(f"  skipped {name}: {why}")
+            if fig.get("skipped_line"):  # one line, whatever the number of variants
+                print(f"  {fig['skipped_line']}")
         if summary:
             print(f"summary written to {summary}")
         for label, m in verdicts:

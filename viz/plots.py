@@ -29,8 +29,9 @@ import numpy as np
 
 from qsim.schema import label as _label
 from viz.estimates import estimator_view
+from viz.marks import flyaways, mark_events, merge_events, run_events, safe_name, unique_names, variant_style
 
-__all__ = ["write_figures", "fig_estimate", "fig_consistency", "fig_diagnostics", "diagnostic_panels",
+__all__ = ["write_figures", "fig_tracking_errors", "tracking_error", "skipped_line", "fig_estimate", "fig_consistency", "fig_diagnostics", "diagnostic_panels",
            "declared_series", "estimator_view", "moving_mean", "FIG_SIZE_PX", "DPI", "DIAGNOSTICS_PER_PAGE"]
 
 DIAGNOSTICS_PER_PAGE = 6  # panels of the diagnostics figure; more declared series go on further pages
@@ -63,7 +64,11 @@ def _save(fig, path: Path, files: list[str]) -> None:
     files.append(str(path))
 
 
-def fig_position_attitude(res, title: str):
+def _events(res, events):
+    return run_events(res) if events is None else events
+
+
+def fig_position_attitude(res, title: str, events=None):
     plt = _plt()
     S = res.series
     t = S["t"]
@@ -81,6 +86,7 @@ def fig_position_attitude(res, title: str):
     for a in ax.flat:
         a.grid(alpha=0.3)
         a.legend(loc="best", fontsize=8)
+    mark_events(ax.flat, _events(res, events), label_axes=ax[0])
     ax[2, 0].set_xlabel("t [s]")
     ax[2, 1].set_xlabel("t [s]")
     fig.suptitle(f"Position and attitude vs reference (cf. paper Fig. 3) — {title}")
@@ -105,7 +111,7 @@ def moving_mean(x: np.ndarray, n: int) -> np.ndarray:
 MEAN_WINDOW_S = 0.5  # moving mean of the noisy motor traces
 
 
-def fig_motors(res, title: str):
+def fig_motors(res, title: str, events=None):
     """One row per motor: u_i (left) and Ω_i with Ω_i,d (right), each as a light raw trace under its
     0.5 s moving mean, so four noisy traces do not paint one block of colour. Rows share their y-axes."""
     plt = _plt()
@@ -128,6 +134,7 @@ def fig_motors(res, title: str):
         ax[i, 1].set_ylabel(_label(_schema(res), "rotor_speeds", i, f"Ω{i + 1}"))
     for a in ax.flat:
         a.grid(alpha=0.3)
+    mark_events(ax.flat, _events(res, events), label_axes=ax[0])
     ax[3, 0].set_xlabel("t [s]")
     ax[3, 1].set_xlabel("t [s]")
     from matplotlib.lines import Line2D
@@ -195,7 +202,7 @@ def _chi2_panel(a, trace, t, dt: float, p: float = 0.95) -> None:
         a.set_yscale("log")
 
 
-def fig_consistency(res, title: str, view=None):
+def fig_consistency(res, title: str, view=None, events=None):
     """What an estimation engineer looks at first: the estimate error of each axis against its ±3σ band, and
     each NEES and NIS against its χ² 95 % band — for any estimator, from :func:`viz.estimates.estimator_view`
     (the cascade: EKF2 position, EKF1 attitude, NEES and NIS of each EKF; a protocol estimator with a
@@ -227,11 +234,15 @@ def fig_consistency(res, title: str, view=None):
         top = fig.add_gridspec(rows, len(qs)) if qs else None
         bottom = None if qs else fig.add_gridspec(1, len(traces))
     first = None
+    drawn, tops = [], []
     for j, q in enumerate(qs):
         e = q.error
         for i, comp in enumerate(q.components):
             a = fig.add_subplot(top[i, j], sharex=first)
             first = first or a
+            drawn.append(a)
+            if i == 0:
+                tops.append(a)
             scale, unit = _milli(schema, q.series, i)
             ei = e[:, i] * scale
             s3 = 3 * q.std[:, i] * scale
@@ -255,9 +266,13 @@ def fig_consistency(res, title: str, view=None):
     for j, tr in enumerate(traces):
         a = fig.add_subplot(bottom[0, j], sharex=first)
         first = first or a
+        drawn.append(a)
+        if not qs:
+            tops.append(a)
         _chi2_panel(a, tr, t, dt)
         a.grid(alpha=0.3)
         a.set_xlabel("t [s]")
+    mark_events(drawn, _events(res, events), label_axes=tops)
     handles = []
     if qs:
         handles += [Line2D([], [], color=_C["estimate"], lw=1.0, label="estimate − truth"),
@@ -277,25 +292,116 @@ def fig_consistency(res, title: str, view=None):
     return fig
 
 
-def fig_tracking_errors(runs: dict, title: str):
+def tracking_error(res) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, ζ − ζ_d [m] per axis, Ψ − Ψ_d [rad]) of one run, NaN where the reference is not yet defined (the
+    rows the summary's tracking metrics leave out, qsim.series)."""
+    S = res.series
+    t = np.asarray(S["t"], dtype=float)
+    valid = ~np.isnan(np.asarray(S["ref_yaw"], dtype=float))
+    e = np.where(valid[:, None], S["position"] - S["ref_position"], np.nan)
+    ey = np.where(valid, S["rpy"][:, 2] - S["ref_yaw"], np.nan)
+    return t, e, ey
+
+
+def _max(x) -> float | None:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if x.size else None
+
+
+def _first_beyond(t, y, lim):
+    """Time and sign of the first sample of ``y`` beyond ±lim (None when it stays inside)."""
+    out = np.nonzero(np.isfinite(y) & (np.abs(y) > lim))[0]
+    return (float(t[out[0]]), float(np.sign(y[out[0]]))) if len(out) else None
+
+
+def fig_tracking_errors(runs: dict, title: str, events: dict | None = None):
+    """ζ − ζ_d per axis and ‖ζ − ζ_d‖ in mm (with the scenario's ``tracking_fail_m``), and Ψ − Ψ_d, of every
+    run overlaid (one run: that run alone), each variant its own (colour, line style), the events marked.
+
+    ‖ζ − ζ_d‖ is on a log axis, so a few millimetres and the fail line (0.5 m) read on one panel. A variant
+    that flies away (:func:`viz.marks.flyaways`: its largest error > 10 × the median of the others') does not
+    set the linear axes: they are clipped to the other variants' range, the variant is marked "clipped" in the
+    legend, with a triangle where it leaves the axes; the log panel shows it whole."""
     plt = _plt()
-    fig, ax = plt.subplots(4, 1, figsize=_FIGSIZE, sharex=True, layout="constrained")
-    for j, (label, res) in enumerate(runs.items()):
-        S = res.series
-        t = S["t"]
-        e = S["position"] - S["ref_position"]
-        for i, a in enumerate("xyz"):
-            ax[i].plot(t, e[:, i], color=_ROT[j % 4], lw=1.3, label=label)
-        ax[3].plot(t, S["rpy"][:, 2] - S["ref_yaw"], color=_ROT[j % 4], lw=1.3, label=label)
-    schema = _schema(next(iter(runs.values())))
+    fig, ax = plt.subplots(5, 1, figsize=_FIGSIZE, sharex=True, layout="constrained",
+                           gridspec_kw={"height_ratios": (1, 1, 1, 1.3, 1)})
+    first = next(iter(runs.values()))
+    schema = _schema(first)
+    data = {label: tracking_error(res) for label, res in runs.items()}
+    norms = {label: np.linalg.norm(e, axis=1) for label, (t, e, ey) in data.items()}
+    away = flyaways({label: _max(n) for label, n in norms.items()})
+    keep = [label for label in runs if label not in away]
+    styles = {label: variant_style(j) for j, label in enumerate(runs)}
+    scale = 1e3
+    # the linear axes' limits: every run's (or, with a fly-away, the others') largest error per axis
+    lims = []
+    for i in range(3):
+        m = [_max(np.abs(data[label][1][:, i])) for label in keep]
+        m = [v for v in m if v is not None]
+        lims.append(1.15 * max(m) * scale if m and max(m) > 0 else None)
+    ylims = [_max(np.abs(data[label][2])) for label in keep]
+    ylims = [v for v in ylims if v is not None]
+    ylim = 1.15 * max(ylims) * 1e3 if ylims and max(ylims) > 0 else None
+    many = len(runs) > 1
+    for label, (t, e, ey) in data.items():
+        st = styles[label]
+        lw = 1.2 if many else 1.0
+        name = label
+        if label in away:
+            name = f"{label} (clipped: max ‖e‖ {_max(norms[label]):.3g} m)"
+        for i in range(3):
+            ax[i].plot(t, e[:, i] * scale, lw=lw, label=name, **st)
+            if label in away and lims[i] is not None:
+                hit = _first_beyond(t, e[:, i] * scale, lims[i])
+                if hit is not None:
+                    ax[i].plot([hit[0]], [0.97 * hit[1] * lims[i]], marker="^" if hit[1] > 0 else "v", ms=7,
+                               color=st["color"], ls="none", label="_clipped")
+        n = norms[label] * scale
+        ok = np.isfinite(n) & (n > 0)
+        ax[3].plot(t[ok], n[ok], lw=lw, label=name, **st)
+        ax[4].plot(t, ey * 1e3, lw=lw, label=name, **st)
+        if label in away and ylim is not None:
+            hit = _first_beyond(t, ey * 1e3, ylim)
+            if hit is not None:
+                ax[4].plot([hit[0]], [0.97 * hit[1] * ylim], marker="^" if hit[1] > 0 else "v", ms=7,
+                           color=st["color"], ls="none", label="_clipped")
+    for i, lim in enumerate(lims):
+        if lim is not None:
+            ax[i].set_ylim(-lim, lim)
+    if ylim is not None:
+        ax[4].set_ylim(-ylim, ylim)
+    fail = getattr(first.scenario, "tracking_fail_m", None) if getattr(first, "scenario", None) else None
+    if fail:
+        ax[3].axhline(fail * scale, color="#d62728", ls="-.", lw=1.3,
+                      label=f"tracking_fail_m = {fail * scale:g} mm (tracking failed above)")
+    allmax = max([v for v in (_max(n) for n in norms.values()) if v is not None] + [fail or 0.0], default=0.0)
+    pos = np.concatenate([n[np.isfinite(n) & (n > 0)] for n in norms.values()]) if norms else np.array([])
+    if pos.size and allmax > 0:
+        ax[3].set_yscale("log")
+        lo = max(float(np.percentile(pos, 5)), allmax * scale * 1e-4)
+        ax[3].set_ylim(lo * 0.7, allmax * scale * 2.0)
     for i, a in enumerate("xyz"):
-        ax[i].set_ylabel(_label(schema, "position", i, f"{a} − {a}_d"))
-    ax[3].set_ylabel(_label(schema, "rpy", 2, "Ψ − Ψ_d"))
-    ax[3].set_xlabel("t [s]")
+        ax[i].set_ylabel(f"{a} − {a}_d [mm]")
+    ax[3].set_ylabel("‖ζ − ζ_d‖ [mm]\n(log)")
+    ax[4].set_ylabel("Ψ − Ψ_d [mrad]")
+    ax[4].set_xlabel("t [s]")
     for a in ax:
         a.grid(alpha=0.3)
-        a.legend(loc="best", fontsize=8)
-    fig.suptitle(f"Tracking errors against the filtered reference (cf. paper Fig. 5) — {title}")
+        a.axhline(0.0, color="k", lw=0.5) if a is not ax[3] else None
+    per_run = {label: (run_events(res) if events is None else events.get(label, [])) for label, res in runs.items()}
+    mark_events(ax, merge_events(per_run), label_axes=ax[:1],
+                colors={label: st["color"] for label, st in styles.items()})
+    if many:  # the variants under the figure, the fail line on its panel
+        fail_h = [h for h, lab in zip(*ax[3].get_legend_handles_labels()) if lab.startswith("tracking_fail_m")]
+        if fail_h:
+            ax[3].legend(handles=fail_h, loc="lower right", fontsize=8)
+        fig.legend(handles=ax[0].get_legend_handles_labels()[0], loc="outside lower center",
+                   ncol=min(len(runs), 3), fontsize=8, frameon=False)
+    else:
+        ax[3].legend(loc="lower right", fontsize=8)
+    extra = f"; {len(away)} variant(s) flying away clipped on the linear axes" if away else ""
+    fig.suptitle(f"Tracking errors against the filtered reference (cf. paper Fig. 5) — {title}{extra}")
     return fig
 
 
@@ -306,12 +412,31 @@ def fig_path3d(runs: dict, title: str):
     first = next(iter(runs.values()))
     sc = first.scenario
     S0 = first.series
+    away = flyaways({label: _max(np.linalg.norm(tracking_error(res)[1], axis=1)) for label, res in runs.items()})
     for j, (label, res) in enumerate(runs.items()):
-        ax.plot(*res.series["position"].T, color=_ROT[j % 4], lw=1.8, label=f"path ζ ({label})")
+        st = variant_style(j)
+        name = f"path ζ ({label})" + (" — clipped, flies away" if label in away else "")
+        ax.plot(*res.series["position"].T, color=st["color"], ls=st["ls"], lw=1.8, label=name,
+                **({"axlim_clip": True} if away else {}))
+        crash = [ev for ev in run_events(res) if ev.kind == "crash"]
+        if crash:
+            P = res.series["position"]
+            k = int(np.clip(np.searchsorted(res.series["t"], crash[0].t), 0, len(P) - 1))
+            ok = np.nonzero(np.isfinite(P[: k + 1]).all(axis=1))[0]
+            if len(ok):
+                ax.scatter(*P[ok[-1]], color=st["color"], marker="X", s=60, depthshade=False,
+                           label=f"crash ({label})")
     ax.plot(*S0["ref_position"].T, color=_C["reference"], ls="--", lw=1.0, label="reference ζ_d")
     wps = np.array([w[:3] for w in sc.waypoints])
-    pts = np.vstack([wps, np.asarray(sc.initial_position)[None, :]] + [r.series["position"] for r in runs.values()])
+    pts = np.vstack([wps, np.asarray(sc.initial_position)[None, :]]
+                    + [r.series["position"] for label, r in runs.items() if label not in away])
     pts = pts[np.isfinite(pts).all(axis=1)]
+    if away:  # the others' box: the fly-away leaves it
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        mid, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 * 1.1, 0.1)
+        ax.set_xlim(mid[0] - half[0], mid[0] + half[0])
+        ax.set_ylim(mid[1] - half[1], mid[1] + half[1])
+        ax.set_zlim(mid[2] - half[2], mid[2] + half[2])
     ax.set_box_aspect(tuple(np.maximum(np.ptp(pts, axis=0), 0.2)))  # metres the same length on every axis
     ax.scatter(*wps.T, color=_C["target"], s=25, label="waypoints", depthshade=False)
     ax.scatter(*np.asarray(sc.initial_position), color="k", s=30, marker="s", label="start", depthshade=False)
@@ -323,7 +448,7 @@ def fig_path3d(runs: dict, title: str):
     return fig
 
 
-def fig_estimate(res, title: str, view=None):
+def fig_estimate(res, title: str, view=None, events=None):
     """ζ̂, ζ̇̂, η̂ (those the estimator gives) against the truth, one column each, with ± 3σ when it gives a
     covariance; the columns and legends come from :func:`viz.estimates.estimator_view` and the schema."""
     plt = _plt()
@@ -352,6 +477,7 @@ def fig_estimate(res, title: str, view=None):
         for i in range(q.estimate.shape[1], rows):
             ax[i, j].set_visible(False)
         ax[q.estimate.shape[1] - 1, j].set_xlabel("t [s]")
+    mark_events([a for a in ax.flat if a.get_visible()], _events(res, events), label_axes=ax[0])
     band = " with 3σ bands" if any(q.std is not None for q in qs) else ", no covariance (no σ)"
     fig.suptitle(f"Estimate vs truth{_of(v)}{band} — {title}")
     return fig
@@ -419,7 +545,7 @@ def _panel_innovation(a, t, inn, schema) -> None:
     a.legend(loc="best", fontsize=7, ncol=len(inn.components))
 
 
-def fig_diagnostics(res, panels: list, title: str):
+def fig_diagnostics(res, panels: list, title: str, events=None):
     """One panel per item of ``panels`` (:func:`diagnostic_panels`: a bias estimate, an innovation, or a
     declared series, each column a line named from the schema), labelled with its name, unit and description."""
     from viz.estimates import Innovation, Quantity
@@ -439,14 +565,35 @@ def fig_diagnostics(res, panels: list, title: str):
         else:
             _panel_series(a, t, S, item, schema)
         a.grid(alpha=0.3)
+    mark_events(ax[:, 0], _events(res, events), label_axes=ax[:1, 0])
     ax[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"Diagnostics — {title}")
     return fig
 
 
+def skipped_line(entries: list[tuple[str, str | None, str]]) -> str | None:
+    """One line for every figure skipped: ``entries`` are (figure stem, variant label or None, reason);
+    figures skipped for the same reason are named once, with the number of variants they were skipped for."""
+    if not entries:
+        return None
+    groups: dict[str, dict[str, set]] = {}
+    for stem, label, why in entries:
+        groups.setdefault(why, {}).setdefault(stem, set()).add(label)
+    parts = []
+    for why, stems in groups.items():
+        names = []
+        for stem, labels in stems.items():
+            n = len(labels - {None})
+            names.append(f"{stem}.png" + (f" ({n} variant{'s' if n > 1 else ''})" if n else ""))
+        parts.append(f"{', '.join(names)}: {why}")
+    return "skipped " + "; ".join(parts)
+
+
 def write_figures(runs: dict, out_dir: str | Path, name: str | None = None) -> dict:
     """Write the figures of ``runs`` (label → :class:`qsim.sim.Result`, one entry for a plain run) into
-    ``out_dir`` (created if missing). Returns ``{"dir", "files", "skipped": {figure: reason}}``."""
+    ``out_dir`` (created if missing). File names are letters, digits, ``-`` and ``_`` (the variant's label
+    through :func:`viz.marks.safe_name`). Returns ``{"dir", "files", "skipped": {file name: reason},
+    "skipped_line": one line naming every skipped figure (None when none is)}``."""
     if not runs:
         raise ValueError("runs: expected at least one result, got none")
     out = Path(out_dir)
@@ -455,34 +602,37 @@ def write_figures(runs: dict, out_dir: str | Path, name: str | None = None) -> d
     out.mkdir(parents=True, exist_ok=True)
     many = len(runs) > 1
     title = name or next(iter(runs.values())).scenario.name
+    safe = unique_names(runs)
     files: list[str] = []
     skipped: dict[str, str] = {}
+    entries: list[tuple[str, str | None, str]] = []
+    events = {label: run_events(res) for label, res in runs.items()}
     for label, res in runs.items():
-        sfx = f"_{label}" if many else ""
+        sfx = f"_{safe[label]}" if many else ""
         sub = f"{title}, {label}" if many else title
-        _save(fig_position_attitude(res, sub), out / f"fig3_position_attitude{sfx}.png", files)
-        _save(fig_motors(res, sub), out / f"fig4_motors{sfx}.png", files)
+        ev = events[label]
+        _save(fig_position_attitude(res, sub, ev), out / f"fig3_position_attitude{sfx}.png", files)
+        _save(fig_motors(res, sub, ev), out / f"fig4_motors{sfx}.png", files)
         view = estimator_view(res)  # one view of whichever estimator flew: every estimation figure reads it
-        for fig_name, key, draw in ((f"estimate_vs_truth{sfx}.png", "estimate", fig_estimate),
-                                    (f"estimation_consistency{sfx}.png", "consistency", fig_consistency)):
+        for stem, key, draw in (("estimate_vs_truth", "estimate", fig_estimate),
+                                ("estimation_consistency", "consistency", fig_consistency)):
             why = view.missing(key)
             if why is None:
-                _save(draw(res, sub, view), out / fig_name, files)
+                _save(draw(res, sub, view, ev), out / f"{stem}{sfx}.png", files)
             else:
-                skipped[fig_name] = why
+                skipped[f"{stem}{sfx}.png"] = why
+                entries.append((stem, label if many else None, why))
         panels = diagnostic_panels(res, view)
         pages = [panels[i:i + DIAGNOSTICS_PER_PAGE] for i in range(0, len(panels), DIAGNOSTICS_PER_PAGE)]
         for p, page in enumerate(pages):
             psfx = f"_{p + 1}" if len(pages) > 1 else ""
-            _save(fig_diagnostics(res, page, sub), out / f"diagnostics{sfx}{psfx}.png", files)
+            _save(fig_diagnostics(res, page, sub, ev), out / f"diagnostics{sfx}{psfx}.png", files)
         if not pages:
             why = view.missing("diagnostics")
-            skipped[f"diagnostics{sfx}.png"] = (
-                "no block declared series with data (qsim.schema) and the loop ran on the true state (estimator off)"
-                if not view.flew else f"{why}, and no block declared series with data (qsim.schema)")
-    if many:
-        _save(fig_tracking_errors(runs, title), out / "fig5_tracking_errors.png", files)
-    else:
-        skipped["fig5_tracking_errors.png"] = "needs variants to compare (e.g. qsim run compare: full vs simplified)"
+            why = ("no block declared series with data (qsim.schema) and the loop ran on the true state (estimator off)"
+                   if not view.flew else f"{why}, and no block declared series with data (qsim.schema)")
+            skipped[f"diagnostics{sfx}.png"] = why
+            entries.append(("diagnostics", label if many else None, why))
+    _save(fig_tracking_errors(runs, title, events), out / "fig5_tracking_errors.png", files)
     _save(fig_path3d(runs, title), out / "fig6_path3d.png", files)
-    return {"dir": str(out), "files": files, "skipped": skipped}
+    return {"dir": str(out), "files": files, "skipped": skipped, "skipped_line": skipped_line(entries)}
