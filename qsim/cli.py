@@ -64,6 +64,9 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
                    help="address --serve listens on (default 127.0.0.1: this machine only)")
     g.add_argument("--connect", metavar="URL", help="stream the run to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     g.add_argument("--plots", metavar="DIR", help="write the report figures (PNG, cf. the paper's Fig. 3-6) into DIR")
+    g.add_argument("--tum", metavar="DIR",
+                   help="write the true and estimated trajectories in TUM format (timestamp tx ty tz qx qy qz qw) "
+                        "into DIR, e.g. for evo_ape tum DIR/NAME_truth.txt DIR/NAME_estimate.txt")
 
 
 def scenario_from_args(sc, args):
@@ -158,7 +161,7 @@ def _cmd_run(args) -> int:
 
         announce_compiles()
     out = run_scenario(sc, seed=args.seed, summary=args.summary, quiet=args.quiet, view=view_from_args(args),
-                       profile=args.profile)
+                       profile=args.profile, tum=args.tum)
     return run_exit_code(sc, out)
 
 
@@ -299,7 +302,7 @@ def main_for(sc, argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         out = run_scenario(scenario_from_args(sc, args), seed=args.seed, summary=args.summary, quiet=args.quiet,
-                           view=view_from_args(args), profile=args.profile)
+                           view=view_from_args(args), profile=args.profile, tum=args.tum)
     except ValueError as exc:
         if os.environ.get("QSIM_DEBUG"):
             raise

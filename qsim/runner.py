@@ -24,14 +24,19 @@ __all__ = ["run_scenario", "run_exit_code", "check_before_flying",
 
 
 def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, quiet: bool = False,
-                 view=None, profile: bool = False) -> dict:
+                 view=None, profile: bool = False, tum: str | None = None) -> dict:
     """Run the scenario (and its variants side by side); print and optionally write the summary.
-    ``view``: a ``viz.ViewOptions`` (recording and/or figures), None for neither.
+    ``view``: a ``viz.ViewOptions`` (recording and/or figures), None for neither. ``tum``: a folder for the
+    true and estimated trajectories in TUM format (:mod:`qsim.tum`), None for none.
     Returns the summary dict. A crashed run is reported, not raised; the recording is closed either way."""
     from qsim.sim import simulate
 
     runs = sc.runs()
     check_before_flying(runs, summary, view)
+    if tum:
+        from qsim.outputs import check_dir_target
+
+        check_dir_target("--tum", tum)
     results, events, done = {}, {}, {}
     runs_by_config: dict[str, Any] = {}
     session = None
@@ -71,6 +76,15 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
         from viz.plots import write_figures
 
         out["figures"] = write_figures(done, view.plots, sc.name)
+    if tum:
+        from qsim.tum import write_tum
+        from viz.marks import unique_names
+
+        names = unique_names(done)
+        paths = {label: write_tum(res, tum, names[label]) for label, res in done.items()}
+        out["trajectories"] = {"dir": str(tum), "format": "TUM (timestamp tx ty tz qx qy qz qw)",
+                               "files": {label: {"truth": str(a), "estimate": str(b) if b else None}
+                                         for label, (a, b) in paths.items()}}
     if summary:
         Path(summary).write_text(json.dumps(out, indent=2, default=float))
     if not quiet:
@@ -110,6 +124,12 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
             print(f"figures written to {fig['dir']}: {', '.join(Path(f).name for f in fig['files'])}")
             if fig.get("skipped_line"):  # one line, whatever the number of variants
                 print(f"  {fig['skipped_line']}")
+        traj = out.get("trajectories")
+        if traj:
+            none = [label for label, f in traj["files"].items() if f["estimate"] is None]
+            print(f"trajectories (TUM) written to {traj['dir']}" + (
+                "" if not none else " (truth only: the estimator was off)" if len(none) == len(done)
+                else f" (truth only for {', '.join(none)}: the estimator was off)"))
         if summary:
             print(f"summary written to {summary}")
         for label, m in verdicts:
