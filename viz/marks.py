@@ -4,8 +4,9 @@ as vertical lines on the time plots, and the test for a variant that flies away 
 * :func:`safe_name` maps a label to letters, digits, ``-`` and ``_`` ("wind + gust, rotor drag" →
   "wind_gust_rotor_drag", "loss 1%" → "loss_1pct"); :func:`unique_names` makes them distinct per variant.
 * :func:`variant_style` gives variant j the colour ``tab10[j % 10]`` and the line style
-  ``(solid, dashed, dotted, dash-dot)[(j // 4) % 4]``: the first four variants are solid, the next four
-  dashed, ...; no two of the first 40 variants share both (the test checks it).
+  ``(solid, dashed, dotted, dash-dot)[((j % 10) // 4 + j // 10) % 4]``: the first four variants are solid,
+  the next four dashed, the next two dotted, and each repeat of a colour takes the next style, so no two of
+  the first 40 variants share both (the test checks it).
 * :func:`run_events` lists a run's events from ``Result.events`` (waypoint switches, fault onsets, battery,
   crash) and, what the loop does not note, from its scenario: the 1 − cos gust (onset to onset + L/V_c) and
   the vision outages (``sensors.vision.outages``). :func:`mark_events` draws them: a vertical line per event,
@@ -63,7 +64,7 @@ def unique_names(labels) -> dict[str, str]:
 
 def variant_style(j: int) -> dict:
     """Colour and line style of the j-th variant (see the module docstring)."""
-    return {"color": COLORS[j % len(COLORS)], "ls": LINESTYLES[(j // 4) % len(LINESTYLES)]}
+    return {"color": COLORS[j % 10], "ls": LINESTYLES[((j % 10) // 4 + j // 10) % 4]}
 
 
 @dataclass(frozen=True)

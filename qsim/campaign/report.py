@@ -170,6 +170,28 @@ def _is_bool_metric(ok_rows: Sequence[dict], m: str) -> bool:
     return bool(vals) and all(isinstance(v, bool) for v in vals)
 
 
+def chi2_dof(metric: str) -> int | None:
+    """The χ² dof of a run-mean NEES or NIS metric of the cascade (``nees_mean_ekf2``: 9 states, ``ekf1``: 6,
+    ``nis_mean_ekf1/2``: the 3-dof vision measurement, as :mod:`qsim.campaign.consistency`), else None."""
+    from qsim.campaign.consistency import FILTERS, NZ
+
+    for name, n in FILTERS:
+        if metric == f"nees_mean_{name}":
+            return n
+        if metric == f"nis_mean_{name}":
+            return NZ
+    return None
+
+
+def mean_band(dof: int, runs: int, p: float = 0.95) -> tuple[float, float]:
+    """The two-sided ``p`` band of the mean of ``runs`` independent χ²(dof) values, χ²(runs·dof)/runs: the
+    band :mod:`qsim.campaign.consistency` holds the run-averaged NEES to (its ``band_full``)."""
+    from scipy.stats import chi2
+
+    q = ((1 - p) / 2, (1 + p) / 2)
+    return tuple(float(chi2.ppf(x, runs * dof) / runs) for x in q)
+
+
 def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: Sequence[str],
                   out_dir: str | Path, skipped: dict[str, str] | None = None) -> list[Path]:
     """One PNG per metric: metric vs the first swept key (one series per combination of the others;
@@ -196,6 +218,7 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
             continue
         is_bool = _is_bool_metric(ok, m)
         band = _band_for(spec, m)
+        dof = chi2_dof(m) if band is None else None  # a run-mean NEES/NIS without a declared band: its χ² one
         if is_bool:
             ylabel, scale = f"fraction of runs: {metric_name(m)}", 1.0
         else:
@@ -219,6 +242,12 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
                 if band:
                     ax.axvline(band.lo * scale, color="tab:green", ls="--", lw=1.5, label=band.label)
                     ax.axvline(band.hi * scale, color="tab:green", ls="--", lw=1.5)
+                if dof:
+                    lo2, hi2 = mean_band(dof, len(x))
+                    ax.axvspan(lo2 * scale, hi2 * scale, color="tab:green", alpha=0.18, lw=0,
+                               label=f"χ²({dof}·N)/N 95 % band of the mean of N = {len(x)} runs "
+                                     f"[{lo2:.3g}, {hi2:.3g}]")
+                    ax.axvline(dof * scale, color="tab:green", ls="--", lw=1.2, label=f"{dof} (expected mean)")
                 ax.set_xlabel(ylabel)
                 ax.set_ylabel("runs")
                 ax.legend(fontsize=9)
@@ -272,6 +301,18 @@ def write_figures(spec, rows: Sequence[dict], summary: Sequence[dict], metrics: 
             if band and not is_bool:
                 ax.axhline(band.lo * scale, color="tab:green", ls="--", lw=1.5, label=band.label)
                 ax.axhline(band.hi * scale, color="tab:green", ls="--", lw=1.5)
+            if dof and not is_bool:  # each point's mean over its N runs against χ²(dof·N)/N
+                w = 0.04 * span if numeric else 0.3
+                for gi, p in enumerate(pt for pts in groups.values() for pt in pts):
+                    rec = recs.get(p.index)
+                    if not rec or not rec["n"]:
+                        continue
+                    lo2, hi2 = mean_band(dof, int(rec["n"]))
+                    x0 = pos(p.values[0][1])
+                    ax.fill_between([x0 - w, x0 + w], lo2 * scale, hi2 * scale, color="tab:green", alpha=0.2, lw=0,
+                                    label=f"χ²({dof}·N)/N 95 % band of the mean of a point's N runs"
+                                    if gi == 0 else None)
+                ax.axhline(dof * scale, color="tab:green", ls="--", lw=1.2, label=f"{dof} (expected mean)")
             if is_bool:
                 ax.set_ylim(-0.05, 1.12)
             elif min(values) > 0 and max(values) / min(values) > 100:  # orders of magnitude apart (a failing point)
