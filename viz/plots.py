@@ -2,7 +2,8 @@
 
     fig3_position_attitude[_<variant>].png  ζ vs ζ_d and the waypoint target; η vs (Φ_d, Θ_d, Ψ_d)  (Fig. 3)
     fig4_motors[_<variant>].png             per motor: u_i and Ω_i (with Ω_i,d), raw under a 0.5 s mean (Fig. 4)
-    fig5_tracking_errors.png                ζ − ζ_d and Ψ − Ψ_d of each variant (compare: full vs simplified) (Fig. 5)
+    fig5_tracking_errors.png                ζ − ζ_d per axis and its norm in mm (tracking_fail_m line), Ψ − Ψ_d, of
+                                            the run or each variant overlaid (Fig. 5)
     fig6_path3d.png                         3-D path of each variant with the reference and waypoints  (Fig. 6 / 9)
     estimate_vs_truth[_<variant>].png       ζ̂, ζ̇̂, η̂ against ζ, ζ̇, η, ± 3σ where the estimator gives σ
     estimation_consistency[_<variant>].png  each axis' error in its ±3σ band; each NEES and NIS against its χ² 95 % band
@@ -17,8 +18,10 @@ Legends name the columns from the schema (x, y, z; roll Φ, pitch Θ, yaw Ψ).
 Axis labels take their units from the run's declared series (``Result.schema``, qsim.schema), so a series a
 controller or estimator plugin declares is drawn with its own name, unit and description without touching viz/.
 
-Every figure is FIG_SIZE_PX pixels (the consistency figure 20 % taller). A figure that cannot be drawn from the runs (Fig. 5 without
-variants, the estimate on the true state) is skipped with the reason in the returned dict.
+Every figure is FIG_SIZE_PX pixels (the consistency figure 20 % taller). A figure that cannot be drawn from the runs
+(the estimate on the true state) is skipped with the reason in the returned dict, and all of them in one line
+(``skipped_line``). Every time plot marks the run's events, variants get distinct (colour, line style) pairs, a
+variant flying away is clipped, file names are safe: :mod:`viz.marks`.
 """
 
 from __future__ import annotations
