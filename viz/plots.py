@@ -476,7 +476,8 @@ def fig_estimate(res, title: str, view=None, events=None):
             if i == 0:
                 a.set_title(_where(q) + ("" if q.std is not None else " (no σ)"), fontsize=10)
             a.grid(alpha=0.3)
-            a.legend(loc="best", fontsize=8)
+            a.legend(loc="upper left", fontsize=8)
+            _error_inset(a, t, q, i)
         for i in range(q.estimate.shape[1], rows):
             ax[i, j].set_visible(False)
         ax[q.estimate.shape[1] - 1, j].set_xlabel("t [s]")
@@ -484,6 +485,29 @@ def fig_estimate(res, title: str, view=None, events=None):
     band = " with 3σ bands" if any(q.std is not None for q in qs) else ", no covariance (no σ)"
     fig.suptitle(f"Estimate vs truth{_of(v)}{band} — {title}")
     return fig
+
+
+_INSET_SCALE = {"m": (1e3, "mm"), "m/s": (1e3, "mm/s"), "rad": (1e3, "mrad")}
+
+
+def _error_inset(a, t, q, i) -> None:
+    """The estimate's error in a small inset of panel ``a``, at the scale of the error (mm, mm/s, mrad) with its
+    ± 3σ band: the band of a few centimetres cannot be seen on the panel's metre-scale axis."""
+    if q.error is None or q.key not in ("position", "velocity", "attitude"):
+        return
+    k, label = _INSET_SCALE[{"position": "m", "velocity": "m/s", "attitude": "rad"}[q.key]]
+    err = q.error[:, i] * k
+    if not np.isfinite(err).any():
+        return
+    ins = a.inset_axes([0.62, 0.06, 0.36, 0.34])
+    if q.std is not None:
+        band = 3 * q.std[:, i] * k
+        ins.fill_between(t, -band, band, color=_C["band"], alpha=0.6, lw=0)
+    ins.plot(t, err, color=_C["estimate"], lw=0.6)
+    ins.axhline(0.0, color=_C["truth"], lw=0.6)
+    ins.set_title(f"error [{label}]" + (" in ± 3σ" if q.std is not None else ""), fontsize=6, pad=1)
+    ins.tick_params(labelsize=5, pad=1)
+    ins.grid(alpha=0.3)
 
 
 def declared_series(res) -> list:

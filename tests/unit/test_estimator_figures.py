@@ -244,3 +244,23 @@ def test_a_declared_series_that_is_all_nan_has_no_panel(runs):
     assert [s.name for s in declared_series(runs["truth"])] == []
     assert [s.name for s in declared_series(runs["test-noisy-truth"])] == ["est_std", "est_nees", "est_nis",
                                                                           "est_cov", "est_nis_dof"]
+
+
+def test_each_estimate_panel_has_its_error_at_the_errors_scale(runs):
+    """The ± 3σ band of a few centimetres cannot be seen on a metre-scale panel: each position, velocity and attitude
+    panel holds an inset of the error in mm, mm/s or mrad, with the band when the estimator gives a covariance."""
+    import matplotlib.pyplot as plt
+
+    for est, with_band in (("cascade", True), ("complementary", False)):
+        fig = fig_estimate(runs[est], "t")
+        insets = [c for a in fig.axes for c in a.child_axes]
+        titles = [c.get_title() for c in insets]
+        assert sum(t.startswith("error [mm]") for t in titles) == 3, titles
+        assert sum(t.startswith("error [mrad]") for t in titles) == 3, titles
+        for c in insets:
+            err = c.get_lines()[0].get_ydata()
+            assert np.isfinite(err).any() and np.nanmax(np.abs(err)) < 500, (est, c.get_title())  # mm-scale values
+            assert bool(c.collections) == c.get_title().endswith("in ± 3σ"), (est, c.get_title())
+        # the cascade's ζ and η have σ (EKF2's v is in K_H: no band on ζ̇̂); the complementary filter has none
+        assert sum(t.endswith("in ± 3σ") for t in titles) == (6 if with_band else 0), titles
+        plt.close(fig)
