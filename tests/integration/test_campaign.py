@@ -221,7 +221,9 @@ def test_shipped_specs_validate(path):
                      "robustness_wind": 80, "robustness_gust": 80, "robustness_turbulence": 80,
                      "robustness_rotor_drag": 80, "robustness_ground": 70,
                      # consistency (issue 20): 3 tunings × 50 seeds; controllers (issue 15): 3 × estimator on/off
-                     "consistency": 150, "controllers": 6}
+                     "consistency": 150, "controllers": 6,
+                     # consistency block by block (issue 30): 2 attitude-coupling models × 50 seeds, path and figure8
+                     "consistency_coupling": 100, "consistency_figure8": 100}
     spec = load_spec(path)
     assert spec.name == path.stem
     assert len(spec.runs) == expected_runs[path.stem], len(spec.runs)
