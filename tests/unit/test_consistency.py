@@ -302,3 +302,23 @@ def test_block_anees_sees_two_blocks_off_in_opposite_directions_that_cancel_in_t
     assert b["position"]["passed"] and b["attitude"]["passed"]
     assert bad["tests"]["ekf2"]["anees"]["passed"], "the 9-state ANEES is blind to the cancelling blocks"
     assert not bad["blocks_consistent"]
+
+
+def test_the_data_dependent_threshold_keeps_its_false_alarm_level_on_correlated_consistent_nees():
+    """The ANEES test's threshold depends on the data (K_eff from the runs' residual autocorrelation). On
+    consistent NEES that are strongly correlated in time (each run's error an AR(1) process with φ = 0.95,
+    stationary from the start: τ ≈ 39 samples) the test at α = 0.01 must still false-alarm at about 1 %: over 200
+    independent campaigns of 20 runs × 600 samples at most 7 may fail (P(≥ 8 | 1 %) = 0.1 %; a level of 3 %
+    would fail this with probability ≈ 0.25 per seed, 5 % with ≈ 0.9). Measured when written: 1 of 200."""
+    from qsim.campaign.consistency import _anees_test
+
+    rng = np.random.default_rng(11)
+    phi, N, K, n = 0.95, 20, 600, 3
+    fails = 0
+    for _ in range(200):
+        x = rng.standard_normal((N, K, n)) * math.sqrt(1 - phi**2)
+        zi = phi * rng.standard_normal((N, 1, n))  # φ e₋₁ with e₋₁ ~ N(0, 1): stationary at k = 0
+        e = lfilter([1.0], [1.0, -phi], x, axis=1, zi=zi)[0]
+        t, _ = _anees_test(list((e**2).sum(axis=2)), n, 0.95, 0.01, 0.01)
+        fails += not t["passed"]
+    assert fails <= 7, f"{fails} of 200 consistent campaigns failed at α = 0.01"
