@@ -57,7 +57,7 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
                          "summary stays exact and memory stays bounded (default: every control sample)")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g = ap.add_argument_group("looking at the run (nothing is recorded unless asked)")
-    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: rerun FILE.rrd")
+    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: qsim view FILE.rrd (no display needed)")
     g.add_argument("--spawn", action="store_true", help="stream the run to a native rerun viewer (needs a display)")
     g.add_argument("--serve", action="store_true", help="host a rerun web viewer and stream the run to it; Ctrl-C stops it")
     g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",

@@ -18,7 +18,7 @@ from qsim.scenario import Scenario
 from qsim.scenario_lookup import SCENARIO_DIR, list_scenarios, load_scenario
 from qsim.summary import SUMMARY_FIELDS, format_summary
 
-__all__ = ["run_scenario", "run_exit_code", "check_before_flying",
+__all__ = ["run_scenario", "run_exit_code", "check_before_flying", "flown_by", "verdict_line",
            # re-exported from qsim.scenario_lookup and qsim.summary
            "SCENARIO_DIR", "list_scenarios", "load_scenario", "SUMMARY_FIELDS", "format_summary"]
 
@@ -74,21 +74,12 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     if summary:
         Path(summary).write_text(json.dumps(out, indent=2, default=float))
     if not quiet:
-        print(f"qsim run {sc.name} (seed {seed}, plant {sc.plant}, params {sc.params}): {sc.description}")
+        print(f"qsim run {sc.name} (seed {seed}, plant {sc.plant}, params {sc.params}, {flown_by(sc, runs)}): "
+              f"{sc.description}")
         print(format_summary(results, sc.summary_metrics))
-        # the verdicts come last: a plugin's own traceback (qsim's frames cut), then the one-line crash
+        # the verdicts come last: one PASS/FAIL line per run, then for a crashed run its plugin's own traceback
+        # (qsim's frames cut) and the one-line crash, the last line
         verdicts = [(label, m) for label, m in results.items() if m["crashed"]]
-        failed = [label for label, m in results.items() if m.get("tracking_failed")]
-        if sc.variants and failed:
-            print(f"first variant whose tracking failed (crash or max error > {sc.tracking_fail_m:g} m): {failed[0]}")
-        elif not sc.variants and failed and not results[failed[0]]["crashed"]:
-            print(f"TRACKING FAILED: max tracking error {results[failed[0]]['position_max_m']:.3g} m "
-                  f"> tracking_fail_m = {sc.tracking_fail_m:g} m")
-        if sc.sweep_to_failure and sc.variants:
-            first = next(iter(results))
-            print(f"sweep to failure: exit 0 while the first variant ({first}) flies; the failures above are "
-                  f"the result" if not results[first].get("tracking_failed") else
-                  f"sweep to failure: the first variant ({first}) failed: exit 1")
         for label, res in done.items():  # the series a controller or estimator plugin declared
             own = [spec for spec in res.schema.values() if spec.block != "loop"]
             if own:
@@ -100,7 +91,8 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
                 print(f"per control period [{label}]: " + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()))
         rec = out.get("recording")
         if rec and rec["file"]:
-            print(f"recording written to {rec['file']} (open it with: rerun {rec['file']})")
+            print(f"recording written to {rec['file']} (open it with: qsim view {_quote(rec['file'])}; "
+                  f"no display needed)")
         if rec and rec["connect"]:
             print(f"recording streamed to {rec['connect']}")
         if rec and rec["warning"]:
@@ -112,6 +104,20 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
                 print(f"  skipped {name}: {why}")
         if summary:
             print(f"summary written to {summary}")
+        fail_m = {label: variant.tracking_fail_m for label, variant in runs}
+        first = next(iter(results))
+        for label, m in results.items():
+            expected = sc.sweep_to_failure and bool(sc.variants) and label != first
+            print(verdict_line(label, m, fail_m[label], expected_failure=expected))
+        failed = [label for label, m in results.items() if m.get("tracking_failed")]
+        if sc.variants and failed:
+            print(f"first variant whose tracking failed (crash or max error > {sc.tracking_fail_m:g} m): {failed[0]}")
+        if sc.sweep_to_failure and sc.variants:
+            if results[first].get("tracking_failed"):
+                print(f"sweep to failure: the first variant ({first}) failed: exit 1")
+            else:
+                print(f"sweep to failure: exit 0 while the first variant ({first}) flies; "
+                      + ("the later variants' failures above are its result" if failed else "no variant failed"))
         for label, m in verdicts:
             failure = done[label].failure
             if failure is not None:
@@ -125,6 +131,62 @@ def run_scenario(sc: Scenario, *, seed: int = 0, summary: str | None = None, qui
     if session is not None and session.server is not None:
         _serve_until_interrupted(session, quiet)
     return out
+
+
+def flown_by(sc: Scenario, runs=None) -> str:
+    """What flew, for the run header: ``controller backstepping (full), estimator cascade (EKF1 + EKF2)``; a
+    controller or estimator that differs between variants is named per variant."""
+    runs = sc.runs() if runs is None else runs
+    parts = []
+    for what, name in (("controller", _controller_name), ("estimator", _estimator_name)):
+        per = {label: name(v) for label, v in runs}
+        if len(set(per.values())) == 1:
+            parts.append(f"{what} {next(iter(per.values()))}")
+        else:
+            parts.append(f"{what} per variant: " + ", ".join(f"[{label}] {n}" for label, n in per.items()))
+    return "; ".join(parts) if any("per variant" in p for p in parts) else ", ".join(parts)
+
+
+def _controller_name(sc: Scenario) -> str:
+    return f"backstepping ({sc.controller_variant})" if sc.is_backstepping else sc.controller
+
+
+def _estimator_name(sc: Scenario) -> str:
+    if not sc.estimator:
+        return "off (the controller sees the true state)"
+    return sc.estimator_name + (" (EKF1 + EKF2)" if sc.estimator_name == "cascade" else "")
+
+
+def _length(x: float) -> str:
+    """A length for a verdict: mm below 1 m, m above, 3 significant digits."""
+    if x != x:
+        return "nan"
+    return f"{x * 1e3:.3g} mm" if abs(x) < 1.0 else f"{x:.3g} m"
+
+
+def verdict_line(label: str, m: dict, fail_m: float, *, expected_failure: bool = False) -> str:
+    """One run's verdict: ``PASS [label]: max tracking error 41 mm, 459 mm inside tracking_fail_m = 0.5 m``, or
+    ``FAIL [label]: …`` with the amount over the threshold, or the crash time (the CRASH line follows).
+    ``expected_failure``: a later variant of a sweep to failure, whose failure is the sweep's result."""
+    err = m.get("position_max_m")
+    err = float("nan") if err is None else float(err)
+    limit = f"tracking_fail_m = {fail_m:g} m"
+    tail = " (expected: a sweep to failure measures where the loop fails)" if expected_failure else ""
+    if m.get("crash_reason") == "interrupted":
+        return f"STOPPED [{label}]: interrupted at t = {m['crash_time_s']:.2f} s, no verdict"
+    if m.get("crashed"):
+        until = f", max tracking error {_length(err)} until then" if err == err else ""
+        return f"FAIL [{label}]: crashed at t = {m['crash_time_s']:.2f} s{until}; the crash is below{tail}"
+    if m.get("tracking_failed"):
+        return (f"FAIL [{label}]: tracking failed: max tracking error {_length(err)}, over {limit} by "
+                f"{_length(err - fail_m)}{tail}")
+    return f"PASS [{label}]: max tracking error {_length(err)}, {_length(fail_m - err)} inside {limit}"
+
+
+def _quote(path: str) -> str:
+    import shlex
+
+    return shlex.quote(path)
 
 
 def check_before_flying(runs, summary: str | None, view) -> None:

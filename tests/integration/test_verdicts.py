@@ -164,7 +164,9 @@ def _cli(*args, cwd=None):
 def test_tracking_failed_exits_1_and_says_so():
     r = _cli("run", "point", "--plant", "analytic", "--duration", "1", "--set", "tracking_fail_m=1e-6")
     assert r.returncode == 1, (r.returncode, r.stdout, r.stderr)
-    assert "TRACKING FAILED" in r.stdout and "Traceback" not in r.stderr, r.stdout
+    last = r.stdout.rstrip().splitlines()[-1]
+    assert last.startswith("FAIL [point]: tracking failed: max tracking error ") and "over tracking_fail_m = 1e-06 m by" \
+        in last and "Traceback" not in r.stderr, r.stdout
 
 
 @pytest.mark.parametrize("order, code", [(("ok", "fails"), 0), (("fails", "ok"), 1)])
@@ -179,6 +181,45 @@ def test_sweep_to_failure_exit(tmp_path, order, code):
     r = _cli("run", str(script))
     assert r.returncode == code, (r.returncode, r.stdout, r.stderr)
     assert "sweep to failure" in r.stdout and "first variant whose tracking failed" in r.stdout, r.stdout
+    # one verdict line per variant; only a later variant's failure is the expected one
+    lines = r.stdout.splitlines()
+    for i, name in enumerate(order):
+        (line,) = [ln for ln in lines if ln.startswith((f"PASS [{name}]: ", f"FAIL [{name}]: "))]
+        assert line.startswith("PASS" if name == "ok" else "FAIL"), line
+        assert ("expected" in line) == (name == "fails" and i > 0), line
+
+
+def test_header_names_what_flew_and_each_run_has_a_verdict_with_its_margin():
+    r = _cli("run", "point", "--plant", "analytic", "--duration", "2", "--estimator", "on")
+    assert r.returncode == 0, (r.returncode, r.stdout, r.stderr)
+    lines = r.stdout.rstrip().splitlines()
+    assert "controller backstepping (full), estimator cascade (EKF1 + EKF2)" in lines[0], lines[0]
+    last = lines[-1]
+    assert last.startswith("PASS [point]: max tracking error ") and " mm inside tracking_fail_m = 0.5 m" in last, last
+    r = _cli("run", "controllers", "--plant", "analytic", "--duration", "1")
+    head = r.stdout.splitlines()[0]
+    assert "controller per variant: [full] backstepping (full), [simplified] backstepping (simplified), [se3] se3" \
+        in head and "estimator off" in head, head
+    assert [ln.split("]")[0] for ln in r.stdout.splitlines() if ln.startswith(("PASS", "FAIL"))] == \
+        ["PASS [full", "PASS [simplified", "PASS [se3"], r.stdout
+
+
+@pytest.mark.parametrize("m, fail_m, expected, want", [
+    ({"position_max_m": 0.041, "tracking_failed": False, "crashed": False}, 0.5, False,
+     "PASS [a]: max tracking error 41 mm, 459 mm inside tracking_fail_m = 0.5 m"),
+    ({"position_max_m": 0.62, "tracking_failed": True, "crashed": False}, 0.5, False,
+     "FAIL [a]: tracking failed: max tracking error 620 mm, over tracking_fail_m = 0.5 m by 120 mm"),
+    ({"position_max_m": 2.5, "tracking_failed": True, "crashed": False}, 0.5, True,
+     "FAIL [a]: tracking failed: max tracking error 2.5 m, over tracking_fail_m = 0.5 m by 2 m "
+     "(expected: a sweep to failure measures where the loop fails)"),
+    ({"position_max_m": 0.01, "tracking_failed": True, "crashed": True, "crash_time_s": 0.2,
+      "crash_reason": "x"}, 0.5, False,
+     "FAIL [a]: crashed at t = 0.20 s, max tracking error 10 mm until then; the crash is below"),
+])
+def test_verdict_line(m, fail_m, expected, want):
+    from qsim.runner import verdict_line
+
+    assert verdict_line("a", m, fail_m, expected_failure=expected) == want
 
 
 @pytest.mark.parametrize("t_bad", [None, 0.995, 1.2345])
