@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["add_sweep_args", "cmd_sweep"]
+__all__ = ["add_sweep_args", "cmd_sweep", "resume_command"]
 
 
 def add_sweep_args(ap: argparse.ArgumentParser) -> None:
@@ -39,4 +39,31 @@ def cmd_sweep(args) -> int:
     out = Path(args.out) if args.out else Path("results") / spec.name
     res = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, force=args.force,
                        quiet=args.quiet, figures=not args.no_figures)
+    if res.interrupted:
+        import sys
+
+        print(f"interrupted: {len(res.rows)} of {len(spec.runs)} runs done; resume with: "
+              f"{resume_command(args, out)}", file=sys.stderr, flush=True)
     return res.exit_code
+
+
+def resume_command(args, out) -> str:
+    """The ``qsim sweep`` command that continues an interrupted sweep: the user's arguments (spec, --workers,
+    --dask, --seeds, --set, --no-figures, --quiet), the output folder, and --resume (not --force)."""
+    import shlex
+
+    argv = ["qsim", "sweep", args.spec, "--out", str(out)]
+    if args.workers is not None:
+        argv += ["--workers", str(args.workers)]
+    if args.dask:
+        argv += ["--dask", args.dask]
+    if args.seeds is not None:
+        argv += ["--seeds", str(args.seeds)]
+    for kv in args.set:
+        argv += ["--set", kv]
+    if args.quiet:
+        argv.append("--quiet")
+    if args.no_figures:
+        argv.append("--no-figures")
+    argv.append("--resume")
+    return shlex.join(argv)

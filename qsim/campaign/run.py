@@ -36,6 +36,7 @@ class CampaignResult:
     consistency: list[dict[str, Any]] = field(default_factory=list)  # per point (qsim.campaign.consistency)
     damaged: int = 0                      # records of an earlier results.csv set aside as damaged (--resume)
     margins: dict[str, Any] | None = None  # qsim.campaign.margins (a [margins] table)
+    unmatched: int = 0                    # rows of an earlier results.csv of another configuration (--resume)
 
     @property
     def exit_code(self) -> int:
@@ -95,7 +96,8 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
 def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> CampaignResult:
     from qsim.campaign.backends import default_workers, run_dask, run_in_process, run_local_pool
     from qsim.campaign.report import format_table, resolve_metrics, summarize, write_figures, write_summary_csv
-    from qsim.campaign.store import FIXED_COLUMNS, ResultsFile, read_rows_for_resume, write_damaged, write_parquet
+    from qsim.campaign.store import (FIXED_COLUMNS, ResultsFile, read_rows, read_rows_for_resume, write_damaged,
+                                     write_parquet)
 
     from qsim.outputs import check_dir_target, check_series_memory
 
@@ -119,7 +121,7 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     done: dict[str, dict] = {}
-    damaged = 0
+    damaged = unmatched = 0
     if csv_path.exists():
         if not (resume or force):
             raise ValueError(f"--out: {str(csv_path)!r} already exists; expected --resume (keep finished runs) "
@@ -138,10 +140,17 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
             ids = {r.run_id for r in spec.runs}
             done = {r["run_id"]: r for r in old if r.get("status") == "ok" and r.get("run_id") in ids}
             stale = [r for r in old if r.get("run_id") not in ids]
-            if stale:
-                stale_file = ResultsFile(out / "results.unmatched.csv", FIXED_COLUMNS)
-                stale_file.start(stale)
+            if stale:  # kept aside, never deleted: merged with the rows an earlier resume set aside
+                side = out / "results.unmatched.csv"
+                kept = [r for r in (read_rows(side) if side.exists() else [])
+                        if r.get("run_id") not in {s.get("run_id") for s in stale}]
+                stale_file = ResultsFile(side, FIXED_COLUMNS)
+                stale_file.start(kept + stale)
                 stale_file.close()
+                unmatched = len(stale)
+                print(f"qsim sweep: --resume: {unmatched} row(s) of {csv_path} match no run of this spec (another "
+                      f"configuration: a removed point or seed, other settings); kept aside in {side}, not deleted",
+                      file=sys.stderr)
     reused, todo = [], []
     for run in spec.runs:
         if run.run_id in done:
@@ -217,7 +226,7 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
         if figures:
             figs.append(write_margin_figure(margins, out))
     result = CampaignResult(spec, rows, summary, metrics, out, ran, len(reused), failed, interrupted, wall,
-                            missing, figs, verdicts, damaged=damaged, margins=margins)
+                            missing, figs, verdicts, damaged=damaged, margins=margins, unmatched=unmatched)
     if not quiet:
         print(format_report(result, format_table(spec, summary)))
     return result
@@ -231,6 +240,8 @@ def format_report(res: CampaignResult, table: str) -> str:
              f"= {len(spec.runs)} runs",
              f"ran {res.ran} in {res.wall_time_s:.1f} s{rate}; reused {res.reused}"
              + (f" (damaged {res.damaged}, set aside in results.damaged.csv)" if res.damaged else "")
+             + (f"; unmatched {res.unmatched} (another configuration, kept in results.unmatched.csv)"
+                if res.unmatched else "")
              + f"; failed {res.failed}; "
              f"crashed flights {crashed}" + ("; INTERRUPTED" if res.interrupted else ""),
              table]

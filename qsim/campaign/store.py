@@ -76,9 +76,11 @@ def read_rows_for_resume(path: str | Path, runs) -> tuple[list[dict[str, Any]], 
     when the file's header is not a results header (all records then), it is the last record and the file
     does not end with a newline (a cut last line: the writer ends every row with one), it holds a NUL byte,
     it has a different number of fields than the header, its run_id is not 16 hex digits (a cut ID), its
-    index/point/replicate/seed do not match its run, its status is not ok/error, or a value does
-    not parse as its column's type (a number column holding text, a true/false column holding anything else).
-    Records of run IDs the campaign does not have (another spec) are returned as rows, for the caller to set
+    seed does not match its run's, its status is not ok/error, or a value does not parse as its column's type
+    (a number column holding text, a true/false column holding anything else). Rows are matched to runs by
+    run ID alone: index, point and replicate are positions in the run list, which move when seeds or points are
+    added (the caller renumbers a reused row). Records of run IDs the campaign does not have (another
+    configuration: a removed point, fewer seeds, other overrides) are returned as rows, for the caller to set
     aside as unmatched. Returns (rows, [(line number, reason, raw text)])."""
     import io
 
@@ -142,8 +144,8 @@ def read_rows_for_resume(path: str | Path, runs) -> tuple[list[dict[str, Any]], 
             why = f"run_id {rid!r} is not a run ID (16 hex digits)"
         elif run is None:
             pass  # a well-formed ID of another configuration: the caller sets it aside as unmatched
-        elif (r["index"], r["point"], r["replicate"], r["seed"]) != (run.index, run.point, run.replicate, run.seed):
-            why = "index, point, replicate or seed do not match the run ID"
+        elif r["seed"] != run.seed:  # the seed is part of the run ID; index, point, replicate are only positions
+            why = "the seed does not match the run ID"
         if why is None and r["status"] == "ok":
             for c, v in r.items():
                 if c in ("error", "traceback", "run_id", "status") or v is None:

@@ -112,3 +112,45 @@ def test_a_crash_can_only_cut_the_last_line(clean):
         rows, bad = read_rows_for_resume(p, spec.runs)
         whole = sum(1 for e in ends[1:] if e <= cut)
         assert len(rows) == whole and len(bad) <= 1, (cut, len(rows), whole, bad)
+
+
+def _spec(seeds, poles=(0.5, 1.0, 2.0)):
+    return parse_spec({"scenario": "point", "seeds": seeds, "overrides": {"duration": 0.3, "plant": "analytic"},
+                       "sweep": [{"key": "filter_pole", "values": list(poles)}]})
+
+
+def test_resume_matches_rows_by_run_id_new_seeds_and_removed_points(tmp_path, monkeypatch, capsys):
+    """3 seeds run, then 4: only the 3 new runs fly (their positions in the run list moved, their IDs did not),
+    nothing is called damaged; then a point removed: its rows are unmatched, kept aside and said so in one
+    line, and nothing flies."""
+    import qsim.campaign.backends as B
+
+    out = tmp_path / "out"
+    run_campaign(_spec(3), out, workers=1, quiet=True, figures=False)
+    capsys.readouterr()
+    flown = []
+    real = B.run_task
+    monkeypatch.setattr(B, "run_task", lambda task: flown.append(task.run_id) or real(task))
+    spec4 = _spec(4)
+    res = run_campaign(spec4, out, workers=1, resume=True, quiet=True, figures=False)
+    assert len(flown) == 3 and res.ran == 3 and res.reused == 9 and res.damaged == 0, (len(flown), res.ran)
+    assert set(flown) == {r.run_id for r in spec4.runs if r.replicate == 3}
+    assert not (out / "results.damaged.csv").exists()
+    err = capsys.readouterr().err
+    assert "damaged" not in err and "unmatched" not in err and "match no run" not in err, err
+    fresh = run_campaign(spec4, tmp_path / "fresh", workers=1, quiet=True, figures=False)
+    assert table(res.rows) == table(fresh.rows)
+
+    flown.clear()
+    spec2 = _spec(4, poles=(0.5, 2.0))  # the point filter_pole = 1.0 removed
+    res = run_campaign(spec2, out, workers=1, resume=True, quiet=True, figures=False)
+    assert flown == [] and res.ran == 0 and res.reused == 8 and res.damaged == 0 and res.unmatched == 4
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "4 row(s)" in err[0] and "match no run" in err[0] and "kept aside" in err[0] \
+        and "not deleted" in err[0] and "damaged" not in err[0], err
+    side = read_rows(out / "results.unmatched.csv")
+    assert sorted(r["run_id"] for r in side) == sorted(r.run_id for r in spec4.runs if r.point == 1)
+    assert not (out / "results.damaged.csv").exists()
+    # the points come back: their rows are still in the side file, and a later resume keeps them there
+    res = run_campaign(_spec(3, poles=(0.5,)), out, workers=1, resume=True, quiet=True, figures=False)
+    assert res.unmatched == 5 and len(read_rows(out / "results.unmatched.csv")) == 9

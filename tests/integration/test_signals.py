@@ -121,3 +121,14 @@ def test_sweep_signal_keeps_rows_and_leaves_no_process(tmp_path, sig, code):
     lines = (tmp_path / "out" / "results.csv").read_text().splitlines()
     assert len(lines) - 1 >= 2, lines  # the header and at least the two rows finished before the signal
     assert len(lines) - 1 < 12, f"{sig} did not stop the sweep: {len(lines) - 1} rows"
+    if sig == "SIGTERM":  # the sweep says how to continue: the user's own command with --resume
+        import shlex
+
+        want = shlex.join(["qsim", "sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "2", "--quiet",
+                           "--no-figures", "--resume"])
+        (line,) = [ln for ln in err.splitlines() if ln.startswith("interrupted: ")]
+        assert line == f"interrupted: {len(lines) - 1} of 12 runs done; resume with: {want}", line
+        from qsim import cli
+
+        assert cli.main(shlex.split(want)[1:]) == 0
+        assert len((tmp_path / "out" / "results.csv").read_text().splitlines()) - 1 == 12
