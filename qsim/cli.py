@@ -273,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     from qsim import interrupts
 
     interrupts.install()  # SIGTERM is handled like Ctrl-C (exit 143)
+    _note_shadowing_clone()
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
@@ -286,6 +287,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("qsim: interrupted" + (" (SIGTERM)" if interrupts.received() else ""), file=sys.stderr)
         return interrupts.exit_code()
+
+
+def _note_shadowing_clone() -> None:
+    """A clone named ``qsim`` in the current folder breaks ``import qsim`` for Python started here (not this
+    command): say so in one line (:mod:`qsim.shadow`)."""
+    from qsim.shadow import shadow_note
+
+    note = shadow_note()
+    if note:
+        print(note, file=sys.stderr)
 
 
 def main_for(sc, argv: list[str] | None = None) -> int:

@@ -74,6 +74,39 @@ class Result:
     def __getitem__(self, key: str) -> np.ndarray:
         return self.series[key]
 
+    def nees_band(self, name: str = "ekf2", confidence: float = 0.95) -> dict:
+        """How to read this run's time-averaged NEES of ``name`` (``"ekf1"``: 6 states, ``"ekf2"``: 9): the
+        ``confidence`` band a consistent filter's run mean falls in, for the number of samples this run has.
+
+        The samples of one run are correlated in time (the filter's error decays over seconds), so they count as
+        ``n_eff`` = N / τ independent ones, τ = 1 + 2 Σ ρ_k the integrated autocorrelation of the NEES series
+        (summed up to its first non-positive lag); the mean of n_eff independent χ²(dof) values is
+        χ²(n_eff·dof)/n_eff. Returns ``mean``, ``dof``, ``lo``, ``hi``, ``samples`` (N), ``n_eff`` and
+        ``consistent`` (the mean inside [lo, hi]). A Monte-Carlo campaign tests consistency properly
+        (``docs/consistency.md``); this is the one-run reading."""
+        from scipy.stats import chi2
+
+        dof = {"ekf1": 6, "ekf2": 9}.get(name)
+        if dof is None:
+            raise ValueError(f"nees_band: expected 'ekf1' or 'ekf2', got {name!r}")
+        x = np.asarray(self.series.get(f"nees_{name}", ()), dtype=float)
+        x = x[np.isfinite(x)]
+        if x.size < 2:
+            raise ValueError(f"nees_band: this run has no NEES series of {name} (fly with estimator=True)")
+        d = x - x.mean()
+        var = float(d @ d)
+        tau = 1.0
+        if var > 0:
+            f = np.fft.rfft(d, 2 * x.size)
+            acf = np.fft.irfft(f * np.conj(f))[: x.size] / var
+            neg = np.flatnonzero(acf[1:] <= 0.0)
+            tau = 1.0 + 2.0 * float(acf[1:1 + (neg[0] if neg.size else x.size - 1)].sum())
+        n_eff = max(1.0, x.size / tau)
+        lo, hi = (float(chi2.ppf(q, n_eff * dof) / n_eff) for q in ((1 - confidence) / 2, (1 + confidence) / 2))
+        mean = float(x.mean())
+        return {"mean": mean, "dof": dof, "lo": lo, "hi": hi, "samples": int(x.size), "n_eff": n_eff,
+                "consistent": lo <= mean <= hi}
+
 
 class Recorder(Protocol):
     """What the loop (:class:`qsim.ClosedLoop`, :func:`qsim.simulate`) needs from a recording sink (``viz.recorder.RerunRecorder`` is one).

@@ -1,8 +1,10 @@
 """The command line: exit codes, one-line errors, JSON output."""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +85,34 @@ def test_bench_startup_figures(tmp_path):
     assert st["run_startup_ratio"] == pytest.approx(st["run_point_startup_s"] / st["import_numpy_mujoco_numba_s"])
     assert st["list_ratio"] == pytest.approx(st["qsim_list_s"] / st["import_numpy_mujoco_s"])
     assert "start-up" in r.stdout and "qsim list" in r.stdout, r.stdout[-2000:]
+
+
+def test_a_clone_named_qsim_shadows_the_package_and_the_command_says_so(tmp_path):
+    """`cd ~ && git clone … qsim && python -c "import qsim; qsim.Scenario"`: Python imports the clone's root as an
+    empty namespace package (the AttributeError the README explains); the qsim command, unaffected, names the
+    clone in one line."""
+    import shutil
+
+    repo = Path(__file__).resolve().parents[2]
+    clone = tmp_path / "qsim"
+    clone.mkdir()
+    shutil.copy(repo / "pyproject.toml", clone / "pyproject.toml")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # as a user's shell has it
+    r = subprocess.run([sys.executable, "-c", "import qsim; print(qsim.__file__); qsim.Scenario"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=60, env=env)
+    if r.stdout.strip() == "None":  # an editable install (a meta-path finder, consulted after the folders)
+        assert r.returncode == 1 and "AttributeError: module 'qsim' has no attribute 'Scenario'" in r.stderr, r.stderr
+    else:  # a regular install in site-packages is a package, which wins over a namespace folder
+        assert r.returncode == 0 and str(tmp_path) not in r.stdout, (r.stdout, r.stderr)
+    # the console script puts its own folder first; emulate it with the repository first on sys.path
+    cmd = f"import sys; sys.path.insert(0, {str(repo)!r}); from qsim.cli import main; sys.exit(main(['list']))"
+    r = subprocess.run([sys.executable, "-c", cmd], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "point" in r.stdout, (r.stdout, r.stderr)
+    (note,) = r.stderr.splitlines()
+    assert note.startswith(f"qsim: note: {clone} is a clone of qsim") and "another folder" in note, note
+    # a folder named qsim that is not a clone, or the package itself, gets no note
+    (clone / "pyproject.toml").write_text("[project]\nname = 'other'\n")
+    r = subprocess.run([sys.executable, "-c", cmd], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    r = subprocess.run([sys.executable, "-c", cmd], cwd=repo, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
