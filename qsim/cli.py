@@ -179,7 +179,8 @@ def _cmd_view(args) -> int:
         view.serve(args.file, print_url=lambda line: print(line, flush=True))
         return 0
     shown = view.screenshot(args.file, args.screenshot, wait_s=120.0 if args.wait is None else args.wait,
-                            size=view.parse_size(args.size or "x".join(map(str, view.DEFAULT_SIZE))))
+                            size=view.parse_size(args.size or "x".join(map(str, view.DEFAULT_SIZE))),
+                            progress=lambda line: print(f"qsim view: {line}", file=sys.stderr, flush=True))
     print(shown.summary())
     print(f"screenshot written to {args.screenshot} ({shown.size[0]}x{shown.size[1]})")
     if args.json:
@@ -247,7 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("file", metavar="FILE.rrd", help="a recording, e.g. from qsim run ... --record FILE.rrd")
     v.add_argument("--screenshot", metavar="OUT.png",
                    help="save the web viewer's page as a PNG (needs chromium and playwright)")
-    v.add_argument("--wait", type=float, metavar="S", help="give up waiting for the viewer after S s (default 120)")
+    v.add_argument("--wait", type=float, metavar="S",
+                   help="give up waiting for the viewer after S s (default 120; software rendering on a loaded "
+                        "2-core machine took 126 s: give it --wait 600 there)")
     v.add_argument("--size", metavar="WxH", help="browser viewport in px (default 1600x1000)")
     v.add_argument("--json", metavar="FILE",
                    help="with --screenshot: write what the viewer showed (timelines, views, entities) as JSON")

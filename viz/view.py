@@ -423,9 +423,11 @@ _PANIC_JS = ("() => window._handle !== undefined && window._handle.has_panicked(
 
 
 def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float = 120.0,
-               size: tuple[int, int] = DEFAULT_SIZE) -> Shown:
+               size: tuple[int, int] = DEFAULT_SIZE, progress=None) -> Shown:
     """Open ``path`` in the web viewer in headless chromium, wait (at most ``wait_s``) until it shows
-    all of the file, and save the page as ``out`` (PNG) — also when it does not (``loaded`` False)."""
+    all of the file, and save the page as ``out`` (PNG) — also when it does not (``loaded`` False).
+    ``progress``: called with one line per stage and, while waiting, every ``PROGRESS_S`` seconds with the
+    elapsed time and what the viewer does not show yet (``qsim view --screenshot`` prints them to stderr)."""
     if not wait_s > 0:
         raise ValueError(f"--wait: expected a positive time in s, got {wait_s}")
     if Path(out).suffix.lower() != ".png":
@@ -445,6 +447,8 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
     t0 = time.monotonic()
     deadline = t0 + wait_s
     server = None
+    say = _progress(progress, t0, wait_s)
+    say("starting the web viewer and headless chromium")
     try:
         with _interruptible():
             server = WebServer(grpc_port=_free_port(), web_port=_free_port(), sources=(info.path,), flag="qsim view",
@@ -464,11 +468,14 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
                     page.on("pageerror", lambda e: errors.append(" ".join(str(e).split())[:300]))
                     try:
                         page.goto(url, timeout=max(1.0, deadline - time.monotonic()) * 1e3)
-                        state, entities, todo = _poll(page, info, deadline, PlaywrightError)
+                        say("page open; loading the viewer (software rendering: tens of seconds to minutes)")
+                        state, entities, todo = _poll(page, info, deadline, PlaywrightError, progress=say)
                     except PlaywrightError as exc:  # the page did not load at all
                         state, entities = None, None
                         todo = [f"the page did not load: {next(iter(str(exc).splitlines()), '')}"]
                     seconds = time.monotonic() - t0  # from starting the server to the viewer showing the file
+                    say("the viewer shows all of the file; saving the page" if not todo else
+                        f"gave up after --wait {wait_s:g} s ({todo[0]}); saving the page as it is")
                     png = _settled_png(page, deadline) if not todo else page.screenshot()
                     Path(out).write_bytes(png)
                 finally:
@@ -488,14 +495,43 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
         page_errors=errors)
 
 
-def _poll(page, info: RecordingInfo, deadline: float, error_type):
+PROGRESS_S = 15.0  # seconds between two progress lines while waiting
+
+
+def _progress(progress, t0: float, wait_s: float):
+    """``say(line, pending=None)``: ``progress`` called with the elapsed time, the --wait budget and the line;
+    a line with ``pending`` only every PROGRESS_S seconds."""
+    last = [t0]
+
+    def say(line: str, pending=None) -> None:
+        if progress is None:
+            return
+        now = time.monotonic()
+        if pending is not None:
+            if now - last[0] < PROGRESS_S:
+                return
+            line = f"{line}: {pending}"
+        last[0] = now
+        progress(f"{now - t0:.0f} s of at most {wait_s:g} s (--wait): {line}")
+
+    return say
+
+
+def _poll(page, info: RecordingInfo, deadline: float, error_type, progress=None):
     """Poll the viewer's state until it shows all of ``info`` or ``deadline`` passes: (state, entities,
-    what is still missing)."""
+    what is still missing). ``progress``: a ``say`` of :func:`_progress`, told what is missing while waiting."""
+    say = progress or (lambda line, pending=None: None)
     state, entities, todo = None, None, ["the viewer did not start"]
-    try:
-        page.wait_for_function(_READY_JS, timeout=max(1.0, deadline - time.monotonic()) * 1e3, polling=250)
-    except error_type:
-        return state, entities, todo
+    while True:  # in slices, so that the wait reports its progress
+        left = deadline - time.monotonic()
+        try:
+            page.wait_for_function(_READY_JS, timeout=max(1.0, min(left, PROGRESS_S)) * 1e3, polling=250)
+            break
+        except error_type:
+            if time.monotonic() >= deadline:
+                return state, entities, todo
+            say("waiting", pending="the viewer is still loading (its WebAssembly and first frame)")
+    say("the viewer runs; waiting until it shows all of the file")
     while True:
         panic = page.evaluate(_PANIC_JS)
         if panic:
@@ -510,6 +546,7 @@ def _poll(page, info: RecordingInfo, deadline: float, error_type):
             todo = pending(state, info, entities)
         if not todo or time.monotonic() > deadline:
             return state, entities, todo
+        say("waiting", pending=f"not shown yet: {todo[0]}" + (f" (and {len(todo) - 1} more)" if len(todo) > 1 else ""))
         time.sleep(POLL_S)
 
 

@@ -123,3 +123,31 @@ def test_marked_processes_finds_exactly_the_marked_ones():
             p.kill()
             p.wait()
     assert marked_processes(token) == []
+
+
+def test_screenshot_wait_reports_its_progress(monkeypatch):
+    """While the viewer loads, the wait says every PROGRESS_S how long it has waited, of how much (--wait), and
+    what it waits for; it gives up at the deadline with what is missing."""
+    import time
+
+    import viz.view as v
+
+    class Err(Exception):
+        pass
+
+    class Page:  # a viewer that never gets ready
+        def wait_for_function(self, js, timeout, polling):
+            time.sleep(min(timeout / 1e3, 0.05))
+            raise Err("timeout")
+
+    monkeypatch.setattr(v, "PROGRESS_S", 0.1)
+    lines = []
+    t0 = time.monotonic()
+    say = v._progress(lines.append, t0, 0.5)
+    say("starting")
+    state, entities, todo = v._poll(Page(), None, t0 + 0.5, Err, progress=say)
+    assert state is None and todo == ["the viewer did not start"]
+    assert lines[0].endswith("of at most 0.5 s (--wait): starting"), lines
+    waits = [ln for ln in lines if "still loading" in ln]
+    assert 2 <= len(waits) <= 6, lines  # one per PROGRESS_S, not one per poll
+    assert v._progress(None, t0, 1.0)("x") is None  # no callback: silent
