@@ -192,10 +192,11 @@ def _cmd_view(args) -> int:
 def _cmd_compile(args) -> int:
     from qsim.jitcache import compile_all
 
-    got = compile_all()
+    got = compile_all(progress=lambda line: print(f"qsim compile: {line}", file=sys.stderr, flush=True))
     if got["compiled"]:
-        print(f"qsim compile: {got['compiled']} functions compiled in {got['seconds']:.0f} s "
-              f"({got['runs']} short runs of the shipped scenarios); later processes load them from the cache")
+        print(f"qsim compile: {got['compiled']} functions compiled in {got['seconds']:.0f} s of compiling, "
+              f"{got['wall_s']:.0f} s in all ({got['runs']} short runs of the shipped scenarios); later processes "
+              f"load them from the cache")
     else:
         print(f"qsim compile: nothing to compile, the cache is warm ({got['runs']} short runs in {got['wall_s']:.1f} s)")
     return 0
@@ -231,7 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=_cmd_list)
 
-    co = sub.add_parser("compile", help="fill numba's cache once per install (tens of seconds cold, about 2 s warm)",
+    from qsim.jitcache import COLD_COMPILE
+
+    co = sub.add_parser("compile", help=f"fill numba's cache once per install ({COLD_COMPILE} cold, a few s warm)",
                         description="Compile every numba kernel the shipped scenarios fly into numba's on-disk "
                                     "cache, so that later commands load them instead of compiling.")
     co.set_defaults(func=_cmd_compile)

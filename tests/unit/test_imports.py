@@ -235,7 +235,7 @@ def test_a_warm_process_compiles_nothing(tmp_path):
         f"the control callback was not loaded from the cache: {warm}"
 
 
-@pytest.mark.slow  # a cold compile of every kernel, about 40 s on 2 cores
+@pytest.mark.slow  # a cold compile of every kernel, 42 s on 2 cores (qsim.jitcache.COLD_COMPILE)
 def test_qsim_compile_fills_the_cache_for_every_shipped_scenario(tmp_path):
     """``qsim compile`` on an empty cache compiles (the README's install step, so a test suite or a benchmark
     never does); run again, it flies every shipped scenario and variant once more and compiles nothing, which is
@@ -252,4 +252,8 @@ def test_qsim_compile_fills_the_cache_for_every_shipped_scenario(tmp_path):
 
     m = re.search(r"qsim compile: (\d+) functions compiled", cold)
     assert m and int(m.group(1)) > 20 and "compiling kernels" in outs[0].stderr, (cold, outs[0].stderr[-500:])
+    # it shows its progress: functions done and the elapsed time, as it goes
+    steps = re.findall(r"^qsim compile: (\d+) functions compiled, (\d+) s elapsed; scenario \d+ of \d+ ", outs[0].stderr,
+                       flags=re.M)
+    assert len(steps) >= 2 and [int(n) for n, _ in steps] == sorted(int(n) for n, _ in steps), outs[0].stderr[-2000:]
     assert "nothing to compile, the cache is warm" in warm and "compiling" not in outs[1].stderr, (warm, outs[1].stderr)
