@@ -1,7 +1,7 @@
 <!--
   qsim quadrotor: the vehicle of the paper (Table 2) with four spinning rotor bodies.
 
-  Frames and numbering (EQUATIONS.md §2.1): z up; x_B points to rotor 1, y_B to rotor 4.
+  Frames and numbering (docs/equations.md §2.1): z up; x_B points to rotor 1, y_B to rotor 4.
   Rotor 1 at (+l, 0, 0), 2 at (0, -l, 0), 3 at (-l, 0, 0), 4 at (0, +l, 0), l = 0.23 m (Table 2).
   Rotors 1 and 3 spin counter-clockwise seen from above, 2 and 4 clockwise (s = +1, -1, +1, -1).
   Each rotor hinge axis points along the rotor's spin, so joint velocity = speed magnitude Omega_i >= 0.
@@ -26,7 +26,7 @@
 <mujoco model="qsim_quadrotor">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
 
-  <!-- Physics step 1 ms (EQUATIONS.md §0.5); gravity g = 9.81 m/s^2 along -z (Table 2 / §2.1). -->
+  <!-- Physics step 1 ms (docs/equations.md §0.5); gravity g = 9.81 m/s^2 along -z (Table 2 / §2.1). -->
   <option timestep="0.001" gravity="0 0 -9.81" integrator="Euler" density="0" viscosity="0"/>
 
   <default>
@@ -57,7 +57,7 @@
       <geom name="arm_y" class="visual" type="box" size="0.012 0.23 0.008" rgba="0.3 0.3 0.3 1"/>
       <geom name="frame_collision" class="collision" type="box" size="0.3 0.3 0.03"/>
       <!-- IMU: lever arm p_s = (0.02, -0.01, 0.03) m and misalignment A_s = Rz(2 deg) Ry(0.5 deg) Rx(1 deg)
-           (EQUATIONS.md §0.7); quat (w x y z) of A_s. -->
+           (docs/equations.md §0.7); quat (w x y z) of A_s. -->
       <site name="imu" pos="0.02 -0.01 0.03" quat="0.99980077 0.00864898 0.00451478 0.01741351" size="0.01"/>
 
       <!-- Rotor 1, front (+x), CCW. -->
@@ -92,7 +92,7 @@
   </worldbody>
 
   <!-- Motor torque between frame and rotor i [N m]; MujocoPlant sets
-       ctrl_i = I_r (k_u u_i - k_O0 - k_O1 Omega_i - k_O2 Omega_i^2) + d Omega_i^2 (EQUATIONS.md §0.3). -->
+       ctrl_i = I_r (k_u u_i - k_O0 - k_O1 Omega_i - k_O2 Omega_i^2) + d Omega_i^2 (docs/equations.md §0.3). -->
   <actuator>
     <motor name="motor1" joint="rotor1" gear="1"/>
     <motor name="motor2" joint="rotor2" gear="1"/>

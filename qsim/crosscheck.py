@@ -3,7 +3,7 @@
 Each check isolates one effect, runs the analytic model (or its closed form) and the MuJoCo plant
 from the same state under the same inputs, and returns :class:`Row` objects. Every tolerance
 carries its physical reason. Effects that MuJoCo's multibody rotors have and eq. (10) lacks
-(EQUATIONS.md §0.4) get rows of their own that compare the measured size with the predicted size;
+(docs/equations.md §0.4) get rows of their own that compare the measured size with the predicted size;
 their size never widens another row's tolerance.
 
 Used by ``qsim crosscheck`` and by ``tests/integration/test_crosscheck.py``.

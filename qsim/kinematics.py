@@ -12,7 +12,7 @@ over a series), the same expressions of :func:`rt_entries` evaluated on arrays.
 Angles are wrapped one way everywhere (:func:`wrap`; :func:`wrap_angle` for floats and arrays): into
 [−π, π) as (a + π) mod 2π − π, the modulo being the floor modulo (Python's and numba's ``%``, ``np.mod``).
 
-Conventions (EQUATIONS.md §2.1): η = (Φ, Θ, Ψ) roll, pitch, yaw in Z-Y-X order;
+Conventions (docs/equations.md §2.1): η = (Φ, Θ, Ψ) roll, pitch, yaw in Z-Y-X order;
 R_t = R_z(Ψ) R_y(Θ) R_x(Φ) maps K_H (body) components to K_E (world) components.
 Quaternions are MuJoCo's order **(w, x, y, z)** everywhere in qsim.
 """

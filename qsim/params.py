@@ -5,7 +5,7 @@ inertias and geometry from these values at load time) and the controller's nomin
 read a :class:`QuadParams`. The plant and the controller each hold their own instance, so a
 controller can be given a model that differs from the plant.
 
-Two named sets (EQUATIONS.md §0.3):
+Two named sets (docs/equations.md §0.3):
 
 * ``paper`` (default): Table 2 exactly as printed, d = 1.759e-6 and k_Ω,2 = 0.005.
 * ``coherent``: d = I_r·k_Ω,2 (= 2.813e-7 N m s²), the physically consistent variant. Table 2's d
@@ -37,7 +37,7 @@ __all__ = [
     "load_params",
 ]
 
-# Rotor spin directions s_i (EQUATIONS.md §2.1): +1 = counter-clockwise seen from above
+# Rotor spin directions s_i (docs/equations.md §2.1): +1 = counter-clockwise seen from above
 # (angular velocity along +z_B). Rotors 1 and 3 CCW, 2 and 4 CW; this is what the T₃ row of eq. (8) implies.
 SPIN: tuple[int, int, int, int] = (1, -1, 1, -1)
 # Rotor positions in K_H divided by the arm length l ("+" layout): 1 front (+x), 2 right (−y), 3 rear, 4 left.
@@ -87,8 +87,8 @@ class RotorParams:
     k_omega1: float = _f(3.02, "1/s", _NONNEG, "motor back-EMF term k_Ω,1 of eq. (14) (Table 2)")
     k_omega2: float = _f(0.005, "1/rad", _NONNEG, "motor load term k_Ω,2 of eq. (14) (Table 2)")
     k_u: float = _f(139.44, "rad/(s^2 V)", _POSITIVE, "motor input gain k_u of eq. (14) (Table 2, unit per E29)")
-    u_min: float = _f(0.0, "V", _ANY, "lowest motor voltage the driver delivers (EQUATIONS.md §0.5); within ±1000 V", 1e3)
-    u_max: float = _f(24.0, "V", _ANY, "highest motor voltage the driver delivers (EQUATIONS.md §0.5); within ±1000 V", 1e3)
+    u_min: float = _f(0.0, "V", _ANY, "lowest motor voltage the driver delivers (docs/equations.md §0.5); within ±1000 V", 1e3)
+    u_max: float = _f(24.0, "V", _ANY, "highest motor voltage the driver delivers (docs/equations.md §0.5); within ±1000 V", 1e3)
     mass: float = _f(
         0.03, "kg", _POSITIVE,
         "mass of one spinning rotor body in the MJCF (not in Table 2; part of m, used only to split m and I)",
@@ -101,7 +101,7 @@ class RotorParams:
 
 @dataclass(frozen=True)
 class ImuMount:
-    """Where the IMU sits on the frame (EQUATIONS.md §0.7): x_H = A_s x_S, A_s = R_z R_y R_x."""
+    """Where the IMU sits on the frame (docs/equations.md §0.7): x_H = A_s x_S, A_s = R_z R_y R_x."""
 
     position_B: tuple[float, float, float] = _f(
         (0.02, -0.01, 0.03), "m", _ANY, "lever arm p_s of the IMU from the CoG, in K_H"
@@ -124,7 +124,7 @@ class QuadParams:
     def __post_init__(self) -> None:
         _validate(self)
 
-    # Derived quantities (EQUATIONS.md §4).
+    # Derived quantities (docs/equations.md §4).
     @property
     def hover_speed(self) -> float:
         """Ω_h = √(m g / 4 b) [rad/s]."""

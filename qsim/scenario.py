@@ -93,7 +93,7 @@ class Scenario:
             ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
             ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
             ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
-        params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
+        params: ``"paper"`` or ``"coherent"`` (docs/equations.md §0.3), for plant and controller.
         param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
         controller_param_overrides: overrides of the controller's nominal model on top of the plant's.
         model: MJCF file for the MuJoCo plant; "" = ``models/quadrotor.xml`` (free space), ``"scene"`` =

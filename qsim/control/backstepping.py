@@ -1,11 +1,11 @@
-"""Backstepping controller of Section 4.2 (eq. (15)-(43)), corrected per EQUATIONS.md §2.5.
+"""Backstepping controller of Section 4.2 (eq. (15)-(43)), corrected per docs/equations.md §2.5.
 
-Cascade, one call per sample T_s (EQUATIONS.md §2.5.7 step 6):
+Cascade, one call per sample T_s (docs/equations.md §2.5.7 step 6):
 
     position law (28) → lift f and roll/pitch references (33)-(35) → attitude law (38)
     → allocation (42), corrected → rotor law (40), solved explicitly → motor voltages u_m [V]
 
-Frames and units (EQUATIONS.md §2.1): K_E world, z up; ζ, ζ̇ in K_E [m, m/s]; η = (Φ, Θ, Ψ) Z-Y-X
+Frames and units (docs/equations.md §2.1): K_E world, z up; ζ, ζ̇ in K_E [m, m/s]; η = (Φ, Θ, Ψ) Z-Y-X
 angles [rad]; η̇ Euler-angle rates [rad/s]; T = (T₁, T₂, T₃) in K_H [N m]; f [N]; Ω [rad/s]; u [V].
 
 Variants:
@@ -13,13 +13,13 @@ Variants:
         Ψ̈_d from the reference.
     ``simplified`` (39): f_ξ = −G, f_η = −I⁻¹[η̇ × (I η̇ + h)], g_η = I⁻¹, and by default also the
         paper's "further simplification" ξ̈_d = η̈_d = 0 (``ControllerConfig.acc_feedforward``).
-Both: η̇_d = η̈_d = 0 for roll and pitch (EQUATIONS.md §0.5); the yaw error Ψ_d − Ψ is **not
+Both: η̇_d = η̈_d = 0 for roll and pitch (docs/equations.md §0.5); the yaw error Ψ_d − Ψ is **not
 wrapped**, so Ψ and Ψ_d must both be continuous (unwrapped) angles in the same branch — the path
 tracker and the plants provide that, and a wrapped error would turn the long way after a 2π jump
 of only one of them.
 
 Gyroscopic term: h = s_g I_r Σ s_i Ω_i e₃ with the measured rotor speeds, s_g = +1 for ``physical``
-(h = −I_r Ω_r e₃, EQUATIONS.md §0.2, E6) and −1 for ``paper`` (the printed (9)); the same meaning as
+(h = −I_r Ω_r e₃, docs/equations.md §0.2, E6) and −1 for ``paper`` (the printed (9)); the same meaning as
 the analytic plant's ``gyro`` option.
 
 The controller's :class:`~qsim.params.QuadParams` is its own nominal model; it may differ from the
@@ -103,7 +103,7 @@ class ControllerConfig:
 
     Attributes:
         variant: ``"full"`` (eq. (16)-(17), (28), (38)) or ``"simplified"`` (eq. (39)).
-        Ts: sample time [s]; used for the backward difference Ω̇_d (EQUATIONS.md §2.5.6).
+        Ts: sample time [s]; used for the backward difference Ω̇_d (docs/equations.md §2.5.6).
         tilt_limit_rad: bound on |Φ_d| and |Θ_d| [rad], in (0, π/2); default 35° (§0.5).
         gyro: ``"physical"`` (default, §0.2) or ``"paper"``; sign of h, see the module docstring.
         gains: :class:`ControllerGains` (Table 3).
@@ -111,7 +111,7 @@ class ControllerConfig:
             because (33)-(35) need f > 0.
         acc_feedforward: use the reference accelerations ξ̈_d and Ψ̈_d. None (default) means True for
             ``full`` and False for ``simplified`` (the "further simplification" after (39)). The
-            simplified variant with True is EQUATIONS.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
+            simplified variant with True is docs/equations.md §4 case B (max tracking error (5.4, 3.2, 5.1) mm).
         precision: ``"float64"`` or ``"float32"``: inputs, constants and every operation of the law in
             float32 (Section 8 of the paper), the float32 specialisation of the same compiled functions.
         yaw_allocation: ``"paper"`` (default): the yaw row of the allocation (42) asks the rotors' drag for

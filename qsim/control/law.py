@@ -1,5 +1,5 @@
 """The backstepping control law of Section 4.2, one compiled function per equation (corrected per
-EQUATIONS.md §2.5), and the controller's step that chains them.
+docs/equations.md §2.5), and the controller's step that chains them.
 
     position_law: eq. (28), (16) and the lift / roll-pitch references (33)-(35)   (E10-E12, E14)
     attitude_law: eq. (38) with f_η of (17) (``full``) or eq. (39) (``simplified``) (E2, E6, E8)
@@ -87,7 +87,7 @@ def position_law(c, px, py, pz, vx, vy, vz, phi, th, psi, xd, yd, zd, vxd, vyd, 
 @kernel
 def attitude_law(c, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, phid, thd, psid, yaw_rate, yaw_acc):
     """Attitude loop, torques (T₁, T₂, T₃) [N m]. e = η̈_d + (I₃ + A_η2A_η1) q_η1 + (A_η1 + A_η2) q̇_η1 with
-    η̇_d = η̈_d = 0 for roll and pitch (EQUATIONS.md §0.5) and the yaw error not wrapped. ``full``, eq. (38)
+    η̇_d = η̈_d = 0 for roll and pitch (docs/equations.md §0.5) and the yaw error not wrapped. ``full``, eq. (38)
     with f_η of (17) (E2: the Ṙ_r η̇ term; E8: h enters (R_r η̇) × (I R_r η̇ + h)):
     T = I (R_r e + Ṙ_r η̇) + K_r ω + ω × (I ω + h), ω = R_r η̇. ``simplified``, eq. (39):
     T = I e + η̇ × (I η̇ + h). h = s_g I_r Σ s_i Ω_i e₃ (E6)."""
@@ -122,7 +122,7 @@ def attitude_law(c, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, phid, thd, ps
 def yaw_drag_demand(c, T3, f, has_prev, p1, p2, p3, p4, iTs):
     """The yaw torque D [N m] the allocation (42) asks of the rotors' drag for the attitude law's T₃.
 
-    The paper's law: D = T₃. The reaction-aware law (``C_REACT``; derivation in EQUATIONS.md §0.4 terms):
+    The paper's law: D = T₃. The reaction-aware law (``C_REACT``; derivation in docs/equations.md §0.4 terms):
     over the next period the frame's yaw torque is the drag of the new Ω_d plus the motors' reaction to the
     rotor acceleration the rotor law (40) commands through its backward difference Ω̇_d,
     D + I_r Σ (−s_i)(Ω_d,i − Ω_d,i,prev)/T_s with s = (+1, −1, +1, −1). With

@@ -5,7 +5,7 @@ The baseline RotorPy and PX4 users know, on qsim's motors: its lift f and body t
 allocation inverse (42) (E15) and rotor law (40) (E17) to voltages (:class:`~qsim.control.api.RotorMixer`, the
 compiled functions the backstepping controller runs).
 
-Frames: qsim's K_E has z **up** (EQUATIONS.md §2.1), Lee et al.'s inertial frame z down; with e₃ up the thrust is
+Frames: qsim's K_E has z **up** (docs/equations.md §2.1), Lee et al.'s inertial frame z down; with e₃ up the thrust is
 +f R e₃ and gravity −m g e₃, so the signs of g below are flipped against the paper, nothing else. R = R_t(η) (eq.
 (1), K_H → K_E), Ω = ω_B = R_r(η) η̇ (eq. (3)), J = diag(I_x, I_y, I_z) of the controller's nominal model.
 

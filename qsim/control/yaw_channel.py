@@ -6,7 +6,7 @@ This module builds the linearised closed loop of one control period exactly as t
 has it and returns its transition matrix, so its eigenvalues predict stability (and the per-sample
 growth ratio of an unstable run) for a given (d, gains, T_s, rotor law).
 
-The model (derivation; symbols of Table 2, s = (+1, −1, +1, −1) the spin signs, EQUATIONS.md §0.1):
+The model (derivation; symbols of Table 2, s = (+1, −1, +1, −1) the spin signs, docs/equations.md §0.1):
 
 * Differential rotor mode near hover: Ω_i = Ω_h − s_i δ, u_i = u_h − s_i δu (rotors 2 and 4 faster for
   δ > 0). The common mode (lift) and the roll/pitch modes do not enter the yaw balance to first order.

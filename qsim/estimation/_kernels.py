@@ -183,7 +183,7 @@ def _coupling_block(P1, grav, sf, cf, st, ct, T, rho):
 def _ekf1_model(As, phi, th, psi, sf, cf, st, ct, p, q, r, T, qg):
     """EKF1's prediction of eq. (49)-(50) with E18 (R_r⁻¹, not R_r) and E1, for ω̂ = (p, q, r):
     the new attitude η + T R_r⁻¹(η) ω̂, rows 0-2 of F = [I + T J | −T R_r⁻¹ A_s] (row-major, 18 values;
-    J = ∂(R_r⁻¹ ω̂)/∂η, EQUATIONS.md §2.6) and Q's attitude block T² σ_ω R_r⁻¹R_r⁻ᵀ (row-major, 9 values).
+    J = ∂(R_r⁻¹ ω̂)/∂η, docs/equations.md §2.6) and Q's attitude block T² σ_ω R_r⁻¹R_r⁻ᵀ (row-major, 9 values).
     (sf, cf, st, ct): sines and cosines of Φ and Θ, from the caller."""
     one, zero = like(T, 1.0), like(T, 0.0)
     tt = st / ct

@@ -10,7 +10,7 @@ EKF2, with vision correcting both. Multi-rate and latency-aware:
   and counted (``stale``);
 * no vision (dropouts, outages): the filters just keep predicting, and their covariances grow.
 
-Order inside one IMU time t_k (EQUATIONS.md §2.6): predict k−1 → k with the inputs of sample k−1
+Order inside one IMU time t_k (docs/equations.md §2.6): predict k−1 → k with the inputs of sample k−1
 (ω_m,k−1 for EKF1; a_t,k−1, ω̂_k−1, R_t(η̂_k−1) for EKF2, all formed with EKF1's posterior at k−1),
 then fuse the vision samples measured at t_k. The controller's outputs at t_k use the gyro sample k
 with the posterior bias: ω̂_k = A_s (ω_m,k − b̂_k), η̇ = R_r⁻¹(η̂) ω̂ (E27), ζ̇ = R_t(η̂) v̂.

@@ -1,4 +1,4 @@
-"""Estimator configuration: Table 4 noise (read as variances, EQUATIONS.md §3.3), Σ₀, and the choices
+"""Estimator configuration: Table 4 noise (read as variances, docs/equations.md §3.3), Σ₀, and the choices
 the paper leaves open. All values are standard deviations here (the square roots of Table 4's σ's), in
 the same units as the sensor configs, so ``--set estimator.gyro_noise_std=0.04`` reads like the IMU's key.
 """
@@ -12,7 +12,7 @@ from qsim.sensors.base import ValidatedConfig, cfg
 
 __all__ = ["EstimatorConfig", "EKF1_ATTITUDE_ERROR_TAU_S"]
 
-# EKF1's steady-state attitude-error time constant at Table 4 noise with R_z = σ_η I (EQUATIONS.md §4,
+# EKF1's steady-state attitude-error time constant at Table 4 noise with R_z = σ_η I (docs/equations.md §4,
 # "EKF1 steady state": 0.873 s). Used to turn EKF1's attitude covariance into an equivalent white
 # input noise of EKF2 (see EstimatorConfig.attitude_coupling).
 EKF1_ATTITUDE_ERROR_TAU_S = 0.873
@@ -40,7 +40,7 @@ class EstimatorConfig(ValidatedConfig):
                                     "vision noise the filters assume, apart from the sensor's true noise "
                                     "(sensors.vision.*, noise_scale); 0.25 = over-confident, 4 = under-confident")
     literal_table4_R: bool = cfg(False, "", "bool",
-                                 "read R_ω,0, R_a,0 literally as 9e-6·σ (EQUATIONS.md §3.3; the filter then "
+                                 "read R_ω,0, R_a,0 literally as 9e-6·σ (docs/equations.md §3.3; the filter then "
                                  "passes vision through)")
     # initial covariance Σ₀ (§3.3) as standard deviations
     attitude_std0: float = cfg(math.radians(1.0), "rad", "positive", "Σ₀ of η")

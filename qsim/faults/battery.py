@@ -8,7 +8,7 @@ The pack (``faults.battery``):
 with C the capacity [Ah] and P the power the drivers draw. When OCV² < 4 R_b P the pack cannot deliver P at
 any voltage; it then sits at its maximum-power point V = OCV/2 (the drivers get less than they ask for).
 
-How this ties to the motor model (13)-(14) (EQUATIONS.md §2.4, "(13) with L = 0"): (14) is a DC motor with
+How this ties to the motor model (13)-(14) (docs/equations.md §2.4, "(13) with L = 0"): (14) is a DC motor with
 k_u = k_m/(R I_r) and k_Ω,1 = k_e k_m/(R I_r). Assumptions:
 
 * an ideal DC motor, k_e = k_m (SI units): k_m = k_Ω,1 / k_u, and R = k_m / (k_u I_r) (winding resistance);

@@ -3,7 +3,7 @@
 A scenario's ``faults`` table has one sub-table per fault (``--set faults.GROUP.FIELD=VALUE``)::
 
     faults.motor.kind = "loss"        # "loss" (k_u × factor), "out" (u = 0 V), "stuck" (u held at voltage_V)
-    faults.motor.motor = 2            # rotor 1..4 (EQUATIONS.md §2.1 numbering)
+    faults.motor.motor = 2            # rotor 1..4 (docs/equations.md §2.1 numbering)
     faults.motor.factor = 0.7         # loss of effectiveness: k_u becomes factor · k_u from time_s on
     faults.motor.time_s = 5           # onset [s]
     faults.battery.capacity_Ah = 0.3  # the supply follows a pack model (see qsim.faults.battery)

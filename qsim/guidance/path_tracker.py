@@ -1,4 +1,4 @@
-"""Waypoint switching of eq. (62)-(63), as stated in EQUATIONS.md §2.7.
+"""Waypoint switching of eq. (62)-(63), as stated in docs/equations.md §2.7.
 
 Waypoints w⁽⁰⁾, w⁽¹⁾, …, w⁽ᴺ⁻¹⁾ are rows (x, y, z, Ψ) in K_E [m, m, m, rad]. **Row 0 is the start
 w⁽⁰⁾, not a target**: it only defines the first segment for the λ condition. The first target is
@@ -10,8 +10,8 @@ current yaw, the tracker advances to w⁽ⁱ⁺²⁾ when
 
     ( ‖ζ_d⁽ⁱ⁺¹⁾ − ζ‖² < Δζ₀  OR  ‖ζ_d⁽ⁱ⁺¹⁾ − ζ‖² < λ ‖ζ_d⁽ⁱ⁺¹⁾ − ζ_d⁽ⁱ⁾‖² )  AND  |Ψ_d⁽ⁱ⁺¹⁾ − Ψ| < ΔΨ₀
 
-Δζ₀ is in m² (E25); λ = (3/4)² means "below 75 % of the segment length". The AND is EQUATIONS.md's
-reading of the text (§0.5, §5.6).
+Δζ₀ is in m² (E25); λ = (3/4)² means "below 75 % of the segment length". The AND is qsim's
+reading of the text (docs/equations.md §0.5, §2.7).
 
 Yaw: at construction the waypoint yaws are made continuous so that each turn goes the short way
 round (350° → 10° becomes 350° → 370°); Ψ_d may leave [0, 2π). A turn of exactly π goes

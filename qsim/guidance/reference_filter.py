@@ -4,7 +4,7 @@ Per channel (x, y, z, Ψ by default)
 
     W(s) = γ p_Wⁿ⁺¹ / ((s + γ p_W)(s + p_W)ⁿ),       W(0) = 1 (E26; the paper's |p_s| is p_W here, E28)
 
-in the cascade form of EQUATIONS.md §2.5.2, N = n + 1 states per channel:
+in the cascade form of docs/equations.md §2.5.2, N = n + 1 states per channel:
 
     ẋ₀ = γ p_W (r − x₀),   ẋ_i = p_W (x_{i−1} − x_i)  (i = 1..n)
     y = x_n,   ẏ = p_W (x_{n−1} − x_n),   ÿ = p_W² (x_{n−2} − 2 x_{n−1} + x_n)
@@ -13,7 +13,7 @@ in the cascade form of EQUATIONS.md §2.5.2, N = n + 1 states per channel:
 State index 0 is the fast section fed by r, index n is the output y. The discrete matrices
 ``[[A_d, B_d], [0, 1]] = expm([[A, B], [0, 0]] T_s)`` are computed once; A_d is lower-triangular.
 
-Order of use at sample k (EQUATIONS.md §2.5.7 step 5): read :meth:`ReferenceFilter.outputs` (from x_k),
+Order of use at sample k (docs/equations.md §2.5.7 step 5): read :meth:`ReferenceFilter.outputs` (from x_k),
 then call :meth:`ReferenceFilter.step` with the current target r_k, which gives x_{k+1}.
 Yaw must be fed as a continuous (unwrapped) angle; the path tracker provides one.
 """
@@ -203,7 +203,7 @@ class ReferenceFilter:
     Args:
         n: number of repeated poles at −p_W (integer ≥ 2, so that ÿ is a state output). Paper: 5.
         gamma: ratio of the fast pole to p_W (> 0). Paper: 3.
-        p_w: the pole p_W [rad/s] (> 0). Not given in the paper; default 1 (EQUATIONS.md §0.5).
+        p_w: the pole p_W [rad/s] (> 0). Not given in the paper; default 1 (docs/equations.md §0.5).
             The response time scales as 1/p_W (50 % at 5.01 s, 99 % at 11.98 s for p_W = 1).
         Ts: sample time [s] (> 0).
         channels: number of channels (integer ≥ 1); 4 for (x, y, z, Ψ).

@@ -24,7 +24,7 @@ __all__ = ["forces", "state_vector", "AVAILABLE", "register", "unregister"]
 def forces(qpos, qvel, u, c, qfrc, ctrl):
     """qfrc_applied (10,) and ctrl (4,) from qpos (11,), qvel (10,), held voltages u (4,) and the constants
     c = (b, d, l b, I_r, k_u, k_Ω0, k_Ω1, k_Ω2, K_t (3), K_r (3)): the plant's forces of eq. (6)-(8) and (10)
-    (with the drag −K_t v_B of E4) and the motor model (EQUATIONS.md §0.3) as MuJoCo's generalised forces."""
+    (with the drag −K_t v_B of E4) and the motor model (docs/equations.md §0.3) as MuJoCo's generalised forces."""
     b, d, lb, Ir, ku, k0, k1, k2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]
     ktx, kty, ktz, krx, kry, krz = c[8], c[9], c[10], c[11], c[12], c[13]
     vx, vy, vz, p, q, r = qvel[0], qvel[1], qvel[2], qvel[3], qvel[4], qvel[5]
@@ -37,7 +37,7 @@ def forces(qpos, qvel, u, c, qfrc, ctrl):
     fy = -kty * (r01 * vx + r11 * vy + r21 * vz)
     fz = b * (w1 + w2 + w3 + w4) - ktz * (r02 * vx + r12 * vy + r22 * vz)
     dw1, dw2, dw3, dw4 = d * w1, d * w2, d * w3, d * w4
-    # motor torque frame → rotor, EQUATIONS.md §0.3; k_Ω,0 cannot spin a stopped rotor backwards
+    # motor torque frame → rotor, docs/equations.md §0.3; k_Ω,0 cannot spin a stopped rotor backwards
     t1 = Ir * (ku * u[0] - k0 - k1 * o1 - k2 * w1) + dw1
     t2 = Ir * (ku * u[1] - k0 - k1 * o2 - k2 * w2) + dw2
     t3 = Ir * (ku * u[2] - k0 - k1 * o3 - k2 * w3) + dw3

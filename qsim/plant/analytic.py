@@ -11,7 +11,7 @@ Input u (4,): motor voltages u_m,i [V].
 
 The functions are pure and written with scalar ``math`` (a 16-state right-hand side is dominated by
 per-call overhead in numpy). Corrections to the printed equations are marked with their erratum
-number from EQUATIONS.md.
+number, explained in docs/equations.md §1.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ __all__ = [
     "GYRO_SIGNS",
 ]
 
-# h = gyro_sign · I_r Σ s_i Ω_i e₃. "physical" (EQUATIONS.md §0.2, E6): h = −I_r Ω_r e₃, T_g = I_r Ω_r (q, −p, 0).
+# h = gyro_sign · I_r Σ s_i Ω_i e₃. "physical" (docs/equations.md §0.2, E6): h = −I_r Ω_r e₃, T_g = I_r Ω_r (q, −p, 0).
 # "paper": the printed (9), h = +I_r Ω_r e₃, which is not physical with the spins that (8) implies.
 GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
 
@@ -94,10 +94,10 @@ def full_dynamics(x, u, p: QuadParams, *, gyro: str = "physical", rotor_coupling
     """ẋ of the full model, eq. (10) corrected (E3, E4, E8) with the motor dynamics (14).
 
     Written as ω = R_r η̇, ω̇ = I⁻¹[T − K_r ω − ω × (I ω + h)], η̈ = R_r⁻¹(ω̇ − Ṙ_r η̇), which is
-    eq. (10)'s rotational row solved for η̈ (EQUATIONS.md §2.4).
+    eq. (10)'s rotational row solved for η̈ (docs/equations.md §2.4).
 
     ``rotor_coupling=True`` adds what (10) leaves out and MuJoCo's multibody rotors have
-    (EQUATIONS.md §0.4): the yaw reaction to rotor acceleration, −I_r Σ s_i Ω̇_i about z_B, and the
+    (docs/equations.md §0.4): the yaw reaction to rotor acceleration, −I_r Σ s_i Ω̇_i about z_B, and the
     frame's yaw acceleration entering the rotors' relative speed, Ω̇_i = (14) − s_i ṙ.
     """
     c = _coeffs(p)
@@ -209,8 +209,8 @@ class AnalyticPlant:
         params: vehicle parameters (default Table 2, ``paper`` set).
         dt: RK4 step [s].
         model: ``"full"`` (eq. (10) + (14)) or ``"simplified"`` (eq. (12) + (14)).
-        gyro: ``"physical"`` (default, EQUATIONS.md §0.2) or ``"paper"`` (printed (9)).
-        rotor_coupling: add the rotor-inertia couplings of EQUATIONS.md §0.4 (off = the paper's (10)).
+        gyro: ``"physical"`` (default, docs/equations.md §0.2) or ``"paper"`` (printed (9)).
+        rotor_coupling: add the rotor-inertia couplings of docs/equations.md §0.4 (off = the paper's (10)).
 
     Voltages passed to :meth:`step` are clipped to [u_min, u_max] of the parameters (the driver's limits).
     """

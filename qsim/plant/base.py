@@ -24,7 +24,7 @@ class PlantState:
         rpy: (Φ, Θ, Ψ) Z-Y-X angles [rad], (3,). Ψ is continuous (unwrapped), it may leave (−π, π].
         rpy_rate: η̇ [rad/s], (3,).
         omega_B: body rates ω = (p, q, r) in K_H [rad/s], (3,).
-        rotor_speeds: Ω_i ≥ 0 relative to the frame [rad/s], (4,), rotor numbering of EQUATIONS.md §2.1.
+        rotor_speeds: Ω_i ≥ 0 relative to the frame [rad/s], (4,), rotor numbering of docs/equations.md §2.1.
         specific_force_S: accelerometer reading at the IMU site in K_S, noise-free [m/s²], (3,);
             +g on the up axis at rest.
         quat_WB: attitude quaternion (w, x, y, z), (4,).

@@ -5,7 +5,7 @@ Every physics step, from MuJoCo's own state, the plant writes:
 * thrust b·Ω_i² along z_B at rotor i (generalised force on the free joint);
 * the propeller's aerodynamic drag torque d·Ω_i² on rotor body i, opposing its spin (free joint + hinge);
 * the motor torque between frame and rotor, τ_i = I_r(k_u u_i − k_Ω,0 − k_Ω,1 Ω_i − k_Ω,2 Ω_i²) + d·Ω_i²,
-  through rotor i's actuator (EQUATIONS.md §0.3), so the frame's yaw reaction arises through the joint
+  through rotor i's actuator (docs/equations.md §0.3), so the frame's yaw reaction arises through the joint
   and the rotor speed obeys eq. (14) for either parameter set;
 * linear body drag F_a = −K_t v_B at the CoG and T_a = −K_r ω_B.
 

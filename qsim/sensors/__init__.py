@@ -1,6 +1,6 @@
 """Sensors (block after the plant): IMU, vision and rotor tachometers, and the suite that schedules them.
 
-EQUATIONS.md §2.6 gives the models, §0.7 the defaults. Build a suite from a plain config::
+docs/equations.md §2.6 gives the models, §0.7 the defaults. Build a suite from a plain config::
 
     suite = SensorSuite.from_config({"imu": {}, "vision": {"latency_s": 0.04}}, seed=1, plant=plant)
     for m in suite.poll(plant.state):

@@ -1,7 +1,7 @@
 """Sensor interface, measurement record, configuration validation, registry and block-drawn noise.
 
 A sensor turns the true :class:`~qsim.plant.base.PlantState` into a noisy :class:`Measurement`
-(EQUATIONS.md §2.6 sensor models). Randomness enters only through the ``numpy.random.Generator``
+(docs/equations.md §2.6 sensor models). Randomness enters only through the ``numpy.random.Generator``
 passed to :meth:`Sensor.measure`; :class:`qsim.sensors.suite.SensorSuite` gives each sensor its own.
 
 Configuration is one frozen dataclass per sensor (:class:`SensorConfig` and subclasses). Every field

@@ -1,4 +1,4 @@
-"""IMU: three-axis gyro and accelerometer in the sensor frame K_S (EQUATIONS.md §2.6, eq. (44)-(47), (54)-(55)).
+"""IMU: three-axis gyro and accelerometer in the sensor frame K_S (docs/equations.md §2.6, eq. (44)-(47), (54)-(55)).
 
     ω_m = A_sᵀ ω + b_ω + n_ω                  gyro [rad/s], eq. (44)-(45)
     a_m = a_s + b_a + n_a                      accelerometer [m/s²], a_s = PlantState.specific_force_S (eq. (55))
@@ -45,13 +45,13 @@ DEFAULT_ACCEL_BIAS0 = (0.05, -0.03, 0.04)  # m/s²
 
 @dataclass(frozen=True)
 class ImuConfig(SensorConfig):
-    """IMU noise and bias (Table 4 read as variances, EQUATIONS.md §3.3). The mount A_s, p_s is a plant
+    """IMU noise and bias (Table 4 read as variances, docs/equations.md §3.3). The mount A_s, p_s is a plant
     property (``QuadParams.imu``), not part of this config."""
 
     sensor = "imu"
     noise_fields: ClassVar[tuple[str, ...]] = ("gyro_noise_std", "gyro_bias_walk_std", "accel_noise_std", "accel_bias_walk_std")  # scaled by Scenario.noise_scale
 
-    rate_hz: float = cfg(100.0, "Hz", "positive", "IMU sample rate (EQUATIONS.md §0.7)")
+    rate_hz: float = cfg(100.0, "Hz", "positive", "IMU sample rate (docs/equations.md §0.7)")
     gyro_noise_std: float = cfg(0.02, "rad/s", "nonneg", "white noise n_ω std, √σ_ω (Table 4)")
     gyro_bias_walk_std: float = cfg(5e-4, "rad/s^2", "nonneg", "bias-drift rate std √σ_ω,b (Table 4, E32)")
     gyro_bias0: tuple[float, float, float] = cfg(DEFAULT_GYRO_BIAS0, "rad/s", "finite", "initial gyro bias b_ω,0", n=3)

@@ -22,7 +22,7 @@ from qsim.sensors.base import SENSORS, DelayLine, Measurement, Sensor, check_mea
 
 __all__ = ["SensorSuite", "DEFAULT_BASE_PERIOD_S", "sensor_rng"]
 
-DEFAULT_BASE_PERIOD_S = 0.01  # T_s of EQUATIONS.md §0.5: all three loops run at 10 ms
+DEFAULT_BASE_PERIOD_S = 0.01  # T_s of docs/equations.md §0.5: all three loops run at 10 ms
 
 
 def sensor_rng(seed: int, name: str) -> np.random.Generator:

@@ -1,11 +1,11 @@
-"""Rotor tachometers: the four rotor speeds Ω_i relative to the frame (EQUATIONS.md §0.7, at the control rate).
+"""Rotor tachometers: the four rotor speeds Ω_i relative to the frame (docs/equations.md §0.7, at the control rate).
 
     Ω_m,i = Ω_i + b_i + n_i,   n_i ~ N(0, σ_Ω²)
 
 The paper gives no tachometer noise. Assumed default: σ_Ω = 1 rad/s (0.23 % of Ω_h = 441.8 rad/s, about
 what a commutation-interval speed estimate of a BLDC driver delivers), no bias, 100 Hz.
 
-``values`` order: (Ω₁, Ω₂, Ω₃, Ω₄) [rad/s], rotor numbering of EQUATIONS.md §2.1.
+``values`` order: (Ω₁, Ω₂, Ω₃, Ω₄) [rad/s], rotor numbering of docs/equations.md §2.1.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ class TachometerConfig(SensorConfig):
     sensor = "tachometer"
     noise_fields: ClassVar[tuple[str, ...]] = ("noise_std",)  # scaled by Scenario.noise_scale
 
-    rate_hz: float = cfg(100.0, "Hz", "positive", "sample rate = control rate (EQUATIONS.md §0.7)")
+    rate_hz: float = cfg(100.0, "Hz", "positive", "sample rate = control rate (docs/equations.md §0.7)")
     noise_std: float = cfg(1.0, "rad/s", "nonneg", "speed noise std σ_Ω (assumption, not in the paper)")
     bias: tuple[float, float, float, float] = cfg((0.0, 0.0, 0.0, 0.0), "rad/s", "finite", "constant speed offsets", n=4)
 

@@ -1,9 +1,9 @@
-"""Vision: external camera system measuring position ζ and attitude η (EQUATIONS.md §2.6, eq. (48), (58)).
+"""Vision: external camera system measuring position ζ and attitude η (docs/equations.md §2.6, eq. (48), (58)).
 
     ζ_m = ζ + ζ_n,  ζ_n ~ N(0, σ_ξ² I₃)      position in K_E [m]
     η_m = η + η_n,  η_n ~ N(0, σ_η² I₃)      (Φ, Θ, Ψ) [rad]; Ψ is continuous (not wrapped), like PlantState.rpy
 
-Defaults (EQUATIONS.md §0.7): 25 Hz (web cameras), σ_ξ = 0.02 m, σ_η = 1° = 0.017453 rad, no bias, no
+Defaults (docs/equations.md §0.7): 25 Hz (web cameras), σ_ξ = 0.02 m, σ_η = 1° = 0.017453 rad, no bias, no
 latency. With ``latency_s > 0`` a sample taken at t is released by the suite at the first poll with
 time >= t + latency_s. Samples are lost with probability ``dropout_prob`` and during ``outages``.
 
@@ -33,7 +33,7 @@ class VisionConfig(SensorConfig):
     sensor = "vision"
     noise_fields: ClassVar[tuple[str, ...]] = ("position_noise_std", "attitude_noise_std")  # scaled by Scenario.noise_scale
 
-    rate_hz: float = cfg(25.0, "Hz", "positive", "camera frame rate (EQUATIONS.md §0.7)")
+    rate_hz: float = cfg(25.0, "Hz", "positive", "camera frame rate (docs/equations.md §0.7)")
     position_noise_std: float = cfg(0.02, "m", "nonneg", "σ_ξ, position noise std (§0.7, Table 4)")
     attitude_noise_std: float = cfg(math.radians(1.0), "rad", "nonneg", "σ_η, attitude noise std (§0.7, Table 4)")
     position_bias: tuple[float, float, float] = cfg((0.0, 0.0, 0.0), "m", "finite", "constant position offset", n=3)

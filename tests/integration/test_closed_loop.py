@@ -51,7 +51,7 @@ def step_errors():
 
 def test_z_error_follows_eq31_roots(step_errors):
     """z: f acts directly, so the error obeys (31): s² + (a₁+a₂)s + (1+a₁a₂) = s² + 2.8s + 2.92,
-    roots −1.4 ± 0.97980j (eq. (32), EQUATIONS.md §4). Tolerance 0.08 rad/s: the loop sees an
+    roots −1.4 ± 0.97980j (eq. (32), docs/equations.md §4). Tolerance 0.08 rad/s: the loop sees an
     effective 15 ms delay (half a sample of ZOH plus one sample of rotor lag from the backward-
     difference Ω̇_d), which moves the pair to ≈ −1.378 ± 1.01j."""
     roots = _fit_roots(step_errors[:, 2], 4)
@@ -61,7 +61,7 @@ def test_z_error_follows_eq31_roots(step_errors):
 
 @pytest.mark.parametrize("axis, a1", [(0, 2.0), (1, 1.6)])
 def test_xy_error_follows_eq31_in_cascade_with_the_attitude_loop(step_errors, axis, a1):
-    """x, y: with η̇_d = η̈_d = 0 (EQUATIONS.md §0.5) the attitude loop filters the angle reference by
+    """x, y: with η̇_d = η̈_d = 0 (docs/equations.md §0.5) the attitude loop filters the angle reference by
     (1+a₁a₂)/(s² + (a₁+a₂)s + (1+a₁a₂)) = 97/(s² + 20s + 97), so the horizontal error obeys (31) in
     cascade with it: s²(s² + 20s + 97) + 97((a₁+a₂)s + (1+a₁a₂)) = 0, whose ideal-attitude limit is (32).
     Its three slow roots must be found within 12 %: the continuous quartic omits the rotor loop (one
@@ -83,7 +83,7 @@ def test_xy_error_follows_eq31_in_cascade_with_the_attitude_loop(step_errors, ax
 def test_point_on_mujoco_meets_the_issue_numbers():
     """Issue 3: point (1, −0.5, 0.8) m, yaw 0.5 rad from hover: ends within 1 cm and 0.5°, never more
     than 1 cm from the smoothed reference (an independent implementation stayed within 4 mm:
-    max |ξ − ξ_d| = (3.5, 2.1, 0.4) mm, EQUATIONS.md §4 case A)."""
+    max |ξ − ξ_d| = (3.5, 2.1, 0.4) mm, docs/equations.md §4 case A)."""
     res = simulate(load_scenario("point"))
     m = res.metrics
     assert not m["crashed"]
@@ -107,7 +107,7 @@ def test_path_and_spiral_reach_every_waypoint(name):
 
 
 def test_path_switch_times_match_the_reference_simulation():
-    """EQUATIONS.md §4 case F (a 2 m square with +π/2 yaw per leg): switches at 3.69, 12.82, 21.95, 31.08 s.
+    """docs/equations.md §4 case F (a 2 m square with +π/2 yaw per leg): switches at 3.69, 12.82, 21.95, 31.08 s.
     Our path's legs are 2 m long with the same yaw steps, so the first four switch times agree."""
     res = simulate(load_scenario("path").with_overrides({"estimator": False}))  # case F: perfect state
     times = [t for t, e in res.events if "reached" in e][:4]
@@ -162,7 +162,7 @@ def test_ground_contact_at_speed_is_a_crash():
 
 def test_coherent_set_fails_with_the_paper_law_once_the_rotor_reaction_torque_is_modelled():
     """Physics finding (README "Parameters"): the analytic plant without the motors' reaction torque
-    −I_r Σ s_i Ω̇_i flies `point` with the coherent d (EQUATIONS.md §4 case E: Ω ∈ [427.3, 456.8] rad/s);
+    −I_r Σ s_i Ω̇_i flies `point` with the coherent d (docs/equations.md §4 case E: Ω ∈ [427.3, 456.8] rad/s);
     with it (as on MuJoCo) the paper's rotor law turns the backward-difference Ω̇_d feed-forward into a
     delayed feedback of the yaw acceleration and the loop diverges at 50 Hz until the motors saturate
     (the mechanism, with its eigenvalue, is tests/integration/test_yaw_channel.py). The reaction-aware yaw

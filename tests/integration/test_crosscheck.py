@@ -2,7 +2,7 @@
 
 Each row carries its own tolerance and physical reason (qsim/crosscheck.py); here every checked row
 must pass, for both parameter sets. A few rows are also tied to closed-form numbers from
-EQUATIONS.md §4 written out literally, so the suite cannot drift along with the code."""
+docs/equations.md §4 written out literally, so the suite cannot drift along with the code."""
 
 import math
 

@@ -59,7 +59,7 @@ def test_constant_biases_estimated_within_4_sigma_after_30s(hover_constant_bias)
 
 
 def test_constant_biases_converge_without_noise(hover_constant_bias):
-    """Noise-free sensors (case C0 of EQUATIONS.md §4): after 30 s the gyro bias (0.01, −0.005, 0.008) rad/s is
+    """Noise-free sensors (case C0 of docs/equations.md §4): after 30 s the gyro bias (0.01, −0.005, 0.008) rad/s is
     known to 1% and the accelerometer bias (0.05, −0.03, 0.04) m/s² to 5% horizontally and 1% vertically
     (the horizontal axes converge with EKF2's slow 5 s mode and through the attitude)."""
     S = hover_constant_bias[1].series

@@ -2,7 +2,7 @@
 
 * ``filterpy_ekf``: EKF1 and EKF2 as ``filterpy.kalman.ExtendedKalmanFilter`` subclasses, their F and Q built
   in numpy from the equations (independent of qsim's kernels);
-* ``cascade``: the cascade's step order (Fig. 2, EQUATIONS.md §2.6: ω̂ → β̂ → a_t → coupling → both
+* ``cascade``: the cascade's step order (Fig. 2, docs/equations.md §2.6: ω̂ → β̂ → a_t → coupling → both
   predictions; vision at its measurement time with IMU replay; the outputs) written once more in plain Python
   and numpy around the filterpy filters: the oracle of ``qsim.estimation.cascade.CascadeEstimator``, which
   runs the one compiled implementation, and, through the estimator seam, of a whole closed-loop flight;

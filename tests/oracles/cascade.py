@@ -3,7 +3,7 @@
 
 Written from the equations, not from the kernels: the transform (57) with E20, the coupling noise κ T² J_g Σ_η
 J_gᵀ, the outputs η̇ = R_r⁻¹(η̂) ω̂ (E1, E27) and ζ̇ = R_t(η̂) v̂, and R_t from scipy's rotations. The order
-inside one IMU time t_k (EQUATIONS.md §2.6): predict k−1 → k with the inputs of sample k−1 (ω_m,k−1 for EKF1;
+inside one IMU time t_k (docs/equations.md §2.6): predict k−1 → k with the inputs of sample k−1 (ω_m,k−1 for EKF1;
 a_t,k−1, ω̂_k−1, R_t(η̂_k−1) for EKF2, formed with EKF1's posterior at k−1; β̂ = (ω̂_k−1 − ω̂_k−2) / T_k−1), then
 fuse the vision samples measured at t_k; a late vision sample goes back to the state at its measurement time,
 is fused there and the stored IMU samples are replayed. float64, the "white" coupling model (the "state" model

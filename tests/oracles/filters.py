@@ -2,7 +2,7 @@
 of one filter in isolation. Every equation is a function of ``qsim.estimation._kernels`` (the ones the cascade
 runs); these classes only hold a filter's state and covariance and call them in the order of one step:
 
-* EKF1 (eq. (44)-(53), EQUATIONS.md §2.6 with E18): ``omega_hat``, ``ekf1_model``, ``ekf1_covariance``; update
+* EKF1 (eq. (44)-(53), docs/equations.md §2.6 with E18): ``omega_hat``, ``ekf1_model``, ``ekf1_covariance``; update
   ``update`` (Joseph form, eq. (53)) with the yaw innovation wrapped;
 * EKF2 (eq. (54)-(61), E20-E24): ``ekf2_model``, ``accumulate`` (ζ += T R_t v̂), ``ekf2_covariance``; ``update``.
 

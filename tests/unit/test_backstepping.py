@@ -1,4 +1,4 @@
-"""Backstepping controller (Section 4.2 corrected per EQUATIONS.md §2.5) against closed-form numbers."""
+"""Backstepping controller (Section 4.2 corrected per docs/equations.md §2.5) against closed-form numbers."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from qsim.plant.analytic import full_dynamics, rotor_forces, simplified_dynamics
 
 P = QuadParams()  # Table 2 as printed
 M, G = 1.4, 9.81
-OMEGA_H = 441.810  # √(mg/4b), EQUATIONS.md §4
+OMEGA_H = 441.810  # √(mg/4b), docs/equations.md §4
 U_H = 17.2448  # hover voltage from (14), §4
 
 

@@ -190,13 +190,85 @@ def test_python_blocks_run(code, tmp_path):
     assert r.returncode == 0, f"the block exited {r.returncode}:\n{code}\n--- stderr ---\n{r.stderr[-3000:]}"
 
 
-def test_every_correction_the_code_cites_is_explained():
-    """The code cites the paper's corrections as E1…E32; docs/equations.md explains each one it cites."""
-    cited = set()
-    for folder in ("qsim", "viz", "scenarios"):
-        for p in (ROOT / folder).rglob("*.py"):
-            cited.update(int(n) for n in re.findall(r"\bE([0-9]{1,2})\b", p.read_text(encoding="utf-8")))
-    assert cited and max(cited) <= 32, sorted(cited)
+# the project's text files: everything but version control, caches, builds, outputs and binary files
+_SKIP_DIRS = {".git", "__pycache__", "build", "dist", "results", "node_modules"}
+_BINARY = {".png", ".jpg", ".rrd", ".nbc", ".nbi", ".pyc", ".so", ".parquet", ".whl", ".gz", ".zip"}
+
+
+def _project_files():
+    for p in sorted(ROOT.rglob("*")):
+        rel = p.relative_to(ROOT)
+        if any(part in _SKIP_DIRS or part.startswith(".") and part != ".ci" or part.endswith(".egg-info")
+               for part in rel.parts[:-1]) or not p.is_file() or p.suffix in _BINARY:
+            continue
+        try:
+            yield rel.as_posix(), p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+
+
+def _correction_rows() -> dict[int, list[str]]:
+    """docs/equations.md §1: E number -> the cells of its row (E, eq., printed, corrected, kind, code)."""
     page = _text(ROOT / "docs" / "equations.md")
-    explained = {int(n) for n in re.findall(r"\bE([0-9]{1,2})\b", page)}
-    assert cited <= explained, f"corrections cited in the code but not in docs/equations.md: {sorted(cited - explained)}"
+    rows = {}
+    for line in page.splitlines():
+        m = re.match(r"^\| E(\d+) \|", line)
+        if m:
+            rows[int(m.group(1))] = [c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]]
+    return rows
+
+
+def test_every_correction_the_code_cites_is_explained():
+    """The code cites the paper's corrections as E1…E32; docs/equations.md states every one of them, each with
+    the paper's printed form and the corrected one, and every E number cited anywhere in the project (code,
+    tests, models, docs) is one of them."""
+    cited = {}
+    for rel, text in _project_files():
+        if rel == "docs/equations.md":
+            continue
+        for n in re.findall(r"\bE([0-9]{1,2})\b", text):
+            cited.setdefault(int(n), set()).add(rel)
+    assert cited and max(cited) <= 32, sorted(cited)
+    rows = _correction_rows()
+    assert set(rows) == set(range(1, 33)), f"docs/equations.md §1 should state E1…E32, has {sorted(rows)}"
+    assert set(cited) <= set(rows), {n: sorted(f) for n, f in cited.items() if n not in rows}
+    for n, cells in rows.items():
+        assert len(cells) == 6, (n, cells)
+        e, eq, printed, corrected = cells[:4]
+        assert eq and len(printed) >= 3 and len(corrected) >= 3 and printed != corrected, \
+            f"E{n}: expected the printed and the corrected form, got {cells}"
+    # the code's own citations are in docs/equations.md's table
+    code = {n for n, files in cited.items() if any(f.startswith(("qsim/", "viz/", "scenarios/")) for f in files)}
+    assert code, "the pattern found no citation in the code"
+
+
+def test_no_project_file_cites_a_file_outside_the_project():
+    """The reference users read ships with the project (docs/equations.md): no file, comment or message names
+    the development reference outside the repository."""
+    outside = ("EQUATIONS" + ".md", "../" + "shared", "paper" + ".md")
+    hits = [f"{rel}:{i}: {line.strip()[:120]}" for rel, text in _project_files()
+            for i, line in enumerate(text.splitlines(), 1) if any(o in line for o in outside)]
+    assert not hits, "files citing a file outside the project:\n" + "\n".join(hits)
+
+
+def test_every_section_of_equations_md_cited_exists():
+    """``docs/equations.md §2.5.7`` in the code and the links ``[equations §0.5]`` to ``equations.md`` anchors in
+    the pages name a section (a numbered heading) of docs/equations.md, and each link's anchor is that heading's."""
+    page = _text(ROOT / "docs" / "equations.md")
+    heads = {}
+    for m in re.finditer(r"^#{2,4} (\d+(?:\.\d+)*)\.? .*$", page, re.M):
+        title = m.group(0).lstrip("#").strip()
+        heads[m.group(1)] = re.sub(r"[^\w\- ]", "", title.lower()).replace(" ", "-")
+    bad, n = [], 0
+    for rel, text in _project_files():
+        for m in re.finditer(r"(?:docs/equations\.md|equations) §(\d+(?:\.\d+)*)((?:[,–-] ?§?\d+(?:\.\d+)*)*)", text):
+            for num in [m.group(1), *re.findall(r"(\d+(?:\.\d+)*)", m.group(2))]:
+                n += 1
+                if num not in heads:
+                    bad.append(f"{rel}: §{num}")
+        for m in re.finditer(r"\]\((?:docs/)?equations\.md#([^)]+)\)", text):
+            n += 1
+            if m.group(1) not in heads.values():
+                bad.append(f"{rel}: #{m.group(1)}")
+    assert n > 50, f"the pattern found only {n} citations"
+    assert not bad, f"citations of docs/equations.md sections that do not exist: {bad}"

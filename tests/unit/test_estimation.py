@@ -57,7 +57,7 @@ def _steady_state(r1: float, r2: float, steps: int = 60000, block: int = 1000, r
 
 @_COMPILED_ONLY
 def test_steady_state_gains_match_equations_section4():
-    """EQUATIONS.md §4 (an independent computation): EKF1 gain (η, b) = (0.011638, −0.000285), posterior
+    """docs/equations.md §4 (an independent computation): EKF1 gain (η, b) = (0.011638, −0.000285), posterior
     std 0.1079°, 3.20e-4 rad/s; EKF2 gain (v, a_b, ζ) = (0.006947, −0.000994, 0.011814), std 1.7 mm/s,
     5.29e-4 m/s², 2.17 mm (Table 4, R_z = σ_η I / σ_ξ I, vision at 100 Hz). Tolerance: the table's last digit."""
     K1, K2, P1, P2 = _steady_state(math.radians(1) ** 2, 0.02**2)
@@ -68,7 +68,7 @@ def test_steady_state_gains_match_equations_section4():
         (math.sqrt(P2[0, 0]), 1.7e-3, 1e-4), (math.sqrt(P2[3, 3]), 5.29e-4, 1e-6), (math.sqrt(P2[6, 6]), 2.17e-3, 1e-5),
     ]
     for got, want, tol in checks:
-        assert abs(got - want) <= tol, f"steady state {got:.6g}, EQUATIONS.md §4 says {want:g} (tol {tol:g})"
+        assert abs(got - want) <= tol, f"steady state {got:.6g}, docs/equations.md §4 says {want:g} (tol {tol:g})"
     # the axes decouple: the gain of one axis' innovation on another axis' state is zero
     assert abs(K1[1, 0]) < 1e-12 and abs(K2[1, 0]) < 1e-12, f"cross-axis gains {K1[1, 0]:.2e}, {K2[1, 0]:.2e}"
 
@@ -76,12 +76,12 @@ def test_steady_state_gains_match_equations_section4():
 @_COMPILED_ONLY
 def test_literal_table4_reading_gains_match_equations_section4():
     """The literal "9e-6 σ" reading of R (§3.3): EKF1 gain (0.939518, −0.023485), EKF2 (1.400642, −0.265648,
-    0.364882), EQUATIONS.md §4."""
+    0.364882), docs/equations.md §4."""
     cfg = EstimatorConfig(literal_table4_R=True)
     K1, K2, _, _ = _steady_state(cfg.R_attitude, cfg.R_position)
     for got, want in [(K1[0, 0], 0.939518), (K1[3, 0], -0.023485), (K2[0, 0], 1.400642), (K2[3, 0], -0.265648),
                       (K2[6, 0], 0.364882)]:
-        assert abs(got - want) < 2e-6, f"literal-R steady-state gain {got:.6f}, EQUATIONS.md §4 says {want}"
+        assert abs(got - want) < 2e-6, f"literal-R steady-state gain {got:.6f}, docs/equations.md §4 says {want}"
 
 
 def _blocks(x, u, As, T):
@@ -236,7 +236,7 @@ def test_without_vision_the_filters_coast_and_their_covariance_grows():
 
 
 def test_accel_transform_at_rest_and_level_is_zero():
-    """EQUATIONS.md §4: ideal accelerometer level at rest with A_s = I reads (0, 0, +9.81) and a_t = 0."""
+    """docs/equations.md §4: ideal accelerometer level at rest with A_s = I reads (0, 0, +9.81) and a_t = 0."""
     a_t, Rt = accel_transform((0.0, 0.0, 9.81), (0, 0, 0), (0, 0, 0), (0, 0, 0), RT_LEVEL, (0.02, -0.01, 0.03), 9.81)
     assert max(map(abs, a_t)) < 1e-15 and Rt == RT_LEVEL
 

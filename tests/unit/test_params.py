@@ -1,4 +1,4 @@
-"""Parameters: Table 2 defaults, derived closed-form numbers (EQUATIONS.md §3-4), validation."""
+"""Parameters: Table 2 defaults, derived closed-form numbers (docs/equations.md §3–4), validation."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""PathTracker: the switching rule of eq. (62)-(63) as stated in EQUATIONS.md §2.7."""
+"""PathTracker: the switching rule of eq. (62)-(63) as stated in docs/equations.md §2.7."""
 
 from __future__ import annotations
 

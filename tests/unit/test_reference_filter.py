@@ -1,4 +1,4 @@
-"""ReferenceFilter: W(s) of eq. (64), exact ZOH, checked against the closed-form numbers of EQUATIONS.md §4.
+"""ReferenceFilter: W(s) of eq. (64), exact ZOH, checked against the closed-form numbers of docs/equations.md §4.
 
 State indexing: x[0] is the fast section (pole −γ p_W) fed by the input r, x[n] is the output y;
 A_d[i, j] is row i (the state being updated), column j.

@@ -87,7 +87,7 @@ def test_mujoco_imu_matches_eq55_and_gyro_model():
 # ---------------------------------------------------------------------------------------------- (b)
 def test_analytic_and_mujoco_give_same_noise_free_imu():
     """AnalyticPlant(rotor_coupling=True): the paper's (10) lacks the yaw reaction to rotor acceleration
-    (EQUATIONS.md §0.4), which MuJoCo's multibody rotors have; it changes β_z and so β×p_s by ~1e-2 m/s².
+    (docs/equations.md §0.4), which MuJoCo's multibody rotors have; it changes β_z and so β×p_s by ~1e-2 m/s².
     With the coupling both plants evaluate the same instantaneous dynamics: tolerance 1e-10 m/s²
     (round-off only). The uncoupled model must miss by more than 1e-3, so the check can fail."""
     p = QuadParams()
@@ -173,7 +173,7 @@ def test_bias_random_walk_variance_grows_linearly():
                 f"(χ² stat {stat:.1f} outside [{lo:.1f}, {hi:.1f}], n = {n})"
             )
     step = np.std(np.diff(b[:, 0]))
-    assert abs(step / 5e-6 - 1) < 0.05, f"gyro bias step std {step:.3g} rad/s, EQUATIONS.md §3.3 says 5e-6"
+    assert abs(step / 5e-6 - 1) < 0.05, f"gyro bias step std {step:.3g} rad/s, docs/equations.md §3.3 says 5e-6"
 
 
 # ---------------------------------------------------------------------------------------------- (d)
