@@ -272,3 +272,19 @@ def test_every_section_of_equations_md_cited_exists():
                 bad.append(f"{rel}: #{m.group(1)}")
     assert n > 50, f"the pattern found only {n} citations"
     assert not bad, f"citations of docs/equations.md sections that do not exist: {bad}"
+
+
+def test_the_readme_example_prints_what_the_readme_says_and_reaches_its_target():
+    """The README's Python example, run as written: its output is the block the README shows under it (the
+    numbers re-measured when mujoco or numba moves them), the hop ends at its target and the NEES is read
+    against its band."""
+    readme = _text(ROOT / "README.md")
+    m = re.search(r"^```python\n(import qsim\n.*?)^```\n\nprints \([^)]*\)\n\n```\n(.*?)^```", readme, re.S | re.M)
+    assert m, "the README's example is followed by what it prints"
+    code, shown = m.groups()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout == shown, f"the README shows\n{shown}\nthe example prints\n{r.stdout}"
+    final = re.search(r"final position \[m\]: \[([^\]]+)\]", r.stdout).group(1).split()
+    assert abs(float(final[0]) - 0.5) < 5e-3 and abs(float(final[2]) - 1.0) < 5e-3, final
+    assert "consistent if inside [" in r.stdout, r.stdout
