@@ -447,8 +447,7 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
     t0 = time.monotonic()
     deadline = t0 + wait_s
     server = None
-    say = _progress(progress, t0, wait_s)
-    say("starting the web viewer and headless chromium")
+    say = _progress(progress, t0, wait_s)  # from the browser's start on: a user error before it is one line
     try:
         with _interruptible():
             server = WebServer(grpc_port=_free_port(), web_port=_free_port(), sources=(info.path,), flag="qsim view",
@@ -462,6 +461,7 @@ def screenshot(path: str | os.PathLike, out: str | os.PathLike, *, wait_s: float
                     first = next((ln for ln in str(exc).splitlines() if ln.strip()), "")
                     raise ValueError(f"--screenshot: expected {chromium} to start headless, "
                                      f"it did not: {first}") from None
+                say("web viewer and headless chromium started; opening the page")
                 try:
                     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
                     errors: list[str] = []

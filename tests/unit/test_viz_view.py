@@ -144,10 +144,10 @@ def test_screenshot_wait_reports_its_progress(monkeypatch):
     lines = []
     t0 = time.monotonic()
     say = v._progress(lines.append, t0, 0.5)
-    say("starting")
+    say("started")
     state, entities, todo = v._poll(Page(), None, t0 + 0.5, Err, progress=say)
     assert state is None and todo == ["the viewer did not start"]
-    assert lines[0].endswith("of at most 0.5 s (--wait): starting"), lines
+    assert lines[0].endswith("of at most 0.5 s (--wait): started"), lines
     waits = [ln for ln in lines if "still loading" in ln]
     assert 2 <= len(waits) <= 6, lines  # one per PROGRESS_S, not one per poll
     assert v._progress(None, t0, 1.0)("x") is None  # no callback: silent
