@@ -57,7 +57,7 @@ def add_run_args(ap: argparse.ArgumentParser) -> None:
                          "summary stays exact and memory stays bounded (default: every control sample)")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g = ap.add_argument_group("looking at the run (nothing is recorded unless asked)")
-    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: rerun FILE.rrd")
+    g.add_argument("--record", metavar="FILE.rrd", help="write a rerun recording, headless; open it with: qsim view FILE.rrd (no display needed)")
     g.add_argument("--spawn", action="store_true", help="stream the run to a native rerun viewer (needs a display)")
     g.add_argument("--serve", action="store_true", help="host a rerun web viewer and stream the run to it; Ctrl-C stops it")
     g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
@@ -182,7 +182,8 @@ def _cmd_view(args) -> int:
         view.serve(args.file, print_url=lambda line: print(line, flush=True))
         return 0
     shown = view.screenshot(args.file, args.screenshot, wait_s=120.0 if args.wait is None else args.wait,
-                            size=view.parse_size(args.size or "x".join(map(str, view.DEFAULT_SIZE))))
+                            size=view.parse_size(args.size or "x".join(map(str, view.DEFAULT_SIZE))),
+                            progress=lambda line: print(f"qsim view: {line}", file=sys.stderr, flush=True))
     print(shown.summary())
     print(f"screenshot written to {args.screenshot} ({shown.size[0]}x{shown.size[1]})")
     if args.json:
@@ -194,10 +195,11 @@ def _cmd_view(args) -> int:
 def _cmd_compile(args) -> int:
     from qsim.jitcache import compile_all
 
-    got = compile_all()
+    got = compile_all(progress=lambda line: print(f"qsim compile: {line}", file=sys.stderr, flush=True))
     if got["compiled"]:
-        print(f"qsim compile: {got['compiled']} functions compiled in {got['seconds']:.0f} s "
-              f"({got['runs']} short runs of the shipped scenarios); later processes load them from the cache")
+        print(f"qsim compile: {got['compiled']} functions compiled in {got['seconds']:.0f} s of compiling, "
+              f"{got['wall_s']:.0f} s in all ({got['runs']} short runs of the shipped scenarios); later processes "
+              f"load them from the cache")
     else:
         print(f"qsim compile: nothing to compile, the cache is warm ({got['runs']} short runs in {got['wall_s']:.1f} s)")
     return 0
@@ -233,7 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=_cmd_list)
 
-    co = sub.add_parser("compile", help="fill numba's cache once per install (tens of seconds cold, about 2 s warm)",
+    from qsim.jitcache import COLD_COMPILE
+
+    co = sub.add_parser("compile", help=f"fill numba's cache once per install ({COLD_COMPILE} cold, a few s warm)",
                         description="Compile every numba kernel the shipped scenarios fly into numba's on-disk "
                                     "cache, so that later commands load them instead of compiling.")
     co.set_defaults(func=_cmd_compile)
@@ -250,7 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("file", metavar="FILE.rrd", help="a recording, e.g. from qsim run ... --record FILE.rrd")
     v.add_argument("--screenshot", metavar="OUT.png",
                    help="save the web viewer's page as a PNG (needs chromium and playwright)")
-    v.add_argument("--wait", type=float, metavar="S", help="give up waiting for the viewer after S s (default 120)")
+    v.add_argument("--wait", type=float, metavar="S",
+                   help="give up waiting for the viewer after S s (default 120; software rendering on a loaded "
+                        "2-core machine took 126 s: give it --wait 600 there)")
     v.add_argument("--size", metavar="WxH", help="browser viewport in px (default 1600x1000)")
     v.add_argument("--json", metavar="FILE",
                    help="with --screenshot: write what the viewer showed (timelines, views, entities) as JSON")
@@ -276,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     from qsim import interrupts
 
     interrupts.install()  # SIGTERM is handled like Ctrl-C (exit 143)
+    _note_shadowing_clone()
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
@@ -289,6 +296,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("qsim: interrupted" + (" (SIGTERM)" if interrupts.received() else ""), file=sys.stderr)
         return interrupts.exit_code()
+
+
+def _note_shadowing_clone() -> None:
+    """A clone named ``qsim`` in the current folder breaks ``import qsim`` for Python started here (not this
+    command): say so in one line (:mod:`qsim.shadow`)."""
+    from qsim.shadow import shadow_note
+
+    note = shadow_note()
+    if note:
+        print(note, file=sys.stderr)
 
 
 def main_for(sc, argv: list[str] | None = None) -> int:

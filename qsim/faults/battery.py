@@ -13,7 +13,7 @@ what is left (the voltage of its start, the charge clamped: at most one plant st
 and the pack is then **empty**: the cells' cut-off disconnects it, V = 0 from then on (:attr:`Pack.empty`); the
 run ends there (``qsim.faults.plant.FaultyPlant``: crash reason "battery empty at t = … s").
 
-How this ties to the motor model (13)-(14) (EQUATIONS.md §2.4, "(13) with L = 0"): (14) is a DC motor with
+How this ties to the motor model (13)-(14) (docs/equations.md §2.4, "(13) with L = 0"): (14) is a DC motor with
 k_u = k_m/(R I_r) and k_Ω,1 = k_e k_m/(R I_r). Assumptions:
 
 * an ideal DC motor, k_e = k_m (SI units): k_m = k_Ω,1 / k_u, and R = k_m / (k_u I_r) (winding resistance);
