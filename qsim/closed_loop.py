@@ -2,7 +2,7 @@
 
 :class:`ClosedLoop` builds every block of a :class:`~qsim.scenario.Scenario` once and flies it one control period
 per :meth:`ClosedLoop.step`; :func:`qsim.simulate` is a ClosedLoop stepped to the end. The period follows the
-paper's loop (docs/equations.md, "The closed loop"): at each control sample k it reads the plant, lets the sensors
+paper's loop (docs/equations.md §2.5.7, the order of operations): at each control sample k it reads the plant, lets the sensors
 sample, forms the controller input (the estimator's output, or the true state), lets the path tracker pick the
 target, runs the reference and the controller and holds the voltages for one control period. A run is fully
 determined by the scenario and the seed.
@@ -47,7 +47,7 @@ _PROFILED_AS = {"observe": "plant", "advance": "plant", "sample": "sensors", "se
 
 
 class Period(NamedTuple):
-    """One control period's schedule, built once per run (docs/equations.md "The closed loop", paper Section 8).
+    """One control period's schedule, built once per run (docs/equations.md §2.5.7, paper Section 8).
 
     At the row's time t the plant is read and the sensors sample; with an acquisition window the plant runs on
     with the voltages it holds, the sensors that are faster than control sampling at the ``pre`` offsets, to the
