@@ -34,6 +34,15 @@ class PDController:
         self.m, self.g, self.J = v.m, v.g, (v.Ix, v.Iy, v.Iz)
         self.mixer = RotorMixer(params, Ts)
 
+    @property
+    def omega_d_prev(self):
+        """Ω_d of the previous sample: the mixer's state between samples (declared, so `qsim analyze` sees it)."""
+        return self.mixer.omega_d_prev
+
+    @omega_d_prev.setter
+    def omega_d_prev(self, value):
+        self.mixer.omega_d_prev = None if value is None else tuple(value)
+
     def step(self, state, ref):
         s, (phi, th, psi) = self.s, state.rpy
         a = [ref.acc[i] + s.kp * (ref.pos[i] - state.position_W[i]) + s.kd * (ref.vel[i] - state.velocity_W[i])

@@ -151,6 +151,43 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_analyze(args) -> int:
+    import json
+
+    from qsim.analysis import linearize, modes
+    from qsim.outputs import check_file_target
+    from qsim.scenario_lookup import load_scenario
+
+    if args.json:
+        check_file_target("--json", args.json)
+    sc = load_scenario(args.scenario)
+    args.duration = args.precision = args.series_rate = None
+    if args.estimator is None:
+        args.estimator = "off"
+    sc = scenario_from_args(sc, args)
+    lin = linearize(sc, seed=args.seed)
+    ms = modes(lin)
+    print(f"qsim analyze {sc.name}: the closed loop over one control period (T_s = {lin.Ts * 1e3:g} ms) about the "
+          f"hover trim at the first waypoint, {len(lin.names)} states; trim residual {lin.residual:.1e}")
+    print(f"{'eigenvalue':>26}  {'|λ|':>8}  {'damping':>8}  {'τ [s]':>8}  mode")
+    for m in ms:
+        re_, im = m["eigenvalue"]
+        z = "—" if m["damping"] is None else f"{m['damping']:.3f}"
+        tau = "—" if m["time_constant_s"] is None else f"{m['time_constant_s']:.3g}"
+        alt = " (alternating)" if m["alternating"] else ""
+        print(f"{re_:+12.6f} {im:+12.6f}j  {m['magnitude']:8.5f}  {z:>8}  {tau:>8}  {m['mode']}{alt}")
+    lam = lin.dominant()
+    verdict = "STABLE" if lin.stable else "UNSTABLE"
+    print(f"{verdict}: spectral radius {lin.spectral_radius:.6f} (dominant {lam.real:+.6f}{lam.imag:+.6f}j)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"scenario": sc.name, "Ts": lin.Ts, "states": list(lin.names), "stable": lin.stable,
+                       "spectral_radius": lin.spectral_radius, "trim_residual": lin.residual,
+                       "eigenvalues": [m["eigenvalue"] for m in ms], "modes": ms, "A": lin.A.tolist()}, f, indent=1)
+        print(f"written to {args.json}")
+    return 0 if lin.stable else 1
+
+
 def _cmd_run(args) -> int:
     from qsim.runner import run_exit_code, run_scenario
     from qsim.scenario_lookup import load_scenario
@@ -231,6 +268,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="built-in name (see qsim list) or a path to a scenario script")
     add_run_args(r)
     r.set_defaults(func=_cmd_run)
+
+    an = sub.add_parser("analyze", help="linearise the closed loop on the physics about the hover trim: eigenvalues "
+                                         "and their modes (estimator off)")
+    an.add_argument("scenario", help="built-in name (see qsim list) or a path to a scenario script")
+    an.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    an.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
+    an.add_argument("--controller", metavar="NAME", help="controller, as for qsim run")
+    an.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
+    an.add_argument("--estimator", metavar="off", help="only off: the estimator's linearisation is not built yet")
+    an.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    an.add_argument("--json", metavar="FILE", help="write the eigenvalues ([re, im]), modes and the matrix as JSON")
+    an.set_defaults(func=_cmd_analyze)
 
     ls = sub.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=_cmd_list)

@@ -105,6 +105,7 @@ class ClosedLoop:
         self._profile = bool(profile)
         self._result: Result | None = None
         self._open = False  # a run is under way (its recorder open, its faults installed)
+        self._defer = False
         self.reset(seed)
 
     # ------------------------------------------------------------------------------------------------ build
@@ -175,7 +176,29 @@ class ClosedLoop:
         self._off = 0.0
         self._wall = 0.0
         self.done = False
-        self._fly(0, start=True)
+        if not self._defer:
+            self._fly(0, start=True)
+        return self
+
+    @classmethod
+    def at_period_start(cls, scenario: Scenario, seed: int = 0, plant=None) -> "ClosedLoop":
+        """A loop built but not yet at its first control instant: sample 0's plant has not been read, so its
+        blocks' states (the plant's, the controller's) may be set first; :meth:`start` then brings it to the
+        control instant. The linearisation (:mod:`qsim.analysis`) sets its perturbed states this way."""
+        loop = cls.__new__(cls)
+        _check_call(scenario, seed, None)
+        scenario.check_memory()
+        loop.scenario, loop._given_plant, loop._bare, loop._recorder = scenario, plant, None, None
+        loop._profile, loop._result, loop._open, loop._defer = False, None, False, True
+        loop.reset(seed)
+        return loop
+
+    def start(self) -> "ClosedLoop":
+        """Bring a loop built by :meth:`at_period_start` to its first control instant (read the plant, sample,
+        the controller's input)."""
+        if self._defer:
+            self._defer = False
+            self._fly(0, start=True)
         return self
 
     # ------------------------------------------------------------------------------------------------ the loop
@@ -185,6 +208,7 @@ class ClosedLoop:
         "interrupted"; any other exception closes the run (its recording with what was computed) and is raised."""
         if self.done:
             return False
+        self.start()
         self._fly(1)
         return not self.done
 

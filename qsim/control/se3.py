@@ -184,7 +184,12 @@ class SE3Controller:
 
     @property
     def omega_d_prev(self):
+        """Ω_d of the previous sample (the mixer's rotor law differentiates it): the state between samples."""
         return self.mixer.omega_d_prev
+
+    @omega_d_prev.setter
+    def omega_d_prev(self, value) -> None:
+        self.mixer.omega_d_prev = None if value is None else tuple(float(v) for v in value)
 
     def reset(self) -> None:
         self.mixer.omega_d_prev = None

@@ -1,0 +1,223 @@
+"""Linearise the whole sampled-data loop on the physics: the discrete closed-loop matrix over one control period.
+
+:func:`linearize` builds, for a scenario, the matrix A of x_{k+1} = F(x_k) about the hover trim at the first
+waypoint, where x is the loop's state at the start of a control period:
+
+* the plant's physical state, set and read through the plant protocol (``reset(position, rpy, velocity,
+  body_rates, rotor_speeds)`` and ``state``): ζ (3), η (3), ζ̇ (3), ω_B (3), Ω (4). With MuJoCo this is
+  MuJoCo's own integration of the rotor bodies, drag, reaction torque and gyroscopic effects, stepped as a run
+  steps it (its semi-implicit Euler steps at ``physics_dt``, the zero-order hold of the command over the
+  period); with the analytic plant its RK4 of eq. (10);
+* the controller's state between samples: what it declares (``get_state()`` / ``set_state(v)``), else the
+  ``omega_d_prev`` it declares (Ω_d of the previous sample, which the paper's rotor law differentiates), else
+  none (a static law).
+
+Each column of A is a central difference through one period of the real loop (:class:`qsim.ClosedLoop`, the
+blocks called through their protocols, so any controller plugin is linearised the same way): a fresh loop at
+the trim, one state perturbed by ±h_j, one period flown, the state read back. The reference is the trim's (the
+guidance is exogenous: it does not depend on the state), the sensors are not in this loop (the estimator off).
+
+Step sizes: h_j = 1e-6 of the state's scale (1 m, 1 rad, 1 m/s, 1 rad/s, Ω_h for the rotor speeds). The map is
+smooth near hover (no saturation, no contact), so the truncation error of a central difference is O(h²) ≈ 1e-12
+of the scale, and the round-off error of F (≈ 1e-16 of Ω_h ≈ 6e-14 rad/s) divided by h is ≈ 1e-10: both far
+below the digits the eigenvalues are quoted to (:func:`step_study` measures the agreement over h).
+
+:func:`modes` names each eigenvalue from its eigenvector's dominant states (yaw, altitude, lateral, attitude,
+motor, controller), with the equivalent continuous damping and time constant.
+"""
+
+from __future__ import annotations
+
+import cmath
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Linearization", "linearize", "modes", "trim_scenario", "STATE_NAMES"]
+
+STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "p", "q", "r",
+               "Omega1", "Omega2", "Omega3", "Omega4")
+_GROUP = {"x": "lateral", "y": "lateral", "vx": "lateral", "vy": "lateral", "z": "altitude", "vz": "altitude",
+          "roll": "attitude", "pitch": "attitude", "p": "attitude", "q": "attitude", "yaw": "yaw", "r": "yaw",
+          "Omega1": "motor", "Omega2": "motor", "Omega3": "motor", "Omega4": "motor"}
+
+
+@dataclass
+class Linearization:
+    """x_{k+1} − x* = A (x_k − x*) over one control period ``Ts`` about the trim ``x_trim``."""
+
+    A: np.ndarray
+    names: tuple[str, ...]
+    scales: np.ndarray  # the state's scale (the perturbation is 1e-6 of it)
+    x_trim: np.ndarray
+    residual: float  # ‖F(x*) − x*‖ / scale: how close the trim is to an equilibrium of the sampled loop
+    Ts: float
+    scenario: str
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(np.max(np.abs(self.eigenvalues)))
+
+    @property
+    def stable(self) -> bool:
+        return self.spectral_radius < 1.0
+
+    def dominant(self) -> complex:
+        ev = self.eigenvalues
+        return complex(ev[int(np.argmax(np.abs(ev)))])
+
+
+def _controller_state(ctrl):
+    """(get, set, names) of the controller's declared state between samples, or None for a static law."""
+    kind = type(ctrl)
+    if callable(getattr(kind, "get_state", None)) and callable(getattr(kind, "set_state", None)):
+        n = len(np.asarray(ctrl.get_state(), dtype=float))
+        return ctrl.get_state, ctrl.set_state, tuple(f"ctrl{i}" for i in range(n))
+    prop = kind.__dict__.get("omega_d_prev") or next((c.__dict__["omega_d_prev"] for c in kind.__mro__
+                                                      if "omega_d_prev" in c.__dict__), None)
+    if isinstance(prop, property) and prop.fset is not None:
+        def get():
+            v = ctrl.omega_d_prev
+            return np.full(4, np.nan) if v is None else np.asarray(v, dtype=float)
+
+        def put(v):
+            ctrl.omega_d_prev = tuple(float(a) for a in v)
+
+        return get, put, ("Omega_d1", "Omega_d2", "Omega_d3", "Omega_d4")
+    return None
+
+
+def _check(sc) -> None:
+    if sc.estimator:
+        raise ValueError("analyze: the estimator's linearisation is not built yet; expected estimator = false "
+                         "(--estimator off), got estimator = true")
+    if sc.links:
+        raise ValueError("analyze: links (delays as shift states) are not built yet; expected no links, got "
+                         f"{', '.join(sc.links)}")
+    if sc.control_delay_s:
+        raise ValueError(f"analyze: expected control_delay_s = 0 (the held command would be a state), got "
+                         f"{sc.control_delay_s}")
+    if sc.trajectory is not None:
+        raise ValueError("analyze: expected the waypoint tracker (a trajectory has no trim), got a trajectory")
+    if sc.faults:
+        raise ValueError("analyze: expected no faults at the trim, got faults")
+
+
+def trim_scenario(scenario, duration: float | None = None):
+    """``scenario`` started at rest at the hover trim of its first waypoint (the reference at rest there), for
+    ``duration`` (default ten control periods); a one-line ValueError for what the linearisation cannot take."""
+    wp = scenario.waypoints[0]
+    sc = dataclasses.replace(scenario, initial_position=tuple(wp[:3]), initial_rpy=(0.0, 0.0, float(wp[3])),
+                             initial_velocity=(0.0, 0.0, 0.0), initial_body_rates=(0.0, 0.0, 0.0),
+                             duration=duration or 10 * scenario.control_dt, variants=())
+    _check(sc)
+    return sc
+
+
+def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6) -> Linearization:
+    """The closed-loop matrix of ``scenario`` (estimator off) about the hover trim at its first waypoint."""
+    from qsim.closed_loop import ClosedLoop
+
+    sc = trim_scenario(scenario)
+    wp = sc.waypoints[0]
+    hover = sc.plant_params().hover_speed
+    probe = ClosedLoop.at_period_start(sc, seed)
+    plant = probe.plant
+    cstate = _controller_state(probe.controller)
+    names = STATE_NAMES + (cstate[2] if cstate else ())
+    n_ctrl = len(names) - len(STATE_NAMES)
+    hover_c = sc.controller_params().hover_speed
+    x_trim = np.array([*wp[:3], 0.0, 0.0, float(wp[3]), 0, 0, 0, 0, 0, 0, *(hover,) * 4, *(hover_c,) * n_ctrl],
+                      dtype=float)
+    scales = np.array([1.0] * 12 + [hover] * 4 + [hover_c] * n_ctrl)
+
+    def F(x, periods: int = 1):
+        loop = ClosedLoop.at_period_start(sc, seed, plant=plant)
+        loop.plant.reset(position=x[0:3], rpy=x[3:6], velocity=x[6:9], body_rates=x[9:12],
+                         rotor_speeds=np.maximum(x[12:16], 0.0))
+        if cstate is not None:
+            _controller_state(loop.controller)[1](x[16:])
+        loop.start()
+        for _ in range(periods):
+            if not loop.step():
+                raise ValueError(f"analyze: the loop ended in its first periods at the trim ({loop.crash}); expected "
+                                 f"a trim the vehicle can hold")
+        s = loop.state
+        out = np.concatenate([s.position_W, s.rpy, s.velocity_W, s.omega_B, s.rotor_speeds])
+        if cstate is not None:
+            out = np.concatenate([out, np.asarray(_controller_state(loop.controller)[0](), dtype=float)])
+        return out
+
+    f0 = F(x_trim)
+    residual = float(np.max(np.abs(f0 - x_trim) / scales))
+    if not np.all(np.isfinite(f0)):
+        raise ValueError("analyze: the loop's state is not finite one period after the trim; expected a trim the "
+                         "vehicle can hold")
+    m = len(x_trim)
+    A = np.empty((m, m))
+    for j in range(m):
+        h = rel_step * scales[j]
+        e = np.zeros(m)
+        e[j] = h
+        A[:, j] = (F(x_trim + e) - F(x_trim - e)) / (2 * h)
+    again = F(x_trim)
+    if not np.array_equal(again, f0):
+        raise ValueError("analyze: one period from the same state gave two different results; expected blocks whose "
+                         "step is deterministic for the same input")
+    # the declared state must be the whole state: two periods flown from a perturbed trim are A² of the
+    # perturbation (a state the controller keeps but does not declare would make the second period differ)
+    d = np.random.default_rng(0).standard_normal(m) * 1e3 * rel_step * scales
+    two = (F(x_trim + d, 2) - F(x_trim - d, 2)) / 2
+    want = A @ (A @ d)
+    err = float(np.max(np.abs(two - want) / scales) / max(np.max(np.abs(want) / scales), 1e-300))
+    if err > 1e-3:
+        raise ValueError(f"analyze: the controller keeps a state between samples it does not declare (two periods "
+                         f"from the trim differ from A² by {err:.1e} relative); expected get_state()/set_state(v) or a "
+                         f"settable omega_d_prev on {type(probe.controller).__name__}")
+    return Linearization(A, names, scales, x_trim, residual, sc.control_dt, scenario.name)
+
+
+def modes(lin: Linearization) -> list[dict]:
+    """Each eigenvalue with its mode: the groups of its eigenvector's dominant states (scaled), the equivalent
+    continuous root s = ln(λ)/T_s, damping ζ = −Re s / |s| and time constant τ = −1/Re s (None when Re s ≥ 0)."""
+    ev, vec = np.linalg.eig(lin.A)
+    out = []
+    for i in np.argsort(-np.abs(ev)):
+        lam = complex(ev[i])
+        v = np.abs(vec[:, i]) / lin.scales  # in the states' own scales (rotor speeds relative to Ω_h)
+        w = v / (np.sum(v) or 1.0)
+        weight: dict[str, float] = {}
+        motor = 0.0
+        for name, wi in zip(lin.names, w):
+            g = _GROUP.get(name, "motor" if name.startswith("Omega_d") else "controller")
+            if g == "motor":
+                motor += float(wi)
+            else:
+                weight[g] = weight.get(g, 0.0) + float(wi)
+        # the rotor speeds move a channel: their common mode the altitude, (Ω₄ − Ω₂) roll and (Ω₁ − Ω₃) pitch the
+        # attitude, (Ω₁ − Ω₂ + Ω₃ − Ω₄) the yaw (the drag torques): the motor share goes to those channels
+        if motor > 0:
+            om = [np.real(vec[lin.names.index(f"Omega{j}"), i]) for j in range(1, 5)]
+            proj = {"altitude": abs(sum(om)), "attitude": math.hypot(om[3] - om[1], om[0] - om[2]),
+                    "yaw": abs(om[0] - om[1] + om[2] - om[3])}
+            tot = sum(proj.values()) or 1.0
+            for g, c in proj.items():
+                weight[g] = weight.get(g, 0.0) + motor * c / tot
+        ranked = sorted(weight.items(), key=lambda kv: -kv[1])
+        label = ranked[0][0] if ranked[0][1] >= 0.6 or len(ranked) == 1 else f"{ranked[0][0]}/{ranked[1][0]}"
+        if motor >= 0.5:
+            label += " (rotor speeds)"
+        s = cmath.log(lam) / lin.Ts if lam != 0 else complex(-math.inf, 0.0)
+        damping = (-s.real / abs(s)) if abs(s) > 0 and math.isfinite(s.real) else None
+        tau = (-1.0 / s.real) if s.real < 0 and math.isfinite(s.real) else None
+        out.append({"eigenvalue": [lam.real, lam.imag], "magnitude": abs(lam), "mode": label,
+                    "alternating": lam.real < 0 and abs(lam.imag) < 1e-12, "weights": dict(ranked),
+                    "rotor_share": motor,
+                    "s": [s.real, s.imag], "damping": damping, "time_constant_s": tau})
+    return out
