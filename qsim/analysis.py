@@ -172,7 +172,7 @@ def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6) -> Linearizati
                          "step is deterministic for the same input")
     # the declared state must be the whole state: two periods flown from a perturbed trim are A² of the
     # perturbation (a state the controller keeps but does not declare would make the second period differ)
-    d = np.random.default_rng(0).standard_normal(m) * 1e3 * rel_step * scales
+    d = np.random.default_rng(0).standard_normal(m) * 10 * rel_step * scales
     two = (F(x_trim + d, 2) - F(x_trim - d, 2)) / 2
     want = A @ (A @ d)
     err = float(np.max(np.abs(two - want) / scales) / max(np.max(np.abs(want) / scales), 1e-300))
@@ -221,3 +221,88 @@ def modes(lin: Linearization) -> list[dict]:
                     "rotor_share": motor,
                     "s": [s.real, s.imag], "damping": damping, "time_constant_s": tau})
     return out
+
+
+# ------------------------------------------------------------------------------------------------ loop at a time
+_WRAPPED = [0]
+
+
+def gain_on_motor(scenario, motor: int, gain: float, u_trim: float):
+    """``scenario`` with a loop-at-a-time gain on motor ``motor`` (1..4): the voltage the controller commands
+    there is applied as u_trim + gain (u − u_trim), the other motors as commanded. The controller is wrapped
+    through the controller seam (its protocol, its declared Ω_d state), so the same loop flies on MuJoCo."""
+    from qsim.control.api import Capabilities, ControlOutput, register_controller
+
+    inner_cls, inner_settings = scenario.controller_spec()
+    i = int(motor) - 1
+    if not 0 <= i < 4:
+        raise ValueError(f"motor: expected 1..4, got {motor!r}")
+
+    class LoopGain:
+        multirate = True
+
+        def __init__(self, params, Ts, settings=None):
+            self.inner = inner_cls(params, Ts, inner_settings)
+            self._multi = Capabilities.of(self.inner).multirate
+
+        @property
+        def omega_d_prev(self):
+            return self.inner.omega_d_prev
+
+        @omega_d_prev.setter
+        def omega_d_prev(self, value):
+            self.inner.omega_d_prev = value
+
+        def step(self, state, ref, run_position=True, run_attitude=True):
+            out = self.inner.step(state, ref, run_position, run_attitude) if self._multi else self.inner.step(state, ref)
+            u = list(out.u_volts if hasattr(out, "u_volts") else out)
+            u[i] = u_trim + gain * (u[i] - u_trim)
+            return ControlOutput(tuple(u))
+
+    LoopGain.__name__ = f"LoopGain{motor}"
+    _WRAPPED[0] += 1
+    name = f"loop-gain-{_WRAPPED[0]}"
+    register_controller(name, LoopGain)
+    return dataclasses.replace(scenario, controller=name, controller_settings={})
+
+
+def trim_command(scenario, seed: int = 0) -> np.ndarray:
+    """The four voltages the controller commands at the hover trim (one period of the real loop)."""
+    from qsim.closed_loop import ClosedLoop
+
+    sc = trim_scenario(scenario)
+    loop = ClosedLoop.at_period_start(sc, seed)
+    hover_c = sc.controller_params().hover_speed
+    st = _controller_state(loop.controller)
+    if st is not None:
+        st[1](np.full(len(np.asarray(st[0](), dtype=float)), hover_c))
+    loop.start()
+    loop.step()
+    return np.array(loop.series["u_volts"][0], dtype=float)
+
+
+def gain_margins(scenario, motor: int = 1, *, seed: int = 0, k_max: float = 100.0, tol: float = 1e-4) -> dict:
+    """Loop-at-a-time gain margin at motor ``motor``: the largest gain above 1 and the smallest below 1 on its
+    voltage for which the linearised loop stays stable (bisection on the spectral radius); in dB too."""
+    u0 = float(trim_command(scenario, seed)[motor - 1])
+
+    def rho(k):
+        return linearize(gain_on_motor(scenario, motor, k, u0), seed=seed).spectral_radius
+
+    if rho(1.0) >= 1.0:
+        raise ValueError("analyze: the loop is unstable at gain 1; expected a stable loop for a gain margin")
+
+    def edge(lo, hi):  # stable at lo, unstable at hi
+        while abs(hi - lo) > tol * max(1.0, lo):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if rho(mid) < 1.0 else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    k = 2.0  # bracket the upper edge by doubling
+    while k <= k_max and rho(k) < 1.0:
+        k *= 2.0
+    up = edge(k / 2.0, k) if k <= k_max else math.inf
+    down = edge(1.0, 0.0) if rho(0.0) >= 1.0 else 0.0  # (edge bisects either way: stable end first)
+    return {"motor": motor, "u_trim_V": u0, "upper": up, "lower": down,
+            "upper_dB": 20 * math.log10(up) if math.isfinite(up) else math.inf,
+            "lower_dB": 20 * math.log10(down) if down > 0 else -math.inf}

@@ -176,6 +176,17 @@ def _cmd_analyze(args) -> int:
         tau = "—" if m["time_constant_s"] is None else f"{m['time_constant_s']:.3g}"
         alt = " (alternating)" if m["alternating"] else ""
         print(f"{re_:+12.6f} {im:+12.6f}j  {m['magnitude']:8.5f}  {z:>8}  {tau:>8}  {m['mode']}{alt}")
+    margins = []
+    if args.margins and lin.stable:
+        from qsim.analysis import gain_margins
+
+        for motor in (1, 2, 3, 4):
+            g = gain_margins(sc, motor, seed=args.seed)
+            margins.append(g)
+            lo = (f"×{g['lower']:.3f} ({g['lower_dB']:+.1f} dB)" if g["lower"] >= 1e-3 else
+                  "×0 (stable with the motor held at its trim voltage)")
+            print(f"gain margin at motor {motor} (its voltage about {g['u_trim_V']:.3f} V): up to ×{g['upper']:.3f} "
+                  f"({g['upper_dB']:+.1f} dB), down to {lo}")
     lam = lin.dominant()
     verdict = "STABLE" if lin.stable else "UNSTABLE"
     print(f"{verdict}: spectral radius {lin.spectral_radius:.6f} (dominant {lam.real:+.6f}{lam.imag:+.6f}j)")
@@ -183,7 +194,8 @@ def _cmd_analyze(args) -> int:
         with open(args.json, "w") as f:
             json.dump({"scenario": sc.name, "Ts": lin.Ts, "states": list(lin.names), "stable": lin.stable,
                        "spectral_radius": lin.spectral_radius, "trim_residual": lin.residual,
-                       "eigenvalues": [m["eigenvalue"] for m in ms], "modes": ms, "A": lin.A.tolist()}, f, indent=1)
+                       "eigenvalues": [m["eigenvalue"] for m in ms], "modes": ms, "gain_margins": margins,
+                       "A": lin.A.tolist()}, f, indent=1, default=str)
         print(f"written to {args.json}")
     return 0 if lin.stable else 1
 
@@ -279,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--estimator", metavar="off", help="only off: the estimator's linearisation is not built yet")
     an.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     an.add_argument("--json", metavar="FILE", help="write the eigenvalues ([re, im]), modes and the matrix as JSON")
+    an.add_argument("--margins", action="store_true",
+                    help="also the loop-at-a-time gain margin at each motor voltage (a stable loop only)")
     an.set_defaults(func=_cmd_analyze)
 
     ls = sub.add_parser("list", help="list the built-in scenarios")
