@@ -141,3 +141,29 @@ def test_the_predicted_gain_margin_at_motor_1_is_a_bisection_on_mujoco(controlle
         lo, hi = (lo, mid) if _grows(sc0, mid, u0) else (mid, hi)
     measured = 0.5 * (lo + hi)
     assert measured == pytest.approx(predicted, rel=0.10), (predicted, measured)
+
+
+def test_the_yaw_stability_map_from_the_generic_loop_predicts_every_mujoco_outcome():
+    """campaigns/yaw_stability.toml's 60 points (rotor d × yaw gains, the paper's rotor law), each flown 8 s on
+    MuJoCo: a run diverges (its motors saturate, or its tracking fails: an unstable yaw mode grows into a saturated
+    limit cycle, 48 % saturated at d = 8e-7, |λ| = 1.067, with a 0.31 m error that alone would pass) exactly where
+    the generic linearisation's spectral radius exceeds 1 (the map redrawn from qsim.analysis instead of the
+    hand-derived yaw channel, campaigns/yaw_stability_map.py's outcome rule)."""
+    import tomllib
+    from pathlib import Path
+
+    spec = tomllib.loads((Path(__file__).resolve().parents[2] / "campaigns" / "yaw_stability.toml").read_text())
+    ds, gains = (s["values"] for s in spec["sweep"])
+    base = load_scenario("point").with_overrides({"duration": 8.0, "estimator": False}, variants=())
+    wrong, unstable = [], 0
+    for d in ds:
+        for g in gains:
+            sc = base.with_overrides({"params.rotor.d": d, "controller_settings.yaw_gains": g})
+            rho = linearize(sc).spectral_radius
+            m = qsim.simulate(sc).metrics
+            failed = bool(m["tracking_failed"]) or m["saturation_fraction"] > 0.0
+            unstable += rho > 1.0
+            if failed != (rho > 1.0):
+                wrong.append((d, g, rho, failed))
+    assert not wrong, wrong
+    assert 10 <= unstable <= 50, unstable  # the map has both sides
