@@ -298,23 +298,9 @@ def analyze_point(runs: Sequence[Mapping[str, np.ndarray]], cfg: ConsistencyConf
     for name, n in FILTERS:
         curves: dict[str, Any] = {}
         # 1. ANEES(k)
-        E = _stack([r[f"nees_{name}"].astype(float) for r in runs])
-        Nk = np.sum(np.isfinite(E), axis=0)
-        ok = Nk > 0
-        anees = np.full(E.shape[1], np.nan)
-        anees[ok] = np.nansum(E[:, ok], axis=0) / Nk[ok]
-        lo = np.full(E.shape[1], np.nan)
-        hi = lo.copy()
-        lo[ok] = chi2.ppf(qlo, n * Nk[ok]) / Nk[ok]
-        hi[ok] = chi2.ppf(qhi, n * Nk[ok]) / Nk[ok]
-        inside = (anees[ok] >= lo[ok]) & (anees[ok] <= hi[ok])
-        t_anees = _fraction_test(inside, p, alpha_each, E[:, ok] - anees[ok])
-        t_anees.update(_run_level(E, n))
-        t_anees.update(mean=float(np.mean(anees[ok])), expected=float(n),
-                       band_full=[float(chi2.ppf(qlo, n * len(runs)) / len(runs)),
-                                  float(chi2.ppf(qhi, n * len(runs)) / len(runs))],
-                       below=float(np.mean(anees[ok] < lo[ok])), above=float(np.mean(anees[ok] > hi[ok])))
-        curves["anees"] = (np.nonzero(ok)[0] * dt, anees[ok], lo[ok], hi[ok])
+        t_anees, curves["anees"] = _anees_test([r[f"nees_{name}"].astype(float) for r in runs], n, p, alpha_each, dt)
+        t_anees["band_full"] = [float(chi2.ppf(qlo, n * len(runs)) / len(runs)),
+                                float(chi2.ppf(qhi, n * len(runs)) / len(runs))]
         # 2. ANIS(k) at the vision updates
         width = max(len(r[f"nees_{name}"]) for r in runs)
         Nis = np.full((len(runs), width), np.nan)
