@@ -12,6 +12,7 @@ from qsim.scenario import Scenario
 from qsim.sim import simulate
 from viz.estimates import chi2_band, estimator_view
 from viz.plots import diagnostic_panels, fig_consistency, fig_diagnostics, fig_estimate, write_figures
+from tests.oracles.capture import capture_figures
 
 TRUE_STATE = "ran on the true state"
 
@@ -58,18 +59,6 @@ def runs():
     return {est: simulate(sc.with_overrides({"estimator": est}), seed=0) for est in ESTIMATORS}
 
 
-def _capture(monkeypatch):
-    """The Figure objects write_figures saves, by file name."""
-    from matplotlib.figure import Figure
-
-    drawn, orig = {}, Figure.savefig
-
-    def grab(self, path, *a, **k):
-        drawn[str(path).rsplit("/", 1)[-1]] = self
-        return orig(self, path, *a, **k)
-
-    monkeypatch.setattr(Figure, "savefig", grab)
-    return drawn
 
 
 def _assert_no_empty_axes(fig, name):
@@ -134,7 +123,7 @@ def test_the_view_reads_whichever_series_the_estimator_gave(runs):
 
 @pytest.mark.parametrize("est", ESTIMATORS)
 def test_write_figures_draws_each_estimators_figures_without_empty_axes(runs, est, tmp_path, monkeypatch):
-    drawn = _capture(monkeypatch)
+    drawn = capture_figures(monkeypatch)
     out = write_figures({"r": runs[est]}, tmp_path, "hover")
     names = {f.rsplit("/", 1)[-1] for f in out["files"]}
     skipped = out["skipped"]

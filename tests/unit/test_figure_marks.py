@@ -17,21 +17,11 @@ from qsim.scenario import Scenario
 from qsim.sim import simulate
 from viz.marks import flyaways, merge_events, run_events, safe_name, unique_names, variant_style
 from viz.plots import fig_position_attitude, fig_tracking_errors, write_figures
+from tests.oracles.capture import capture_figures
 
 SAFE = re.compile(r"^[A-Za-z0-9_-]+\.png$")
 
 
-def _capture(monkeypatch):
-    from matplotlib.figure import Figure
-
-    drawn, orig = {}, Figure.savefig
-
-    def grab(self, path, *a, **k):
-        drawn[str(path).rsplit("/", 1)[-1]] = self
-        return orig(self, path, *a, **k)
-
-    monkeypatch.setattr(Figure, "savefig", grab)
-    return drawn
 
 
 def _event_lines(ax, kind=None):
@@ -75,7 +65,7 @@ def test_flyaways():
 
 
 def test_single_run_gets_a_tracking_error_figure_with_the_fail_line(hover, tmp_path, monkeypatch):
-    drawn = _capture(monkeypatch)
+    drawn = capture_figures(monkeypatch)
     out = write_figures({"hover": hover}, tmp_path, "hover")
     assert "fig5_tracking_errors.png" in drawn and "fig5_tracking_errors.png" not in out["skipped"]
     ax = drawn["fig5_tracking_errors.png"].axes
@@ -97,7 +87,7 @@ def test_gust_vision_outage_and_waypoint_are_events_on_every_time_plot(hover, tm
     assert {"gust", "vision", "waypoint"} <= kinds, kinds
     vision = [ev for ev in run_events(hover) if ev.kind == "vision"][0]
     assert (vision.t, vision.t_end) == (0.8, 1.2)
-    drawn = _capture(monkeypatch)
+    drawn = capture_figures(monkeypatch)
     write_figures({"hover": hover}, tmp_path, "hover")
     for name, fig in drawn.items():
         if name.startswith("fig6"):
@@ -111,7 +101,7 @@ def test_gust_vision_outage_and_waypoint_are_events_on_every_time_plot(hover, tm
 
 
 def test_motor_fault_figures(motor_fault, tmp_path, monkeypatch):
-    drawn = _capture(monkeypatch)
+    drawn = capture_figures(monkeypatch)
     out = write_figures(motor_fault, tmp_path, "motor_fault")
     names = [f.rsplit("/", 1)[-1] for f in out["files"]]
     assert all(SAFE.match(n) for n in names), names
