@@ -23,7 +23,7 @@ _NOT_SETTABLE = {"param_overrides", "controller_param_overrides", "variants", "s
                  "controller_settings", "faults", "wind", "turbulence", "aero", "trajectory"}
 _AERO_TABLES = ("wind", "turbulence", "aero")  # keys wind.FIELD, turbulence.FIELD, aero.FIELD (qsim.plant.aero)
 # ControllerConfig fields a scenario may set through controller_settings (the others are scenario fields)
-_CONTROLLER_SETTINGS = ("variant", "yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward")
+_CONTROLLER_SETTINGS = ("variant", "yaw_allocation", "gyro", "min_lift_fraction", "acc_feedforward", "integral_limit")
 _BACKSTEPPING = ("backstepping", "full", "simplified")  # the paper's controller and its old variant names
 
 
@@ -88,10 +88,11 @@ class Scenario:
             ``qsim.register_controller`` or a ``qsim.controllers`` entry point, or ``"module:Class"``; the old
             ``"full"`` / ``"simplified"`` mean backstepping with that variant (see :mod:`qsim.control.api`).
         controller_settings: the controller's settings (keys ``controller_settings.FIELD``). For backstepping
-            the :class:`~qsim.control.ControllerConfig` options: ``variant`` (``"full"``, eq. (38), or
-            ``"simplified"``, eq. (39)), ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``,
-            ``min_lift_fraction``, ``acc_feedforward``, and the Table 3 gains as ``gains.A_xi1`` ...
-            ``gains.A_m2`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
+            the :class:`~qsim.control.ControllerConfig` options: ``variant`` (``"full"``, eq. (38),
+            ``"simplified"``, eq. (39), or ``"integral"``, full with integral backstepping),
+            ``yaw_allocation`` (``"paper"`` or ``"reaction"``), ``gyro``, ``min_lift_fraction``,
+            ``acc_feedforward``, ``integral_limit``, and the Table 3 gains as ``gains.A_xi1`` ...
+            ``gains.A_m2`` and the integral variant's ``gains.Lambda`` (lists; e.g. ``gains.A_eta1 = [12, 12, 2]`` for a yaw gain a_η1,Ψ of 2), or
             ``yaw_gains = [a_η1,Ψ, a_η2,Ψ]`` for the yaw components of A_η1 and A_η2 alone.
         params: ``"paper"`` or ``"coherent"`` (EQUATIONS.md §0.3), for plant and controller.
         param_overrides: overrides of the plant's parameters (dotted keys, e.g. ``{"vehicle.m": 1.5}``).
@@ -482,20 +483,23 @@ class Scenario:
 
     @property
     def controller_variant(self) -> str | None:
-        """``"full"`` or ``"simplified"`` for the paper's controller (``controller_settings.variant`` or the old
-        ``controller = "full" | "simplified"``), None for another controller."""
+        """``"full"``, ``"simplified"`` or ``"integral"`` for the paper's controller (``controller_settings.variant`` or the old
+        ``controller = "full" | "simplified"``; ``variant = "integral"`` also with the default ``controller = "full"``,
+        whose integral form it is), None for another controller."""
         if not self.is_backstepping:
             return None
         v = self.controller_settings.get("variant")
         if self.controller != "backstepping":
+            if v == "integral" and self.controller == "full":
+                return v  # the default controller ("full") with its integral form
             if v is not None and v != self.controller:
                 raise ValueError(f"controller_settings.variant: expected {self.controller!r} (controller = "
                                  f"{self.controller!r}) or controller = \"backstepping\", got {v!r}")
             return self.controller
         if v is None:
             return "full"
-        if v not in ("full", "simplified"):
-            raise ValueError(f"controller_settings.variant: expected 'full' or 'simplified', got {v!r}")
+        if v not in ("full", "simplified", "integral"):
+            raise ValueError(f"controller_settings.variant: expected 'full', 'simplified' or 'integral', got {v!r}")
         return v
 
     def controller_spec(self):

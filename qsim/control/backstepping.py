@@ -11,6 +11,10 @@ angles [rad]; η̇ Euler-angle rates [rad/s]; T = (T₁, T₂, T₃) in K_H [N m
 Variants:
     ``full``: f_ξ = −G − (1/m) R_t K_t R_tᵀ ξ̇ (16), the full f_η of (17), g_η = (I R_r)⁻¹, ξ̈_d and
         Ψ̈_d from the reference.
+    ``integral``: ``full`` with integral backstepping (Bouabdallah & Siegwart, IROS 2007) on x, y, z and Ψ:
+        χ = ∫ q₁ dt, proportional gain I₃ + A₂A₁ + Λ, plus A₂ Λ χ (docs/integral_backstepping.md,
+        the derivation); a steady force or torque leaves no offset. Anti-windup: χ held while the tilt or lift
+        is limited or a motor voltage clipped, and |A₂ Λ χ| ≤ ``integral_limit``.
     ``simplified`` (39): f_ξ = −G, f_η = −I⁻¹[η̇ × (I η̇ + h)], g_η = I⁻¹, and by default also the
         paper's "further simplification" ξ̈_d = η̈_d = 0 (``ControllerConfig.acc_feedforward``).
 Both: η̇_d = η̈_d = 0 for roll and pitch (EQUATIONS.md §0.5); the yaw error Ψ_d − Ψ is **not
@@ -59,7 +63,7 @@ __all__ = [
 
 # Same meaning as qsim.plant.analytic.GYRO_SIGNS (a unit test keeps them equal): h = sign · I_r Σ s_i Ω_i e₃.
 GYRO_SIGNS = {"physical": 1.0, "paper": -1.0}
-VARIANTS = ("full", "simplified")
+VARIANTS = ("full", "simplified", "integral")
 YAW_ALLOCATIONS = ("paper", "reaction")
 _new_tuple = tuple.__new__
 _LAWS = ("position_law", "attitude_law", "allocate", "rotor_law")
@@ -75,6 +79,7 @@ class ControllerGains:
 
     Position: per axis s² + (a₁+a₂)s + (1+a₁a₂), eq. (32). Attitude: the same form, eq. (38).
     Rotor: error rate κ = (1+a_m1 a_m2)/(1+a_m1+a_m2) [1/s], eq. (43) with E17.
+    Integral variant: per channel s³ + (a₁+a₂)s² + (1+a₁a₂+λ)s + a₂λ (docs/integral_backstepping.md), Hurwitz for every λ > 0.
     """
 
     A_xi1: tuple[float, float, float] = _gain((2.0, 1.6, 1.6), "A_ξ1, position, (x, y, z) [1/s]")
@@ -83,6 +88,8 @@ class ControllerGains:
     A_eta2: tuple[float, float, float] = _gain((8.0, 8.0, 8.0), "A_η2, attitude, (Φ, Θ, Ψ) [1/s]")
     A_m1: tuple[float, float, float, float] = _gain((0.04,) * 4, "A_m1, rotors 1-4 [-]")
     A_m2: tuple[float, float, float, float] = _gain((0.016,) * 4, "A_m2, rotors 1-4 [-]")
+    Lambda: tuple[float, float, float, float] = _gain(
+        (3.0, 3.0, 3.0, 10.0), "Λ of the integral variant, (x, y, z, Ψ) [1/s²] (not used by full, simplified)")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -102,7 +109,8 @@ class ControllerConfig:
     """Controller options.
 
     Attributes:
-        variant: ``"full"`` (eq. (16)-(17), (28), (38)) or ``"simplified"`` (eq. (39)).
+        variant: ``"full"`` (eq. (16)-(17), (28), (38)), ``"simplified"`` (eq. (39)) or ``"integral"``
+            (``full`` with integral backstepping on x, y, z, Ψ; the module docstring).
         Ts: sample time [s]; used for the backward difference Ω̇_d (EQUATIONS.md §2.5.6).
         tilt_limit_rad: bound on |Φ_d| and |Θ_d| [rad], in (0, π/2); default 35° (§0.5).
         gyro: ``"physical"`` (default, §0.2) or ``"paper"``; sign of h, see the module docstring.
@@ -119,6 +127,8 @@ class ControllerConfig:
             that the rotor law's Ω̇_d feed-forward produces, so the drag is asked for a low-passed T₃ and the
             rotors' acceleration supplies the rest at once (``law.yaw_drag_demand``). It flies the
             ``coherent`` set, on which the paper's law diverges at 50 Hz on MuJoCo (docs/parameters.md).
+        integral_limit: the integral variant's anti-windup bound on |a₂ λ χ| per channel: (x, y, z) [m/s²]
+            and Ψ [rad/s²]; default (4, 4, 4, 10).
     """
 
     variant: str = "full"
@@ -130,6 +140,7 @@ class ControllerConfig:
     acc_feedforward: bool | None = None
     precision: str = "float64"
     yaw_allocation: str = "paper"
+    integral_limit: tuple = (4.0, 4.0, 4.0, 10.0)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -153,6 +164,14 @@ class ControllerConfig:
             )
         if self.precision not in ("float64", "float32"):
             raise ValueError(f"ControllerConfig.precision: expected 'float64' or 'float32', got {self.precision!r}")
+        try:
+            lim = tuple(float(a) for a in self.integral_limit)
+        except (TypeError, ValueError):
+            lim = ()
+        if len(lim) != 4 or not all(math.isfinite(a) and a > 0 for a in lim):
+            raise ValueError(f"ControllerConfig.integral_limit: expected 4 positive numbers (x, y, z [m/s²], "
+                             f"Ψ [rad/s²]), got {self.integral_limit!r}")
+        object.__setattr__(self, "integral_limit", lim)
         if not isinstance(self.gains, ControllerGains):
             raise ValueError(f"ControllerConfig.gains: expected a ControllerGains, got {self.gains!r}")
 
@@ -229,11 +248,14 @@ class Backstepping:
         self.config = config
         v, r, gn = params.vehicle, params.rotor, config.gains
         self.kappa = tuple((1.0 + a1 * a2) / (1.0 + a1 + a2) for a1, a2 in zip(gn.A_m1, gn.A_m2))  # E17
-        kp = [1.0 + a1 * a2 for a1, a2 in zip(gn.A_xi1, gn.A_xi2)]  # I₃ + A_ξ2 A_ξ1, eq. (28)
+        integral = config.variant == "integral"
+        lam = gn.Lambda if integral else (0.0,) * 4
+        kp = [1.0 + a1 * a2 + q for a1, a2, q in zip(gn.A_xi1, gn.A_xi2, lam)]  # I₃ + A_ξ2 A_ξ1 (+ Λ), eq. (28)
         kd = [a1 + a2 for a1, a2 in zip(gn.A_xi1, gn.A_xi2)]  # A_ξ1 + A_ξ2
         ka = [1.0 + a1 * a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]  # eq. (38)
+        ka[2] += lam[3]  # integral variant: λ_Ψ
         kb = [a1 + a2 for a1, a2 in zip(gn.A_eta1, gn.A_eta2)]
-        full = config.variant == "full"
+        full = config.variant in ("full", "integral")
         ff = full if config.acc_feedforward is None else config.acc_feedforward
         self._f32 = config.precision == "float32"
         self._num = np.float32 if self._f32 else float
@@ -252,6 +274,11 @@ class Backstepping:
         w[L.C_FULL], w[L.C_FF] = float(full), float(ff)
         w[L.C_REACT] = float(config.yaw_allocation == "reaction")
         w[L.C_IRH], w[L.C_D] = r.Ir / (2.0 * r.d), r.d
+        if integral:
+            a2 = (*gn.A_xi2, gn.A_eta2[2])
+            ki = [a * q for a, q in zip(a2, lam)]
+            w[L.C_INT], w[L.C_KI:L.C_KI + 4] = 1.0, ki
+            w[L.C_XMAX:L.C_XMAX + 4] = [lim / k for lim, k in zip(config.integral_limit, ki)]
         self._n = np.zeros(L.N_COUNT)
         law = _law()
         from qsim import _jit
@@ -290,6 +317,11 @@ class Backstepping:
         else:
             w[i:i + 4] = self._odp
             w[i + 4] = 1.0
+
+    @property
+    def integral(self) -> tuple[float, float, float, float]:
+        """The integral variant's χ: ∫(ξ_d − ξ) dt (x, y, z) [m s] and ∫(Ψ_d − Ψ) dt [rad s] (zeros otherwise)."""
+        return tuple(float(a) for a in self._w[L.S_INT:L.S_INT + 4])
 
     @property
     def steps(self) -> int:
@@ -388,15 +420,21 @@ class Backstepping:
 
     def _step_composed(self, x: ControlInput, ref: Reference, run_position: bool, run_attitude: bool) -> Command:
         """:meth:`step` chaining the (overridden) methods, with the holds and counters of ``law.step``."""
-        n = self._n
+        n, w, v = self._n, self._w, self._num
+        law = _law()
         if run_position or self._pos is None:
+            p0 = self._pos
+            law.integrate_position(w, p0 is None or p0.tilt_limited or p0.lift_clamped,
+                                   *(v(a) - v(b) for a, b in zip(ref.pos, x.position_W)))
             self._pos = pos = self.position_law(x, ref)
             n[L.N_TILT] += pos.tilt_limited
             n[L.N_LIFT] += pos.lift_clamped
         if run_attitude or self._T is None:
+            law.integrate_yaw(w, self._T is None, v(self._pos.psi_d) - v(x.rpy[2]))
             self._T = self.attitude_law(x, ref, self._pos)
         cmd = self.rotor_law(x, self._pos, self._T, self._odp)
         self._odp = cmd.omega_d
+        law.integral_tick(w, any(cmd.saturated))
         n[L.N_STEPS] += 1.0
         if any(cmd.saturated):
             n[L.N_SAT] += 1.0

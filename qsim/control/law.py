@@ -1,7 +1,9 @@
 """The backstepping control law of Section 4.2, one compiled function per equation (corrected per
 EQUATIONS.md §2.5), and the controller's step that chains them.
 
-    position_law: eq. (28), (16) and the lift / roll-pitch references (33)-(35)   (E10-E12, E14)
+    position_law: eq. (28), (16) and the lift / roll-pitch references (33)-(35)   (E10-E12, E14);
+                  with the ``integral`` variant the integral backstepping term (docs/integral_backstepping.md)
+    integrate_position, integrate_yaw: the integral variant's χ = ∫ q₁ dt, with its anti-windup
     attitude_law: eq. (38) with f_η of (17) (``full``) or eq. (39) (``simplified``) (E2, E6, E8)
     yaw_drag_demand: the yaw torque (42) asks of the drag: T₃, or with the reaction-aware allocation T₃ less
                   the motors' reaction to the commanded rotor acceleration (issue 18)
@@ -27,9 +29,14 @@ from qsim._jit import asin, cos, kernel, like, sin, sqrt
 from qsim.kinematics import rr_apply, rr_dot_apply, rt_entries
 from qsim.control.layout import *  # noqa: F401,F403 - the named indices (C_*, S_*, N_*) the kernels use
 
-__all__ = ["position_law", "attitude_law", "yaw_drag_demand", "allocate", "rotor_law", "step", "N_CONST", "SIZE",
+__all__ = ["position_law", "integrate_position", "integrate_yaw", "attitude_law", "yaw_drag_demand", "allocate", "rotor_law", "step", "N_CONST", "SIZE",
            "N_COUNT"]
 
+
+
+@kernel
+def _clip(u, lo, hi):
+    return lo if u < lo else hi if u > hi else u
 
 
 @kernel
@@ -38,6 +45,9 @@ def position_law(c, px, py, pz, vx, vy, vz, phi, th, psi, xd, yd, zd, vxd, vyd, 
     −f_ξ − G = (1/m) R_t K_t R_tᵀ ξ̇ of eq. (16) for ``full``; then the lift f and the references Φ_d, Θ_d of
     eq. (33)-(35) with C_Φd in (35) (E14) and the current Ψ. f is clamped to at least C_FMIN (also when
     (33) is undefined), the asin arguments to ±sin(tilt limit).
+    ``integral`` variant (integral backstepping, Bouabdallah & Siegwart, IROS 2007; docs/integral_backstepping.md): the
+    proportional gain is I₃ + A_ξ2A_ξ1 + Λ (in C_KP) and ν gains A_ξ2 Λ χ, χ = ∫ q_ξ1 dt of
+    :func:`integrate_position` (state S_INT).
     Returns (f, Φ_d, Θ_d, tilt_limited, lift_clamped)."""
     m, g = c[C_M], c[C_G]
     s_max, f_min = c[C_SMAX], c[C_FMIN]
@@ -53,6 +63,10 @@ def position_law(c, px, py, pz, vx, vy, vz, phi, th, psi, xd, yd, zd, vxd, vyd, 
         nux += axd
         nuy += ayd
         nuz += azd
+    if c[C_INT] != 0.0:
+        nux += c[C_KI] * c[S_INT]
+        nuy += c[C_KI + 1] * c[S_INT + 1]
+        nuz += c[C_KI + 2] * c[S_INT + 2]
     if c[C_FULL] != 0.0:
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rt_entries(cf, sf, ct, st, cp, sp)
         dx = c[C_KT] * (r00 * vx + r10 * vy + r20 * vz) / m
@@ -85,18 +99,64 @@ def position_law(c, px, py, pz, vx, vy, vz, phi, th, psi, xd, yd, zd, vxd, vyd, 
 
 
 @kernel
+def integrate_position(w, limited, ex, ey, ez):
+    """The integral variant's χ ← χ + Δt q_ξ1 (q_ξ1 = ξ_d − ξ: ``ex, ey, ez``), Δt the time since the position
+    law's last run (rotor-loop samples counted in S_INT_N, times T_s), then |χ_i| ≤ C_XMAX (the bound on the
+    integral's acceleration |a₂ λ χ|). Anti-windup (conditional integration): χ is held when ``limited`` (no
+    previous run, or its Φ_d / Θ_d was clipped to the tilt limit or its lift clamped) or a motor voltage was
+    clipped since that run (S_INT_SAT). Resets the counter and the flag. No-op for the other variants."""
+    if w[C_INT] == 0.0:
+        return
+    dt = w[S_INT_N] / w[C_ITS]
+    hold = limited or w[S_INT_SAT] != 0.0
+    w[S_INT_N] = like(dt, 0.0)
+    w[S_INT_SAT] = like(dt, 0.0)
+    if not hold:
+        w[S_INT] = _clip(w[S_INT] + dt * ex, -w[C_XMAX], w[C_XMAX])
+        w[S_INT + 1] = _clip(w[S_INT + 1] + dt * ey, -w[C_XMAX + 1], w[C_XMAX + 1])
+        w[S_INT + 2] = _clip(w[S_INT + 2] + dt * ez, -w[C_XMAX + 2], w[C_XMAX + 2])
+
+
+@kernel
+def integrate_yaw(w, first, e):
+    """The integral variant's χ_Ψ ← χ_Ψ + Δt (Ψ_d − Ψ) (``e``), Δt since the attitude law's last run, clamped to
+    C_XMAX+3; held at the ``first`` run and when a motor voltage was clipped since the last run."""
+    if w[C_INT] == 0.0:
+        return
+    dt = w[S_INT_N + 1] / w[C_ITS]
+    hold = first or w[S_INT_SAT + 1] != 0.0
+    w[S_INT_N + 1] = like(dt, 0.0)
+    w[S_INT_SAT + 1] = like(dt, 0.0)
+    if not hold:
+        w[S_INT + 3] = _clip(w[S_INT + 3] + dt * e, -w[C_XMAX + 3], w[C_XMAX + 3])
+
+
+@kernel
+def integral_tick(w, saturated):
+    """After each rotor-loop sample (integral variant): count it for Δt, note a clipped voltage."""
+    if w[C_INT] != 0.0:
+        w[S_INT_N] += like(w[0], 1.0)
+        w[S_INT_N + 1] += like(w[0], 1.0)
+        if saturated:
+            w[S_INT_SAT] = w[S_INT_SAT + 1] = like(w[0], 1.0)
+
+
+@kernel
 def attitude_law(c, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, phid, thd, psid, yaw_rate, yaw_acc):
     """Attitude loop, torques (T₁, T₂, T₃) [N m]. e = η̈_d + (I₃ + A_η2A_η1) q_η1 + (A_η1 + A_η2) q̇_η1 with
     η̇_d = η̈_d = 0 for roll and pitch (EQUATIONS.md §0.5) and the yaw error not wrapped. ``full``, eq. (38)
     with f_η of (17) (E2: the Ṙ_r η̇ term; E8: h enters (R_r η̇) × (I R_r η̇ + h)):
     T = I (R_r e + Ṙ_r η̇) + K_r ω + ω × (I ω + h), ω = R_r η̇. ``simplified``, eq. (39):
-    T = I e + η̇ × (I η̇ + h). h = s_g I_r Σ s_i Ω_i e₃ (E6)."""
+    T = I e + η̇ × (I η̇ + h). h = s_g I_r Σ s_i Ω_i e₃ (E6). ``integral`` variant: the yaw row of e gains
+    a₂ λ_Ψ χ_Ψ (and λ_Ψ in C_KA), χ_Ψ = ∫(Ψ_d − Ψ) dt of :func:`integrate_yaw`."""
     Ix, Iy, Iz = c[C_I], c[C_I + 1], c[C_I + 2]
     e1 = c[C_KA] * (phid - phi) - c[C_KB] * dphi
     e2 = c[C_KA + 1] * (thd - th) - c[C_KB + 1] * dth
     e3 = c[C_KA + 2] * (psid - psi) + c[C_KB + 2] * (yaw_rate - dpsi)
     if c[C_FF] != 0.0:
         e3 += yaw_acc
+    if c[C_INT] != 0.0:
+        e3 += c[C_KI + 3] * c[S_INT + 3]
     hz = c[C_HIR] * (o1 - o2 + o3 - o4)
     if c[C_FULL] != 0.0:
         if math.isinf(phi) or math.isinf(th):
@@ -150,11 +210,6 @@ def allocate(c, T1, T2, T3, f):
 
 
 @kernel
-def _clip(u, lo, hi):
-    return lo if u < lo else hi if u > hi else u
-
-
-@kernel
 def rotor_law(c, o1, o2, o3, o4, w1, w2, w3, w4, has_prev, p1, p2, p3, p4, iTs):
     """From the allocated Ω²_d (w1..w4): Ω_d = √max(Ω²_d, 0) and the rotor law eq. (40) solved for the voltage (E17):
     u = [Ω̇_d − f_m(Ω) + κ (Ω_d − Ω)] / k_u with the backward difference Ω̇_d = (Ω_d − Ω_d,prev) / T_s
@@ -198,6 +253,8 @@ def step(w, n, run_position, run_attitude, px, py, pz, vx, vy, vz, phi, th, psi,
                                      like(one, dth), like(one, dpsi))
     o1, o2, o3, o4 = like(one, o1), like(one, o2), like(one, o3), like(one, o4)
     if run_position or w[S_POS + 8] == 0.0:
+        integrate_position(w, w[S_POS + 8] == 0.0 or w[S_POS + 6] != 0.0 or w[S_POS + 7] != 0.0,
+                           like(one, xd) - px, like(one, yd) - py, like(one, zd) - pz)
         f, phid, thd, tilt, lift = position_law(
             w, px, py, pz, vx, vy, vz, phi, th, psi, like(one, xd), like(one, yd), like(one, zd),
             like(one, vxd), like(one, vyd), like(one, vzd), like(one, axd), like(one, ayd), like(one, azd))
@@ -212,6 +269,7 @@ def step(w, n, run_position, run_attitude, px, py, pz, vx, vy, vz, phi, th, psi,
             n[N_LIFT] += 1.0
     f, phid, thd = w[S_POS], w[S_POS + 1], w[S_POS + 2]
     if run_attitude or w[S_T + 3] == 0.0:
+        integrate_yaw(w, w[S_T + 3] == 0.0, w[S_POS + 3] - psi)
         T1, T2, T3 = attitude_law(w, phi, th, psi, dphi, dth, dpsi, o1, o2, o3, o4, phid, thd,
                                   w[S_POS + 3], w[S_POS + 4], w[S_POS + 5])
         w[S_T], w[S_T + 1], w[S_T + 2], w[S_T + 3] = T1, T2, T3, one
@@ -227,9 +285,10 @@ def step(w, n, run_position, run_attitude, px, py, pz, vx, vy, vz, phi, th, psi,
             if sat[i]:
                 n[N_SAT_MOTOR + i] += 1.0
     w[S_PREV], w[S_PREV + 1], w[S_PREV + 2], w[S_PREV + 3], w[S_PREV + 4] = od[0], od[1], od[2], od[3], one
+    integral_tick(w, sat[0] or sat[1] or sat[2] or sat[3])
     n[N_STEPS] += 1.0
     return u, od, f, (T1, T2, T3), (phid, thd, w[S_POS + 3]), w[S_POS + 6] != 0.0, w[S_POS + 7] != 0.0, sat
 
 
 # the functions as defined here: Backstepping chains its methods in Python when one of these was replaced
-STOCK = {f.__name__: f for f in (position_law, attitude_law, yaw_drag_demand, allocate, rotor_law, step)}
+STOCK = {f.__name__: f for f in (position_law, integrate_position, integrate_yaw, integral_tick, attitude_law, yaw_drag_demand, allocate, rotor_law, step)}

@@ -24,12 +24,18 @@ C_I2LB, C_I4D, C_I4B = 37, 38, 39  # 1/(2 l b), 1/(4 d), 1/(4 b) of eq. (42)
 C_FULL, C_FF = 40, 41  # 1.0 for the full variant; 1.0 with the reference-acceleration feed-forward
 C_REACT = 42  # 1.0 for the reaction-aware yaw allocation (ControllerConfig.yaw_allocation = "reaction")
 C_IRH, C_D = 43, 44  # I_r / (2 d) [s² / rad], d [N m s²/rad²], for it
-N_CONST = 45
+C_INT = 45  # 1.0 for the integral variant (integral backstepping, Bouabdallah & Siegwart 2007)
+C_KI = 46  # a₂ λ per channel (x, y, z, Ψ) (4): the integral's weight in the law [1/s³]
+C_XMAX = 50  # bound on |χ| per channel (4): |a₂ λ χ| ≤ ControllerConfig.integral_limit
+N_CONST = 54
 # --- state of the step, after the constants
-S_POS = 45  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
-S_T = 54  # held torques T₁, T₂, T₃, valid
-S_PREV = 58  # Ω_d of the previous sample (4), valid
-SIZE = 63
+S_POS = 54  # held position-loop output: f, Φ_d, Θ_d, Ψ_d, Ψ̇_d, Ψ̈_d, tilt_limited, lift_clamped, valid
+S_T = 63  # held torques T₁, T₂, T₃, valid
+S_PREV = 67  # Ω_d of the previous sample (4), valid
+S_INT = 72  # integral variant: χ = ∫(ξ_d − ξ) dt (3) [m s] and ∫(Ψ_d − Ψ) dt [rad s]
+S_INT_N = 76  # rotor-loop samples since the last position-law run, since the last attitude-law run
+S_INT_SAT = 78  # 1.0 when a motor saturated since the last position-law run, since the last attitude-law run
+SIZE = 80
 # --- counters n (float64): steps, tilt_limited, lift_clamped, saturated samples, saturated per motor (4)
 N_STEPS, N_TILT, N_LIFT, N_SAT, N_SAT_MOTOR = 0, 1, 2, 3, 4
 N_COUNT = 8

@@ -54,6 +54,8 @@ CONFIGS = [
     dict(variant="simplified", acc_feedforward=True, tilt_limit_rad=0.2),
     dict(variant="full", min_lift_fraction=0.9, Ts=0.002),
     dict(variant="full", precision="float32"),
+    dict(variant="integral"),
+    dict(variant="integral", precision="float32", integral_limit=(0.5, 0.5, 0.5, 1.0)),
 ]
 
 
