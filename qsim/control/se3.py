@@ -30,9 +30,22 @@ with n = ‖F‖/m, b₃ = b₃c, x_C = b₁d, y_C = (−sin Ψ_d, cos Ψ_d, 0),
 
 exact on the reference (e_x = e_v = 0, where F/m = ξ̈_d + g e₃); for a level circle at speed v with the heading
 on the tangent Ω_c = ω (0, −sin α, cos α), ω = v/r, tan α = v²/(r g), and Ω̇_c = 0. Without a jerk (the reference
-filter W(s) gives none), as RotorPy's ``SE3Control`` does, Ω_c = (0, 0, Ψ̇_d) and Ω̇_c = (0, 0, Ψ̈_d) (exact in
-hover, an approximation when the reference accelerates); a jerk without a snap keeps Ω̇_c = (0, 0, Ψ̈_d). The
-rotors' gyroscopic torque is not modelled by the law (the paper's baseline); f is kept ≥ 0 (rotors do not reverse).
+filter W(s) gives none) Ω_c = (0, 0, Ψ̇_d) and Ω̇_c = (0, 0, Ψ̈_d) (exact in hover, an approximation when the
+reference accelerates); a jerk without a snap keeps Ω̇_c = (0, 0, Ψ̈_d). Either way the law is (16) as printed:
+Ω_c is transported by Rᵀ R_c in e_Ω and in Ω̂ Rᵀ R_c Ω_c, and Ω̇_c is fed forward. (RotorPy's ``SE3Control`` takes
+the same Ω_c = (0, 0, Ψ̇_d) but drops both: e_Ω = Ω − (0, 0, Ψ̇_d) without the transport and
+M = J(−k_R e_R − k_Ω e_Ω) + Ω × JΩ, no Ω̂ Rᵀ R_c Ω_c and no Ω̇_c term.) The rotors' gyroscopic torque is not
+modelled by the law (the paper's baseline); f is kept ≥ 0 (rotors do not reverse).
+
+Optional integral term (``integral_gain`` k_i > 0 [1/s³], default 0: the law above exactly): F gains
+−m k_i χ, χ = ∫ e_x dt (forward Euler over the control period, after each sample), so a steady force leaves no
+offset; per axis the translational loop becomes s³ + (k_v/m) s² + (k_x/m) s + k_i, Hurwitz for
+k_i < k_v k_x / m² (10.5 1/s³ with the default gains). Anti-windup: χ is held on a sample whose motor voltage
+was clipped or whose f was clamped at 0, and |k_i χ| ≤ ``integral_limit`` [m/s²] per axis.
+
+The recorded ``rpy_d`` are R_c's own Z-Y-X angles (:func:`qsim.kinematics.rpy_from_R`), the yaw put on Ψ_d's
+continuous branch; R_c's yaw differs from Ψ_d when R_c is tilted (b₁c is b₂c × b₃c, not b₁d: 11.1° apart at 35°
+of tilt 45° off the heading, at most 11.4° at 35°).
 
 Gains from natural frequencies and damping: k_x = m ω_x², k_v = 2 ζ_x m ω_x; per body axis i,
 k_R,i = J_i ω_R,i², k_Ω,i = 2 ζ_R J_i ω_R,i (diagonal gains, as the paper allows for J diagonal).
@@ -69,6 +82,8 @@ class SE3Settings:
     acc_feedforward: use ẍ_d and Ψ̈_d (True).  yaw_allocation: ``"paper"`` or ``"reaction"`` (as backstepping's).
     jerk_feedforward: with acc_feedforward, Ω_c from the reference's jerk and Ω̇_c from its snap when it has them
         (True; the module docstring's flatness map). False (or a reference without them): Ω_c = (0, 0, Ψ̇_d).
+    integral_gain [1/s³]: k_i of the optional integral term on e_x (0: none, the paper's law); integral_limit
+        [m/s²]: its anti-windup bound on |k_i χ| per axis.
     """
 
     position_frequency: float = 1.8
@@ -78,6 +93,8 @@ class SE3Settings:
     acc_feedforward: bool = True
     yaw_allocation: str = "paper"
     jerk_feedforward: bool = True
+    integral_gain: float = 0.0
+    integral_limit: float = 4.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_frequency", _positive("position_frequency", self.position_frequency))
@@ -89,6 +106,11 @@ class SE3Settings:
         if not isinstance(self.jerk_feedforward, bool):
             raise ValueError(f"controller_settings.jerk_feedforward: expected true or false, "
                              f"got {self.jerk_feedforward!r}")
+        ki = self.integral_gain
+        if isinstance(ki, bool) or not isinstance(ki, (int, float)) or not (math.isfinite(ki) and ki >= 0):
+            raise ValueError(f"controller_settings.integral_gain: expected a number ≥ 0 [1/s³], got {ki!r}")
+        object.__setattr__(self, "integral_gain", float(ki))
+        object.__setattr__(self, "integral_limit", _positive("integral_limit", self.integral_limit))
         if self.yaw_allocation not in ("paper", "reaction"):
             raise ValueError(f"controller_settings.yaw_allocation: expected 'paper' or 'reaction', "
                              f"got {self.yaw_allocation!r}")
@@ -181,6 +203,8 @@ class SE3Controller:
         self.kR = tuple(J * wr * wr for J, wr in zip(self.J, s.attitude_frequency))
         self.kW = tuple(2.0 * s.attitude_damping * J * wr for J, wr in zip(self.J, s.attitude_frequency))
         self.mixer = RotorMixer(params, Ts, s.yaw_allocation)
+        self.Ts = Ts
+        self.integral = [0.0, 0.0, 0.0]  # χ = ∫ e_x dt [m s] (integral_gain > 0)
 
     @property
     def omega_d_prev(self):
@@ -188,6 +212,7 @@ class SE3Controller:
 
     def reset(self) -> None:
         self.mixer.omega_d_prev = None
+        self.integral = [0.0, 0.0, 0.0]
 
     def law(self, state, ref):
         """f [N], M (3,) [N m] in K_H, R_c (rows), e_R, e_Ω: eq. (6)-(16) as in the module docstring."""
@@ -198,6 +223,9 @@ class SE3Controller:
         ex = [x[i] - ref.pos[i] for i in range(3)]  # (6)
         ev = [v[i] - ref.vel[i] for i in range(3)]  # (7)
         F = [-kx * ex[i] - kv * ev[i] + m * a[i] for i in range(3)]
+        ki = self.settings.integral_gain
+        if ki != 0.0:
+            F = [F[i] - m * ki * self.integral[i] for i in range(3)]
         F[2] += m * g  # (12), z up: −(−k_x e_x − k_v e_v − m g e₃ + m ẍ_d) with e₃ down
         R = _R(phi, th, psi)
         Re3 = (R[0][2], R[1][2], R[2][2])
@@ -231,5 +259,14 @@ class SE3Controller:
     def step(self, state, ref) -> ControlOutput:
         f, M, Rc, eR, eW = self.law(state, ref)
         u, od, sat = self.mixer.mix(f, M, state.rotor_speeds)
-        rpy_d = (math.atan2(Rc[2][1], Rc[2][2]), math.asin(max(-1.0, min(1.0, -Rc[2][0]))), ref.yaw)
+        ki = self.settings.integral_gain
+        if ki != 0.0 and f > 0.0 and not sat:  # the integral term's χ, held while limited (anti-windup)
+            bound = self.settings.integral_limit / ki
+            for i in range(3):
+                chi = self.integral[i] + self.Ts * (state.position_W[i] - ref.pos[i])
+                self.integral[i] = min(bound, max(-bound, chi))
+        from qsim.kinematics import rpy_from_R, wrap_angle
+
+        phi_c, th_c, psi_c = rpy_from_R(Rc)  # R_c's own Z-Y-X angles, the yaw on Ψ_d's branch
+        rpy_d = (phi_c, th_c, ref.yaw + wrap_angle(psi_c - ref.yaw))
         return ControlOutput(u, od, f, M, rpy_d, sat, {"se3_attitude_error": eR, "se3_rate_error": eW})

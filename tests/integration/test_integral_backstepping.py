@@ -120,3 +120,48 @@ def test_full_and_integral_agree_without_an_error():
         ca, cb = a.step(x, ref), b.step(x, ref)
     assert b.integral == (0.0,) * 4
     np.testing.assert_allclose(ca.u_volts, cb.u_volts, rtol=1e-14)
+
+
+def test_se3_integral_term_removes_the_steady_wind_offset():
+    """SE(3) in hover in a steady (2, 1, 0) m/s wind on MuJoCo: without the integral term e_x rests at
+    K_t w / (m ω_x²) = (0.0441, 0.0220) m (eq. (12) at rest: k_x e_x = F_wind, 2 %); with ``integral_gain`` = 1 1/s³
+    the offset is gone (< 1e-4 m after 30 s)."""
+    from qsim.control.se3 import SE3Settings
+
+    w = SE3Settings().position_frequency
+    want = np.asarray(P.vehicle.Kt[:2]) * np.array([2.0, 1.0]) / (P.vehicle.m * w * w)
+    for ki in (0.0, 1.0):
+        sc = Scenario(name="hover", waypoints=(HOVER + (0.0,),), initial_position=HOVER, duration=30.0, controller="se3",
+                      controller_settings={"integral_gain": ki}, wind={"speed": [2.0, 1.0, 0.0]})
+        r = simulate(sc)
+        ex = r["position"][-1] - np.asarray(HOVER)
+        assert not r.metrics["crashed"]
+        if ki == 0.0:
+            np.testing.assert_allclose(ex[:2], want, rtol=0.02)
+        else:
+            assert np.max(np.abs(ex)) < 1e-4, ex
+
+
+def test_se3_rpy_d_are_the_angles_of_R_c():
+    """The recorded rpy_d of SE(3) are R_c's own Z-Y-X angles (its yaw atan2(R_c,21, R_c,11), on Ψ_d's continuous
+    branch), not (Φ_c, Θ_c, Ψ_d): with R_c tilted 35° at 45° off the heading the two yaws differ by 11.1°."""
+    import math
+
+    from qsim.control.api import State
+    from qsim.control.se3 import SE3Controller
+    from qsim.kinematics import rpy_from_R
+
+    c = SE3Controller(P, 0.01)
+    psi_d = 0.7 + 4 * math.pi  # a continuous yaw two turns on
+    s = State((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, psi_d), (0.0, 0.0, 0.0), (P.hover_speed,) * 4,
+              (0.0,) * 3, 0.0)
+    g = P.vehicle.g
+    a, d = g * math.tan(math.radians(35.0)), psi_d + math.pi / 4  # 35° of tilt, 45° off the heading
+    acc = (a * math.cos(d), a * math.sin(d), 0.0)
+    ref = Reference((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), acc, psi_d, 0.0, 0.0)
+    _, _, Rc, _, _ = c.law(s, ref)
+    out = c.step(s, ref)
+    want = rpy_from_R(Rc)
+    assert out.rpy_d[:2] == pytest.approx(want[:2], abs=1e-12)
+    assert math.remainder(out.rpy_d[2] - want[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    assert abs(out.rpy_d[2] - psi_d) < math.pi and math.degrees(abs(out.rpy_d[2] - psi_d)) == pytest.approx(11.14, abs=0.01), (out.rpy_d, psi_d)
