@@ -5,6 +5,8 @@
   τ = m/(K_t + 4 k_d Ω_h));
 * rotor drag / axial inflow: the force at given rotor speeds and airspeed against its closed form; the decay
   of a vertical velocity with axial inflow, τ = m/(K_t,z + 4 k_z Ω_h);
+* translational lift: the thrust at an edgewise airspeed against Σ (b Ω_i² + k_h v_i,xy²); the gain it gives
+  this vehicle and RotorPy's Hummingbird at 3 and 5 m/s (information);
 * ground effect: the hover thrust ratio at two hub heights against Cheeseman–Bennett, and at the clamp;
 * Dryden turbulence: the Welch PSD of a long sample against the Dryden spectrum inside a stated band, the
   sample variance against σ², and the same seed giving the same wind.
@@ -137,6 +139,32 @@ def check_rotor_drag_force(p: QuadParams, dt: float, make_mj=None) -> list:
     return rows
 
 
+def check_translational_lift(p: QuadParams, dt: float, make_mj=None) -> list:
+    from qsim.plant.aero import ROTORPY_HB
+
+    v, r = p.vehicle, p.rotor
+    vel = np.array([3.0, -4.0, 0.0])  # 5 m/s edgewise, level, no wind, no body rates: v_i = ζ̇ for every rotor
+    speeds = (430.0, 440.0, 450.0, 445.0)
+    mp, s = _plant(p, dt, **{"aero.translational_lift": 1.0})
+    kh = s.lift_coefficient()
+    mp.reset(position=(0.0, 0.0, 1.0), velocity=vel, rotor_speeds=speeds)
+    mp.forward()
+    Fz_mj = float(mp.data.qfrc_applied[2])
+    V2 = float(vel[0] ** 2 + vel[1] ** 2)
+    Fz = sum(r.b * o * o + kh * V2 for o in speeds)  # body drag: K_t,z v_z = 0
+    Th = v.m * v.g / 4.0
+    Th_hb = ROTORPY_HB["mass"] * 9.81 / 4.0
+    gains = ", ".join(f"{V:g} m/s +{100 * kh * V * V / Th:.2f} % (Hummingbird +{100 * ROTORPY_HB['k_h'] * V * V / Th_hb:.2f} %)"
+                      for V in (3.0, 5.0))
+    return [
+        _row("translational lift", f"thrust Σ (b Ω_i² + k_h (v_x² + v_y²)) at 5 m/s edgewise, Ω = (430, 440, 450, 445) "
+             f"rad/s, k_h = {kh:.3e} kg/m = k_h,HB (R/R_HB)²", Fz, Fz_mj, 1e-9, "N",
+             "the closed form against the compiled force code: round-off only", deviation=abs(Fz_mj - Fz)),
+        _row("translational lift", f"hover-thrust gain 4 k_h V² / (m g): {gains} (reported)", 0.0,
+             100 * kh * 25.0 / Th, None, "%", "information: RotorPy's k_h (rotorpy/vehicles/hummingbird_params.py)"),
+    ]
+
+
 def check_ground_effect(p: QuadParams, dt: float, make_mj=None) -> list:
     from qsim.plant.aero import ground_effect_ratio
 
@@ -221,6 +249,7 @@ AERO_CHECKS = {
     "wind_force": check_wind_force,
     "wind_drift": check_wind_drift,
     "rotor_drag": check_rotor_drag_force,
+    "translational_lift": check_translational_lift,
     "ground_effect": check_ground_effect,
     "dryden": check_dryden,
 }

@@ -15,7 +15,7 @@ from qsim.kinematics import unit_quat_rt_entries
 __all__ = ["aero_forces", "shaping_filter", "AERO_CONSTANTS", "DIAG_WIDTH"]
 
 # layout of the constants array ``a``
-AERO_CONSTANTS = ("k_d", "k_z", "ground_effect", "rotor_radius", "l", "Ktx", "Kty", "Ktz", "b")
+AERO_CONSTANTS = ("k_d", "k_z", "ground_effect", "rotor_radius", "l", "Ktx", "Kty", "Ktz", "b", "k_h")
 # layout of ``diag``: wind (K_E, 3), airspeed ‖ζ̇ − w‖, drag force (body + rotor drag, K_E, 3),
 # thrust change Σ ΔT_i (axial inflow and ground effect) [N]
 DIAG_WIDTH = 8
@@ -49,11 +49,13 @@ def aero_forces(qpos, qvel, a, w, qfrc, diag):
 
     * body drag on the air-relative velocity: −K_t R_tᵀ(ζ̇ − w) instead of −K_t R_tᵀ ζ̇;
     * per rotor i at r_i (K_H), air-relative v_i = R_tᵀ(ζ̇ − w) + ω × r_i: in-plane drag
-      −k_d Ω_i (v_i,x, v_i,y, 0) and thrust T_i = g_i (b Ω_i² − k_z Ω_i v_i,z), g_i the ground-effect ratio
+      −k_d Ω_i (v_i,x, v_i,y, 0) and thrust T_i = g_i (b Ω_i² − k_z Ω_i v_i,z + k_h (v_i,x² + v_i,y²)) (the last
+      term: translational lift, 0 unless ``aero.translational_lift``), g_i the ground-effect ratio
       at the hub's height above z_E = 0 (1 when off); the change T_i − b Ω_i² acts along z_B at r_i.
     Writes the diagnostics (see DIAG_WIDTH)."""
     kd, kz, ge, Rr, l = a[0], a[1], a[2], a[3], a[4]
     ktx, kty, ktz, b = a[5], a[6], a[7], a[8]
+    kh = a[9]
     # R_t (K_H → K_E) of the plant's unit quaternion (w, x, y, z)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = unit_quat_rt_entries(qpos[3], qpos[4], qpos[5], qpos[6])
     wx, wy, wz = w[0], w[1], w[2]
@@ -90,6 +92,8 @@ def aero_forces(qpos, qvel, a, w, qfrc, diag):
         Hy = -kd * om * vy
         T0 = b * om * om
         T = T0 - kz * om * vz
+        if kh != 0.0:
+            T += kh * (vx * vx + vy * vy)
         if ge != 0.0:
             zi = qpos[2] + r20 * px + r21 * py  # hub height above the floor z_E = 0
             T = T * ground_ratio(zi, Rr)

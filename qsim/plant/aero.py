@@ -36,6 +36,12 @@ R = 0.10 m) scaled to this rotor by k/b ∝ 1/R (geometrically similar rotors: b
 advance ratio μ = V/(ΩR) ≪ 1, H = C_H ρπR²(ΩR)² with C_H ∝ μ, so k_d = C_H' ρπR³), i.e.
 k_d = b (k_d/k_η)_HB (R_HB/R); ``aero.rotor_drag`` and ``aero.axial_inflow`` multiply them (0 = off).
 
+**Translational lift** (``aero.translational_lift``, off by default): per rotor T_i += k_h (v_i,x² + v_i,y²), the
+thrust a rotor gains moving edgewise through the air (RotorPy's ``k_h``, rotorpy/vehicles/multirotor.py; for the
+Hummingbird k_h = 3.39e-3 kg/m, +2.5 % of its hover thrust at 3 m/s, +6.9 % at 5 m/s). Scaled by blade-element
+theory at fixed collective: C_T = (σa/2)(θ/3 (1 + 3μ²/2) − λ/2) gains (σaθ/4) μ², so ΔT = ρπR² (σaθ/4) V²,
+independent of Ω, and k_h ∝ R² for geometrically similar rotors: k_h = k_h,HB (R/R_HB)² (``aero.k_h`` sets it).
+
 **Ground effect** (Cheeseman & Bennett 1955): T/T_∞ = 1/(1 − (R/4z)²) with z the rotor hub's height above
 the floor (z_E = 0, ``models/scene.xml``), clamped at z = R/2 (ratio 4/3; the formula diverges at z = R/4 and
 is not valid below z/R ≈ 0.5). R = ``aero.rotor_radius`` (default 0.10 m: the MJCF's rotor discs).
@@ -54,7 +60,7 @@ __all__ = ["AeroSettings", "WindField", "dryden_lengths", "dryden_sigma_ratio", 
 
 FT = 0.3048  # m per ft
 # RotorPy's AscTec Hummingbird (rotorpy/vehicles/hummingbird_params.py): the source of k_d and k_z
-ROTORPY_HB = {"k_eta": 5.57e-6, "k_d": 1.19e-4, "k_z": 2.32e-4, "rotor_radius": 0.10}
+ROTORPY_HB = {"k_eta": 5.57e-6, "k_d": 1.19e-4, "k_z": 2.32e-4, "k_h": 3.39e-3, "rotor_radius": 0.10, "mass": 0.5}
 # bounds of the settings (physical sense for a 1.4 kg vehicle; beyond them the models do not hold)
 MAX_WIND = 50.0  # m/s
 MAX_SIGMA = 20.0  # m/s
@@ -62,7 +68,7 @@ MAX_MULTIPLIER = 100.0
 
 _WIND_KEYS = ("speed", "gust.amplitude", "gust.direction", "gust.length", "gust.onset", "convection_speed")
 _TURB_KEYS = ("intensity", "altitude", "sigma", "length")
-_AERO_KEYS = ("rotor_drag", "axial_inflow", "rotor_radius", "k_d", "k_z")
+_AERO_KEYS = ("rotor_drag", "axial_inflow", "translational_lift", "rotor_radius", "k_d", "k_z", "k_h")
 
 
 def dryden_lengths(altitude_m: float) -> tuple[float, float, float]:
@@ -140,9 +146,11 @@ class AeroSettings:
     turbulence_length: tuple[float, float, float] = dryden_lengths(3.048)  # h = 10 ft
     rotor_drag: float = 0.0
     axial_inflow: float = 0.0
+    translational_lift: float = 0.0
     rotor_radius: float = ROTORPY_HB["rotor_radius"]
     k_d: float | None = None  # per-rotor coefficients before the multipliers; None = RotorPy's scaled
     k_z: float | None = None
+    k_h: float | None = None  # translational-lift coefficient [kg/m] before its multiplier; None = RotorPy's scaled
     ground_effect: bool = False
 
     @classmethod
@@ -192,9 +200,11 @@ class AeroSettings:
             kw["rotor_drag"] = _multiplier("aero.rotor_drag", a["rotor_drag"])
         if "axial_inflow" in a:
             kw["axial_inflow"] = _multiplier("aero.axial_inflow", a["axial_inflow"])
+        if "translational_lift" in a:
+            kw["translational_lift"] = _multiplier("aero.translational_lift", a["translational_lift"])
         if "rotor_radius" in a:
             kw["rotor_radius"] = _num("aero.rotor_radius", a["rotor_radius"], 0.0, 1.0, lo_open=True)
-        for k in ("k_d", "k_z"):
+        for k in ("k_d", "k_z", "k_h"):
             if k in a:
                 kw[k] = _num(f"aero.{k}", a[k], 0.0, 1.0)
         if not isinstance(ground_effect, bool):
@@ -214,7 +224,8 @@ class AeroSettings:
     @property
     def active(self) -> bool:
         """True when any effect is on (the plant then runs its aerodynamic force path)."""
-        return self.has_wind or self.rotor_drag != 0.0 or self.axial_inflow != 0.0 or self.ground_effect
+        return (self.has_wind or self.rotor_drag != 0.0 or self.axial_inflow != 0.0 or self.ground_effect
+                or self.translational_lift != 0.0)
 
     @property
     def V_c(self) -> float:
@@ -229,6 +240,11 @@ class AeroSettings:
         kd = self.k_d if self.k_d is not None else ROTORPY_HB["k_d"] * scale
         kz = self.k_z if self.k_z is not None else ROTORPY_HB["k_z"] * scale
         return kd * self.rotor_drag, kz * self.axial_inflow
+
+    def lift_coefficient(self) -> float:
+        """k_h per rotor [kg/m] after its multiplier: k_h,HB (R/R_HB)² (blade-element scaling, module docstring)."""
+        kh = self.k_h if self.k_h is not None else ROTORPY_HB["k_h"] * (self.rotor_radius / ROTORPY_HB["rotor_radius"]) ** 2
+        return kh * self.translational_lift
 
     def describe(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}

@@ -275,8 +275,8 @@ class MujocoPlant:
                         else getattr(_aero_kernels.aero_forces, "py_func", _aero_kernels.aero_forces))
         self._aero_step = (_jit.entry(_aero_kernels.forces_with_aero, _aero_kernels.signature())
                            if not interpreted else _aero_kernels.forces_with_aero_py)
-        self._aero_c = np.array([kd, kz, 1.0 if aero.ground_effect else 0.0, aero.rotor_radius, v.l, *v.Kt, r.b],
-                                dtype=float)
+        self._aero_c = np.array([kd, kz, 1.0 if aero.ground_effect else 0.0, aero.rotor_radius, v.l, *v.Kt, r.b,
+                                 aero.lift_coefficient()], dtype=float)
         self.aero_diag = np.full(_aero_kernels.DIAG_WIDTH, np.nan)
         self._wind = WindField(aero, self.dt, seed) if aero.has_wind else None
         self._wbuf = np.zeros((0 if self._wind is not None else 1, 3))

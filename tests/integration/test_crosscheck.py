@@ -30,8 +30,19 @@ def test_all_effects_are_covered(rows):
     effects = {r.effect for r in rs}
     for e in ("hover", "motor step", "translational drag", "rotational drag", "gyroscopic", "rotor torques (8)",
               "free flight 3 s", "rotor coupling (not in (10))", "simplified model (12)",
-              "wind (body drag)", "rotor drag", "axial inflow", "ground effect", "Dryden turbulence"):
+              "wind (body drag)", "rotor drag", "axial inflow", "translational lift", "ground effect",
+              "Dryden turbulence"):
         assert e in effects, f"missing effect row {e!r}"
+
+
+def test_translational_lift_row_is_the_closed_form(rows):
+    """Σ (b Ω_i² + k_h V²) at 5 m/s edgewise with k_h = 3.39e-3 kg/m (RotorPy's Hummingbird at R = 0.10 m), written
+    out: 1.759e-5 × 779025 + 4 × 3.39e-3 × 25 = 14.0419 N (the paper set's b)."""
+    name, rs = rows
+    (r,) = [r for r in _find(rs, "translational lift", "thrust") if r.passed is not None]
+    assert r.passed, r
+    if name == "paper":
+        assert r.analytic == pytest.approx(1.759e-5 * 779025 + 4 * 3.39e-3 * 25, rel=1e-12), r
 
 
 def _find(rs, effect, text):

@@ -60,6 +60,19 @@ def test_coefficients_scaled_from_rotorpy():
     assert kd2 == pytest.approx(4 * 3.75804e-4, rel=1e-5), f"multiplier 2 at half the radius: k_d = {kd2}"
 
 
+def test_translational_lift_coefficient_scales_with_the_disc_area():
+    """k_h = k_h,HB (R/R_HB)² (blade-element μ² term at fixed collective): 3.39e-3 kg/m at R = 0.10 m, a quarter of
+    it at half the radius; off (0) by default, and switching it on makes the aerodynamics active."""
+    off = BASE.aero_settings()
+    assert off.lift_coefficient() == 0.0 and not off.active
+    on = BASE.with_overrides({"aero.translational_lift": 1}).aero_settings()
+    assert on.active and on.lift_coefficient() == pytest.approx(3.39e-3, rel=1e-12)
+    half = BASE.with_overrides({"aero.translational_lift": 2, "aero.rotor_radius": 0.05}).aero_settings()
+    assert half.lift_coefficient() == pytest.approx(2 * 3.39e-3 / 4, rel=1e-12)
+    own = BASE.with_overrides({"aero.translational_lift": 1, "aero.k_h": 1e-3}).aero_settings()
+    assert own.lift_coefficient() == 1e-3
+
+
 def test_low_altitude_dryden_numbers():
     # MIL-F-8785C at h = 10 ft: L_u = 10/(0.177 + 0.00823)^1.2 ft = 75.64 ft = 23.05 m; L_w = h; σ_w/σ_u = 0.1852^0.4
     Lu, Lv, Lw = dryden_lengths(3.048)
