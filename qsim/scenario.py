@@ -133,8 +133,9 @@ class Scenario:
         wind: steady wind, 1 − cos gust and convection speed (keys ``wind.speed = [wx, wy, wz]`` [m/s, K_E],
             ``wind.gust.amplitude`` [m/s], ``wind.gust.direction``, ``wind.gust.length`` [m],
             ``wind.gust.onset`` [s], ``wind.convection_speed`` [m/s]); MuJoCo plant; off by default.
-        turbulence: Dryden turbulence (MIL-F-8785C low-altitude forms): ``turbulence.intensity`` σ_u = σ_v
-            [m/s], ``turbulence.altitude`` [m] (length scales and σ_w/σ_u; default 3.048 m = 10 ft), or
+        turbulence: Dryden turbulence (MIL-F-8785C low-altitude forms at the vehicle's height, held at 10 ft
+            below it): ``turbulence.intensity`` σ_u = σ_v [m/s] or ``turbulence.w20`` (σ_w = 0.1 W₂₀ [m/s]),
+            ``turbulence.altitude`` [m] (a fixed h for the length scales and σ ratio), or
             ``turbulence.sigma`` / ``turbulence.length`` (3 values each); seeded by the run's seed.
         aero: rotor aerodynamics beyond eq. (8): ``aero.rotor_drag`` and ``aero.axial_inflow`` (multipliers of
             the scaled RotorPy coefficients, 0 = off, 1 = nominal), ``aero.rotor_radius`` [m], ``aero.k_d``,

@@ -18,9 +18,15 @@ eq. (10) acts on the air-relative velocity: F_a = −K_t R_tᵀ(ζ̇ − w).
 
   with L_u = L_v = h/(0.177 + 0.000823 h)^1.2, L_w = h (h in ft), σ_w/σ_u = (0.177 + 0.000823 h)^0.4.
   (MIL-HDBK-1797 writes the same spectra with 2L_v, 2L_w and half the lengths.) Taylor's frozen field: the
-  vehicle sees Φ(ω) = Φ(ω/V_c)/V_c at convection speed V_c. ``turbulence.intensity`` sets σ_u = σ_v
-  (the horizontal intensity; σ_w follows the ratio at ``turbulence.altitude``); ``turbulence.sigma`` and
-  ``turbulence.length`` set all three directly. u lies along the steady wind's horizontal direction (x_E
+  vehicle sees Φ(ω) = Φ(ω/V_c)/V_c at convection speed V_c. h is **the vehicle's height** above z_E = 0
+  (default), held at the spec's floor of 10 ft below it (MIL-F-8785C Fig. 10-11 give the low-altitude form for
+  10 < h < 1000 ft; JSBSim's FGWinds clips its height functions at 10 ft the same way) and at 1000 ft above;
+  ``turbulence.altitude`` fixes h instead (the fixed-altitude form, any 0 < h ≤ 1000 ft, extrapolated below
+  10 ft). ``turbulence.intensity`` sets σ_u = σ_v (the horizontal intensity; σ_w = σ_u (0.177 + 0.000823 h)^0.4);
+  ``turbulence.w20`` sets the spec's σ_w = 0.1 W₂₀ from the wind speed W₂₀ at 20 ft (light 15 kt, moderate
+  30 kt, severe 45 kt) and σ_u = σ_v = σ_w / (0.177 + 0.000823 h)^0.4; ``turbulence.sigma`` and
+  ``turbulence.length`` set all three directly (then they do not follow h). With h following the vehicle the
+  filters are re-discretised when h (rounded to 1 cm, after the floor) changes, their states carried on. u lies along the steady wind's horizontal direction (x_E
   without one), v horizontal across it, w vertical. Each component is the continuous shaping filter
   sampled exactly at the physics step (matrix exponential, exact noise covariance, stationary start), so
   the samples have the Dryden autocovariance; seeded from the run's seed (stream ``"wind"``).
@@ -55,7 +61,7 @@ from typing import Any, Mapping
 
 from qsim._tables import dotted
 
-__all__ = ["AeroSettings", "WindField", "dryden_lengths", "dryden_sigma_ratio", "dryden_psd", "gust_profile", "ROTORPY_HB",
+__all__ = ["AeroSettings", "WindField", "TURBULENCE_FLOOR", "dryden_lengths", "dryden_sigma_ratio", "dryden_psd", "gust_profile", "ROTORPY_HB",
            "ground_effect_ratio", "FT"]
 
 FT = 0.3048  # m per ft
@@ -67,7 +73,9 @@ MAX_SIGMA = 20.0  # m/s
 MAX_MULTIPLIER = 100.0
 
 _WIND_KEYS = ("speed", "gust.amplitude", "gust.direction", "gust.length", "gust.onset", "convection_speed")
-_TURB_KEYS = ("intensity", "altitude", "sigma", "length")
+_TURB_KEYS = ("intensity", "altitude", "sigma", "length", "w20")
+TURBULENCE_FLOOR = 10.0 * FT  # the low-altitude form's lowest height (MIL-F-8785C Fig. 10-11: 10 < h < 1000 ft)
+TURBULENCE_CEILING = 1000.0 * FT
 _AERO_KEYS = ("rotor_drag", "axial_inflow", "translational_lift", "rotor_radius", "k_d", "k_z", "k_h")
 
 
@@ -144,6 +152,11 @@ class AeroSettings:
     convection_speed: float | None = None
     turbulence_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence_length: tuple[float, float, float] = dryden_lengths(3.048)  # h = 10 ft
+    # None: h is the vehicle's height (held at the 10 ft floor); a number: the fixed-altitude form at that h [m]
+    turbulence_altitude: float | None = None
+    turbulence_intensity: float | None = None  # σ_u = σ_v [m/s] (turbulence.intensity)
+    turbulence_w20: float | None = None  # W₂₀ [m/s] (turbulence.w20): σ_w = 0.1 W₂₀
+    turbulence_length_set: bool = False  # turbulence.length given (the lengths do not follow h)
     rotor_drag: float = 0.0
     axial_inflow: float = 0.0
     translational_lift: float = 0.0
@@ -182,20 +195,31 @@ class AeroSettings:
             kw["gust_onset"] = _num("wind.gust.onset", w["gust.onset"], 0.0, 1e6)
         if "convection_speed" in w and w["convection_speed"] is not None:
             kw["convection_speed"] = _num("wind.convection_speed", w["convection_speed"], 0.0, MAX_WIND, lo_open=True)
-        alt = _num("turbulence.altitude", t.get("altitude", 3.048), 0.0, 1000 * FT, lo_open=True)
+        if "altitude" in t:
+            alt = kw["turbulence_altitude"] = _num("turbulence.altitude", t["altitude"], 0.0, 1000 * FT, lo_open=True)
+        else:
+            alt = TURBULENCE_FLOOR  # the values at the floor (the vehicle's height below it)
         if "length" in t:
             kw["turbulence_length"] = _vec("turbulence.length", t["length"], 1e-3, 1e4)
+            kw["turbulence_length_set"] = True
             if min(kw["turbulence_length"]) <= 0:
                 raise ValueError(f"turbulence.length: expected 3 positive lengths in m, got {t['length']!r}")
         else:
             kw["turbulence_length"] = dryden_lengths(alt)
-        if "sigma" in t and "intensity" in t:
-            raise ValueError("turbulence.sigma: expected either turbulence.sigma or turbulence.intensity, got both")
+        given = [k for k in ("sigma", "intensity", "w20") if k in t]
+        if len(given) > 1:
+            raise ValueError(f"turbulence.{given[0]}: expected one of turbulence.sigma, turbulence.intensity or "
+                             f"turbulence.w20, got {' and '.join('turbulence.' + g for g in given)}")
         if "sigma" in t:
             kw["turbulence_sigma"] = _vec("turbulence.sigma", t["sigma"], 0.0, MAX_SIGMA)
         elif "intensity" in t:
-            s = _num("turbulence.intensity", t["intensity"], 0.0, MAX_SIGMA)
+            s = kw["turbulence_intensity"] = _num("turbulence.intensity", t["intensity"], 0.0, MAX_SIGMA)
             kw["turbulence_sigma"] = (s, s, s * dryden_sigma_ratio(alt))
+        elif "w20" in t:
+            w20 = kw["turbulence_w20"] = _num("turbulence.w20", t["w20"], 0.0, 10.0 * MAX_SIGMA)
+            sw = 0.1 * w20
+            su = sw / dryden_sigma_ratio(alt)
+            kw["turbulence_sigma"] = (su, su, sw)
         if "rotor_drag" in a:
             kw["rotor_drag"] = _multiplier("aero.rotor_drag", a["rotor_drag"])
         if "axial_inflow" in a:
@@ -220,6 +244,33 @@ class AeroSettings:
     @property
     def has_turbulence(self) -> bool:
         return any(self.turbulence_sigma)
+
+    @property
+    def turbulence_follows_height(self) -> bool:
+        """True when the turbulence's scales or intensities follow the vehicle's height (no fixed altitude)."""
+        return (self.has_turbulence and self.turbulence_altitude is None
+                and (not self.turbulence_length_set or self.turbulence_intensity is not None
+                     or self.turbulence_w20 is not None))
+
+    def turbulence_at(self, height_m: float) -> tuple[tuple, tuple]:
+        """(σ_u, σ_v, σ_w) [m/s] and (L_u, L_v, L_w) [m] at the vehicle's height (the floor / ceiling applied;
+        the fixed altitude's values when ``turbulence.altitude`` is set)."""
+        if not self.turbulence_follows_height:
+            return self.turbulence_sigma, self.turbulence_length
+        if not height_m > TURBULENCE_FLOOR:  # also NaN
+            return self.turbulence_sigma, self.turbulence_length  # the values the settings hold (at the floor)
+        h = min(max(round(height_m, 2), TURBULENCE_FLOOR), TURBULENCE_CEILING)
+        length = self.turbulence_length if self.turbulence_length_set else dryden_lengths(h)
+        if self.turbulence_intensity is not None:
+            s = self.turbulence_intensity
+            sigma = (s, s, s * dryden_sigma_ratio(h))
+        elif self.turbulence_w20 is not None:
+            sw = 0.1 * self.turbulence_w20
+            su = sw / dryden_sigma_ratio(h)
+            sigma = (su, su, sw)
+        else:
+            sigma = self.turbulence_sigma
+        return sigma, length
 
     @property
     def active(self) -> bool:
@@ -271,29 +322,43 @@ class WindField:
         cu, su = (wx / h, wy / h) if h > 0 else (1.0, 0.0)
         self._axes = np.array([[cu, -su, 0.0], [su, cu, 0.0], [0.0, 0.0, 1.0]])  # columns u, v, w in K_E
         self._filters = []
+        self._scales = None  # (σ, L) the filters were made for
+        self.follows_height = settings.turbulence_follows_height
         if settings.has_turbulence:
-            for i, (sig, L) in enumerate(zip(settings.turbulence_sigma, settings.turbulence_length)):
-                self._filters.append(_dryden_filter(sig, L, V, self.dt, longitudinal=(i == 0)))
+            self._make_filters(*settings.turbulence_at(TURBULENCE_FLOOR))
         self.reset()
 
-    def reset(self) -> None:
+    def _make_filters(self, sigma, length) -> None:
+        if (sigma, length) != self._scales:
+            self._scales = (sigma, length)
+            self._filters = [_dryden_filter(sig, L, self.s.V_c, self.dt, longitudinal=(i == 0))
+                             for i, (sig, L) in enumerate(zip(sigma, length))]
+
+    def reset(self, height_m: float | None = None) -> None:
+        """Start over from the seed; ``height_m``: the vehicle's height (the stationary start's scales when they
+        follow it; default the floor)."""
         import numpy as np
 
         from qsim.sensors.suite import sensor_rng
 
+        if self.follows_height:
+            self._make_filters(*self.s.turbulence_at(TURBULENCE_FLOOR if height_m is None else height_m))
         self._rng = sensor_rng(self.seed, "wind")
         self._k = 0
         self._x = []
         for Ad, Ld, C, L0 in self._filters:  # a stationary start: x₀ ~ N(0, P∞)
             self._x.append(L0 @ self._rng.standard_normal(2))
 
-    def block(self, n: int):
-        """The next ``n`` wind samples (n, 3) [m/s] in K_E, at t = k·dt for the next k."""
+    def block(self, n: int, height_m: float | None = None):
+        """The next ``n`` wind samples (n, 3) [m/s] in K_E, at t = k·dt for the next k; ``height_m``: the vehicle's
+        height for these samples (used when the turbulence follows it)."""
         import numpy as np
 
         from qsim.plant._aero_kernels import shaping_filter
 
         s = self.s
+        if self.follows_height and height_m is not None:
+            self._make_filters(*s.turbulence_at(height_m))
         t = (self._k + np.arange(n)) * self.dt
         out = np.empty((n, 3))
         out[:] = self._steady

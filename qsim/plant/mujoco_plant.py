@@ -313,11 +313,12 @@ class MujocoPlant:
         self._fresh = False
         if self.aero is not None:
             if self._wind is not None:
-                self._wind.reset()
+                self._wind.reset(float(self._qpos[2]))
             self._wbuf = np.zeros((0 if self._wind is not None else 1, 3))
             self._wpos = 0
 
     _WIND_BLOCK = 4096  # wind samples generated at a time
+    _WIND_BLOCK_HEIGHT = 16  # ... when the turbulence follows the vehicle's height (its scales lag ≤ 16 steps)
 
     def _wind_rows(self, n: int):
         """Rows [k, k + n] of the wind (k = physics steps taken): the samples of the next n steps and the one
@@ -325,7 +326,12 @@ class MujocoPlant:
         if self._wind is None:
             return self._wbuf[np.zeros(n + 1, dtype=np.intp)]
         if self._wpos + n + 1 > len(self._wbuf):
-            self._wbuf = np.concatenate([self._wbuf[self._wpos:], self._wind.block(max(self._WIND_BLOCK, n + 1))])
+            if self._wind.follows_height:  # the turbulence's scales at the vehicle's height: a short block now
+                need = self._wpos + n + 1 - len(self._wbuf)
+                more = self._wind.block(max(self._WIND_BLOCK_HEIGHT, need), float(self._qpos[2]))
+            else:
+                more = self._wind.block(max(self._WIND_BLOCK, n + 1))
+            self._wbuf = np.concatenate([self._wbuf[self._wpos:], more])
             self._wpos = 0
         rows = self._wbuf[self._wpos:self._wpos + n + 1]
         self._wpos += n

@@ -171,3 +171,60 @@ def test_a_reused_plant_flies_each_runs_options():
             assert np.array_equal(a[k], b[k], equal_nan=True), \
                 f"{k}, seed {s}, options {sc.aero_settings().active}: reused plant differs by {np.nanmax(np.abs(a[k] - b[k]))}"
     assert not np.array_equal(reused[0]["wind"], reused[1]["wind"]), "the second run reused the first run's wind"
+
+
+def test_turbulence_scales_follow_the_vehicle_height_with_the_10_ft_floor():
+    """MIL-F-8785C's low-altitude form at the vehicle's height h (default): below the spec's 10 ft the scales are
+    those of 10 ft (L_w = 3.048 m at 1 m, not 1 m), above it L_u = h/(0.177 + 0.000823 h)^1.2, L_w = h (ft) and
+    σ_w = σ_u (0.177 + 0.000823 h)^0.4; ``turbulence.altitude`` fixes h (today's form, extrapolated below 10 ft);
+    ``turbulence.w20`` gives σ_w = 0.1 W₂₀, σ_u = σ_v = σ_w / (0.177 + 0.000823 h)^0.4."""
+    from qsim.plant.aero import TURBULENCE_FLOOR
+
+    s = BASE.with_overrides({"turbulence.intensity": 1.0}).aero_settings()
+    assert s.turbulence_follows_height and TURBULENCE_FLOOR == 3.048
+    sig, L = s.turbulence_at(1.0)
+    assert L == dryden_lengths(3.048) and L[2] == pytest.approx(3.048) and sig[2] == dryden_sigma_ratio(3.048)
+    sig, L = s.turbulence_at(30.0)
+    assert L == dryden_lengths(30.0) and L[2] == pytest.approx(30.0), L
+    assert sig == (1.0, 1.0, pytest.approx(dryden_sigma_ratio(30.0))), sig
+    assert s.turbulence_at(1e4)[1] == dryden_lengths(304.8)  # the form's ceiling, 1000 ft
+    fixed = BASE.with_overrides({"turbulence.intensity": 1.0, "turbulence.altitude": 1.0}).aero_settings()
+    assert not fixed.turbulence_follows_height and fixed.turbulence_at(30.0)[1] == dryden_lengths(1.0)
+    assert dryden_lengths(1.0)[2] == pytest.approx(1.0)  # the fixed form below 10 ft: L_w = h, extrapolated
+    w = BASE.with_overrides({"turbulence.w20": 15.4}).aero_settings()  # moderate: 30 kt
+    sig, _ = w.turbulence_at(30.0)
+    assert sig[2] == pytest.approx(1.54) and sig[0] == sig[1] == pytest.approx(1.54 / dryden_sigma_ratio(30.0))
+    with pytest.raises(ValueError, match="turbulence"):
+        BASE.with_overrides({"turbulence.w20": 15.4, "turbulence.intensity": 1.0}).aero_settings()
+
+
+def test_the_plant_s_turbulence_scales_are_those_of_its_height():
+    """A MuJoCo hover at 30 m: the wind field's filters are made for the scales at 30 m (the first block is
+    generated at the reset height), at 1 m for those of the floor."""
+    from qsim.plant.mujoco_plant import MujocoPlant
+    from qsim.params import QuadParams
+
+    s = BASE.with_overrides({"turbulence.intensity": 1.0}).aero_settings()
+    p = QuadParams()
+    for z, h in ((30.0, 30.0), (1.0, 3.048)):
+        mp = MujocoPlant(p, 1e-3, aero=s)
+        mp.reset(position=(0.0, 0.0, z))
+        mp.step([p.hover_voltage] * 4, 0.01)
+        assert mp._wind._scales == s.turbulence_at(h), (z, mp._wind._scales)
+
+
+def test_fixed_altitude_option_reproduces_the_floor_series_and_height_changes_them():
+    """Below 10 ft the height-following turbulence is the fixed-altitude form at 10 ft bit for bit (every series;
+    the shipped turbulence flights, all below 3 m, are unchanged: tests/oracles/series_snapshot.py); at 30 m the
+    wind differs from the fixed 10 ft one with the same seed."""
+    from qsim.sim import simulate
+
+    def fly(z, **turb):
+        sc = Scenario(name="t", waypoints=((0.0, 0.0, z, 0.0),), initial_position=(0.0, 0.0, z), duration=2.0,
+                      turbulence={"intensity": 0.5, **turb}, wind={"speed": [1.0, 0.0, 0.0]})
+        return simulate(sc, seed=4)
+
+    a, b = fly(1.0), fly(1.0, altitude=3.048)
+    assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in a.series)
+    hi, fixed = fly(30.0), fly(30.0, altitude=3.048)
+    assert not np.array_equal(hi["wind"], fixed["wind"])
