@@ -3,8 +3,8 @@
 Reproduces what eq. (10)'s stack does in moving air: the body drag −K_t R_tᵀ(ζ̇ − w) acts on the
 air-relative velocity (qsim.plant.aero), so a steady wind is a constant force the backstepping law has no
 integral action against (a steady offset ≈ force / position stiffness), and a gust a transient on top. Rotor
-drag (k_d Ω per rotor, RotorPy's coefficient scaled to this rotor) makes the same wind push ~7.6× harder
-(4 k_d Ω_h = 0.66 N s/m against K_t = 0.1 N s/m). The table compares calm air, the steady wind, the wind with
+drag (k_d Ω per rotor, RotorPy's coefficient scaled to this rotor) makes the same wind push ~6.0× harder
+(4 k_d Ω_h = 0.50 N s/m against K_t = 0.1 N s/m). The table compares calm air, the steady wind, the wind with
 the gust (2 m/s across the path at t = 15 s, 4 m long), and the same with rotor drag.
 """
 

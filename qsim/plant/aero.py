@@ -40,7 +40,9 @@ induced drag, Mahony, Kumar & Corke 2012, eq. (11)) and the thrust change −k_z
 Coefficients: RotorPy's AscTec Hummingbird (k_d = 1.19e-4, k_z = 2.32e-4 kg/rad, k_η = 5.57e-6,
 R = 0.10 m) scaled to this rotor by k/b ∝ 1/R (geometrically similar rotors: b = C_T ρπR⁴ and, at
 advance ratio μ = V/(ΩR) ≪ 1, H = C_H ρπR²(ΩR)² with C_H ∝ μ, so k_d = C_H' ρπR³), i.e.
-k_d = b (k_d/k_η)_HB (R_HB/R); ``aero.rotor_drag`` and ``aero.axial_inflow`` multiply them (0 = off).
+k_d = b (k_d/k_η)_HB (R_HB/R); ``aero.rotor_drag`` and ``aero.axial_inflow`` multiply them (0 = off). R is the
+rotor description's (:mod:`qsim.rotor`: the rotor similar to the Hummingbird's with Table 2's b, R = 0.1333 m), so
+k_d = k_d,HB (R/R_HB)³ = 2.82e-4 and k_z = 5.50e-4 N s²/(m rad).
 
 **Translational lift** (``aero.translational_lift``, off by default): per rotor T_i += k_h (v_i,x² + v_i,y²), the
 thrust a rotor gains moving edgewise through the air (RotorPy's ``k_h``, rotorpy/vehicles/multirotor.py; for the
@@ -50,7 +52,7 @@ independent of Ω, and k_h ∝ R² for geometrically similar rotors: k_h = k_h,H
 
 **Ground effect** (Cheeseman & Bennett 1955): T/T_∞ = 1/(1 − (R/4z)²) with z the rotor hub's height above
 the floor (z_E = 0, ``models/scene.xml``), clamped at z = R/2 (ratio 4/3; the formula diverges at z = R/4 and
-is not valid below z/R ≈ 0.5). R = ``aero.rotor_radius`` (default 0.10 m: the MJCF's rotor discs).
+is not valid below z/R ≈ 0.5). R = ``aero.rotor_radius`` (default the rotor description's 0.1333 m).
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from qsim._tables import dotted
+from qsim.rotor import ROTOR_RADIUS
 
 __all__ = ["AeroSettings", "WindField", "TURBULENCE_FLOOR", "dryden_lengths", "dryden_sigma_ratio", "dryden_psd", "gust_profile", "ROTORPY_HB",
            "ground_effect_ratio", "FT"]
@@ -160,7 +163,7 @@ class AeroSettings:
     rotor_drag: float = 0.0
     axial_inflow: float = 0.0
     translational_lift: float = 0.0
-    rotor_radius: float = ROTORPY_HB["rotor_radius"]
+    rotor_radius: float = ROTOR_RADIUS  # the rotor description's R (qsim.rotor): 0.1333 m
     k_d: float | None = None  # per-rotor coefficients before the multipliers; None = RotorPy's scaled
     k_z: float | None = None
     k_h: float | None = None  # translational-lift coefficient [kg/m] before its multiplier; None = RotorPy's scaled

@@ -36,13 +36,14 @@ def test_all_effects_are_covered(rows):
 
 
 def test_translational_lift_row_is_the_closed_form(rows):
-    """Σ (b Ω_i² + k_h V²) at 5 m/s edgewise with k_h = 3.39e-3 kg/m (RotorPy's Hummingbird at R = 0.10 m), written
-    out: 1.759e-5 × 779025 + 4 × 3.39e-3 × 25 = 14.0419 N (the paper set's b)."""
+    """Σ (b Ω_i² + k_h V²) at 5 m/s edgewise with k_h = 3.39e-3 (R/0.10)² kg/m (RotorPy's Hummingbird scaled to the
+    rotor description's R = 0.10 (b/k_η)^(1/4)), written out: 1.759e-5 × 779025 + 4 × 6.0243e-3 × 25 N."""
     name, rs = rows
     (r,) = [r for r in _find(rs, "translational lift", "thrust") if r.passed is not None]
     assert r.passed, r
     if name == "paper":
-        assert r.analytic == pytest.approx(1.759e-5 * 779025 + 4 * 3.39e-3 * 25, rel=1e-12), r
+        kh = 3.39e-3 * (1.759e-5 / 5.57e-6) ** 0.5
+        assert r.analytic == pytest.approx(1.759e-5 * 779025 + 4 * kh * 25, rel=1e-12), r
 
 
 def _find(rs, effect, text):

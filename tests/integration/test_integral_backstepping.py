@@ -71,7 +71,7 @@ def test_integral_removes_the_steady_wind_offset_on_mujoco():
 
 
 def test_ground_scenario_lands_with_the_integral_variant():
-    """``ground`` with the ground effect: the paper's law stops ≈ 0.11 m above the landing waypoint (4 of 5
+    """``ground`` with the ground effect: the paper's law stops ≈ 0.135 m above the landing waypoint (4 of 5
     waypoints); the integral variant lands within 1 cm of it (all 5)."""
     sc = load_scenario("ground")
     runs = dict(sc.runs())

@@ -52,21 +52,50 @@ def test_nested_and_dotted_keys_agree():
 
 
 def test_coefficients_scaled_from_rotorpy():
-    # k_d = b (k_d/k_η)_HB (R_HB/R): 1.759e-5 × 1.19e-4/5.57e-6 = 3.7580e-4 at R = 0.10 m; half the radius doubles it
+    # k_d = b (k_d/k_η)_HB (R_HB/R) at the rotor description's R = 0.1333 m, = k_d,HB (R/R_HB)³ for the similar rotor:
+    # 1.19e-4 × (1.759e-5/5.57e-6)^(3/4) = 2.8191e-4; at R = 0.10 m 3.7580e-4; half the radius doubles it
     kd, kz = BASE.with_overrides({"aero.rotor_drag": 1, "aero.axial_inflow": 1}).aero_settings().coefficients(1.759e-5)
-    assert kd == pytest.approx(3.75804e-4, rel=1e-5), f"k_d = {kd}"
-    assert kz == pytest.approx(7.32654e-4, rel=1e-5), f"k_z = {kz}"
+    assert kd == pytest.approx(1.19e-4 * (1.759e-5 / 5.57e-6) ** 0.75, rel=1e-12), f"k_d = {kd}"
+    assert kz == pytest.approx(2.32e-4 * (1.759e-5 / 5.57e-6) ** 0.75, rel=1e-12), f"k_z = {kz}"
+    kd1, kz1 = BASE.with_overrides({"aero.rotor_drag": 1, "aero.axial_inflow": 1, "aero.rotor_radius": 0.1}
+                                   ).aero_settings().coefficients(1.759e-5)
+    assert kd1 == pytest.approx(3.75804e-4, rel=1e-5) and kz1 == pytest.approx(7.32654e-4, rel=1e-5), (kd1, kz1)
     kd2, _ = BASE.with_overrides({"aero.rotor_drag": 2, "aero.rotor_radius": 0.05}).aero_settings().coefficients(1.759e-5)
-    assert kd2 == pytest.approx(4 * 3.75804e-4, rel=1e-5), f"multiplier 2 at half the radius: k_d = {kd2}"
+    assert kd2 == pytest.approx(4 * 3.75804e-4, rel=1e-5), f"multiplier 2 at half of 0.10 m: k_d = {kd2}"
+
+
+def test_rotor_description_reproduces_b_and_d():
+    """qsim.rotor: the rotor similar to the Hummingbird's (its C_T = k_η/(ρπR_HB⁴) = 0.014473) with Table 2's b has
+    R = 0.10 (b/k_η)^(1/4) = 0.13331 m; b = C_T ρπR⁴ and d = C_Q ρπR⁵ give back Table 2's b and d; 2 blades of
+    solidity 0.1 need θ₀ = 16.0° of collective in hover by BEMT (40.6° at R = 0.10 m with the same b); the
+    default aero.rotor_radius is R."""
+    import math
+
+    from qsim.params import QuadParams
+    from qsim.rotor import HUMMINGBIRD, ROTOR, RotorDescription
+
+    p = QuadParams()
+    assert ROTOR.b == pytest.approx(p.rotor.b, rel=1e-14) and ROTOR.d == pytest.approx(p.rotor.d, rel=1e-14)
+    assert ROTOR.radius == pytest.approx(0.133307, abs=1e-6)
+    assert ROTOR.C_T == pytest.approx(HUMMINGBIRD["k_eta"] / (1.225 * math.pi * 0.1**4), rel=1e-12)
+    assert ROTOR.solidity == pytest.approx(0.1) and ROTOR.collective_deg() == pytest.approx(16.04, abs=0.01)
+    at_10 = RotorDescription(0.1, 2, 0.1 * math.pi * 0.1 / 2, p.rotor.b / (1.225 * math.pi * 1e-4), 0.0)
+    assert at_10.C_T == pytest.approx(0.0457, abs=1e-4) and at_10.collective_deg() == pytest.approx(40.56, abs=0.01)
+    assert BASE.aero_settings().rotor_radius == ROTOR.radius
+    coherent = RotorDescription.similar_to_hummingbird(p.rotor.b, p.rotor.Ir * p.rotor.k_omega2)
+    assert coherent.d == pytest.approx(p.rotor.Ir * p.rotor.k_omega2, rel=1e-14) and coherent.radius == ROTOR.radius
 
 
 def test_translational_lift_coefficient_scales_with_the_disc_area():
-    """k_h = k_h,HB (R/R_HB)² (blade-element μ² term at fixed collective): 3.39e-3 kg/m at R = 0.10 m, a quarter of
-    it at half the radius; off (0) by default, and switching it on makes the aerodynamics active."""
+    """k_h = k_h,HB (R/R_HB)² (blade-element μ² term at fixed collective): 6.024e-3 kg/m at the rotor description's
+    R = 0.1333 m, 3.39e-3 at 0.10 m, a quarter of that at 0.05 m; off (0) by default, and switching it on makes the
+    aerodynamics active."""
     off = BASE.aero_settings()
     assert off.lift_coefficient() == 0.0 and not off.active
     on = BASE.with_overrides({"aero.translational_lift": 1}).aero_settings()
-    assert on.active and on.lift_coefficient() == pytest.approx(3.39e-3, rel=1e-12)
+    assert on.active and on.lift_coefficient() == pytest.approx(3.39e-3 * (1.759e-5 / 5.57e-6) ** 0.5, rel=1e-12)
+    hb = BASE.with_overrides({"aero.translational_lift": 1, "aero.rotor_radius": 0.1}).aero_settings()
+    assert hb.lift_coefficient() == pytest.approx(3.39e-3, rel=1e-12)
     half = BASE.with_overrides({"aero.translational_lift": 2, "aero.rotor_radius": 0.05}).aero_settings()
     assert half.lift_coefficient() == pytest.approx(2 * 3.39e-3 / 4, rel=1e-12)
     own = BASE.with_overrides({"aero.translational_lift": 1, "aero.k_h": 1e-3}).aero_settings()
