@@ -30,8 +30,20 @@ def test_all_effects_are_covered(rows):
     effects = {r.effect for r in rs}
     for e in ("hover", "motor step", "translational drag", "rotational drag", "gyroscopic", "rotor torques (8)",
               "free flight 3 s", "rotor coupling (not in (10))", "simplified model (12)",
-              "wind (body drag)", "rotor drag", "axial inflow", "ground effect", "Dryden turbulence"):
+              "wind (body drag)", "rotor drag", "axial inflow", "translational lift", "ground effect",
+              "Dryden turbulence"):
         assert e in effects, f"missing effect row {e!r}"
+
+
+def test_translational_lift_row_is_the_closed_form(rows):
+    """Σ (b Ω_i² + k_h V²) at 5 m/s edgewise with k_h = 3.39e-3 (R/0.10)² kg/m (RotorPy's Hummingbird scaled to the
+    rotor description's R = 0.10 (b/k_η)^(1/4)), written out: 1.759e-5 × 779025 + 4 × 6.0243e-3 × 25 N."""
+    name, rs = rows
+    (r,) = [r for r in _find(rs, "translational lift", "thrust") if r.passed is not None]
+    assert r.passed, r
+    if name == "paper":
+        kh = 3.39e-3 * (1.759e-5 / 5.57e-6) ** 0.5
+        assert r.analytic == pytest.approx(1.759e-5 * 779025 + 4 * kh * 25, rel=1e-12), r
 
 
 def _find(rs, effect, text):
