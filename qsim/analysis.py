@@ -78,7 +78,8 @@ def _controller_state(ctrl):
     kind = type(ctrl)
     if callable(getattr(kind, "get_state", None)) and callable(getattr(kind, "set_state", None)):
         n = len(np.asarray(ctrl.get_state(), dtype=float))
-        return ctrl.get_state, ctrl.set_state, tuple(f"ctrl{i}" for i in range(n))
+        names = tuple(getattr(ctrl, "state_names", ()) or ())
+        return ctrl.get_state, ctrl.set_state, names if len(names) == n else tuple(f"ctrl{i}" for i in range(n))
     prop = kind.__dict__.get("omega_d_prev") or next((c.__dict__["omega_d_prev"] for c in kind.__mro__
                                                       if "omega_d_prev" in c.__dict__), None)
     if isinstance(prop, property) and prop.fset is not None:
@@ -107,6 +108,9 @@ def _check(sc) -> None:
         raise ValueError("analyze: expected the waypoint tracker (a trajectory has no trim), got a trajectory")
     if sc.faults:
         raise ValueError("analyze: expected no faults at the trim, got faults")
+    if sc.loop_periods() != (1, 1):
+        raise ValueError("analyze: a multi-rate schedule (position_dt, attitude_dt) is not linearised yet; expected "
+                         "the position and attitude loops at the control rate")
 
 
 def trim_scenario(scenario, duration: float | None = None):
@@ -133,9 +137,14 @@ def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6) -> Linearizati
     names = STATE_NAMES + (cstate[2] if cstate else ())
     n_ctrl = len(names) - len(STATE_NAMES)
     hover_c = sc.controller_params().hover_speed
-    x_trim = np.array([*wp[:3], 0.0, 0.0, float(wp[3]), 0, 0, 0, 0, 0, 0, *(hover,) * 4, *(hover_c,) * n_ctrl],
-                      dtype=float)
-    scales = np.array([1.0] * 12 + [hover] * 4 + [hover_c] * n_ctrl)
+    c_trim, c_scale = np.zeros(0), np.zeros(0)
+    if cstate is not None:  # the controller's state at the trim: after one period from the plant's trim
+        probe.start()
+        probe.step()
+        c_trim = np.asarray(cstate[0](), dtype=float)
+        c_scale = np.array([hover_c if n.startswith("Omega_d") else max(1.0, abs(v)) for n, v in zip(cstate[2], c_trim)])
+    x_trim = np.array([*wp[:3], 0.0, 0.0, float(wp[3]), 0, 0, 0, 0, 0, 0, *(hover,) * 4, *c_trim], dtype=float)
+    scales = np.array([1.0] * 12 + [hover] * 4 + list(c_scale))
 
     def F(x, periods: int = 1):
         loop = ClosedLoop.at_period_start(sc, seed, plant=plant)
@@ -259,6 +268,10 @@ def gain_on_motor(scenario, motor: int, gain: float, u_trim: float):
             u[i] = u_trim + gain * (u[i] - u_trim)
             return ControlOutput(tuple(u))
 
+    if callable(getattr(inner_cls, "get_state", None)) and callable(getattr(inner_cls, "set_state", None)):
+        LoopGain.get_state = lambda self: self.inner.get_state()
+        LoopGain.set_state = lambda self, v: self.inner.set_state(v)
+        LoopGain.state_names = property(lambda self: getattr(self.inner, "state_names", ()))
     LoopGain.__name__ = f"LoopGain{motor}"
     _WRAPPED[0] += 1
     name = f"loop-gain-{_WRAPPED[0]}"
@@ -272,13 +285,10 @@ def trim_command(scenario, seed: int = 0) -> np.ndarray:
 
     sc = trim_scenario(scenario)
     loop = ClosedLoop.at_period_start(sc, seed)
-    hover_c = sc.controller_params().hover_speed
-    st = _controller_state(loop.controller)
-    if st is not None:
-        st[1](np.full(len(np.asarray(st[0](), dtype=float)), hover_c))
     loop.start()
+    loop.step()  # a fresh controller at the plant's trim: no error, no Ω_d to differentiate: the trim command
     loop.step()
-    return np.array(loop.series["u_volts"][0], dtype=float)
+    return np.array(loop.series["u_volts"][1], dtype=float)
 
 
 def gain_margins(scenario, motor: int = 1, *, seed: int = 0, k_max: float = 100.0, tol: float = 1e-4) -> dict:

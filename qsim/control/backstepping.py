@@ -324,6 +324,34 @@ class Backstepping:
         return tuple(float(a) for a in self._w[L.S_INT:L.S_INT + 4])
 
     @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of :meth:`get_state`'s entries."""
+        chi = ("chi_x", "chi_y", "chi_z", "chi_yaw") if self.config.variant == "integral" else ()
+        return ("Omega_d1", "Omega_d2", "Omega_d3", "Omega_d4", *chi)
+
+    def get_state(self):
+        """The state kept between samples, for linearisation (:mod:`qsim.analysis`): Ω_d of the previous sample
+        [rad/s] (NaN before the first) and, with the integral variant, χ (4)."""
+        w = self._w
+        od = list(w[L.S_PREV:L.S_PREV + 4]) if w[L.S_PREV + 4] else [math.nan] * 4
+        chi = list(w[L.S_INT:L.S_INT + 4]) if self.config.variant == "integral" else []
+        return np.array([*od, *chi], dtype=float)
+
+    def set_state(self, v) -> None:
+        """Set :meth:`get_state`'s entries."""
+        v = [float(a) for a in v]
+        self.omega_d_prev = v[0:4]
+        if self.config.variant == "integral":
+            w = self._w
+            w[L.S_INT:L.S_INT + 4] = v[4:8]
+            # as between two samples of a single-rate run: one rotor-loop sample since each law's last run, no
+            # saturation since (the integral then advances by T_s at the next sample, as it does in a run)
+            w[L.S_INT_N:L.S_INT_N + 2] = 1.0
+            w[L.S_INT_SAT:L.S_INT_SAT + 2] = 0.0
+            w[L.S_POS + 6], w[L.S_POS + 7], w[L.S_POS + 8] = 0.0, 0.0, 1.0  # a previous position run, unlimited
+            w[L.S_T + 3] = 1.0  # a previous attitude run
+
+    @property
     def steps(self) -> int:
         """Number of :meth:`step` calls since the last reset."""
         return int(self._n[L.N_STEPS])

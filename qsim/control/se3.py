@@ -56,6 +56,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from qsim.control.api import ControlOutput, RotorMixer
 
 __all__ = ["SE3Controller", "SE3Settings", "vee_error", "flat_rates"]
@@ -214,6 +216,24 @@ class SE3Controller:
     @omega_d_prev.setter
     def omega_d_prev(self, value) -> None:
         self.mixer.omega_d_prev = None if value is None else tuple(float(v) for v in value)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of :meth:`get_state`'s entries."""
+        return ("Omega_d1", "Omega_d2", "Omega_d3", "Omega_d4", *(("chi_x", "chi_y", "chi_z") if self.settings.integral_gain else ()))
+
+    def get_state(self):
+        """The state kept between samples, for linearisation (:mod:`qsim.analysis`): the mixer's Ω_d of the previous
+        sample [rad/s] (NaN before the first) and, with the integral term, χ (3)."""
+        od = self.mixer.omega_d_prev
+        return np.array([*(od if od is not None else (math.nan,) * 4), *(self.integral if self.settings.integral_gain else ())], float)
+
+    def set_state(self, v) -> None:
+        """Set :meth:`get_state`'s entries."""
+        v = [float(a) for a in v]
+        self.omega_d_prev = v[0:4]
+        if self.settings.integral_gain:
+            self.integral = v[4:7]
 
     def reset(self) -> None:
         self.mixer.omega_d_prev = None
