@@ -65,6 +65,21 @@ def compile_events() -> dict:
     return {k: _STATE[k] for k in ("count", "seconds", "first")}
 
 
+def _short(v, seconds: float):
+    """``v`` flown for its first ``seconds``, or to ``seconds`` past its last fault or gust onset (whose kernels
+    must compile too; a setting that could not act in the shortened run would be refused), at most its duration."""
+    t = seconds
+    if v.faults:
+        fc = v.fault_config()
+        onsets = [o[0] for o in fc.onsets()]
+        if onsets:
+            spike = fc.vision.latency_spike_s if fc.vision is not None else 0.0
+            t = max(t, max(onsets) + seconds + spike + 0.5)
+    if v.wind.get("gust.amplitude"):
+        t = max(t, v.aero_settings().gust_onset + seconds)
+    return v.with_overrides({"duration": min(v.duration, t)})
+
+
 def compile_all(seconds: float = 1.0, progress=None, every_s: float = 5.0) -> dict:
     """Fill numba's cache with every compiled function the shipped scenarios fly: each scenario and variant for
     its first ``seconds`` (its whole flight if shorter), in this process, seed 0. Returns ``compiled`` (functions
@@ -108,7 +123,7 @@ def compile_all(seconds: float = 1.0, progress=None, every_s: float = 5.0) -> di
             where.update(name=name, i=i)
             n0 = _STATE["count"]
             for _, v in load_scenario(name).runs():
-                simulate(v.with_overrides({"duration": min(v.duration, seconds)}), seed=0)
+                simulate(_short(v, seconds), seed=0)
                 runs += 1
             if progress is not None and _STATE["count"] > n0:
                 line("done")

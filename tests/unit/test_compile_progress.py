@@ -34,3 +34,16 @@ def test_compile_all_reports_functions_done_and_elapsed(monkeypatch):
     assert any("scenario 1 of 3 (a) compiling" in ln for ln in lines), lines  # the ticker, inside scenario a
     assert not any("(b) done" in ln for ln in lines), lines  # nothing compiled there: no line
     assert jc._STATE["on_compiled"] is None
+
+
+def test_every_shipped_run_qsim_compile_flies_is_valid_and_reaches_its_onsets():
+    """qsim compile flies each shipped scenario and variant for a second, or a second past its last fault or gust
+    onset: every such shortened run must validate (a fault whose onset the short run leaves out would be refused,
+    and `qsim compile` is CI's first step), and it must reach the onsets (their code compiles too)."""
+    from qsim.scenario_lookup import list_scenarios, load_scenario
+
+    for name in list_scenarios():
+        for label, v in load_scenario(name).runs():
+            short = jc._short(v, 1.0)  # validates (a one-line ValueError otherwise)
+            if v.faults and v.fault_config().onsets():
+                assert short.duration > max(o[0] for o in v.fault_config().onsets()), (name, label)
