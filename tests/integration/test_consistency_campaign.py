@@ -214,3 +214,28 @@ def test_mujoco_path_nominal_ekf1_innovations_are_white(mujoco_campaign):
     pn = _draws_acf([run.seed for run, _ in runs], 1125)
     c, d = np.corrcoef(px.ravel(), pn.ravel())[0, 1], np.abs(px - pn).max()
     assert c >= 0.95 and d <= t["band"] / 4, f"EKF1 vs the camera draws: correlation {c:.3f}, max |Δρ̄| {d:.4f} (band ±{t['band']:.4f})"
+
+
+@pytest.mark.slow
+def test_the_verdict_detects_a_mistuning_of_1_41_in_both_directions_except_the_accelerometer_q_upwards(tmp_path):
+    """campaigns/consistency_power.py on root seed 1 (50 MuJoCo runs per case): the nominal pair passes; vision R,
+    gyro Q, all of Q and the overall scale × 1.41 and ÷ 1.41, and the accelerometer Q ÷ 1.41, are each detected;
+    the accelerometer Q × 1.41 is not (measured on root seeds 1, 2, 3: passes all; × 2 detected in 2 of 3, × 4 in
+    3 of 3): the verdict's known blind spot, asserted so that a change in its power is seen."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "campaigns" / "consistency_power.py"
+    mod_spec = importlib.util.spec_from_file_location("consistency_power", path)
+    mod = importlib.util.module_from_spec(mod_spec)
+    mod_spec.loader.exec_module(mod)
+    for name, ov in mod.cases(ladder=False).items():
+        d = mod.detected(ov, 1, tmp_path / name.replace(" ", "_"), workers=2)
+        if name == "nominal":
+            assert not d["detected"], d
+        elif name == "accel Q × 1.41":
+            assert not d["detected"], ("the accelerometer Q × 1.41 is now detected: update docs/consistency.md", d)
+        else:
+            assert d["detected"], (name, d)
+    d = mod.detected(mod.cases()["accel Q × 4"], 1, tmp_path / "accel4", workers=2)
+    assert d["detected"], d
