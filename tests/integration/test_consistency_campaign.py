@@ -197,8 +197,9 @@ def test_mujoco_path_nominal_filters_pass_anees_anis_and_ekf2_whiteness(mujoco_c
 
 
 @pytest.mark.slow
-def test_mujoco_path_nominal_ekf1_innovations_are_white(mujoco_campaign):
-    """EKF1's whiteness on the shipped campaign (root_seed 1: 91.7 % of the 60 pairs inside ±0.0083, threshold 85 %),
+def test_mujoco_path_ekf1_whiteness_verdict_is_that_of_the_camera_noise_draws(mujoco_campaign):
+    """Named for what it checks: EKF1's whiteness test sees the camera's draws more than the filter. EKF1's
+    whiteness on the shipped campaign (root_seed 1: 91.7 % of the 60 pairs inside ±0.0083, threshold 85 %),
     and why it failed with root_seed 0 (81.7 %): the pooled ρ̄_i(l) of EKF1 is that of the camera's attitude-noise
     draws of the same seeds (white by construction) plus the filter's own term. On the path on MuJoCo the two agree
     to a correlation ≥ 0.95 and within ±0.0021 (a quarter of the band; measured 0.995 and 0.0011), so EKF1's

@@ -15,8 +15,11 @@ HOVER = Scenario(name="hover", waypoints=((0.0, 0.0, 0.0, 0.0),), duration=30.0,
 
 
 @pytest.mark.slow  # 20 × 30 s of closed loop with both EKFs
-def test_nees_of_both_filters_inside_the_95pct_chi2_band_over_20_seeds():
-    """Consistency (Bar-Shalom): 20 seeds of 30 s hover on the analytic plant (physics step 5 ms: the plant's
+def test_run_mean_nees_of_20_hover_seeds_inside_the_chi2_band_a_coarse_check_of_both_filters():
+    """A coarse consistency check, named for what it can see: the mean over 20 runs of each run's time-averaged NEES
+    inside a band that is conservative for correlated samples, so it catches a grossly mis-tuned filter, not a
+    mis-tuning of 1.41 (the time-wise tests of the consistency campaign, with their measured power, do that:
+    docs/consistency.md, "Power"). 20 seeds of 30 s hover on the analytic plant (physics step 5 ms: the plant's
     integration error does not enter the estimator, which only sees sensor samples), Table 4 noise, the true
     initial biases 0 and the initial estimate error drawn from Σ₀ (so the initial error matches the prior).
     Each seed's time-averaged NEES is at most as spread as one χ²(n) sample (time averaging only reduces
