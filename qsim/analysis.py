@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Linearization", "linearize", "modes", "trim_scenario", "STATE_NAMES"]
+__all__ = ["Linearization", "linearize", "modes", "trim_scenario", "loop_at", "state_of", "STATE_NAMES"]
 
 STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "p", "q", "r",
                "Omega1", "Omega2", "Omega3", "Omega4")
@@ -80,8 +80,7 @@ def _controller_state(ctrl):
         n = len(np.asarray(ctrl.get_state(), dtype=float))
         names = tuple(getattr(ctrl, "state_names", ()) or ())
         return ctrl.get_state, ctrl.set_state, names if len(names) == n else tuple(f"ctrl{i}" for i in range(n))
-    prop = kind.__dict__.get("omega_d_prev") or next((c.__dict__["omega_d_prev"] for c in kind.__mro__
-                                                      if "omega_d_prev" in c.__dict__), None)
+    prop = next((c.__dict__["omega_d_prev"] for c in kind.__mro__ if "omega_d_prev" in c.__dict__), None)
     if isinstance(prop, property) and prop.fset is not None:
         def get():
             v = ctrl.omega_d_prev
@@ -124,6 +123,29 @@ def trim_scenario(scenario, duration: float | None = None):
     return sc
 
 
+def loop_at(sc, x, seed: int = 0, plant=None):
+    """A loop of ``sc`` (a :func:`trim_scenario`) started from the state vector ``x`` (:data:`STATE_NAMES`, then
+    the controller's declared state): the plant set through its protocol, the controller's state set, the loop at
+    its first control instant."""
+    from qsim.closed_loop import ClosedLoop
+
+    loop = ClosedLoop.at_period_start(sc, seed, plant=plant)
+    loop.plant.reset(position=x[0:3], rpy=x[3:6], velocity=x[6:9], body_rates=x[9:12],
+                     rotor_speeds=np.maximum(x[12:16], 0.0))
+    st = _controller_state(loop.controller)
+    if st is not None:
+        st[1](x[16:])
+    return loop.start()
+
+
+def state_of(loop) -> np.ndarray:
+    """The state vector of ``loop`` now: the plant's (:data:`STATE_NAMES`), then the controller's declared state."""
+    s = loop.state
+    out = np.concatenate([s.position_W, s.rpy, s.velocity_W, s.omega_B, s.rotor_speeds])
+    st = _controller_state(loop.controller)
+    return out if st is None else np.concatenate([out, np.asarray(st[0](), dtype=float)])
+
+
 def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6) -> Linearization:
     """The closed-loop matrix of ``scenario`` (estimator off) about the hover trim at its first waypoint."""
     from qsim.closed_loop import ClosedLoop
@@ -135,7 +157,6 @@ def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6) -> Linearizati
     plant = probe.plant
     cstate = _controller_state(probe.controller)
     names = STATE_NAMES + (cstate[2] if cstate else ())
-    n_ctrl = len(names) - len(STATE_NAMES)
     hover_c = sc.controller_params().hover_speed
     c_trim, c_scale = np.zeros(0), np.zeros(0)
     if cstate is not None:  # the controller's state at the trim: after one period from the plant's trim
@@ -147,21 +168,12 @@ def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6) -> Linearizati
     scales = np.array([1.0] * 12 + [hover] * 4 + list(c_scale))
 
     def F(x, periods: int = 1):
-        loop = ClosedLoop.at_period_start(sc, seed, plant=plant)
-        loop.plant.reset(position=x[0:3], rpy=x[3:6], velocity=x[6:9], body_rates=x[9:12],
-                         rotor_speeds=np.maximum(x[12:16], 0.0))
-        if cstate is not None:
-            _controller_state(loop.controller)[1](x[16:])
-        loop.start()
+        loop = loop_at(sc, x, seed, plant)
         for _ in range(periods):
             if not loop.step():
                 raise ValueError(f"analyze: the loop ended in its first periods at the trim ({loop.crash}); expected "
                                  f"a trim the vehicle can hold")
-        s = loop.state
-        out = np.concatenate([s.position_W, s.rpy, s.velocity_W, s.omega_B, s.rotor_speeds])
-        if cstate is not None:
-            out = np.concatenate([out, np.asarray(_controller_state(loop.controller)[0](), dtype=float)])
-        return out
+        return state_of(loop)
 
     f0 = F(x_trim)
     residual = float(np.max(np.abs(f0 - x_trim) / scales))

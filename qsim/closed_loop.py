@@ -16,7 +16,6 @@ profiler, the crash and divergence checks and the long-run reduction are sinks o
 
 from __future__ import annotations
 
-import math
 import time
 from typing import NamedTuple
 
@@ -95,7 +94,7 @@ class ClosedLoop:
     """
 
     def __init__(self, scenario: Scenario, seed: int = 0, plant=None, recorder: Recorder | None = None, *,
-                 profile: bool = False) -> None:
+                 profile: bool = False, start: bool = True) -> None:
         _check_call(scenario, seed, recorder)
         scenario.check_memory()
         self.scenario = scenario
@@ -105,7 +104,7 @@ class ClosedLoop:
         self._profile = bool(profile)
         self._result: Result | None = None
         self._open = False  # a run is under way (its recorder open, its faults installed)
-        self._defer = False
+        self._defer = not start  # start=False: built, not yet at its first control instant (see start())
         self.reset(seed)
 
     # ------------------------------------------------------------------------------------------------ build
@@ -120,7 +119,6 @@ class ClosedLoop:
         sc, seed = self.scenario, self.seed
         self._result = None
         plant_params, ctrl_params = sc.plant_params(), sc.controller_params()
-        self._plant_params = plant_params
         self.events = events = []
         given = self._given_plant if self._given_plant is not None else self._bare
         plant, faults, aero_diag = _plant_for(sc, seed, given, plant_params, events)
@@ -185,13 +183,7 @@ class ClosedLoop:
         """A loop built but not yet at its first control instant: sample 0's plant has not been read, so its
         blocks' states (the plant's, the controller's) may be set first; :meth:`start` then brings it to the
         control instant. The linearisation (:mod:`qsim.analysis`) sets its perturbed states this way."""
-        loop = cls.__new__(cls)
-        _check_call(scenario, seed, None)
-        scenario.check_memory()
-        loop.scenario, loop._given_plant, loop._bare, loop._recorder = scenario, plant, None, None
-        loop._profile, loop._result, loop._open, loop._defer = False, None, False, True
-        loop.reset(seed)
-        return loop
+        return cls(scenario, seed, plant, start=False)
 
     def start(self) -> "ClosedLoop":
         """Bring a loop built by :meth:`at_period_start` to its first control instant (read the plant, sample,
@@ -342,9 +334,8 @@ class ClosedLoop:
         return self._finish()
 
     def _finish(self) -> Result:
-        sc, rows, long_run, tracker, est = self.scenario, self._rows, self._long_run, self.tracker, self.estimation
-        faults, plant, wall = self._faults, self.plant, self._wall
-        _restore(plant, faults)  # the nominal vehicle again, for whoever reuses the plant
+        rows, long_run = self._rows, self._long_run
+        _restore(self.plant, self._faults)  # the nominal vehicle again, for whoever reuses the plant
         k = self.k if self._crash is not None else self.n
         m, crash = rows.finish(k, self._crash)
         self._crash = crash
@@ -357,16 +348,10 @@ class ClosedLoop:
             events.append((crash[0], f"crash: {crash[1]}"))
         # every summary metric of the series comes from one reduction of all rows (qsim.series): long-run mode fed
         # it block by block as the run went; by default the whole run is its one block
-        reduction = long_run.reduction if long_run is not None else _reduction(sc, est, faults)
-        if long_run is None:
-            reduction.add(series, 0)
-        vision = est.vision_stats() if est is not None else None
-        reduced = reduction.metrics(crash, wall, float(tracker.waypoints[-1, 3]), vision)
-        metrics = run_metrics(sc, reduced, tracker, self.controller, crash, wall, est, self._motor_link, faults,
-                              plant)
+        metrics = self._metrics(series, crash, long_run.reduction if long_run is not None else None)
         if self._profile:
-            metrics["profile_us"] = profile_us(self._cost, wall, m)
-        result = Result(sc, self.seed, series, metrics, events, self.schema,
+            metrics["profile_us"] = profile_us(self._cost, self._wall, m)
+        result = Result(self.scenario, self.seed, series, metrics, events, self.schema,
                         self.failure.cause if self.failure is not None else None)
         self._result = result
         self._open = False
@@ -380,7 +365,7 @@ class ClosedLoop:
 
     def _partial(self) -> Result:
         """Rows [0, k) so far, reduced afresh (the run is not touched)."""
-        sc, est = self.scenario, self.estimation
+        est = self.estimation
         if self._long_run is not None:
             raise ValueError("result: a run in long-run mode (series_rate) has its result once it is done; "
                              "step it to the end first")
@@ -388,14 +373,21 @@ class ClosedLoop:
         if est is not None:
             est.fill(self._rows.flushed, m, self._S)
         series = {key: arr[:m] for key, arr in self._S.items()}
-        reduction = _reduction(sc, est, self._faults)
-        reduction.add(series, 0)
-        vision = est.vision_stats() if est is not None else None
-        reduced = reduction.metrics(None, self._wall, float(self.tracker.waypoints[-1, 3]), vision)
-        metrics = run_metrics(sc, reduced, self.tracker, self.controller, None, self._wall, est, self._motor_link,
-                              self._faults, self.plant)
-        return Result(sc, self.seed, {key: a.copy() for key, a in series.items()}, metrics, list(self.events),
+        metrics = self._metrics(series, None)
+        return Result(self.scenario, self.seed, {key: a.copy() for key, a in series.items()}, metrics, list(self.events),
                       self.schema)
+
+    def _metrics(self, series: dict, crash, reduction=None) -> dict:
+        """The summary of ``series``: the series-derived metrics from ``reduction`` (long-run mode fed it block by
+        block as the run went; None: the rows given are reduced as one block) among what the blocks count."""
+        est = self.estimation
+        if reduction is None:
+            reduction = _reduction(self.scenario, est, self._faults)
+            reduction.add(series, 0)
+        vision = est.vision_stats() if est is not None else None
+        reduced = reduction.metrics(crash, self._wall, float(self.tracker.waypoints[-1, 3]), vision)
+        return run_metrics(self.scenario, reduced, self.tracker, self.controller, crash, self._wall, est,
+                           self._motor_link, self._faults, self.plant)
 
     def _close(self, result) -> None:
         """An aborted run: the nominal plant again, the recording closed with what it holds."""
@@ -414,8 +406,7 @@ class ClosedLoop:
 
     def close(self) -> None:
         """End the run here: a run still under way has its recording closed (as after an interrupt)."""
-        if self._open and self._result is None:
-            self._close(None)
+        self._close(None)
 
 
 # ---------------------------------------------------------------------------------------------------- builders
