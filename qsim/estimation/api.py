@@ -83,8 +83,8 @@ class Capabilities(NamedTuple):
     def of(cls, est) -> "Capabilities":
         """What ``est`` (a class or an instance) declares."""
         kind = est if isinstance(est, type) else type(est)
-        block = kind.__dict__.get("block") if "block" in kind.__dict__ else getattr(kind, "block", None)
-        return cls(callable(getattr(kind, "covariance", None)), callable(getattr(kind, "innovation", None)), block)
+        return cls(callable(getattr(kind, "covariance", None)), callable(getattr(kind, "innovation", None)),
+                   getattr(kind, "block", None))
 
 
 _PLUGINS = Registry("estimator", ENTRY_POINT_GROUP, BUILTIN,

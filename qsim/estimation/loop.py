@@ -20,7 +20,7 @@ from qsim.errors import PluginFailure, describe_value, where
 from qsim.estimation.records import TruthSample, record_type
 from qsim.kinematics import wrap_angle
 
-__all__ = ["PluginEstimation", "SERIES"]
+__all__ = ["PluginEstimation", "SERIES", "scenario_suite"]
 
 # name: (width, unit, frame, description)
 SERIES = {
@@ -34,6 +34,21 @@ SERIES = {
 
 
 _new_tuple = tuple.__new__
+
+
+def scenario_suite(sc, seed: int, plant, faults=None, events: list | None = None):
+    """The scenario's enabled sensors as one suite bound to ``plant``, with its sensor faults installed: what every
+    estimation block samples (this module's, for any estimator, and the cascade's, :mod:`qsim.estimation.seam`)."""
+    from qsim.sensors import SensorSuite, make_sensor
+
+    suite = SensorSuite([make_sensor(name, c) for name, c in sc.sensor_configs().items() if c.enabled], seed,
+                        base_period_s=sc.acquisition_dt or sc.control_dt)
+    suite.bind(plant)
+    if faults is not None and faults.sensor_faults:
+        from qsim.faults.sensors import install_sensor_faults
+
+        install_sensor_faults(suite, faults, seed, events if events is not None else [])
+    return suite
 
 
 def _kinds(est, name: str) -> tuple:
@@ -81,16 +96,10 @@ class PluginEstimation:
 
     def __init__(self, sc, seed: int, plant, ctrl_params, n: int, block: np.ndarray, S: dict, columns: dict,
                  links: dict | None = None, faults=None, events: list | None = None) -> None:
-        from qsim.sensors import SensorSuite, make_sensor, sensor_rng
+        from qsim.sensors import sensor_rng
 
         cfgs = sc.sensor_configs()
-        suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
-                            base_period_s=sc.acquisition_dt or sc.control_dt)
-        suite.bind(plant)
-        if faults is not None and faults.sensor_faults:
-            from qsim.faults.sensors import install_sensor_faults
-
-            install_sensor_faults(suite, faults, seed, events if events is not None else [])
+        suite = scenario_suite(sc, seed, plant, faults, events)
         self.suite, self.plant, self.B, self.cols = suite, plant, block, columns
         self.imu = suite.sensors.get("imu")
         vis = cfgs["vision"]

@@ -38,19 +38,12 @@ class CascadeSeam:
 
     def __init__(self, sc: Scenario, seed: int, plant, ctrl_params, n: int, block: np.ndarray, S: dict,
                  columns: dict, links: dict | None = None, faults=None, events: list | None = None) -> None:
-        from qsim.sensors import SensorSuite, make_sensor, sensor_rng
+        from qsim.estimation.loop import scenario_suite
+        from qsim.sensors import sensor_rng
 
         cfgs = sc.sensor_configs()
-        suite = SensorSuite([make_sensor(name, c) for name, c in cfgs.items() if c.enabled], seed,
-                            base_period_s=sc.acquisition_dt or sc.control_dt)
-        suite.bind(plant)
-        spike = 0.0
-        if faults is not None and faults.sensor_faults:
-            from qsim.faults.sensors import install_sensor_faults
-
-            install_sensor_faults(suite, faults, seed, events if events is not None else [])
-            spike = faults.vision.latency_spike_s if faults.vision is not None else 0.0
-        self.suite = suite
+        self.suite = suite = scenario_suite(sc, seed, plant, faults, events)
+        spike = faults.vision.latency_spike_s if faults is not None and faults.vision is not None else 0.0
         self.imu = suite.sensors.get("imu")
         vis = cfgs["vision"]
         self.vision_rate = vis.rate_hz if vis.enabled else None
