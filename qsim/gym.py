@@ -76,6 +76,7 @@ except ImportError as e:  # pragma: no cover - the optional extra
 
 from qsim.closed_loop import ClosedLoop
 from qsim.control import ControlInput
+from qsim.kinematics import wrap_angle
 from qsim.scenario import Scenario
 
 __all__ = ["QuadrotorEnv", "ActionController", "ENV_ID", "OBSERVATION", "REWARD_WEIGHTS"]
@@ -101,12 +102,6 @@ class ActionController:
     def step(self, state, ref):
         return self.action
 
-
-def _wrap(a: float) -> float:
-    """``a`` wrapped to [−π, π) (qsim.kinematics.wrap_angle)."""
-    from qsim.kinematics import wrap_angle
-
-    return wrap_angle(a)
 
 
 def _scenario(scenario, variant: str | None, duration: float | None) -> Scenario:
@@ -273,7 +268,7 @@ class QuadrotorEnv(gymnasium.Env):
         rp, rv, ryaw = self._reference()
         obs = np.array([*pos, *vel, phi, th, math.sin(psi), math.cos(psi), *x.rpy_rate, *x.rotor_speeds,
                         pos[0] - rp[0], pos[1] - rp[1], pos[2] - rp[2], vel[0] - rv[0], vel[1] - rv[1],
-                        vel[2] - rv[2], _wrap(psi - ryaw)], dtype=np.float64)
+                        vel[2] - rv[2], wrap_angle(psi - ryaw)], dtype=np.float64)
         if not np.all(np.isfinite(obs)):
             obs[~np.isfinite(obs)] = 0.0
         return obs
@@ -283,7 +278,7 @@ class QuadrotorEnv(gymnasium.Env):
         rp, _, ryaw = self._reference()
         e = s.position_W - np.array(rp)
         du = a - self.hover_action
-        return -float(w["position"] * float(e @ e) + w["yaw"] * _wrap(float(s.rpy[2]) - ryaw) ** 2
+        return -float(w["position"] * float(e @ e) + w["yaw"] * wrap_angle(float(s.rpy[2]) - ryaw) ** 2
                       + w["action"] * float(du @ du) / 4.0)
 
 

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import functools
 import math
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple, Sequence
@@ -334,7 +333,7 @@ class Backstepping:
         [rad/s] (NaN before the first) and, with the integral variant, χ (4)."""
         w = self._w
         od = list(w[L.S_PREV:L.S_PREV + 4]) if w[L.S_PREV + 4] else [math.nan] * 4
-        chi = list(w[L.S_INT:L.S_INT + 4]) if self.config.variant == "integral" else []
+        chi = list(self.integral) if self.config.variant == "integral" else []
         return np.array([*od, *chi], dtype=float)
 
     def set_state(self, v) -> None:

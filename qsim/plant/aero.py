@@ -318,7 +318,6 @@ class WindField:
         self.dt = float(dt)
         self.seed = int(seed)
         self._steady = np.array(settings.wind_speed, dtype=float)
-        V = settings.V_c
         # turbulence axes: u along the steady wind's horizontal direction (x_E without one), v across, w up
         wx, wy = settings.wind_speed[0], settings.wind_speed[1]
         h = math.hypot(wx, wy)
@@ -340,8 +339,6 @@ class WindField:
     def reset(self, height_m: float | None = None) -> None:
         """Start over from the seed; ``height_m``: the vehicle's height (the stationary start's scales when they
         follow it; default the floor)."""
-        import numpy as np
-
         from qsim.sensors.suite import sensor_rng
 
         if self.follows_height:
