@@ -153,51 +153,104 @@ def _cmd_bench(args) -> int:
 
 def _cmd_analyze(args) -> int:
     import json
+    import math
 
-    from qsim.analysis import linearize, modes
+    from qsim.analysis import VISION_CHANNELS, broken_loop, link_delay_margin, linearize, margins, modes
     from qsim.outputs import check_file_target
     from qsim.scenario_lookup import load_scenario
 
     if args.json:
         check_file_target("--json", args.json)
+    if args.settle is not None and not (math.isfinite(args.settle) and args.settle >= 0):
+        raise ValueError(f"--settle: expected a non-negative time [s], got {args.settle}")
     sc = load_scenario(args.scenario)
     args.duration = args.precision = args.series_rate = None
-    if args.estimator is None:
-        args.estimator = "off"
     sc = scenario_from_args(sc, args)
-    lin = linearize(sc, seed=args.seed)
+    lin = linearize(sc, seed=args.seed, at=args.at, settle_s=args.settle)
     ms = modes(lin)
-    print(f"qsim analyze {sc.name}: the closed loop over one control period (T_s = {lin.Ts * 1e3:g} ms) about the "
-          f"hover trim at the first waypoint, {len(lin.names)} states; trim residual {lin.residual:.1e}")
+    where = (f"the state at t = {lin.point.k0 * lin.control_dt:g} s of the run (frozen time)" if lin.at is not None
+             else "the hover trim at the first waypoint")
+    period = (f"one control period (T = {lin.Ts * 1e3:g} ms)" if lin.periods == 1 else
+              f"its common period ({lin.periods} control periods, T = {lin.Ts * 1e3:g} ms)")
+    print(f"qsim analyze {sc.name}: the closed loop over {period} about {where}, {len(lin.names)} states; "
+          f"{'motion over T' if lin.at is not None else 'trim residual'} {lin.residual:.1e}")
+    if lin.covariance_change is not None:
+        print(f"estimator on: its covariances frozen at t = {lin.point.k0 * lin.control_dt:g} s (relative change over "
+              f"the last second {lin.covariance_change:.1e})")
+    shown = ms if args.all_modes or len(ms) <= 20 else ms[:20]
     print(f"{'eigenvalue':>26}  {'|λ|':>8}  {'damping':>8}  {'τ [s]':>8}  mode")
-    for m in ms:
+    for m in shown:
         re_, im = m["eigenvalue"]
         z = "—" if m["damping"] is None else f"{m['damping']:.3f}"
         tau = "—" if m["time_constant_s"] is None else f"{m['time_constant_s']:.3g}"
         alt = " (alternating)" if m["alternating"] else ""
         print(f"{re_:+12.6f} {im:+12.6f}j  {m['magnitude']:8.5f}  {z:>8}  {tau:>8}  {m['mode']}{alt}")
-    margins = []
+    if len(shown) < len(ms):
+        print(f"... {len(ms) - len(shown)} more (--all-modes, or --json)")
+    found, broken = [], []
     if args.margins and lin.stable:
-        from qsim.analysis import gain_margins
+        points = [f"motor{i}" for i in (1, 2, 3, 4)]
+        if sc.estimator and "vision" in sc.sensor_configs() and sc.sensor_configs()["vision"].enabled:
+            points += [f"vision:{c}" for c in VISION_CHANNELS]
+        print("loop-at-a-time margins (the loop broken at one signal, the others closed):")
+        for p in points:
+            bl = broken_loop(sc, p, seed=args.seed, at=args.at, settle_s=args.settle, lin=lin)
+            m = margins(bl)
+            broken.append(bl)
+            found.append(m)
+            print("  " + _margin_line(m))
+    delay = None
+    if args.delay_margin and lin.stable:
+        delay = link_delay_margin(sc, "motors", seed=args.seed, settle_s=args.settle)
+        d = delay["delay_margin_s"]
+        print(f"delay margin of the motor link (all four voltages delayed): {'beyond ' + format(delay['stable_up_to_s'], 'g') + ' s' if math.isinf(d) else format(d * 1e3, 'g') + ' ms'} "
+              f"(the linearised loop with the link's messages as shift states, latency on the {sc.physics_dt * 1e3:g} ms grid)")
+    files = []
+    if args.plots:
+        from viz.loop_figures import write_loop_figures
 
-        for motor in (1, 2, 3, 4):
-            g = gain_margins(sc, motor, seed=args.seed)
-            margins.append(g)
-            lo = (f"×{g['lower']:.3f} ({g['lower_dB']:+.1f} dB)" if g["lower"] >= 1e-3 else
-                  "×0 (stable with the motor held at its trim voltage)")
-            print(f"gain margin at motor {motor} (its voltage about {g['u_trim_V']:.3f} V): up to ×{g['upper']:.3f} "
-                  f"({g['upper_dB']:+.1f} dB), down to {lo}")
+        files = write_loop_figures(args.plots, lin, broken, found, sc.name)
+        print(f"figures: {len(files)} written to {args.plots}")
     lam = lin.dominant()
     verdict = "STABLE" if lin.stable else "UNSTABLE"
     print(f"{verdict}: spectral radius {lin.spectral_radius:.6f} (dominant {lam.real:+.6f}{lam.imag:+.6f}j)")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"scenario": sc.name, "Ts": lin.Ts, "states": list(lin.names), "stable": lin.stable,
-                       "spectral_radius": lin.spectral_radius, "trim_residual": lin.residual,
-                       "eigenvalues": [m["eigenvalue"] for m in ms], "modes": ms, "gain_margins": margins,
-                       "A": lin.A.tolist()}, f, indent=1, default=str)
+            json.dump({"scenario": sc.name, "Ts": lin.Ts, "control_dt": lin.control_dt, "periods": lin.periods,
+                       "at": lin.at, "states": list(lin.names), "stable": lin.stable,
+                       "spectral_radius": lin.spectral_radius, "residual": lin.residual,
+                       "covariance_change": lin.covariance_change,
+                       "eigenvalues": [m["eigenvalue"] for m in ms], "modes": ms, "margins": found,
+                       "motor_link_delay_margin": delay, "figures": files, "A": lin.A.tolist()},
+                      f, indent=1, default=_json_number)
         print(f"written to {args.json}")
     return 0 if lin.stable else 1
+
+
+def _json_number(v):
+    """JSON for what json cannot write itself: numpy scalars as numbers, inf as a string."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return f if f == f and abs(f) != float("inf") else str(f)
+
+
+def _margin_line(m: dict) -> str:
+    up, lo = m["gain_upper"], m["gain_lower"]
+    g = f"gain ×{lo:.3g} … ×{up:.3g}" if up != float("inf") else f"gain ×{lo:.3g} … ∞"
+    if lo < 1e-3:
+        g = g.replace(f"×{lo:.3g}", "×0")
+    parts = [f"{m['where']:<11} {g}"]
+    if m["phase_margin_deg"] is not None:
+        parts.append(f"phase {m['phase_margin_deg']:.1f}° at {m['crossover_rad_s']:.3g} rad/s")
+        parts.append(f"delay {m['delay_margin_s'] * 1e3:.0f} ms")
+    if m["disk_margin"] is not None:
+        parts.append(f"disk α = {m['disk_margin']:.3f} (×{m['disk_gain'][0]:.2f} … ×{m['disk_gain'][1]:.2f}, "
+                     f"±{m['disk_phase_deg']:.1f}°)")
+    if m["note"]:
+        parts.append(f"({m['note'].split(':')[0]}: gain margins only)")
+    return ", ".join(parts)
 
 
 def _cmd_run(args) -> int:
@@ -281,18 +334,30 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_args(r)
     r.set_defaults(func=_cmd_run)
 
-    an = sub.add_parser("analyze", help="linearise the closed loop on the physics about the hover trim: eigenvalues "
-                                         "and their modes (estimator off)")
+    an = sub.add_parser("analyze", help="linearise the closed loop on the physics about the hover trim (or a point of "
+                                         "the run): eigenvalues, their modes, and loop-at-a-time margins")
     an.add_argument("scenario", help="built-in name (see qsim list) or a path to a scenario script")
     an.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     an.add_argument("--plant", choices=("mujoco", "analytic"), help="plant (default: the scenario's, mujoco)")
     an.add_argument("--controller", metavar="NAME", help="controller, as for qsim run")
     an.add_argument("--params", choices=("paper", "coherent"), help="parameter set for plant and controller")
-    an.add_argument("--estimator", metavar="off", help="only off: the estimator's linearisation is not built yet")
+    an.add_argument("--estimator", metavar="on|off|NAME", help="estimator, as for qsim run (default: the scenario's)")
     an.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
-    an.add_argument("--json", metavar="FILE", help="write the eigenvalues ([re, im]), modes and the matrix as JSON")
+    an.add_argument("--at", type=float, metavar="T", help="linearise at the state of the run at time T [s] (frozen "
+                                                          "time) instead of the hover trim at the first waypoint")
+    an.add_argument("--settle", type=float, metavar="S", help="estimator on, at the trim: fly S seconds first so "
+                                                              "its covariances settle (default 600)")
+    an.add_argument("--json", metavar="FILE", help="write the eigenvalues ([re, im]), modes, margins and the matrix "
+                                                   "as JSON")
     an.add_argument("--margins", action="store_true",
-                    help="also the loop-at-a-time gain margin at each motor voltage (a stable loop only)")
+                    help="also the loop-at-a-time margins (gain, phase, delay, disk) at each motor voltage and, with "
+                         "the estimator on, at each vision channel (a stable loop only)")
+    an.add_argument("--delay-margin", action="store_true",
+                    help="also the motor link's delay margin: the latency of all four voltages at which the loop "
+                         "becomes unstable (bisection on the linearised loop)")
+    an.add_argument("--plots", metavar="DIR", help="write the eigenvalue map and, with --margins, Bode and Nyquist "
+                                                   "figures into DIR")
+    an.add_argument("--all-modes", action="store_true", help="print every mode (default: the 20 slowest)")
     an.set_defaults(func=_cmd_analyze)
 
     ls = sub.add_parser("list", help="list the built-in scenarios")

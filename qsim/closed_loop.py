@@ -211,7 +211,41 @@ class ClosedLoop:
             self._fly(self.n - self.k)
         return self.result()
 
-    def _fly(self, periods: int, start: bool = False) -> None:
+    def fly_to(self, k: int) -> "ClosedLoop":
+        """Fly to the start of control period ``k`` and stop there, before its control instant: the plant is at
+        t_k but not yet read, so the blocks' states (the plant's, the controller's, the estimator's, the links')
+        may be set before :meth:`start` brings the loop to that instant (what :meth:`at_period_start` is at
+        k = 0). The linearisation (:mod:`qsim.analysis`) cuts the loop here. Raises ValueError when the run
+        ends first (its duration, a crash)."""
+        k = int(k)
+        if k < self.k or (k == self.k and not self._defer and k > 0):
+            raise ValueError(f"fly_to: expected a period at or after the loop's next one ({self.k + (not self._defer)}), "
+                             f"got {k}")
+        if k > self.k:
+            self.start()
+            if not self.done:
+                self._fly(k - self.k, cut=True)
+        if self.done or self.k != k:
+            raise ValueError(f"fly_to: the run ended at t = {self.t:g} s ({self._crash[1] if self._crash else 'its duration'}) "
+                             f"before period {k}")
+        return self
+
+    @property
+    def motor_link(self) -> Link | None:
+        """The controller → motor drivers link (None: the voltages go straight to the motors)."""
+        return self._motor_link
+
+    @property
+    def held_voltages(self) -> tuple:
+        """The voltages the motors hold now (with a motor link, the last command delivered: a state of the loop
+        between control instants)."""
+        return tuple(self._u_held)
+
+    @held_voltages.setter
+    def held_voltages(self, u) -> None:
+        self._u_held = tuple(float(v) for v in u)
+
+    def _fly(self, periods: int, start: bool = False, cut: bool = False) -> None:
         """The loop: ``periods`` control periods from the control instant of row k, each ending at the next
         control instant (``start``: only bring row k to its control instant, as :meth:`reset` does).
 
@@ -255,6 +289,9 @@ class ClosedLoop:
                     k += 1
                     periods -= 1
                     if k >= n:
+                        break
+                    if cut and periods <= 0:  # fly_to: stop at the period's start, before its control instant
+                        self._defer = True
                         break
                 start = False
                 # row k to its control instant

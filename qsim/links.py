@@ -289,6 +289,33 @@ class Link:
     def pending(self) -> int:
         return len(self._inflight)
 
+    # ---------------------------------------------------------------------------------- linearisation
+    # The messages in flight are the link's state (a delay is a chain of shift states): their values, oldest
+    # first, for the linearisation of the loop (qsim.analysis). Arrival times and counts are not states (they do
+    # not depend on the values); CAN framing rounds the values to float32, which finite differences cannot take.
+    def get_state(self) -> np.ndarray:
+        self._check_linear()
+        return np.array([v for it in self._inflight for v in it[5][1]], dtype=float)
+
+    def set_state(self, v) -> None:
+        self._check_linear()
+        v = np.asarray(v, dtype=float)
+        i = 0
+        for j, it in enumerate(self._inflight):
+            tm, vals, sensor = it[5]
+            n = len(vals)
+            self._inflight[j] = (*it[:5], (tm, tuple(float(a) for a in v[i:i + n]), sensor))
+            i += n
+
+    @property
+    def state_names(self) -> tuple:
+        return tuple(f"{self.name}_link{j}_{i}" for j, it in enumerate(self._inflight) for i in range(len(it[5][1])))
+
+    def _check_linear(self) -> None:
+        if self._can:
+            raise ValueError(f"links.{self.name}.framing: expected an unframed link for a linearisation (CAN framing "
+                             f"rounds the values to float32), got can")
+
     def next_arrival(self) -> float | None:
         """Arrival time of the earliest message or frame in flight (None when nothing is)."""
         return self._inflight[0][0] if self._inflight else None

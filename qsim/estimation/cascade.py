@@ -234,6 +234,52 @@ class CascadeEstimator:
             self._lu_t = None
         return self._last_update
 
+    # ---------------------------------------------------------------------------------- linearisation
+    # The state the cascade keeps between IMU samples besides its covariances, for the linearisation of the loop
+    # (qsim.analysis; the covariances are frozen there): EKF1's x (η̂, b̂_ω), EKF2's x (v̂ in K_H, b̂_a, ζ̂), the
+    # ω̂ of the previous sample that EKF2's prediction uses, EKF2's estimate ĉ of EKF1's error ("state" coupling
+    # model) and the newest IMU sample (the held input of the next prediction).
+    _STATE_NAMES = ("est_roll", "est_pitch", "est_yaw", "est_bgx", "est_bgy", "est_bgz",
+                    "est_vx_H", "est_vy_H", "est_vz_H", "est_bax", "est_bay", "est_baz", "est_x", "est_y", "est_z",
+                    "est_wprev_x", "est_wprev_y", "est_wprev_z")
+    _JOINT_NAMES = ("est_c_roll", "est_c_pitch", "est_c_yaw", "est_c_bgx", "est_c_bgy", "est_c_bgz")
+    _SAMPLE_NAMES = ("imu_gyro_x", "imu_gyro_y", "imu_gyro_z", "imu_accel_x", "imu_accel_y", "imu_accel_z")
+
+    def _state_slices(self) -> list:
+        K = _kernels
+        out = [slice(K.X_X1, K.X_X1 + 6), slice(K.X_X2, K.X_X2 + 9), slice(K.X_WP, K.X_WP + 3)]
+        return out + [slice(K.X_XC, K.X_XC + 6)] if self._joint else out
+
+    @property
+    def state_names(self) -> tuple:
+        return self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ()) + self._SAMPLE_NAMES
+
+    def get_state(self) -> np.ndarray:
+        """The state between IMU samples (:attr:`state_names`), covariances excluded."""
+        self._check_linear()
+        last = self._last[1] if self._last is not None else (np.nan,) * 6
+        return np.concatenate([self._X[s] for s in self._state_slices()] + [np.asarray(last, dtype=float)])
+
+    def set_state(self, v) -> None:
+        """Set what :meth:`get_state` returns (after an IMU sample: the held sample is part of it)."""
+        self._check_linear()
+        v = np.asarray(v, dtype=float)
+        i = 0
+        for s in self._state_slices():
+            n = s.stop - s.start
+            self._X[s] = v[i:i + n]
+            i += n
+        if self._last is not None:
+            self._last = (self._last[0], tuple(float(a) for a in v[i:i + 6]))
+
+    def _check_linear(self) -> None:
+        if self._f32:
+            raise ValueError("estimator: expected precision float64 for a linearisation (float32 rounds each step, "
+                             "which finite differences cannot take), got float32")
+        if self._replay:
+            raise ValueError("estimator: expected no vision latency for a linearisation (the replay history would be "
+                             "a state it does not declare), got a vision latency or a vision link")
+
     # ----------------------------------------------------------------------------------------------
     @property
     def time(self) -> float | None:

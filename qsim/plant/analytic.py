@@ -254,6 +254,11 @@ class AnalyticPlant:
     def time(self) -> float:
         return self.t
 
+    @time.setter
+    def time(self, t: float) -> None:
+        """Set the clock (after :meth:`reset`, which restarts it at 0: the linearisation sets a state mid-run)."""
+        self.t = float(t)
+
     def hold(self, u_volts) -> None:
         """Hold these voltages (clipped to the driver's limits) without stepping; :attr:`state`
         (accelerometer) is evaluated with them."""

@@ -354,6 +354,11 @@ class MujocoPlant:
     def time(self) -> float:
         return float(self.data.time)
 
+    @time.setter
+    def time(self, t: float) -> None:
+        """Set the clock (after :meth:`reset`, which restarts it at 0: the linearisation sets a state mid-run)."""
+        self.data.time = float(t)
+
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
         self.hold(u_volts)

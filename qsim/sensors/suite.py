@@ -105,6 +105,18 @@ class SensorSuite:
                                 DelayLine(self.tol_s), None, len(s.fields), getattr(s, "trusted", False)])
         self.rejected.clear()
 
+    def tap(self, name: str, fn) -> None:
+        """Pass sensor ``name``'s measurements through ``fn(m) -> m`` from now until the next :meth:`reset` (the
+        linearisation breaks the loop at the vision input this way: :mod:`qsim.analysis`)."""
+        i = list(self.sensors).index(name)
+        measure = self._slots[i][0]
+
+        def tapped(state, t, rng):
+            m = measure(state, t, rng)
+            return None if m is None else fn(m)
+
+        self._slots[i][0] = tapped
+
     def poll(self, state: PlantState, t: float | None = None) -> list[Measurement]:
         """Measurements available at time ``t`` (default ``state.t``): those sampled now with no latency,
         then those whose ``t_available`` has been reached, per sensor in suite order, in time order."""
