@@ -326,7 +326,7 @@ class _Point:
     def fly(self, x, periods: int = 1, prepare=None, outputs=None):
         """From state ``x`` at the cut (None: the cut's own), ``periods`` common periods: (the state vector then,
         ``outputs(loop)`` or None, the state's names)."""
-        if _CAN_FORK:
+        if _CAN_FORK and self.k0 > _FORK_AFTER:
             return _in_child(lambda: self._fly(self.base, x, periods, prepare, outputs))
         return self._fly(self.loop(), x, periods, prepare, outputs)
 
@@ -347,6 +347,9 @@ class _Point:
 
 
 _CAN_FORK = hasattr(os, "fork") and sys.platform.startswith("linux")
+# a fork costs ≈ 10 ms, a replay ≈ 0.7 ms to build the loop and ≈ 50 µs per period flown (AMD EPYC 2-core VM): a
+# cut later than this many periods is copied, an earlier one replayed
+_FORK_AFTER = 150
 
 
 def _in_child(fn):
@@ -524,7 +527,7 @@ def _covariance_change(pt) -> float | None:
         ok = np.isfinite(a) & np.isfinite(b) & (np.abs(b) > 0)
         return float(np.max(np.abs(b[ok] - a[ok]) / np.abs(b[ok]))) if np.any(ok) else None
 
-    return _in_child(lambda: change(pt.base)) if _CAN_FORK else change(pt.loop())
+    return _in_child(lambda: change(pt.base)) if _CAN_FORK and pt.k0 > _FORK_AFTER else change(pt.loop())
 
 
 # ---------------------------------------------------------------------------------------------------- modes

@@ -7,6 +7,7 @@ from a perturbed trim period by period (the whole matrix, not only its dominant 
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -21,7 +22,7 @@ from qsim.scenario_lookup import load_scenario
 
 
 def _point(params="paper", law="paper", **extra):
-    law = {"controller_settings.yaw_allocation": law} if "controller" not in extra else {}
+    law = {"controller_settings.yaw_allocation": law} if extra.get("controller", "backstepping") == "backstepping" else {}
     return load_scenario("point").with_overrides({"params": params, **law, **extra}, variants=())
 
 
@@ -94,9 +95,164 @@ def test_cli_reports_the_eigenvalue_and_the_verdict(tmp_path, capsys):
     assert doc["modes"][0]["mode"].startswith("yaw") and not doc["stable"]
     assert main(["analyze", "point", "--params", "coherent", "--set", "controller_settings.yaw_allocation=reaction"]) == 0
     assert "STABLE" in capsys.readouterr().out
-    assert main(["analyze", "point", "--estimator", "on"]) == 2
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--set", "precision=float32"], "precision"),
+    (["--at", "100"], "--at"),
+    (["--at", "nan"], "--at"),
+    (["--settle", "-1", "--estimator", "on"], "--settle"),
+    (["--set", "params.vehicle.m=3.0"], "saturated"),
+    (["--set", "links.motors=can"], "links.motors.framing"),
+    (["--estimator", "on", "--set", "sensors.vision.latency_s=0.02"], "sensors.vision.latency_s"),
+])
+def test_what_it_cannot_linearise_is_one_line_exit_2(argv, field, capsys):
+    """Bad input: a trim the vehicle cannot hold (the hover voltage of a 3 kg vehicle is beyond u_max), a time
+    outside the run, what finite differences cannot take (float32, CAN's float32 frames), a state not declared
+    (the vision buffer): one line naming it, exit 2."""
+    assert main(["analyze", "point", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "estimator" in err[0], err
+    assert len(err) == 1 and field in err[0], err
+
+
+def test_a_plugin_whose_step_is_not_deterministic_is_refused():
+    """A controller that adds noise of its own (not from the run's seed) gives two results from the same state."""
+    from examples.pd import PDController
+
+    class Noisy(PDController):
+        def step(self, state, ref):
+            out = super().step(state, ref)
+            return tuple(u + 1e-3 * os.urandom(1)[0] / 255
+                         for u in (out.u_volts if hasattr(out, "u_volts") else out))
+
+    qsim.register_controller("noisy-step-test", Noisy)
+    with pytest.raises(ValueError, match="two different results; expected blocks whose step is deterministic"):
+        linearize(_point(controller="noisy-step-test"))
+
+
+# ------------------------------------------------------------------------------------------- the broken loop
+@pytest.mark.parametrize("controller, where, estimator", [
+    ("backstepping", "motor1", False), ("se3", "motor3", False), ("backstepping", "vision:x", True),
+    ("backstepping", "motor2", True)])
+def test_the_broken_loop_closes_to_the_loop_and_its_margins_agree(controller, where, estimator):
+    """The lifted break (A_o, B, C, D) closed (w = y) is the loop's own matrix, to the finite differences' error;
+    the gain margin from the eigenvalues equals the Nyquist plot's (−1/L where ∠L = −180°); the phase margin's
+    delay d = PM/ω_c lies between the largest stable and the smallest unstable whole-sample delay inserted at the
+    break (shift states in the lifted model); the disk margin's gain and phase ranges lie within the gain and
+    phase margins (a disk is a subset of each axis)."""
+    from qsim.analysis import broken_loop, frequency_response, margins
+
+    sc = _point(controller=controller, estimator=estimator)
+    lin = linearize(sc, settle_s=60.0)
+    bl = broken_loop(sc, where, lin=lin, settle_s=60.0)
+    assert np.max(np.abs(bl.closed(1.0) - lin.A) / lin.scales[:, None]) < 1e-5
+    m = margins(bl)
+    assert m["gain_upper"] > 1.2
+    if bl.samples > 1:  # motor at the control rate with vision every 4 periods: gain margins only
+        assert m["phase_margin_deg"] is None and "periodic" in m["note"]
+        return
+    th = np.linspace(1e-4, np.pi, 200001)
+    L = frequency_response(bl, th)
+    cross = np.nonzero(np.diff(np.sign(L.imag)) != 0)[0]  # ∠L = ±180° or 0 between two grid points (or at θ = π)
+    at = [i if abs(L.imag[i]) < abs(L.imag[i + 1]) else i + 1 for i in cross] + [len(th) - 1]  # L(−1) is real
+    gm_nyquist = min(-1.0 / L.real[i] for i in at if L.real[i] < 0 and -1.0 / L.real[i] > 1.0)
+    assert gm_nyquist == pytest.approx(m["gain_upper"], rel=1e-3)
+    d = m["delay_margin_s"] / bl.T  # in samples of the break
+
+    def rho_delay(n):  # n samples of delay at the break: w_k = y_{k−n}
+        N = len(bl.A_o)
+        A = np.zeros((N + n, N + n))
+        A[:N, :N] = bl.A_o
+        A[:N, N + n - 1] = bl.B[:, 0]
+        A[N, :N] = bl.C[0]
+        for j in range(1, n):
+            A[N + j, N + j - 1] = 1.0
+        return np.max(np.abs(np.linalg.eigvals(A)))
+
+    assert bl.D[0, 0] == 0.0 or abs(bl.D[0, 0]) < 1e-9
+    assert rho_delay(int(np.floor(d))) < 1.0 < rho_delay(int(np.floor(d)) + 1), d
+    assert m["disk_gain"][1] <= m["gain_upper"] * (1 + 1e-6) and m["disk_phase_deg"] <= m["phase_margin_deg"] + 1e-6
+
+
+def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period():
+    """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 44 states: the plant's, the
+    rotor law's Ω_d, both EKFs' means, the ω̂ EKF2 holds and the held IMU sample): a perturbation of every state at
+    the trim, flown 25 common periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1 % of its size
+    (the covariances evolve as they do in the loop: the matrix freezes them)."""
+    from qsim.analysis import set_state_vector, state_vector
+
+    sc = _point(estimator=True)
+    lin = linearize(sc, settle_s=60.0)
+    assert lin.periods == 4 and len(lin.names) == 44 and lin.stable
+    import dataclasses
+
+    pt = dataclasses.replace(lin.point, _base=None)
+    pt.sc = dataclasses.replace(pt.sc, duration=pt.sc.duration + 30 * pt.N * pt.sc.control_dt)
+    d = np.random.default_rng(7).standard_normal(len(lin.x_trim)) * 1e-5 * lin.scales
+    loop = dataclasses.replace(pt, plant=None).loop()  # each with a plant of its own
+    set_state_vector(loop, lin.x_trim + d)
+    ref = dataclasses.replace(pt, plant=None).loop()
+    set_state_vector(ref, lin.x_trim)
+    pred = d.copy()
+    for j in range(1, 26):
+        loop.fly_to(pt.k0 + j * pt.N)
+        ref.fly_to(pt.k0 + j * pt.N)
+        pred = lin.A @ pred
+    got = state_vector(loop)[0] - state_vector(ref)[0]
+    err = np.max(np.abs(got - pred) / lin.scales) / np.max(np.abs(pred) / lin.scales)
+    assert err < 1e-2, err
+
+
+def test_a_point_of_a_run_at_hover_linearises_as_the_trim():
+    """--at: the run of point flown 6 s (it has reached its waypoint and holds it) linearised there gives the
+    trim's eigenvalues: the frozen-time path and the trim path agree where they should."""
+    sc = _point()
+    trim = np.sort_complex(linearize(sc).eigenvalues)
+    at = np.sort_complex(linearize(sc, at=6.0).eigenvalues)
+    assert np.max(np.abs(at - trim)) < 2e-3, np.max(np.abs(at - trim))
+
+
+def _grows_with_latency(sc0, latency: float, seconds: float = 20.0) -> bool:
+    """A MuJoCo run of sc0's trim with the motor link's latency, from a 1e-3 perturbation of position, angles,
+    velocities and rates: unstable when its deviation over the last 2 s exceeds that of seconds 2-4."""
+    import dataclasses
+
+    Ts = sc0.control_dt
+    n = int(round(seconds / Ts))
+    sc = trim_scenario(dataclasses.replace(sc0, links={"motors": {"latency_s": latency}}), duration=(n + 5) * Ts)
+    loop = ClosedLoop.at_period_start(sc, 0)
+    hover = sc.plant_params().hover_speed
+    wp = sc.waypoints[0]
+    x0 = np.array([*wp[:3], 0, 0, wp[3], 0, 0, 0, 0, 0, 0]) + np.random.default_rng(5).standard_normal(12) * 1e-3
+    loop.plant.reset(position=x0[0:3], rpy=x0[3:6], velocity=x0[6:9], body_rates=x0[9:12], rotor_speeds=(hover,) * 4)
+    loop.start()
+    dev = []
+    for _ in range(n):
+        if not loop.step():
+            return True
+        s = loop.state
+        dev.append(max(np.max(np.abs(s.position_W - wp[:3])), np.max(np.abs(s.rpy[:2])), abs(s.rpy[2] - wp[3])))
+    dev = np.array(dev)
+    return dev[-200:].max() > dev[200:400].max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["backstepping", "se3"])
+def test_the_predicted_delay_margin_of_the_motor_link_is_a_bisection_on_mujoco(controller):
+    """Proof (b): the motor link's latency at which the linearised loop (its messages in flight as shift states)
+    becomes unstable, against a bisection of the same latency on MuJoCo runs (does a 1e-3 perturbation from hover
+    grow over 20 s), within 10 %. Measured (2026-12-24): backstepping 215 ms predicted, MuJoCo's growth turns
+    between 205 and 215 ms; SE(3) 167 ms."""
+    from qsim.analysis import link_delay_margin
+
+    sc0 = _point(controller=controller)
+    predicted = link_delay_margin(sc0)["delay_margin_s"]
+    lo, hi = 0.5 * predicted, 2.0 * predicted
+    assert _grows_with_latency(sc0, hi) and not _grows_with_latency(sc0, lo)
+    while hi - lo > 0.002:
+        mid = round(0.5 * (lo + hi), 3)
+        lo, hi = (lo, mid) if _grows_with_latency(sc0, mid) else (mid, hi)
+    assert hi == pytest.approx(predicted, rel=0.10), (predicted, lo, hi)
 
 
 def _grows(sc0, k, u0, periods=600):
