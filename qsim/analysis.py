@@ -832,14 +832,16 @@ def margins(bl: BrokenLoop, n_freq: int = 4000) -> dict:
 
 
 def link_delay_margin(scenario, path: str = "motors", *, seed: int = 0, settle_s: float | None = None,
-                      max_s: float = 0.3) -> dict:
+                      at: float | None = None, max_s: float = 0.5) -> dict:
     """The smallest latency of link ``path`` (an unframed link, on the physics step grid) at which the linearised
-    loop is unstable: bisection on the spectral radius, the messages in flight as shift states."""
+    loop is unstable: bisection on the spectral radius, the messages in flight as shift states (with ``at``: the
+    run flown with that latency, linearised at T)."""
     dt = scenario.physics_dt
 
     def rho(n):
         links = {**scenario.links, path: {"latency_s": n * dt}}
-        return linearize(dataclasses.replace(scenario, links=links), seed=seed, settle_s=settle_s).spectral_radius
+        return linearize(dataclasses.replace(scenario, links=links), seed=seed, settle_s=settle_s,
+                         at=at).spectral_radius
 
     r0 = rho(0)
     if r0 >= 1.0:

@@ -201,7 +201,7 @@ def _cmd_analyze(args) -> int:
             print("  " + _margin_line(m))
     delay = None
     if args.delay_margin and lin.stable:
-        delay = link_delay_margin(sc, "motors", seed=args.seed, settle_s=args.settle)
+        delay = link_delay_margin(sc, "motors", seed=args.seed, settle_s=args.settle, at=args.at)
         d = delay["delay_margin_s"]
         print(f"delay margin of the motor link (all four voltages delayed): {'beyond ' + format(delay['stable_up_to_s'], 'g') + ' s' if math.isinf(d) else format(d * 1e3, 'g') + ' ms'} "
               f"(the linearised loop with the link's messages as shift states, latency on the {sc.physics_dt * 1e3:g} ms grid)")
@@ -248,9 +248,10 @@ def _margin_line(m: dict) -> str:
     if m["disk_margin"] is not None:
         parts.append(f"disk α = {m['disk_margin']:.3f} (×{m['disk_gain'][0]:.2f} … ×{m['disk_gain'][1]:.2f}, "
                      f"±{m['disk_phase_deg']:.1f}°)")
+    text = ", ".join(parts)
     if m["note"]:
-        parts.append(f"({m['note'].split(':')[0]}: gain margins only)")
-    return ", ".join(parts)
+        text += f" ({m['note'].split(':')[0]}: gain margins only)"
+    return text
 
 
 def _cmd_run(args) -> int:

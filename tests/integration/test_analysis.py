@@ -214,7 +214,10 @@ def test_a_point_of_a_run_at_hover_linearises_as_the_trim():
 
 def _grows_with_latency(sc0, latency: float, seconds: float = 20.0) -> bool:
     """A MuJoCo run of sc0's trim with the motor link's latency, from a 1e-3 perturbation of position, angles,
-    velocities and rates: unstable when its deviation over the last 2 s exceeds that of seconds 2-4."""
+    velocities and rates: unstable when its deviation over the last 2 s exceeds that of the 2 s before or of the
+    first 2 s (by then
+    the slowest mode is what is left: near the margin it is 1e-3 of the start, so a window at the start would see
+    the decaying fast modes instead)."""
     import dataclasses
 
     Ts = sc0.control_dt
@@ -233,7 +236,9 @@ def _grows_with_latency(sc0, latency: float, seconds: float = 20.0) -> bool:
         s = loop.state
         dev.append(max(np.max(np.abs(s.position_W - wp[:3])), np.max(np.abs(s.rpy[:2])), abs(s.rpy[2] - wp[3])))
     dev = np.array(dev)
-    return dev[-200:].max() > dev[200:400].max()
+    # growing at the end (the slowest mode is what is left after 16 s), or grown beyond the start (far past the
+    # margin the motors saturate into a limit cycle that no longer grows)
+    return dev[-200:].max() > min(dev[-400:-200].max(), dev[:200].max())
 
 
 @pytest.mark.slow
@@ -241,8 +246,9 @@ def _grows_with_latency(sc0, latency: float, seconds: float = 20.0) -> bool:
 def test_the_predicted_delay_margin_of_the_motor_link_is_a_bisection_on_mujoco(controller):
     """Proof (b): the motor link's latency at which the linearised loop (its messages in flight as shift states)
     becomes unstable, against a bisection of the same latency on MuJoCo runs (does a 1e-3 perturbation from hover
-    grow over 20 s), within 10 %. Measured (2026-12-24): backstepping 215 ms predicted, MuJoCo's growth turns
-    between 205 and 215 ms; SE(3) 167 ms."""
+    grow over 20 s), within 10 %. Measured (2026-12-24): backstepping 215 ms predicted, MuJoCo's deviation decays at
+    205 ms and grows at 215 ms; SE(3) 167 ms predicted, MuJoCo's decays at 166 ms, holds at 167 ms and grows at 170
+    ms."""
     from qsim.analysis import link_delay_margin
 
     sc0 = _point(controller=controller)
