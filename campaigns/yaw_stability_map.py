@@ -1,5 +1,6 @@
 """Stability map of the yaw loop: the measured outcome of campaigns/yaw_stability.toml on MuJoCo against the
-boundary |λ| = 1 that the linearised sampled-data yaw channel predicts (qsim/control/yaw_channel.py).
+boundary |λ| = 1 that the generic linearisation of the whole loop predicts (qsim.analysis: the spectral radius
+of the sampled-data loop on MuJoCo, as `qsim analyze` gives it).
 
     python campaigns/yaw_stability_map.py [--out DIR] [--workers N] [--figure PNG]
 
@@ -21,11 +22,15 @@ BASE_GAINS = (12.0, 8.0)  # Table 3's (a_η1, a_η2) for Ψ
 
 
 def predicted_modulus(d: float, yaw_gains, law: str = "paper") -> float:
-    """|λ| of the dominant eigenvalue of the yaw channel for the paper set with drag coefficient ``d``."""
-    from qsim import load_params
-    from qsim.control.yaw_channel import dominant_eigenvalue
+    """The spectral radius of the whole loop (point, MuJoCo, true state) for the paper set with drag coefficient
+    ``d`` and the yaw gains, linearised at its hover trim (qsim.analysis.linearize)."""
+    from qsim.analysis import linearize
+    from qsim.scenario_lookup import load_scenario
 
-    return abs(dominant_eigenvalue(load_params("paper", {"rotor.d": d}), yaw_gains=tuple(yaw_gains), law=law))
+    sc = load_scenario("point").with_overrides({"estimator": False, "params.rotor.d": d,
+                                                "controller_settings.yaw_gains": list(yaw_gains),
+                                                "controller_settings.yaw_allocation": law}, variants=())
+    return linearize(sc).spectral_radius
 
 
 def diverged(row: dict) -> bool:
@@ -39,6 +44,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
     ap.add_argument("--resume", action="store_true", help="keep the finished runs of OUT/results.csv")
     ap.add_argument("--figure", default=str(HERE.parent / "docs" / "yaw_stability_map.png"), help="output PNG")
+    ap.add_argument("--grid", type=int, nargs=2, default=(32, 24), metavar=("ND", "NS"),
+                    help="points of the predicted map over d and the gain scale (default 32 24)")
     args = ap.parse_args(argv)
 
     from qsim.campaign import load_spec, run_campaign
@@ -61,8 +68,8 @@ def main(argv=None) -> int:
 
     from matplotlib.figure import Figure
 
-    ds = np.geomspace(1.5e-7, 3.0e-6, 120)
-    ss = np.geomspace(0.1, 1.8, 90)
+    ds = np.geomspace(1.5e-7, 3.0e-6, args.grid[0])  # ≈ 0.35 s per linearisation
+    ss = np.geomspace(0.1, 1.8, args.grid[1])
     lam = np.array([[predicted_modulus(d, (BASE_GAINS[0] * s, BASE_GAINS[1] * s)) for d in ds] for s in ss])
     fig = Figure(figsize=(7.2, 4.8), layout="constrained")
     ax = fig.add_subplot()
@@ -88,7 +95,7 @@ def main(argv=None) -> int:
     ax.set_xticks([], minor=True)
     ax.set_xlabel("drag-torque coefficient d [N m s²]")
     ax.set_ylabel("yaw gain scale s, (a_η1,Ψ, a_η2,Ψ) = s·(12, 8)")
-    ax.set_title("Yaw loop with the paper's rotor law (T_s = 10 ms): predicted boundary vs MuJoCo", fontsize=10)
+    ax.set_title("Yaw loop with the paper's rotor law (T_s = 10 ms): the whole loop linearised vs MuJoCo runs", fontsize=10)
     fig.legend(fontsize=8, loc="outside lower center", ncol=3)
     Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.figure, dpi=110)

@@ -23,7 +23,8 @@ The state x is what each block declares it keeps between periods, set and read t
 * the estimator's (``get_state()`` / ``set_state(v)``; the cascade's: both EKFs' means, the ω̂ its EKF2 holds and
   the IMU sample it holds as the next prediction's input);
 * the links': every message in flight (a delay is a chain of shift states, :meth:`qsim.links.Link.get_state`),
-  and the voltages the motors hold when a motor link or an acquisition window makes them outlive a period.
+  and the voltages the motors hold when they outlive a period: a motor link delays them, an acquisition window
+  holds them past the control sample, or an accelerometer reads the acceleration under them at the next instant.
 
 Each column of A is a central difference through N periods of the real loop (:class:`qsim.ClosedLoop`, every
 block called through its protocol, so any plugin is linearised the same way): the loop replayed to the cut from
@@ -186,7 +187,9 @@ def _parts(loop) -> list:
     links = dict(est.links) if est is not None else {}
     if loop.motor_link is not None:
         links["motors"] = loop.motor_link
-    if loop.motor_link is not None or loop.scenario.control_delay_s:
+    # the voltages the plant holds outlive the period when a link delays them, an acquisition window holds them
+    # past the control sample, or an accelerometer reads the acceleration under them at the next instant
+    if loop.motor_link is not None or loop.scenario.control_delay_s or est is not None:
         def put(v):
             loop.held_voltages = v
 
@@ -214,6 +217,9 @@ def set_state_vector(loop, x) -> None:
         i += n
     if i != len(x):
         raise ValueError(f"analyze: expected a state vector of {i} values, got {len(x)}")
+    # the plant's reset held the hover voltage; it holds what the loop last applied (its accelerometer reads the
+    # acceleration under it at the next instant)
+    loop.plant.hold(loop.held_voltages)
 
 
 # ---------------------------------------------------------------------------------------------------- the point
@@ -502,7 +508,9 @@ def _check_complete(pt, x0, A, scales, rel_step) -> None:
     two = (pt.fly(x0 + d, 2)[0] - pt.fly(x0 - d, 2)[0]) / 2
     want = A @ (A @ d)
     err = float(np.max(np.abs(two - want) / scales) / max(np.max(np.abs(want) / scales), 1e-300))
-    if err > 1e-3:
+    # a fully declared loop agrees to ≈ 1e-7 (the finite differences' error and the O(d²) terms of d ≈ 1e-5); the
+    # accelerometer's held voltage, when it was missing, made 2.4e-4
+    if err > 1e-5:
         base = pt.base
         who = [type(base.controller).__name__]
         if base.estimation is not None:

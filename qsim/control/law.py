@@ -190,7 +190,8 @@ def yaw_drag_demand(c, T3, f, has_prev, p1, p2, p3, p4, iTs):
     D + c (D − D_prev)/T_s = T₃ holds with c = I_r/(2 d Ω̄), Ω̄ = √(f/4b) the mean rotor speed and
     D_prev = d Σ (−s_i) Ω²_d,i,prev the drag torque of the previous Ω_d; so D = (T₃ + β D_prev)/(1 + β),
     β = c/T_s. The paper's law leaves the reaction out, which makes the Ω̇_d feed-forward a delayed feedback
-    of the frame's yaw acceleration; with the coherent d it diverges at 50 Hz (``qsim/control/yaw_channel.py``).
+    of the frame's yaw acceleration; with the coherent d it diverges at 50 Hz (``qsim analyze point --params
+    coherent``; the hand-derived oracle ``tests/oracles/yaw_channel.py``).
     Without a previous sample (Ω̇_d = 0, no reaction) D = T₃."""
     if c[C_REACT] == 0.0 or not has_prev:
         return T3

@@ -1,7 +1,7 @@
 """qsim analyze: the closed loop linearised on the physics through the blocks' protocols (qsim.analysis).
 
 The proofs: the generic matrix reproduces the coherent set's yaw instability that the hand-derived yaw-channel
-model (qsim.control.yaw_channel) and MuJoCo runs give, finds the other loops stable, and predicts a MuJoCo run
+model (tests.oracles.yaw_channel) and MuJoCo runs give, finds the other loops stable, and predicts a MuJoCo run
 from a perturbed trim period by period (the whole matrix, not only its dominant eigenvalue)."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import qsim
 from qsim.analysis import linearize, modes, trim_scenario
 from qsim.cli import main
 from qsim.closed_loop import ClosedLoop
-from qsim.control.yaw_channel import dominant_eigenvalue
+from tests.oracles.yaw_channel import dominant_eigenvalue
 from qsim.params import load_params
 from qsim.scenario_lookup import load_scenario
 
@@ -175,15 +175,16 @@ def test_the_broken_loop_closes_to_the_loop_and_its_margins_agree(controller, wh
 
 
 def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period():
-    """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 44 states: the plant's, the
-    rotor law's Ω_d, both EKFs' means, the ω̂ EKF2 holds and the held IMU sample): a perturbation of every state at
+    """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 48 states: the plant's, the
+    rotor law's Ω_d, both EKFs' means, the ω̂ EKF2 holds, the held IMU sample and the held voltages, which the
+    accelerometer reads at the next instant): a perturbation of every state at
     the trim, flown 25 common periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1 % of its size
     (the covariances evolve as they do in the loop: the matrix freezes them)."""
     from qsim.analysis import set_state_vector, state_vector
 
     sc = _point(estimator=True)
     lin = linearize(sc, settle_s=60.0)
-    assert lin.periods == 4 and len(lin.names) == 44 and lin.stable
+    assert lin.periods == 4 and len(lin.names) == 48 and lin.stable
     import dataclasses
 
     pt = dataclasses.replace(lin.point, _base=None)

@@ -1,6 +1,6 @@
 """Why the `coherent` set diverges on MuJoCo with the paper's rotor law, proved by the mechanism.
 
-The linearised sampled-data yaw loop (``qsim/control/yaw_channel.py``: plant with the rotors' reaction,
+The linearised sampled-data yaw loop (``tests/oracles/yaw_channel.py``: plant with the rotors' reaction,
 motor model (14), the rotor law (40) with its backward-difference Ω̇_d, the attitude law's yaw gains, the
 zero-order hold) predicts a per-sample growth ratio; a MuJoCo run of the whole vehicle from a tiny yaw-rate
 perturbation shows it. The two are independent: one is a 4×4 matrix built from Table 2 and 3, the other the
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from qsim import load_params, simulate
-from qsim.control.yaw_channel import dominant_eigenvalue, reaction_time_constant, yaw_channel_matrix
+from tests.oracles.yaw_channel import dominant_eigenvalue, reaction_time_constant, yaw_channel_matrix
 from qsim.plant import MujocoPlant
 from qsim.runner import load_scenario
 

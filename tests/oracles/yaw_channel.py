@@ -1,4 +1,6 @@
-"""The yaw channel near hover as a linear sampled-data system: why a rotor law flies a parameter set or not.
+"""The yaw channel near hover as a linear sampled-data system, derived by hand: an independent oracle of the
+generic linearisation (``qsim.analysis``, ``qsim analyze``), which must reproduce its dominant eigenvalue
+(tests/integration/test_analysis.py, test_yaw_channel.py).
 
 The yaw loop is the only channel in which the motors' reaction torque matters: roll and pitch come from
 thrust differences, yaw from drag-torque differences, and the drag torque's coefficient d is small.
