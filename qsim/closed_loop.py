@@ -207,6 +207,7 @@ class ClosedLoop:
     def run(self) -> Result:
         """Fly to the end (the same periods as :meth:`step` in a row); the :class:`~qsim.result.Result` (what
         :func:`qsim.simulate` returns)."""
+        self.start()  # a loop built with start=False, or stopped by fly_to: first its control instant
         if not self.done:
             self._fly(self.n - self.k)
         return self.result()

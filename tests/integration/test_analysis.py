@@ -178,8 +178,8 @@ def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period():
     """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 48 states: the plant's, the
     rotor law's Ω_d, both EKFs' means, the ω̂ EKF2 holds, the held IMU sample and the held voltages, which the
     accelerometer reads at the next instant): a perturbation of every state at
-    the trim, flown 25 common periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1 % of its size
-    (the covariances evolve as they do in the loop: the matrix freezes them)."""
+    the trim, flown 25 common periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1e-3 of its size
+    (measured 8.2e-5; the covariances evolve as they do in the loop: the matrix freezes them)."""
     from qsim.analysis import set_state_vector, state_vector
 
     sc = _point(estimator=True)
@@ -201,12 +201,12 @@ def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period():
         pred = lin.A @ pred
     got = state_vector(loop)[0] - state_vector(ref)[0]
     err = np.max(np.abs(got - pred) / lin.scales) / np.max(np.abs(pred) / lin.scales)
-    assert err < 1e-2, err
+    assert err < 1e-3, err
 
 
 def test_a_point_of_a_run_at_hover_linearises_as_the_trim():
     """--at: the run of point flown 6 s (it has reached its waypoint and holds it) linearised there gives the
-    trim's eigenvalues: the frozen-time path and the trim path agree where they should."""
+    trim's eigenvalues (measured 6e-4 apart): the frozen-time path and the trim path agree where they should."""
     sc = _point()
     trim = np.sort_complex(linearize(sc).eigenvalues)
     at = np.sort_complex(linearize(sc, at=6.0).eigenvalues)

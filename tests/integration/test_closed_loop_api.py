@@ -121,3 +121,49 @@ def test_reading_the_state_between_periods_does_not_change_the_run():
         loop.step()
     plain = qsim.simulate(sc)
     assert np.array_equal(plain.series["rpy"], loop.result().series["rpy"])
+
+
+def _cut(sc, seed, set_back: bool):
+    """A caller that stops the loop at every 37th period's start (fly_to), reads every block's declared state there
+    (qsim.analysis's cut) and, with ``set_back``, sets it again unchanged, and goes on."""
+    from qsim.analysis import set_state_vector, state_vector
+
+    loop = qsim.ClosedLoop(sc, seed=seed)
+    k = 37
+    while k < loop.n:
+        loop.fly_to(k)
+        try:
+            x, _ = state_vector(loop)
+        except ValueError:  # a block that cannot be linearised (float32, CAN): only the cut itself
+            x = None
+        if set_back and x is not None:
+            set_state_vector(loop, x)
+        k += 37
+    return loop.run()
+
+
+@pytest.mark.parametrize("name", ["point", "path", "latency", "figure8"])
+def test_a_loop_cut_at_period_starts_flies_the_same_run(name):
+    """fly_to stops before a control instant, reading the blocks' states there does not touch them, and the loop
+    goes on: every series equal bit for bit. Setting them back through the blocks' protocols changes the run only
+    at round-off: the plant's reset takes η and rebuilds MuJoCo's quaternion from it (and restarts its solver's
+    warm start), measured 1.5e-15 m over 1.5 s of point; held to 1e-12 of each series' scale."""
+    sc = dataclasses.replace(load_scenario(name), duration=1.5, variants=())
+    a = qsim.simulate(sc, seed=2)
+    b = _cut(sc, 2, set_back=False)
+    for key in a.series:
+        assert np.array_equal(a.series[key], b.series[key], equal_nan=True), key
+    c = _cut(sc, 2, set_back=True)
+    for key in ("position", "rpy", "velocity", "omega_B"):
+        assert np.max(np.abs(a.series[key] - c.series[key])) < 1e-12 * max(1.0, np.max(np.abs(a.series[key]))), key
+    assert np.max(np.abs(a.series["rotor_speeds"] - c.series["rotor_speeds"])) < 1e-12 * 1e3
+
+
+def test_fly_to_refuses_the_past_and_the_end():
+    loop = qsim.ClosedLoop(dataclasses.replace(load_scenario("point"), duration=0.2), seed=0)
+    loop.fly_to(5)
+    assert loop.k == 5 and loop.step() and loop.k == 6
+    with pytest.raises(ValueError, match="fly_to: expected a period at or after"):
+        loop.fly_to(3)
+    with pytest.raises(ValueError, match="before period 50"):
+        loop.fly_to(50)
