@@ -82,7 +82,9 @@ def _group(name: str) -> str:
         return "motor"
     if name.startswith(("est_", "imu_")) or name.startswith("estimator"):
         return "estimator"
-    if "_link" in name or name.startswith("u_held"):
+    if name.startswith(("u_held", "u_plant")):
+        return "held voltage"
+    if "_link" in name:
         return "link"
     return "controller"
 
@@ -153,12 +155,23 @@ def _declared(block, prefix: str):
     return block.get_state, block.set_state, names if len(names) == n else tuple(f"{prefix}{i}" for i in range(n))
 
 
+_HELD_NAMES = ("u_plant1", "u_plant2", "u_plant3", "u_plant4")
+
+
 def _plant_part(loop):
+    """The plant's state; with sensors flying, also the voltages it holds (``held_voltages``): the accelerometer
+    at the next instant reads the acceleration under them (usually the loop's last command; a command a link
+    delivers exactly at the instant is held from the next step on)."""
     plant = loop.plant
+    held = loop.estimation is not None
+    if held and not hasattr(type(plant), "held_voltages"):
+        raise ValueError(f"plant: expected held_voltages (the voltages it holds) for a linearisation with sensors, "
+                         f"got {type(plant).__name__} without it")
 
     def get():
         s = plant.state
-        return np.concatenate([s.position_W, s.rpy, s.velocity_W, s.omega_B, s.rotor_speeds])
+        v = [s.position_W, s.rpy, s.velocity_W, s.omega_B, s.rotor_speeds]
+        return np.concatenate(v + [np.asarray(plant.held_voltages, dtype=float)] if held else v)
 
     def put(x):
         t = plant.time
@@ -169,8 +182,9 @@ def _plant_part(loop):
         except AttributeError:
             raise ValueError(f"plant: expected a settable time (plant.time = t) to set its state mid-run, got "
                              f"{type(plant).__name__} without one") from None
+        plant.hold(tuple(float(v) for v in x[16:20]) if held else loop.held_voltages)  # reset held the hover voltage
 
-    return get, put, STATE_NAMES
+    return get, put, STATE_NAMES + (_HELD_NAMES if held else ())
 
 
 def _parts(loop) -> list:
@@ -187,9 +201,9 @@ def _parts(loop) -> list:
     links = dict(est.links) if est is not None else {}
     if loop.motor_link is not None:
         links["motors"] = loop.motor_link
-    # the voltages the plant holds outlive the period when a link delays them, an acquisition window holds them
-    # past the control sample, or an accelerometer reads the acceleration under them at the next instant
-    if loop.motor_link is not None or loop.scenario.control_delay_s or est is not None:
+    # the voltages the loop holds for the motors outlive the period when a link delays them or an acquisition
+    # window holds them past the control sample
+    if loop.motor_link is not None or loop.scenario.control_delay_s:
         def put(v):
             loop.held_voltages = v
 
@@ -217,9 +231,6 @@ def set_state_vector(loop, x) -> None:
         i += n
     if i != len(x):
         raise ValueError(f"analyze: expected a state vector of {i} values, got {len(x)}")
-    # the plant's reset held the hover voltage; it holds what the loop last applied (its accelerometer reads the
-    # acceleration under it at the next instant)
-    loop.plant.hold(loop.held_voltages)
 
 
 # ---------------------------------------------------------------------------------------------------- the point
@@ -848,8 +859,15 @@ def link_delay_margin(scenario, path: str = "motors", *, seed: int = 0, settle_s
 
     def rho(n):
         links = {**scenario.links, path: {"latency_s": n * dt}}
-        return linearize(dataclasses.replace(scenario, links=links), seed=seed, settle_s=settle_s,
-                         at=at).spectral_radius
+        try:
+            return linearize(dataclasses.replace(scenario, links=links), seed=seed, settle_s=settle_s,
+                             at=at).spectral_radius
+        except ValueError as e:
+            # the loop left its operating point before it was reached (the round-off at the trim grew while the
+            # estimator settled, or the run diverged on the way to --at): unstable with this latency
+            if n > 0 and any(w in str(e) for w in ("saturated", "the run ended", "not finite")):
+                return math.inf
+            raise
 
     r0 = rho(0)
     if r0 >= 1.0:

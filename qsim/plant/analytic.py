@@ -259,6 +259,12 @@ class AnalyticPlant:
         """Set the clock (after :meth:`reset`, which restarts it at 0: the linearisation sets a state mid-run)."""
         self.t = float(t)
 
+    @property
+    def held_voltages(self) -> tuple:
+        """The voltages the motors hold now (clipped to the driver's limits; :meth:`hold` sets them): what the
+        accelerometer's acceleration is evaluated with until the next step."""
+        return tuple(self._u)
+
     def hold(self, u_volts) -> None:
         """Hold these voltages (clipped to the driver's limits) without stepping; :attr:`state`
         (accelerometer) is evaluated with them."""

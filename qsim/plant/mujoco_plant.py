@@ -359,6 +359,12 @@ class MujocoPlant:
         """Set the clock (after :meth:`reset`, which restarts it at 0: the linearisation sets a state mid-run)."""
         self.data.time = float(t)
 
+    @property
+    def held_voltages(self) -> tuple:
+        """The voltages the motors hold now (clipped to the driver's limits; :meth:`hold` sets them): what the
+        accelerometer's acceleration is evaluated with until the next step."""
+        return tuple(self._u)
+
     def step(self, u_volts, dt: float) -> None:
         n = steps_per_interval(dt, self.dt)
         self.hold(u_volts)

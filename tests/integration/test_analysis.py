@@ -175,11 +175,11 @@ def test_the_broken_loop_closes_to_the_loop_and_its_margins_agree(controller, wh
 
 
 def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period():
-    """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 48 states: the plant's, the
-    rotor law's Ω_d, both EKFs' means, the ω̂ EKF2 holds, the held IMU sample and the held voltages, which the
-    accelerometer reads at the next instant): a perturbation of every state at
-    the trim, flown 25 common periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1e-3 of its size
-    (measured 8.2e-5; the covariances evolve as they do in the loop: the matrix freezes them)."""
+    """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 48 states: the plant's and
+    the voltages it holds, which the accelerometer reads at the next instant, the rotor law's Ω_d, both EKFs'
+    means, the ω̂ EKF2 holds and the held IMU sample): a perturbation of every state at the trim, flown 25 common
+    periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1e-3 of its size (measured 8.2e-5; the
+    covariances evolve as they do in the loop: the matrix freezes them)."""
     from qsim.analysis import set_state_vector, state_vector
 
     sc = _point(estimator=True)
