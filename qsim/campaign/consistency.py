@@ -16,7 +16,23 @@ run's innovation autocorrelation; see :func:`run_series`) and reports, per point
    the mean of ρ̄_i(l) over the N runs against ±z/N·√(Σ_runs 1/K_r) (the runs are independent; z = 1.96
    at 95 %), the fraction of the 3·L (component, lag) pairs inside. The single-run test (each run's
    ρ̄_i(l) against ±z/√K) is reported too, but it is weak: a gain off by ×4 moved the pooled ρ̄(1) by
-   0.03–0.08 on the path, mostly inside a single run's ±0.058 at 25 Hz × 45 s.
+   0.03–0.08 on the path, mostly inside a single run's ±0.058 at 25 Hz × 45 s. In EKF1's case this is
+   mostly a test of the random numbers (its prior is ≈ 2.4 % of S, so x is the camera's noise to a
+   correlation 0.988): it is reported for EKF1 but is not part of the verdict when test 4 can run.
+4. **EKF1's whiteness without the camera noise** (truth-free but simulator-only: it needs the camera noise the
+   simulator drew, which a real flight does not know). With ν_k = H e⁻_k + n_k (e⁻ the prior error, n the drawn
+   noise, :func:`camera_attitude_noise`), x = ν/√S and m = n/√S per component, each run keeps
+   c(l) = (1/(K−l)) Σ_k (x_k x_{k+l} − m_k m_{k+l}), l = 1 … L (:func:`noise_removed_autocovariance`). For an
+   optimal filter E[ν_k ν_{k+l}] = 0 and E[n_k n_{k+l}] = 0 (l ≥ 1), so E c(l) = 0; the R² term of ν_k ν_{k+l}
+   is gone, and what is left, a_k a_{k+l} + a_k n_{k+l} + n_k a_{k+l} (a = H e⁻/√S), has variance
+   ≈ 2 (P⁻/S)(R/S) per product instead of ≈ 1: the band tightens by ≈ √(2 P⁻/R) ≈ 0.22 for EKF1. Its lags are
+   not independent (a is slow: c(1) and c(2) correlate 0.97 under the null), so no count over lags: each run's
+   mean over the lags c̄ (3 components) is one independent sample per run, and the test is Hotelling's T² of
+   the N runs' c̄ against zero, (N − 3)/(3(N − 1)) T² ~ F(3, N − 3) under the null (runs independent, c̄ a mean
+   of ≈ 1000 products, so ≈ Gaussian; the level is checked on synthetic campaigns of the campaign's structure
+   in tests/unit/test_consistency.py). It passes when its p-value is ≥ α/6. Its covariance comes from the
+   spread of the runs, so a deviation common to all runs (a turn the filter gets wrong) shifts the mean
+   without widening the band.
 
 **Verdict.** When the filter is consistent each sample falls inside its band with the band's
 probability p (0.95), so the count inside is binomial. Samples close in time are correlated (the
@@ -29,7 +45,8 @@ about their time-wise mean: under consistency the mean of N independent runs has
 ≈ Gaussian (a χ²(n·N)/N), the indicator's correlation follows from ρ(l) through the bivariate normal
 (:func:`indicator_correlation`, ≈ 0.55 ρ² for small ρ); ρ(l) is summed up to its first non-positive
 lag. A test passes when its fraction inside is at least the α/6 quantile of Binomial(K_eff, p)/K_eff; the filter pair is consistent when all
-six tests (ANEES, ANIS, whiteness × EKF1, EKF2) pass, so a consistent pair is called inconsistent with
+six tests (ANEES, ANIS × EKF1, EKF2; EKF1's whiteness without the camera noise (4; test 3 where the noise is not
+known), EKF2's whiteness (3)) pass, so a consistent pair is called inconsistent with
 probability at most α (Bonferroni; ``alpha = 0.01`` by default). The binomial with effective counts is
 an approximation: the thresholds it gives are printed with the fractions.
 
@@ -49,7 +66,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 __all__ = ["ConsistencyConfig", "parse_consistency", "run_series", "save_series", "load_series",
-           "autocorrelation", "whiteness_test", "vision_attitude_draws", "pooled_autocorrelation", "integrated_time", "indicator_correlation", "analyze_point", "analyze", "format_verdict",
+           "autocorrelation", "whiteness_test", "vision_attitude_draws", "camera_attitude_noise",
+           "noise_removed_autocovariance", "noise_removed_whiteness_test", "verdict_tests", "pooled_autocorrelation", "integrated_time", "indicator_correlation", "analyze_point", "analyze", "format_verdict",
            "write_consistency_figures", "FILTERS"]
 
 FILTERS = (("ekf1", 6), ("ekf2", 9))  # (name, state dimension n)
@@ -108,10 +126,37 @@ def autocorrelation(x: np.ndarray, lags: int) -> np.ndarray:
     return out
 
 
-def run_series(series: Mapping[str, np.ndarray], lags: int, control_dt: float) -> dict[str, np.ndarray]:
+def noise_removed_autocovariance(x: np.ndarray, m: np.ndarray, lags: int) -> np.ndarray:
+    """c(l) = (1/(K−l)) Σ_k (x_k x_{k+l} − m_k m_{k+l}), l = 1 … ``lags``: the autocovariance of the normalised
+    innovation x = ν/√S less that of the normalised measurement noise m = n/√S the simulator drew for the same
+    updates (test 4 of the module docstring; zero mean for an optimal filter). NaN where undefined."""
+    x, m = np.asarray(x, dtype=float), np.asarray(m, dtype=float)
+    out = np.full(lags, np.nan)
+    for l in range(1, min(lags, len(x) - 1) + 1):
+        out[l - 1] = (float(x[:-l] @ x[l:]) - float(m[:-l] @ m[l:])) / (len(x) - l)
+    return out
+
+
+def camera_attitude_noise(sc, seed: int, n: int) -> np.ndarray | None:
+    """The attitude noise [rad] (n, 3) the camera of scenario ``sc`` drew for its first ``n`` samples in a run with
+    ``seed`` (σ_η × :func:`vision_attitude_draws`), or None when its k-th fused update is not known to be its k-th
+    sample: no vision, a dropout probability, outages, vision faults or the estimator's χ² gate. (A latency keeps
+    the order, so the first n samples are still the n fused ones.)"""
+    c = sc.sensor_configs().get("vision")
+    if c is None or not c.enabled or c.dropout_prob > 0.0 or c.outages or sc.faults.get("vision") \
+            or sc.estimator_config().vision_gate_prob > 0.0:
+        return None
+    return c.attitude_noise_std * vision_attitude_draws(seed, n)
+
+
+def run_series(series: Mapping[str, np.ndarray], lags: int, control_dt: float,
+               attitude_noise: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """What the consistency tests keep of one run: NEES of both filters per control sample (float32),
     the rows of the vision updates, NIS per update, and the run's autocorrelation of each normalised
-    innovation component at lags 1 … ``lags`` (computed here, so the innovations need not be kept)."""
+    innovation component at lags 1 … ``lags`` (computed here, so the innovations need not be kept).
+    ``attitude_noise`` (:func:`camera_attitude_noise`, ≥ one row per vision update): the camera's attitude
+    noise, whose k-th row is that of the k-th update; with it, EKF1's :func:`noise_removed_autocovariance`
+    (``nrc_ekf1``, (3, lags)) is kept too."""
     fused = np.asarray(series["vision_fused"]) == 1.0
     rows = np.nonzero(fused)[0]
     out: dict[str, np.ndarray] = {"control_dt": np.float64(control_dt), "vision_rows": rows.astype(np.int32)}
@@ -125,7 +170,11 @@ def run_series(series: Mapping[str, np.ndarray], lags: int, control_dt: float) -
         sd = np.asarray(series[f"{name}_innovation_std"][rows], dtype=float)
         with np.errstate(invalid="ignore", divide="ignore"):
             x = nu / sd
-        x = x[np.all(np.isfinite(x), axis=1)]
+        finite = np.all(np.isfinite(x), axis=1)
+        if name == "ekf1" and attitude_noise is not None and len(attitude_noise) >= len(rows):
+            m = (np.asarray(attitude_noise, dtype=float)[:len(rows)] / sd)[finite]
+            out["nrc_ekf1"] = np.stack([noise_removed_autocovariance(x[finite, i], m[:, i], lags) for i in range(NZ)])
+        x = x[finite]
         out[f"acf_{name}"] = np.stack([autocorrelation(x[:, i], lags) for i in range(NZ)])
         out[f"acf_count_{name}"] = np.int64(len(x))
     return out
@@ -271,6 +320,44 @@ def whiteness_test(acf: np.ndarray, counts: np.ndarray, cfg: ConsistencyConfig =
     return t, pooled, half
 
 
+def noise_removed_whiteness_test(nrc: np.ndarray, cfg: ConsistencyConfig = ConsistencyConfig()):
+    """Test 4 of :func:`analyze_point` (EKF1): ``nrc`` (runs, components, L) the runs'
+    :func:`noise_removed_autocovariance`. Each run's mean over the lags, c̄ (components), is one independent
+    sample; Hotelling's T² = N c̄ₘᵀ Σ̂⁻¹ c̄ₘ (c̄ₘ the mean over the runs, Σ̂ their sample covariance) with
+    (N − p)/(p(N − 1)) T² ~ F(p, N − p) under the null; passes when the p-value is ≥ α/6. Also reported, per
+    (component, lag), the pooled c(l) and its band ±t_{N−1} s_l/√N (s_l: the runs' std; not a test: the lags
+    are strongly dependent). Returns (test dict, pooled (components, L), band (components, L))."""
+    from scipy.stats import f as fisher, t as student
+
+    p = cfg.confidence
+    C = np.asarray(nrc, dtype=float)
+    C = C[np.all(np.isfinite(C), axis=(1, 2))]
+    N, q = len(C), C.shape[1] if C.ndim == 3 else NZ
+    alpha_each = cfg.alpha / (3 * len(FILTERS))
+    if N <= q + 1:
+        nan = np.full((q, cfg.lags), np.nan)
+        return ({"runs": N, "statistic": None, "p_value": None, "needed": alpha_each, "passed": False,
+                 "mean": None, "band": None}, nan, nan)
+    pooled = C.mean(axis=0)
+    band = float(student.ppf((1 + p) / 2, N - 1)) * C.std(axis=0, ddof=1) / math.sqrt(N)
+    Y = C.mean(axis=2)                                         # (runs, components): c̄ per run
+    mu, cov = Y.mean(axis=0), np.atleast_2d(np.cov(Y.T, ddof=1))
+    t2 = float(N * mu @ np.linalg.solve(cov, mu))
+    pval = float(fisher.sf((N - q) / (q * (N - 1)) * t2, q, N - q))
+    half = float(student.ppf((1 + p) / 2, N - 1)) * np.sqrt(np.diag(cov)) / math.sqrt(N)
+    return ({"runs": N, "statistic": t2, "p_value": pval, "needed": alpha_each, "passed": bool(pval >= alpha_each),
+             "mean": [float(v) for v in mu], "band": [float(v) for v in half]}, pooled, band)
+
+
+def verdict_tests(res: Mapping[str, Any]):
+    """(filter, test, result) of the tests the verdict is made of (the six), in :data:`FILTERS` order; a test
+    with ``in_verdict`` False (EKF1's draws-dominated whiteness, when the noise-removed one ran) is reported only."""
+    for name, tests in res.get("tests", {}).items():
+        for key, t in tests.items():
+            if t.get("in_verdict", True):
+                yield name, key, t
+
+
 def _stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
     n = max(len(a) for a in arrays)
     out = np.full((len(arrays), n), np.nan)
@@ -321,8 +408,14 @@ def analyze_point(runs: Sequence[Mapping[str, np.ndarray]], cfg: ConsistencyConf
                                                np.array([int(r[f"acf_count_{name}"]) for r in runs]), cfg)
         curves["acf"] = (pooled, half)
         out["tests"][name] = {"anees": t_anees, "anis": t_anis, "whiteness": t_white}
+        # 4. EKF1's whiteness without the camera noise (simulator-only), in the verdict in place of 3
+        if name == "ekf1" and all("nrc_ekf1" in r for r in runs):
+            t_nrc, pooled_c, band_c = noise_removed_whiteness_test(np.stack([r["nrc_ekf1"] for r in runs]), cfg)
+            out["tests"][name]["noise_whiteness"] = t_nrc
+            t_white["in_verdict"] = False
+            curves["nrc"] = (pooled_c, band_c)
         out["curves"][name] = curves
-    out["consistent"] = all(t["passed"] for f in out["tests"].values() for t in f.values())
+    out["consistent"] = all(t["passed"] for _, _, t in verdict_tests(out))
     # per block (truth-based): the time-wise ANEES of each 3-state block against χ²(3N)/N, its own family
     # (Bonferroni over the blocks); reported beside the six-test verdict, which they do not change
     out["blocks"] = {}
@@ -388,7 +481,8 @@ def analyze(spec, rows: Sequence[dict], out_dir: str | Path) -> list[dict[str, A
     return results
 
 
-_TEST_LABEL = {"anees": "ANEES(k) in χ²({n}N)/N", "anis": "ANIS(k) in χ²(3N)/N", "whiteness": "ρ̄(1…{L}) white"}
+_TEST_LABEL = {"anees": "ANEES(k) in χ²({n}N)/N", "anis": "ANIS(k) in χ²(3N)/N", "whiteness": "ρ̄(1…{L}) white",
+               "noise_whiteness": "c(1…{L}) − noise: T²"}
 
 
 # what each part of the verdict can and cannot see, printed beside it
@@ -396,9 +490,19 @@ TRUTH_BASED = ("truth-based (the error against the true state: only a simulation
                "under-confident covariance of every state and every block; not whether the innovations are white")
 TRUTH_FREE = ("truth-free (the innovations only: what a real flight can run): sees the innovation covariance and its "
               "colour; blind to errors the measurements do not show (a mis-tuned process noise, for one)")
+SIMULATOR_ONLY = ("truth-free but simulator-only (the innovations less the camera noise the simulator drew: a real "
+                  "flight does not know its noise): EKF1's whiteness with the noise's own autocorrelation removed, "
+                  "which sees the filter's colour (a mis-tuned gain) instead of the random numbers")
+DRAWS_NOTE = "reported, not in the verdict: EKF1's innovation is ≈ 98 % the camera noise, so this is the draws' check"
 
 
 def _line(name: str, label: str, t: dict, key: str) -> str:
+    if key == "noise_whiteness":
+        if t["p_value"] is None:
+            return f"      {name} {label:<22} {t['runs']} runs: too few  FAIL"
+        return (f"      {name} {label:<22} p = {t['p_value']:.3g} (≥ {t['needed']:.2g}, T² = {t['statistic']:.3g}, "
+                f"N = {t['runs']})  {'pass' if t['passed'] else 'FAIL'}  [mean over lags of c(l) = "
+                f"{', '.join(f'{m:+.2e} ± {b:.1e}' for m, b in zip(t['mean'], t['band']))}]")
     if t["fraction"] is None:
         return f"      {name} {label:<22} no samples  FAIL"
     if key == "whiteness":
@@ -410,13 +514,17 @@ def _line(name: str, label: str, t: dict, key: str) -> str:
         if ci is not None:
             info += (f"; run-level mean {t['run_mean']:.3g}, 95 % CI [{ci[0]:.3g}, {ci[1]:.3g}]"
                      f"{'' if t['ci_covers'] else ' (misses ' + format(t['expected'], 'g') + ')'}")
+    if not t.get("in_verdict", True):
+        info += f"; {DRAWS_NOTE}"
+    verdict = ('pass' if t['passed'] else 'FAIL') if t.get("in_verdict", True) else ('(pass)' if t['passed'] else '(fail)')
     return (f"      {name} {label:<22} {t['fraction']:7.1%} inside (≥ {t['needed']:.1%}, K = {t['samples']}, "
-            f"K_eff = {t['effective']:.0f})  {'pass' if t['passed'] else 'FAIL'}  [{info}]")
+            f"K_eff = {t['effective']:.0f})  {verdict}  [{info}]")
 
 
 def format_verdict(results: Sequence[dict]) -> str:
-    """The verdict per point, in two labelled parts (truth-based, truth-free), each with what it can and cannot
-    see; then the ANEES of each block (truth-based, a family of its own)."""
+    """The verdict per point, in two labelled parts (truth-based, truth-free; of the truth-free tests, the one that
+    needs the simulator's camera noise is labelled apart: truth-free but simulator-only), each with what it can and
+    cannot see; then the ANEES of each block (truth-based, a family of its own)."""
     if not results:
         return ""
     r0 = results[0]
@@ -427,7 +535,10 @@ def format_verdict(results: Sequence[dict]) -> str:
         verdict = "CONSISTENT" if res.get("consistent") else "INCONSISTENT"
         extra = f", {res['missing_series']} run(s) without series" if res.get("missing_series") else ""
         lines.append(f"  {res['label']}: {res['runs']} runs{extra} → {verdict}")
-        for part, keys in ((TRUTH_BASED, ("anees",)), (TRUTH_FREE, ("anis", "whiteness"))):
+        for part, keys in ((TRUTH_BASED, ("anees",)), (TRUTH_FREE, ("anis", "whiteness")),
+                           (SIMULATOR_ONLY, ("noise_whiteness",))):
+            if not any(key in res["tests"].get(name, {}) for name, _ in FILTERS for key in keys):
+                continue
             lines.append(f"    {part}")
             for name, n in FILTERS:
                 tests = res["tests"].get(name, {})
@@ -485,9 +596,19 @@ def write_consistency_figures(spec, results: Sequence[dict], out_dir: str | Path
                 ax.plot(lags, pooled[i], marker="o", ms=3, lw=0.8, label=lab)
             ax.axhspan(-half, half, color="tab:green", alpha=0.25, lw=0, label=f"±{half:.3g} ({res['confidence']:.0%})")
             ax.axhline(0, color="k", lw=0.6)
-            ax.set_title(f"{name.upper()} innovation autocorrelation (mean of runs): "
-                         f"{tests['whiteness']['fraction']:.1%} inside ({'pass' if tests['whiteness']['passed'] else 'FAIL'})",
-                         fontsize=9)
+            title = (f"{name.upper()} innovation autocorrelation (mean of runs): "
+                     f"{tests['whiteness']['fraction']:.1%} inside ({'pass' if tests['whiteness']['passed'] else 'FAIL'})")
+            if "nrc" in c:  # EKF1 less the camera noise: pooled c(l), dashed, with its (per-lag) band dotted
+                pc, bc = c["nrc"]
+                for i in range(pc.shape[0]):
+                    line, = ax.plot(lags, pc[i], ls="--", lw=0.8, label="− noise" if i == 0 else None)
+                    ax.plot(lags, bc[i], ls=":", lw=0.6, color=line.get_color())
+                    ax.plot(lags, -bc[i], ls=":", lw=0.6, color=line.get_color())
+                tn = tests["noise_whiteness"]
+                title = (f"{name.upper()} ρ̄ (draws' check, {tests['whiteness']['fraction']:.0%} inside); − noise: "
+                         f"T² p = {tn['p_value'] if tn['p_value'] is not None else float('nan'):.2g} "
+                         f"({'pass' if tn['passed'] else 'FAIL'})")
+            ax.set_title(title, fontsize=9)
             ax.set_xlabel("lag [vision updates]")
             for ax in axes[:, j]:
                 ax.grid(alpha=0.3)
