@@ -9,7 +9,10 @@ inconsistent (the six tests) or a block's ANEES fails. Over root seeds 1, 2, 3:
 
     python campaigns/consistency_power.py [--roots 1 2 3] [--workers 2] [--out results/consistency_power]
 
-prints, per case, in how many seed sets the verdict detected it (docs/consistency.md, "Power").
+prints, per case, in how many seed sets the verdict detected it (docs/consistency.md, "Power"). With
+``--ekf1-whiteness`` it flies only the nominal pair, the gyro Q and the vision R × and ÷ 1.41, and prints per seed set
+EKF1's whiteness without the camera noise (the verdict's test: Hotelling's p-value) beside the draws-dominated one it
+replaced (the fraction of the 60 lags inside; docs/consistency.md, "EKF1's whiteness and the seeds").
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import math
 import sys
 import tomllib
 from pathlib import Path
+from typing import Sequence
 
 HERE = Path(__file__).resolve().parent
 # the filters' assumed process noise (qsim.estimation.config defaults)
@@ -59,10 +63,30 @@ def detected(overrides: dict, root_seed: int, out: Path, workers: int = 2, seeds
     from qsim.campaign.run import run_campaign
 
     res = run_campaign(spec_for(overrides, root_seed, seeds), out, workers=workers, quiet=True, figures=False)
+    from qsim.campaign.consistency import verdict_tests
+
     v = res.consistency[0]
-    failed = [f"{f} {k}" for f, ts in v["tests"].items() for k, t in ts.items() if not t["passed"]]
+    failed = [f"{f} {k}" for f, k, t in verdict_tests(v) if not t["passed"]]
     failed += [f"block {b}" for b, t in v.get("blocks", {}).items() if not t["passed"]]
-    return {"detected": bool(failed), "failed": failed}
+    e1 = v["tests"]["ekf1"]
+    return {"detected": bool(failed), "failed": failed, "ekf1_whiteness": e1["whiteness"],
+            "ekf1_noise_whiteness": e1.get("noise_whiteness")}
+
+
+EKF1_CASES = ("nominal", "gyro Q × 1.41", "gyro Q ÷ 1.41", "vision R × 1.41", "vision R ÷ 1.41")
+
+
+def ekf1_whiteness_line(name: str, hits: Sequence[dict]) -> str:
+    """One row of the EKF1-whiteness table: per seed set, the noise-removed test's p-value and outcome, the
+    draws-dominated test's fraction inside and outcome."""
+    cells = []
+    for h in hits:
+        n, w = h["ekf1_noise_whiteness"], h["ekf1_whiteness"]
+        cells.append(f"p = {n['p_value']:.2g} {'pass' if n['passed'] else 'FAIL'} | "
+                     f"{w['fraction']:.1%} {'pass' if w['passed'] else 'FAIL'}")
+    new = sum(not h["ekf1_noise_whiteness"]["passed"] for h in hits)
+    old = sum(not h["ekf1_whiteness"]["passed"] for h in hits)
+    return f"{name:<16} detected: new {new} of {len(hits)}, old {old} of {len(hits)}   " + "; ".join(cells)
 
 
 def main(argv=None) -> int:
@@ -70,8 +94,16 @@ def main(argv=None) -> int:
     ap.add_argument("--roots", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="results/consistency_power")
+    ap.add_argument("--ekf1-whiteness", action="store_true", help="EKF1's whiteness, new against old, only")
     a = ap.parse_args(argv)
     table = {}
+    if a.ekf1_whiteness:
+        all_cases = cases(ladder=False)
+        for name in EKF1_CASES:
+            hits = [detected(all_cases[name], r, Path(a.out) / f"{name}_{r}".replace(" ", "_"), a.workers)
+                    for r in a.roots]
+            print(ekf1_whiteness_line(name, hits), flush=True)
+        return 0
     for name, ov in cases().items():
         hits = [detected(ov, r, Path(a.out) / f"{name}_{r}".replace(" ", "_"), a.workers) for r in a.roots]
         table[name] = hits

@@ -144,6 +144,132 @@ def _acf(x: np.ndarray, lags: int) -> np.ndarray:
     return ac / np.sqrt(cs[..., K - 1 - lag] * (cs[..., -1:] - cs[..., lag - 1]))
 
 
+# EKF1 per axis, level (the closed form of the test below): state (η, b_ω), four gyro steps of T per vision update,
+# F = [[1, −T], [0, 1]] per step, Q = diag(T²σ_ω², T²σ_ω,b²) per step (the truth's), R = (1°)²
+_T, _SW, _SB, _R = 0.01, 0.02, 5e-4, math.radians(1.0)**2
+_F4 = np.linalg.matrix_power(np.array([[1.0, -_T], [0.0, 1.0]]), 4)
+_H = np.array([1.0, 0.0])
+
+
+def _q4(sw: float = _SW, sb: float = _SB) -> np.ndarray:
+    """The process noise over one vision period (four gyro steps) for gyro noise std sw and bias walk sb."""
+    F, Q, P = np.array([[1.0, -_T], [0.0, 1.0]]), np.diag([(_T * sw)**2, (_T * sb)**2]), np.zeros((2, 2))
+    for _ in range(4):
+        P = F @ P @ F.T + Q
+    return P
+
+
+def _axis_filter(q: float = 1.0, r: float = 1.0):
+    """The steady state of the per-axis filter that assumes the gyro variances × q and R × r (its Riccati
+    recursion iterated in plain numpy): (its prior P⁻ at an update, its gain, its S)."""
+    Q4, Rf, P = _q4(_SW * math.sqrt(q), _SB * math.sqrt(q)), _R * r, np.diag([_R, 1e-4])
+    for _ in range(6000):
+        P = _F4 @ P @ _F4.T + Q4
+        prior, S = P.copy(), P[0, 0] + Rf
+        P = P - np.outer(P[:, 0], P[0]) / S
+    return prior, prior[:, 0] / S, S
+
+
+def _actual_prior(gain: np.ndarray) -> np.ndarray:
+    """The stationary covariance of the true prior error of the filter with ``gain`` on the true (nominal) system
+    (the Lyapunov recursion e⁻' = F₄ ((I − K H) e⁻ − K n) + w)."""
+    A, Q4, P = np.eye(2) - np.outer(gain, _H), _q4(), np.zeros((2, 2))
+    for _ in range(20000):
+        P = _F4 @ (A @ P @ A.T + _R * np.outer(gain, gain)) @ _F4.T + Q4
+    return P
+
+
+def _expected_nrc(q: float, r: float, lags: int) -> np.ndarray:
+    """E c(l) = E[ν_k ν_{k+l}]/S, l = 1 … lags, of the stationary mis-tuned filter in closed form:
+    H (F₄A)^{l−1} F₄ (A P⁻ Hᵀ − K R) / S (A = I − K H, P⁻ its true prior covariance); 0 for q = r = 1."""
+    _, gain, S = _axis_filter(q, r)
+    A = np.eye(2) - np.outer(gain, _H)
+    g, B, out = _F4 @ (A @ _actual_prior(gain) @ _H - gain * _R), np.eye(2), []
+    for _ in range(lags):
+        out.append(_H @ B @ g / S)
+        B = B @ _F4 @ A
+    return np.array(out)
+
+
+def _ekf1_campaigns(rng, M: int, q: float = 1.0, r: float = 1.0, N: int = 50, K: int = 1125):
+    """M synthetic campaigns of the consistency campaign's structure for EKF1: N runs × 3 axes × K vision updates
+    of the per-axis filter assuming gyro variances × q and R × r on the nominal system, started in the stationary
+    state. Returns the normalised innovation x = ν/√S and the normalised drawn noise m = n/√S, (M, N, 3, K)."""
+    _, gain, S = _axis_filter(q, r)
+    chains, Lq = M * N * 3, np.linalg.cholesky(_q4())
+    e = rng.standard_normal((chains, 2)) @ np.linalg.cholesky(_actual_prior(gain)).T
+    x, m = np.empty((chains, K)), np.empty((chains, K))
+    for k in range(K):
+        n = math.sqrt(_R) * rng.standard_normal(chains)
+        nu = e[:, 0] + n
+        x[:, k], m[:, k] = nu, n
+        e = (e - np.outer(nu, gain)) @ _F4.T + rng.standard_normal((chains, 2)) @ Lq.T
+    return (x / math.sqrt(S)).reshape(M, N, 3, K), (m / math.sqrt(S)).reshape(M, N, 3, K)
+
+
+def _nrc(x: np.ndarray, m: np.ndarray, lags: int) -> np.ndarray:
+    """:func:`noise_removed_autocovariance` of every row of x, m (..., K), vectorised (checked equal where used)."""
+    K = x.shape[-1]
+    return np.stack([(np.sum(x[..., :-l] * x[..., l:], -1) - np.sum(m[..., :-l] * m[..., l:], -1)) / (K - l)
+                     for l in range(1, lags + 1)], -1)
+
+
+def test_noise_removed_whiteness_keeps_its_level_on_consistent_synthetic_campaigns():
+    """The null of test 4 (EKF1's whiteness less the camera noise), on 200 synthetic campaigns of the campaign's
+    structure (50 runs × 3 axes of the per-axis EKF1 at its steady state, 600 vision updates, lags 1 … 20; the
+    filter optimal, so its innovations are white). Hotelling's p-value must be uniform: at most 22 of 200 below
+    0.05 (10 expected, 4σ), at most 7 below 0.01 (P(≥ 8 | 2 expected) = 0.1 %), at most 2 below the verdict's
+    α/6 = 1/600 (0.33 expected; P(≥ 3) = 0.5 %), and a KS test against U(0, 1) not rejected at 0.1 %. The band
+    it removes the noise for: a run's c(1) has std ≈ √(2 P⁻/R)/√K (the a·n cross terms of ν ν' − n n', each of
+    variance (P⁻/S)(R/S)), 0.22/√K against the old statistic's 1/√K: within 20 %."""
+    from scipy.stats import kstest
+
+    from qsim.campaign.consistency import noise_removed_autocovariance, noise_removed_whiteness_test
+
+    rng = np.random.default_rng(30)
+    cfg, L, K = ConsistencyConfig(), 20, 600
+    pvals, c1 = [], []
+    for _ in range(10):
+        x, m = _ekf1_campaigns(rng, 20, K=K)
+        c = _nrc(x, m, L)
+        if not pvals:
+            assert np.allclose(c[0, 0, 0], noise_removed_autocovariance(x[0, 0, 0], m[0, 0, 0], L), rtol=0, atol=1e-14)
+        pvals += [noise_removed_whiteness_test(cj, cfg)[0]["p_value"] for cj in c]
+        c1.append(c[..., 0].ravel())
+    p = np.array(pvals)
+    counts = (int(np.sum(p < 0.05)), int(np.sum(p < 0.01)), int(np.sum(p < cfg.alpha / 6)))
+    assert counts[0] <= 22 and counts[1] <= 7 and counts[2] <= 2, f"p-values below 0.05, 0.01, 1/600: {counts} of 200"
+    assert kstest(p, "uniform").pvalue > 1e-3, np.sort(p)[:10]
+    prior = _axis_filter()[0][0, 0]
+    ratio = np.std(np.concatenate(c1)) * math.sqrt(K) / math.sqrt(2 * prior / _R)
+    assert 0.8 < ratio < 1.2, f"std of a run's c(1) is {ratio:.2f} × √(2P⁻/R)/√K"
+
+
+@pytest.mark.parametrize("case, q, r", [("gyro Q × 1.41", 1.41, 1.0), ("vision R ÷ 1.41", 1.0, 1 / 1.41)])
+def test_noise_removed_whiteness_detects_a_mis_tuned_ekf1_the_draws_dominated_test_misses(case, q, r):
+    """Power of test 4 on 20 synthetic campaigns (as in the null test, 1125 updates) of a filter whose gain is off:
+    it assumes the gyro variances × 1.41 (gain too high) or R ÷ 1.41 (also too high). Its innovations are coloured:
+    E c(l) = H (F₄A)^{l−1} F₄ (A P⁻ Hᵀ − K R)/S in closed form (−0.0030 and −0.0042 averaged over lags 1 … 20,
+    0.36 and 0.51 of the old pooled band ±0.0083), and the campaigns' pooled c̄ must agree with it within 4 standard
+    errors. The noise-removed test must detect it in ≥ 18 of 20 campaigns (its noncentrality N·3·(c̄/σ)² ≈ 50, σ ≈
+    0.005–0.007 the runs' spread: power ≈ 1); the draws-dominated whiteness test (the one it replaces) in ≤ 10 of 20
+    (its per-lag shift is 0.7–0.9σ of its ±0.0083 band: ≈ 12 % of the pairs outside against the 15 % it tolerates;
+    measured 2 of 20 in both cases when written, the new test 20 of 20)."""
+    from qsim.campaign.consistency import noise_removed_whiteness_test
+
+    rng = np.random.default_rng(141)
+    cfg, L, M = ConsistencyConfig(), 20, 20
+    x, m = _ekf1_campaigns(rng, M, q=q, r=r)
+    c = _nrc(x, m, L)
+    expected = float(np.mean(_expected_nrc(q, r, L)))
+    runs = c.mean(axis=-1).ravel()
+    se = float(np.std(runs)) / math.sqrt(len(runs))
+    assert abs(runs.mean() - expected) < 4 * se and abs(expected) > 10 * se, (case, runs.mean(), expected, se)
+    new = sum(not noise_removed_whiteness_test(cj, cfg)[0]["passed"] for cj in c)
+    old = sum(not whiteness_test(a, np.full(50, x.shape[-1]), cfg)[0]["passed"] for a in _acf(x, L))
+    assert new >= 18 and old <= 10, f"{case}: detected by the noise-removed test in {new}, by the old one in {old} of {M}"
+
+
 def test_whiteness_check_has_its_stated_false_alarm_rate_on_white_sequences_of_the_campaigns_structure():
     """The whiteness test's null distribution, on 200 synthetic campaigns shaped like campaigns/consistency.toml:
     50 runs × 3 components × K = 1125 iid N(0, 1) updates, lags 1 … 20, through :func:`whiteness_test`. Its
@@ -192,15 +318,8 @@ def test_ekf1_prior_at_a_vision_update_is_2_4_percent_of_R_so_its_innovation_is_
     qsim's EKF1 (its compiled functions in ``oracles.filters.AttitudeEKF``, A_s = I, hover) converges to the same S to 1e-6."""
     from oracles.filters import AttitudeEKF
 
-    T, sw, sb, R = 0.01, 0.02, 5e-4, math.radians(1.0)**2
-    F = np.array([[1.0, -T], [0.0, 1.0]])
-    Q = np.diag([(T * sw)**2, (T * sb)**2])
-    P = np.diag([R, 1e-4])
-    for _ in range(6000):
-        for _ in range(4):
-            P = F @ P @ F.T + Q
-        prior = P[0, 0]
-        P = P - np.outer(P[:, 0], P[0]) / (prior + R)
+    T, sw, sb, R = _T, _SW, _SB, _R
+    prior = _axis_filter()[0][0, 0]
     assert prior / R == pytest.approx(0.0242, abs=5e-4) and math.sqrt(R / (R + prior)) == pytest.approx(0.988, abs=5e-4), prior / R
     ekf = AttitudeEKF(np.eye(3), sw**2, sb**2, np.zeros(6), np.diag([R] * 3 + [1e-4] * 3))
     for _ in range(6000):
@@ -322,3 +441,83 @@ def test_the_data_dependent_threshold_keeps_its_false_alarm_level_on_correlated_
         t, _ = _anees_test(list((e**2).sum(axis=2)), n, 0.95, 0.01, 0.01)
         fails += not t["passed"]
     assert fails <= 7, f"{fails} of 200 consistent campaigns failed at α = 0.01"
+
+
+def test_run_series_keeps_ekf1s_noise_removed_autocovariance_when_given_the_camera_noise():
+    """With the camera noise, EKF1's c(l) = mean over pairs of (x x' − m m') on the finite updates (row 4's
+    NaN innovation drops the update, and its noise with it); EKF2 gets none; without the noise nothing new is kept.
+    By hand: x = ν/2 = (1, 2, 3, 4, 5)/2 at the finite updates, the noise (1, 0, 1, 0, 1, 0) per update with the
+    fourth dropped, m = (1, 0, 1, 1, 0)/2: lag 1 (0.5 + 1.5 + 3 + 5 − 0.25)/4, lag 2 (0.75 + 2 + 3.75 − 0.25)/3."""
+    from qsim.campaign.consistency import noise_removed_autocovariance
+
+    K = 12
+    s = {"vision_fused": np.zeros(K)}
+    rows = [0, 2, 4, 6, 8, 10]
+    s["vision_fused"][rows] = 1.0
+    for name in ("ekf1", "ekf2"):
+        s[f"nees_{name}"] = np.ones(K)
+        s[f"{name}_nis"] = np.where(s["vision_fused"] == 1, 3.0, np.nan)
+        nu = np.full((K, 3), np.nan)
+        nu[rows] = np.array([1.0, 2.0, 3.0, np.nan, 4.0, 5.0])[:, None] * [1.0, -1.0, 2.0]
+        s[f"{name}_innovation"] = nu
+        s[f"{name}_innovation_std"] = np.where(np.isnan(nu), np.nan, 2.0)
+    noise = np.array([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 7.0])[:, None] * np.ones(3)   # one row more than updates
+    out = run_series(s, 2, 0.01, attitude_noise=noise)
+    assert "nrc_ekf1" not in run_series(s, 2, 0.01) and "nrc_ekf2" not in out
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0]) / 2
+    m = np.array([1.0, 0.0, 1.0, 1.0, 0.0]) / 2                      # update 3 (NaN innovation) and its noise dropped
+    lag1 = (x[:-1] @ x[1:] - m[:-1] @ m[1:]) / 4
+    lag2 = (x[:-2] @ x[2:] - m[:-2] @ m[2:]) / 3
+    assert out["nrc_ekf1"].shape == (3, 2) and out["nrc_ekf1"][0].tolist() == pytest.approx([lag1, lag2])
+    assert lag1 == pytest.approx((0.5 + 1.5 + 3 + 5 - 0.25) / 4) and lag2 == pytest.approx((0.75 + 2 + 3.75 - 0.25) / 3)
+    # component 2 has ν × 2 and the same noise: x x' × 4
+    assert out["nrc_ekf1"][2, 0] == pytest.approx((4 * (x[:-1] @ x[1:]) - m[:-1] @ m[1:]) / 4)
+    assert noise_removed_autocovariance(x, x, 3).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_camera_attitude_noise_is_the_drawn_noise_only_where_the_kth_sample_is_the_kth_update():
+    from qsim.campaign.consistency import camera_attitude_noise
+    from qsim.scenario import Scenario
+
+    base = Scenario(name="h", waypoints=((0.0, 0.0, 0.0, 0.0),), duration=1.0, estimator=True)
+    n = camera_attitude_noise(base, 5, 30)
+    assert n.shape == (30, 3) and np.array_equal(n, math.radians(1.0) * vision_attitude_draws(5, 30))
+    assert np.array_equal(camera_attitude_noise(base.with_overrides({"noise_scale": 2.0}), 5, 30), 2 * n)
+    for ov in ({"sensors.vision.dropout_prob": 0.1}, {"sensors.vision.outages": [[0.2, 0.4]]},
+               {"estimator.vision_gate_prob": 0.999}, {"faults.vision.outlier_prob": 0.1, "faults.vision.outlier_m": 0.5}):
+        assert camera_attitude_noise(base.with_overrides(ov), 5, 30) is None, ov
+    assert camera_attitude_noise(base.with_overrides({"sensors.vision.latency_s": 0.04}), 5, 30) is not None
+
+
+def test_the_verdict_uses_ekf1s_noise_removed_whiteness_in_place_of_the_draws_dominated_one():
+    """Wiring: with every run's ``nrc_ekf1`` the verdict's EKF1 whiteness is the noise-removed test (labelled
+    simulator-only) and the draws-dominated one is reported outside it; a coloured c(l) (mean 0.01, runs' spread
+    0.005: T² ≫ its 1/600 quantile) makes the pair inconsistent although every other test passes; without the
+    noise (any run lacking it) the old whiteness is back in the verdict."""
+    from qsim.campaign.consistency import SIMULATOR_ONLY, format_verdict, verdict_tests
+
+    rng = np.random.default_rng(20)
+    cfg = ConsistencyConfig()
+    runs = _synthetic_runs(rng)
+    for r in runs:
+        r["nrc_ekf1"] = rng.normal(0.0, 0.005, (3, 20))
+    white = analyze_point(runs, cfg, keep_curves=True)
+    assert white["consistent"] and "noise_whiteness" in white["tests"]["ekf1"], _fraction_or_p(white)
+    names = [(f, k) for f, k, _ in verdict_tests(white)]
+    assert names == [("ekf1", "anees"), ("ekf1", "anis"), ("ekf1", "noise_whiteness"), ("ekf2", "anees"),
+                     ("ekf2", "anis"), ("ekf2", "whiteness")], names
+    text = format_verdict([dict(white, label="nominal")])
+    assert SIMULATOR_ONLY in text and "reported, not in the verdict" in text and "c(1…20) − noise: T²" in text, text
+    coloured = [dict(r, nrc_ekf1=r["nrc_ekf1"] + 0.01) for r in runs]
+    bad = analyze_point(coloured, cfg, keep_curves=False)
+    t = bad["tests"]["ekf1"]["noise_whiteness"]
+    assert not bad["consistent"] and not t["passed"] and t["p_value"] < 1e-6, t
+    assert all(tt["passed"] for f, k, tt in verdict_tests(bad) if k != "noise_whiteness")
+    without = analyze_point(runs[:-1] + [{k: v for k, v in runs[-1].items() if k != "nrc_ekf1"}], cfg, keep_curves=False)
+    assert "noise_whiteness" not in without["tests"]["ekf1"] and without["tests"]["ekf1"]["whiteness"].get("in_verdict", True)
+    assert SIMULATOR_ONLY not in format_verdict([dict(without, label="x")])
+
+
+def _fraction_or_p(res):
+    return {f: {k: round(t["fraction"] if "fraction" in t else t["p_value"], 3) for k, t in ts.items()}
+            for f, ts in res["tests"].items()}
