@@ -66,7 +66,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 __all__ = ["ConsistencyConfig", "parse_consistency", "run_series", "save_series", "load_series",
-           "autocorrelation", "whiteness_test", "vision_attitude_draws", "camera_attitude_noise",
+           "autocorrelation", "whiteness_test", "vision_attitude_draws", "camera_attitude_noise", "scenario_run_series",
            "noise_removed_autocovariance", "noise_removed_whiteness_test", "verdict_tests", "pooled_autocorrelation", "integrated_time", "indicator_correlation", "analyze_point", "analyze", "format_verdict",
            "write_consistency_figures", "FILTERS"]
 
@@ -192,6 +192,13 @@ def vision_attitude_draws(seed: int, n: int) -> np.ndarray:
 
     rng, block = sensor_rng(seed, "vision"), NormalBlock(7)
     return np.array([block.row(rng)[3:6] for _ in range(n)])
+
+
+def scenario_run_series(sc, seed: int, series: Mapping[str, np.ndarray], lags: int) -> dict[str, np.ndarray]:
+    """:func:`run_series` of a run of scenario ``sc`` with ``seed`` (what the campaign worker keeps), with the
+    camera noise of its vision updates (:func:`camera_attitude_noise`) where it is known."""
+    updates = int(np.sum(np.asarray(series["vision_fused"]) == 1.0))
+    return run_series(series, lags, sc.control_dt, camera_attitude_noise(sc, seed, updates))
 
 
 def _file_name(run_id: str) -> str:

@@ -138,13 +138,9 @@ def run_task(task: Task) -> dict:
         res = simulate(sc, seed=task.seed, plant=_plant(sc, _model_path(task)))
         row["metrics"] = res.metrics
         if task.series_lags and sc.estimator:
-            import numpy as np
+            from qsim.campaign.consistency import scenario_run_series
 
-            from qsim.campaign.consistency import camera_attitude_noise, run_series
-
-            updates = int(np.sum(np.asarray(res.series["vision_fused"]) == 1.0))
-            row["series"] = run_series(res.series, task.series_lags, sc.control_dt,
-                                       camera_attitude_noise(sc, task.seed, updates))
+            row["series"] = scenario_run_series(sc, task.seed, res.series, task.series_lags)
         if res.metrics.get("crash_reason") == "interrupted":
             row["status"] = "interrupted"
     except KeyboardInterrupt:

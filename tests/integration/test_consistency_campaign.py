@@ -15,7 +15,8 @@ import pytest
 
 from qsim.campaign import load_spec, parse_spec, run_campaign
 from qsim.campaign.consistency import (ConsistencyConfig, analyze_point, autocorrelation, format_verdict, load_series,
-                                       run_series, vision_attitude_draws)
+                                       camera_attitude_noise, run_series, scenario_run_series,
+                                       vision_attitude_draws)
 from qsim.scenario import Scenario
 from qsim.sim import simulate
 
@@ -61,14 +62,20 @@ def hover_tunings():
     return {key: analyze_point(r, ConsistencyConfig(), keep_curves=True) for key, r in runs.items()}
 
 
-def test_nominal_filters_pass_the_time_wise_anees_and_anis_tests(hover_tunings):
+def test_nominal_filters_pass_the_time_wise_anees_anis_and_ekf1s_noise_removed_whiteness(hover_tunings):
+    """The nominal pair in hover passes ANEES and ANIS of both filters and EKF1's whiteness less the camera noise
+    (the verdict's EKF1 whiteness: the worker recorded the noise, so the draws-dominated test is reported only).
+    The noise-removed band is narrower than the draws-dominated one by ≈ √(2 P⁻/R) ≈ 0.22 (per lag, the runs'
+    spread against ±1.96/√(N K)): its mean over the lags and components must be under 0.4 of the old band."""
     res = hover_tunings[1.0]
     for f in ("ekf1", "ekf2"):
         for k in ("anees", "anis"):
             t = res["tests"][f][k]
             assert t["passed"], f"nominal {f} {k}: {t['fraction']:.3f} inside < {t['needed']:.3f}; {_fractions(res)}"
-    t = res["tests"]["ekf1"]["whiteness"]
-    assert t["passed"], f"nominal EKF1 innovations: {t['fraction']:.3f} of lags inside < {t['needed']:.3f}"
+    t = res["tests"]["ekf1"]["noise_whiteness"]
+    assert t["passed"] and not res["tests"]["ekf1"]["whiteness"]["in_verdict"], t
+    ratio = float(np.mean(res["curves"]["ekf1"]["nrc"][1])) / res["tests"]["ekf1"]["whiteness"]["band"]
+    assert ratio < 0.4, f"noise-removed band {ratio:.2f} of the draws-dominated one"
 
 
 @pytest.mark.parametrize("scale", [0.25, 4.0])
@@ -88,6 +95,8 @@ def test_mis_tuned_filters_fail_anees_and_anis_clearly(hover_tunings, scale):
         for f in ("ekf1", "ekf2"):
             t = res["tests"][f]["whiteness"]
             assert not t["passed"] and t["fraction"] <= 0.2, f"× 4 {f}: {t['fraction']:.3f} of lags inside"
+    t = res["tests"]["ekf1"]["noise_whiteness"]   # too high (× 0.25) or too low (× 4) a gain: coloured
+    assert not t["passed"] and np.sign(np.mean(t["mean"])) == np.sign(scale - 1), t
 
 
 def _draws_acf(seeds, K, lags=20):
@@ -119,6 +128,24 @@ def test_ekf1_whiteness_statistic_is_the_camera_noise_draws_plus_the_filters_own
         f"mis-tuned filters' own colour: mean Δρ̄ {diffs[0.25].mean():+.4f} (× 0.25), {diffs[4.0].mean():+.4f} (× 4)"
 
 
+@pytest.mark.parametrize("latency", [0.0, 0.04])
+def test_the_recorded_camera_noise_is_that_of_each_vision_update(latency):
+    """What test 4 rests on: the k-th row of :func:`camera_attitude_noise` is the noise in EKF1's k-th vision
+    update. Then, past the first 2 s (while P⁻ converges from Σ₀), ν/√S and n/√S agree to a correlation near
+    √(R/S) ≈ 0.988 (the rest is the prior error; > 0.9 asserted, misaligned draws would give ≈ 0), and shifted by
+    one update they are nearly unrelated (|r| < 0.3 over 200 updates; the prior error carries −K n of the update
+    before). A latency delays the updates but keeps their order."""
+    sc = HOVER.with_overrides({"sensors.vision.latency_s": latency})
+    r = simulate(sc, seed=3)
+    rows = np.nonzero(r.series["vision_fused"] == 1.0)[0]
+    sd = r.series["ekf1_innovation_std"][rows]
+    x, m = r.series["ekf1_innovation"][rows] / sd, camera_attitude_noise(sc, 3, len(rows)) / sd
+    x, m = x[50:], m[50:]
+    for i in range(3):
+        c0, c1 = np.corrcoef(x[:, i], m[:, i])[0, 1], np.corrcoef(x[1:, i], m[:-1, i])[0, 1]
+        assert c0 > 0.9 and abs(c1) < 0.3, (latency, i, c0, c1)
+
+
 def test_state_coupling_model_passes_all_six_tests_in_hover(hover_tunings):
     """``estimator.attitude_coupling_model = "state"`` (EKF2 estimates EKF1's error with EKF1's own error
     dynamics instead of the white-noise stand-in): the same 16 seeds × 10 s of hover, nominal tuning, pass
@@ -148,7 +175,8 @@ def test_consistency_campaign_writes_series_verdict_and_figures_and_resumes(tmp_
         {k: v.shape for k, v in first.items()}
     # deterministic by seed: the same run flown again gives the same arrays
     again = simulate(spec.scenario_of(spec.runs[0]), seed=spec.runs[0].seed)
-    rerun = run_series(again.series, 5, 0.01)
+    rerun = scenario_run_series(spec.scenario_of(spec.runs[0]), spec.runs[0].seed, again.series, 5)
+    assert first["nrc_ekf1"].shape == (3, 5) and "nrc_ekf1" not in run_series(again.series, 5, 0.01)
     for k, v in first.items():
         assert np.array_equal(v, rerun[k], equal_nan=True), k
     assert "consistency (Bar-Shalom" in format_verdict(res.consistency)
@@ -197,17 +225,20 @@ def test_mujoco_path_nominal_filters_pass_anees_anis_and_ekf2_whiteness(mujoco_c
 
 
 @pytest.mark.slow
-def test_mujoco_path_ekf1_whiteness_verdict_is_that_of_the_camera_noise_draws(mujoco_campaign):
-    """Named for what it checks: EKF1's whiteness test sees the camera's draws more than the filter. EKF1's
-    whiteness on the shipped campaign (root_seed 1: 91.7 % of the 60 pairs inside ±0.0083, threshold 85 %),
-    and why it failed with root_seed 0 (81.7 %): the pooled ρ̄_i(l) of EKF1 is that of the camera's attitude-noise
-    draws of the same seeds (white by construction) plus the filter's own term. On the path on MuJoCo the two agree
-    to a correlation ≥ 0.95 and within ±0.0021 (a quarter of the band; measured 0.995 and 0.0011), so EKF1's
-    verdict is the draws' verdict up to that term: with root_seed 0 the draws themselves fail the same check
-    (tests/unit/test_consistency.py), at P = 7.4e-4 for a white sequence."""
-    t = mujoco_campaign["estimator.vision_noise_scale=1"]["tests"]["ekf1"]["whiteness"]
-    assert t["passed"], f"nominal EKF1 innovations: {t['fraction']:.3f} of lags inside < {t['needed']:.3f}, " \
-                        f"ρ̄(1) = {t['rho_lag1']}"
+def test_mujoco_path_ekf1_draws_dominated_whiteness_is_that_of_the_camera_noise_draws(mujoco_campaign):
+    """Named for what it checks: EKF1's draws-dominated whiteness (reported, no longer in the verdict) sees the
+    camera's draws more than the filter. On the shipped campaign (root_seed 1: 91.7 % of the 60 pairs inside
+    ±0.0083, threshold 85 %), and why it failed with root_seed 0 (81.7 %): the pooled ρ̄_i(l) of EKF1 is that of the
+    camera's attitude-noise draws of the same seeds (white by construction) plus the filter's own term. On the path
+    on MuJoCo the two agree to a correlation ≥ 0.95 and within ±0.0021 (a quarter of the band; measured 0.995 and
+    0.0011), so that test's outcome is the draws' up to that term: with root_seed 0 the draws themselves fail the
+    same check (tests/unit/test_consistency.py), at P = 7.4e-4 for a white sequence. The verdict's EKF1 whiteness,
+    the noise removed, passes (measured p = 0.97; with root_seed 0 p = 0.92)."""
+    res = mujoco_campaign["estimator.vision_noise_scale=1"]
+    t = res["tests"]["ekf1"]["whiteness"]
+    assert t["passed"] and not t["in_verdict"], f"nominal EKF1 innovations: {t['fraction']:.3f} of lags inside < " \
+                                                f"{t['needed']:.3f}, ρ̄(1) = {t['rho_lag1']}"
+    assert res["tests"]["ekf1"]["noise_whiteness"]["passed"], res["tests"]["ekf1"]["noise_whiteness"]
     runs = mujoco_campaign["_runs"]
     K = {int(s["acf_count_ekf1"]) for _, s in runs}
     assert K == {1125}, K
@@ -222,7 +253,10 @@ def test_the_verdict_detects_a_mistuning_of_1_41_in_both_directions_except_the_a
     """campaigns/consistency_power.py on root seed 1 (50 MuJoCo runs per case): the nominal pair passes; vision R,
     gyro Q, all of Q and the overall scale × 1.41 and ÷ 1.41, and the accelerometer Q ÷ 1.41, are each detected;
     the accelerometer Q × 1.41 is not (measured on root seeds 1, 2, 3: passes all; × 2 detected in 2 of 3, × 4 in
-    3 of 3): the verdict's known blind spot, asserted so that a change in its power is seen."""
+    3 of 3): the verdict's known blind spot, asserted so that a change in its power is seen. EKF1's whiteness less
+    the camera noise detects the gyro Q and the vision R × and ÷ 1.41 (p ≤ 2e-4 on root seeds 1 to 3), which the
+    draws-dominated whiteness it replaced passes (85–92 % of the lags inside, threshold 85 %); it passes the
+    nominal pair and cannot see the accelerometer Q (EKF1 does not depend on EKF2)."""
     import importlib.util
     from pathlib import Path
 
@@ -232,6 +266,11 @@ def test_the_verdict_detects_a_mistuning_of_1_41_in_both_directions_except_the_a
     mod_spec.loader.exec_module(mod)
     for name, ov in mod.cases(ladder=False).items():
         d = mod.detected(ov, 1, tmp_path / name.replace(" ", "_"), workers=2)
+        if name in mod.EKF1_CASES:
+            n, w = d["ekf1_noise_whiteness"], d["ekf1_whiteness"]
+            assert n["passed"] == (name == "nominal") and w["passed"] and not w["in_verdict"], (name, n, w)
+        elif name.startswith("accel Q"):
+            assert d["ekf1_noise_whiteness"]["passed"], (name, d["ekf1_noise_whiteness"])
         if name == "nominal":
             assert not d["detected"], d
         elif name == "accel Q × 1.41":

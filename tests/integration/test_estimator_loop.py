@@ -137,7 +137,7 @@ def test_estimator_off_leaves_estimator_series_empty():
     assert r.metrics["est_position_rms_m"] is None
 
 
-def test_innovation_diagnostics_are_consistent_per_update():
+def test_innovation_diagnostics_agree_with_each_other_per_update():
     """At every vision update the series hold ν, √diag S and NIS; NIS ≥ (ν_i/σ_i)² summed over axes would
     be equality only for diagonal S, so check the weaker, exact bound NIS ≥ max_i (ν_i/σ_i)² (a Schur
     complement property of S⁻¹), and NaN between updates."""
