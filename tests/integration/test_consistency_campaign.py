@@ -201,11 +201,16 @@ def mujoco_campaign(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_mujoco_path_mis_tuned_filters_fail_all_three_tests(mujoco_campaign):
+def test_mujoco_path_mis_tuned_filters_fail_all_their_tests(mujoco_campaign):
+    """× 0.25 and × 4: every test of both filters fails, EKF1's whiteness in both forms (draws-dominated, and the
+    verdict's without the camera noise)."""
     for label in ("estimator.vision_noise_scale=0.25", "estimator.vision_noise_scale=4"):
         res = mujoco_campaign[label]
         for f in ("ekf1", "ekf2"):
             for k, t in res["tests"][f].items():
+                if k == "noise_whiteness":
+                    assert not t["passed"], f"{label} {f} {k}: p = {t['p_value']:.3g}"
+                    continue
                 assert not t["passed"] and t["fraction"] <= 0.4, \
                     f"{label} {f} {k}: {t['fraction']:.3f} inside (needed {t['needed']:.3f})"
 
