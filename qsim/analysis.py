@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Linearization", "BrokenLoop", "linearize", "modes", "broken_loop", "margins", "frequency_response",
+__all__ = ["Linearization", "BrokenLoop", "LeftTrim", "linearize", "modes", "broken_loop", "margins", "frequency_response",
            "link_delay_margin", "trim_scenario", "operating_point", "common_periods", "state_vector",
            "set_state_vector", "gain_on_motor", "trim_command", "gain_margins", "STATE_NAMES"]
 
@@ -73,6 +73,11 @@ _GROUP = {"x": "lateral", "y": "lateral", "vx": "lateral", "vy": "lateral", "z":
           "Omega1": "motor", "Omega2": "motor", "Omega3": "motor", "Omega4": "motor"}
 VISION_CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 DEFAULT_SETTLE_S = 600.0  # the cascade's covariances: 1.3e-5 relative change per second after 600 s at hover
+
+
+class LeftTrim(ValueError):
+    """The loop left its hover trim while it flew there (its estimator settling, or a link's queue filling): the
+    trim is not a stable equilibrium of the loop (qsim analyze reports it as UNSTABLE, exit 1)."""
 
 
 def _group(name: str) -> str:
@@ -296,6 +301,10 @@ def trim_scenario(scenario, duration: float | None = None):
                              sensors=sensors,
                              estimator_settings={**scenario.estimator_settings, "initial_error": "none"})
     _refuse(sc, trim=True)
+    p = sc.plant_params()
+    if not p.rotor.u_min < p.hover_voltage < p.rotor.u_max:
+        raise ValueError(f"analyze: the motors are saturated at the hover trim: it needs {p.hover_voltage:.3f} V per "
+                         f"motor; expected a voltage within the driver's ({p.rotor.u_min:g}, {p.rotor.u_max:g}) V")
     return sc
 
 
@@ -326,9 +335,12 @@ class _Point:
             try:
                 loop.fly_to(self.k0)
             except ValueError:
+                why = loop.crash[1] if loop.crash else "its duration"
+                if self.at is None:
+                    raise LeftTrim(f"analyze: the loop left its hover trim before t = {self.k0 * self.sc.control_dt:g} s "
+                                   f"({why}): the trim is not stable") from None
                 raise ValueError(f"analyze: the run ended before the operating point at t = {self.k0 * self.sc.control_dt:g}"
-                                 f" s ({loop.crash[1] if loop.crash else 'its duration'}); expected a point the "
-                                 f"vehicle reaches flying") from None
+                                 f" s ({why}); expected a point the vehicle reaches flying") from None
         if prepare is not None:
             prepare(loop)
         return loop
@@ -481,6 +493,9 @@ def _start(pt: _Point):
                          f"expected a point after the blocks' first sample")
     scales = _scales(names, x0, pt.sc.plant_params().hover_speed)
     f0, _, names1, sat = pt.fly(x0)
+    if sat and pt.at is None and pt.k0 > pt.N:
+        raise LeftTrim(f"analyze: the loop left its hover trim while it flew there for {pt.k0 * pt.sc.control_dt:g} s "
+                       f"(its motors saturate now): the trim is not stable")
     if sat:
         raise ValueError(f"analyze: the motors are saturated at the operating point (t = {pt.k0 * pt.sc.control_dt:g}"
                          f" s); expected a point the vehicle holds within its voltage limits (a clipped map has no "
@@ -500,6 +515,9 @@ def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6, at: float | No
     pt = operating_point(scenario, seed=seed, at=at, settle_s=settle_s)
     x0, names, scales, f0 = _start(pt)
     residual = float(np.max(np.abs(f0 - x0) / scales))
+    if at is None and residual > 1e-8:  # ≈ 1e-13 at an equilibrium: the round-off grew while the loop settled
+        raise LeftTrim(f"analyze: the loop left its hover trim while it flew there for {pt.k0 * pt.sc.control_dt:g} s "
+                       f"(one period moves it by {residual:.1e} of its scale): the trim is not stable")
     A, _ = _jacobian(pt, x0, scales, rel_step)
     if not np.array_equal(pt.fly(x0)[0], f0):
         raise ValueError("analyze: one period from the same state gave two different results; expected blocks whose "
@@ -862,10 +880,10 @@ def link_delay_margin(scenario, path: str = "motors", *, seed: int = 0, settle_s
         try:
             return linearize(dataclasses.replace(scenario, links=links), seed=seed, settle_s=settle_s,
                              at=at).spectral_radius
-        except ValueError as e:
-            # the loop left its operating point before it was reached (the round-off at the trim grew while the
-            # estimator settled, or the run diverged on the way to --at): unstable with this latency
-            if n > 0 and any(w in str(e) for w in ("saturated", "the run ended", "not finite")):
+        except LeftTrim:  # the round-off at the trim grew while the loop settled: unstable with this latency
+            return math.inf
+        except ValueError as e:  # the run diverged on its way to --at
+            if n > 0 and at is not None and "the run ended" in str(e):
                 return math.inf
             raise
 

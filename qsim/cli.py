@@ -166,7 +166,14 @@ def _cmd_analyze(args) -> int:
     sc = load_scenario(args.scenario)
     args.duration = args.precision = args.series_rate = None
     sc = scenario_from_args(sc, args)
-    lin = linearize(sc, seed=args.seed, at=args.at, settle_s=args.settle)
+    from qsim.analysis import LeftTrim
+
+    try:
+        lin = linearize(sc, seed=args.seed, at=args.at, settle_s=args.settle)
+    except LeftTrim as e:
+        print(f"UNSTABLE: {str(e).removeprefix('analyze: ')} (a shorter --settle gives its eigenvalues with the "
+              f"estimator's covariances not yet settled)")
+        return 1
     ms = modes(lin)
     where = (f"the state at t = {lin.point.k0 * lin.control_dt:g} s of the run (frozen time)" if lin.at is not None
              else "the hover trim at the first waypoint")
