@@ -514,14 +514,14 @@ def linearize(scenario, *, seed: int = 0, rel_step: float = 1e-6, at: float | No
     """The closed-loop matrix of ``scenario`` over its common period, about its hover trim (or the point ``at``)."""
     pt = operating_point(scenario, seed=seed, at=at, settle_s=settle_s)
     x0, names, scales, f0 = _start(pt)
+    if not np.array_equal(pt.fly(x0)[0], f0):
+        raise ValueError("analyze: one period from the same state gave two different results; expected blocks whose "
+                         "step is deterministic for the same input")
     residual = float(np.max(np.abs(f0 - x0) / scales))
     if at is None and residual > 1e-8:  # ≈ 1e-13 at an equilibrium: the round-off grew while the loop settled
         raise LeftTrim(f"analyze: the loop left its hover trim while it flew there for {pt.k0 * pt.sc.control_dt:g} s "
                        f"(one period moves it by {residual:.1e} of its scale): the trim is not stable")
     A, _ = _jacobian(pt, x0, scales, rel_step)
-    if not np.array_equal(pt.fly(x0)[0], f0):
-        raise ValueError("analyze: one period from the same state gave two different results; expected blocks whose "
-                         "step is deterministic for the same input")
     if at is None:
         _check_complete(pt, x0, A, scales, rel_step)
     cov = _covariance_change(pt) if pt.sc.estimator else None

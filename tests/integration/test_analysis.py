@@ -95,6 +95,10 @@ def test_cli_reports_the_eigenvalue_and_the_verdict(tmp_path, capsys):
     assert doc["modes"][0]["mode"].startswith("yaw") and not doc["stable"]
     assert main(["analyze", "point", "--params", "coherent", "--set", "controller_settings.yaw_allocation=reaction"]) == 0
     assert "STABLE" in capsys.readouterr().out
+    # estimator on, the coherent set: the yaw mode grows from the trim's round-off while the covariances settle
+    assert main(["analyze", "point", "--params", "coherent", "--estimator", "on", "--settle", "5"]) == 1
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-1].startswith("UNSTABLE: the loop left its hover trim"), out
 
 
 @pytest.mark.parametrize("argv, field", [
