@@ -882,8 +882,8 @@ def link_delay_margin(scenario, path: str = "motors", *, seed: int = 0, settle_s
                              at=at).spectral_radius
         except LeftTrim:  # the round-off at the trim grew while the loop settled: unstable with this latency
             return math.inf
-        except ValueError as e:  # the run diverged on its way to --at
-            if n > 0 and at is not None and "the run ended" in str(e):
+        except ValueError as e:  # with this latency the run diverged on its way to --at, or saturates there
+            if n > 0 and at is not None and ("the run ended" in str(e) or "saturated" in str(e)):
                 return math.inf
             raise
 
