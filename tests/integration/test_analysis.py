@@ -101,6 +101,22 @@ def test_cli_reports_the_eigenvalue_and_the_verdict(tmp_path, capsys):
     assert out[-1].startswith("UNSTABLE: the loop left its hover trim"), out
 
 
+def test_cli_margins_figures_and_json(tmp_path, capsys):
+    """--margins prints a line per motor (gain, phase, delay, disk), --delay-margin the motor link's, --plots
+    writes the eigenvalue map and a Bode/Nyquist figure per break, --json carries them."""
+    f = tmp_path / "m.json"
+    assert main(["analyze", "point", "--controller", "se3", "--margins", "--delay-margin", "--plots",
+                 str(tmp_path / "figs"), "--json", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("phase ") == 4 and "delay margin of the motor link" in out and "167 ms" in out, out
+    doc = json.loads(f.read_text())
+    assert [m["where"] for m in doc["margins"]] == ["motor1", "motor2", "motor3", "motor4"]
+    assert doc["margins"][0]["gain_upper"] == pytest.approx(2.81, abs=0.01)
+    assert doc["motor_link_delay_margin"]["delay_margin_s"] == pytest.approx(0.167)
+    figs = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert len(figs) == 5 and figs[0] == "point_eigenvalues.png" and all(p.endswith(".png") for p in figs), figs
+
+
 @pytest.mark.parametrize("argv, field", [
     (["--set", "precision=float32"], "precision"),
     (["--at", "100"], "--at"),
