@@ -79,6 +79,16 @@ class AlphaBeta:
     def estimate(self, t):
         return Estimate(tuple(self.p), tuple(self.v), tuple(self.eta), tuple(self.rate))
 
+    # the state it keeps between samples, declared so that `qsim analyze` can linearise a loop flying it
+    state_names = tuple(f"ab_{n}_{a}" for n in ("p", "v", "eta", "rate", "b") for a in "xyz")
+
+    def get_state(self):
+        return np.concatenate([self.p, self.v, self.eta, self.rate, self.b])
+
+    def set_state(self, x):
+        x = np.asarray(x, dtype=float)
+        self.p, self.v, self.eta, self.rate, self.b = (x[i:i + 3].copy() for i in range(0, 15, 3))
+
 
 if __name__ == "__main__":  # fly it on path against the cascade
     import qsim

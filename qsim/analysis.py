@@ -202,7 +202,8 @@ def _parts(loop) -> list:
     if est is not None:
         e = _declared(est.est, "estimator")
         if e is not None:
-            parts.append(e)
+            parts.append((*e[:2], tuple(n if n.startswith("est_") or n.startswith("imu_") else f"est_{n}"
+                                        for n in e[2])))  # an estimator's states are named est_*
     links = dict(est.links) if est is not None else {}
     if loop.motor_link is not None:
         links["motors"] = loop.motor_link
@@ -299,7 +300,9 @@ def trim_scenario(scenario, duration: float | None = None):
                              initial_velocity=(0.0, 0.0, 0.0), initial_body_rates=(0.0, 0.0, 0.0),
                              duration=duration or 10 * scenario.control_dt, variants=(), noise_scale=0.0,
                              sensors=sensors,
-                             estimator_settings={**scenario.estimator_settings, "initial_error": "none"})
+                             estimator_settings=({**scenario.estimator_settings, "initial_error": "none"}
+                                                 if scenario.estimator_name == "cascade"
+                                                 else scenario.estimator_settings))
     _refuse(sc, trim=True)
     p = sc.plant_params()
     if not p.rotor.u_min < p.hover_voltage < p.rotor.u_max:

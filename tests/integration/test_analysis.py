@@ -101,6 +101,24 @@ def test_cli_reports_the_eigenvalue_and_the_verdict(tmp_path, capsys):
     assert out[-1].startswith("UNSTABLE: the loop left its hover trim"), out
 
 
+def test_a_plugin_estimator_is_linearised_through_its_declared_state_and_a_hidden_one_refused():
+    """examples/alpha_beta.py declares its 15 states (get_state/set_state): the loop flying it is linearised (its
+    states named est_*, the A² check passing); the same filter without the declaration keeps a state the tool
+    cannot see, and is refused instead of linearised wrongly."""
+    from examples.alpha_beta import AlphaBeta
+
+    sc = _point(estimator="examples.alpha_beta:AlphaBeta")
+    lin = linearize(sc, settle_s=2.0)
+    assert lin.stable and sum(n.startswith("est_ab_") for n in lin.names) == 15, lin.names
+
+    class Hidden(AlphaBeta):
+        get_state = set_state = None
+
+    qsim.register_estimator("hidden-alpha-beta-test", Hidden)
+    with pytest.raises(ValueError, match="keeps a state between samples it does not declare"):
+        linearize(_point(estimator="hidden-alpha-beta-test"), settle_s=2.0)
+
+
 def test_cli_margins_figures_and_json(tmp_path, capsys):
     """--margins prints a line per motor (gain, phase, delay, disk), --delay-margin the motor link's, --plots
     writes the eigenvalue map and a Bode/Nyquist figure per break, --json carries them."""
