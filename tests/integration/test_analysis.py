@@ -251,6 +251,21 @@ def test_a_point_of_a_run_at_hover_linearises_as_the_trim():
     assert np.max(np.abs(at - trim)) < 2e-3, np.max(np.abs(at - trim))
 
 
+def _perturbed_trim(sc, size: float, rotors: float, omega_d: bool = False):
+    """A loop of the trim scenario ``sc`` at its first control instant, the plant's position, angles, velocities and
+    rates moved by ``size`` (normal draws, seed 5) and its rotor speeds by ``rotors`` of Ω_h; (loop, Ω_h, waypoint)."""
+    loop = ClosedLoop.at_period_start(sc, 0)
+    hover = sc.plant_params().hover_speed
+    rng = np.random.default_rng(5)
+    wp = sc.waypoints[0]
+    x0 = np.array([*wp[:3], 0, 0, wp[3], 0, 0, 0, 0, 0, 0]) + rng.standard_normal(12) * size
+    om = hover * (1 + rng.standard_normal(4) * rotors) if rotors else (hover,) * 4
+    loop.plant.reset(position=x0[0:3], rpy=x0[3:6], velocity=x0[6:9], body_rates=x0[9:12], rotor_speeds=om)
+    if omega_d:
+        loop.controller.omega_d_prev = (sc.controller_params().hover_speed,) * 4
+    return loop.start(), hover, wp
+
+
 def _grows_with_latency(sc0, latency: float, seconds: float = 20.0) -> bool:
     """A MuJoCo run of sc0's trim with the motor link's latency, from a 1e-3 perturbation of position, angles,
     velocities and rates: unstable when its deviation over the last 2 s exceeds that of the 2 s before or of the
@@ -262,12 +277,7 @@ def _grows_with_latency(sc0, latency: float, seconds: float = 20.0) -> bool:
     Ts = sc0.control_dt
     n = int(round(seconds / Ts))
     sc = trim_scenario(dataclasses.replace(sc0, links={"motors": {"latency_s": latency}}), duration=(n + 5) * Ts)
-    loop = ClosedLoop.at_period_start(sc, 0)
-    hover = sc.plant_params().hover_speed
-    wp = sc.waypoints[0]
-    x0 = np.array([*wp[:3], 0, 0, wp[3], 0, 0, 0, 0, 0, 0]) + np.random.default_rng(5).standard_normal(12) * 1e-3
-    loop.plant.reset(position=x0[0:3], rpy=x0[3:6], velocity=x0[6:9], body_rates=x0[9:12], rotor_speeds=(hover,) * 4)
-    loop.start()
+    loop, hover, wp = _perturbed_trim(sc, 1e-3, rotors=0.0)
     dev = []
     for _ in range(n):
         if not loop.step():
@@ -306,15 +316,7 @@ def _grows(sc0, k, u0, periods=600):
     from qsim.analysis import gain_on_motor
 
     sc = trim_scenario(gain_on_motor(sc0, 1, k, u0), duration=(periods + 5) * sc0.control_dt)
-    loop = ClosedLoop.at_period_start(sc, 0)
-    hover = sc.plant_params().hover_speed
-    rng = np.random.default_rng(5)
-    wp = sc.waypoints[0]
-    x0 = np.array([*wp[:3], 0, 0, wp[3], 0, 0, 0, 0, 0, 0]) + rng.standard_normal(12) * 1e-4
-    loop.plant.reset(position=x0[0:3], rpy=x0[3:6], velocity=x0[6:9], body_rates=x0[9:12],
-                     rotor_speeds=hover * (1 + rng.standard_normal(4) * 1e-4))
-    loop.controller.omega_d_prev = (sc.controller_params().hover_speed,) * 4
-    loop.start()
+    loop, hover, wp = _perturbed_trim(sc, 1e-4, rotors=1e-4, omega_d=True)
     dev = []
     for _ in range(periods):
         if not loop.step():
