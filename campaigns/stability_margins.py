@@ -68,12 +68,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="also write the rows as JSON")
     args = ap.parse_args(argv)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     rows = []
     t0 = time.time()
     for c, e, p in ROWS:
         rows.append(row(c, e, p))
         print(f"  {c} estimator {'on' if e else 'off'} {p}: {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     print(f"measured {time.strftime('%Y-%m-%d')}, commit {commit or '?'}, mujoco plant, seed 0\n")
     print(table(rows))
     if args.json:
