@@ -858,7 +858,7 @@ def margins(bl: BrokenLoop, n_freq: int = 4000) -> dict:
         for i in np.nonzero(np.diff(np.sign(mag - 1.0)))[0]:
             th = 0.5 * (theta[i] + theta[i + 1])
             Lc = frequency_response(bl, [th])[0]
-            lag = (math.pi + cmath.phase(Lc)) % (2 * math.pi)  # phase lag that reaches −180°
+            lag = math.pi + cmath.phase(Lc)  # the phase lag that brings ∠L ∈ (−π, π] down to −π: in (0, 2π]
             dm = min(dm, lag / (th / bl.T))
         out["delay_margin_s"] = dm
     alpha = float(np.min(2.0 * np.abs(1.0 + L) / np.maximum(np.abs(1.0 - L), 1e-300)))
