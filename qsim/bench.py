@@ -17,7 +17,7 @@ import mujoco
 from qsim.params import QuadParams
 from qsim.plant.mujoco_plant import MujocoPlant
 
-__all__ = ["machine_facts", "check_targets", "bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
+__all__ = ["machine_facts", "add_ratios", "check_targets", "bench_physics", "bench_closed_loop", "bench_full_stack", "bench_record", "bench_campaign",
            "bench_startup", "run_bench", "format_bench", "format_campaign", "format_startup"]
 
 
@@ -70,9 +70,54 @@ _TARGETS = (
     ("campaign", "speedup_2_vs_in_process", "target_speedup_min", "min", "campaign speed-up, 2 workers vs in-process"),
     ("campaign.montecarlo_path", "speedup_2_vs_in_process", "target_speedup_min", "min",
      "montecarlo_path speed-up, 2 workers vs in-process"),
+    ("closed_loop", "physics_floor_ratio", "target_physics_floor_ratio_max", "max",
+     "true-state loop per period / its plant steps"),
+    ("full_stack", "physics_floor_ratio", "target_physics_floor_ratio_max", "max",
+     "full stack per period / its plant steps"),
+    ("full_stack_can", "physics_floor_ratio", "target_physics_floor_ratio_max", "max",
+     "full stack over CAN per period / its plant steps"),
+    ("campaign", "ceiling_fraction", "target_ceiling_fraction_min", "min", "campaign 2 workers / machine ceiling"),
+    ("campaign.montecarlo_path", "ceiling_fraction", "target_ceiling_fraction_min", "min",
+     "montecarlo_path 2 workers / machine ceiling"),
     ("startup", "list_ratio", "target_ratio_max", "max", "qsim list / import numpy, mujoco"),
     ("startup", "run_startup_ratio", "target_ratio_max", "max", "qsim run point start-up / import numpy, mujoco, numba"),
 )
+
+
+# issue 31: the loops against the physics floor (the plant's own steps of one control period, as MujocoPlant.step
+# costs them in the same run) and the 2-worker campaigns against the machine's ceiling (two independent processes)
+FLOOR_TARGETS = {"closed_loop": 1.15, "full_stack": 1.5, "full_stack_can": 2.0}
+CEILING_FRACTION_MIN = 0.95
+
+
+def add_ratios(res: dict) -> dict:
+    """The ratios of issue 31, from figures of the same run, written into ``res``'s sections (and returned):
+
+    - each loop section (true-state loop, full stack, full stack over CAN): ``period_us`` = µs of wall time per
+      control period (Ts · 10⁶ / real-time factor), ``physics_period_us`` = the plant's steps of one period
+      (Ts / physics step × ``MujocoPlant.step`` µs/step of the physics section), ``physics_floor_ratio`` their
+      ratio, against ``target_physics_floor_ratio_max``;
+    - the campaign section and its ``montecarlo_path``: ``ceiling_fraction`` = the 2-worker speed-up over one
+      process / the machine ceiling (``ceiling_2_vs_1``), against ``target_ceiling_fraction_min``."""
+    ph = res.get("physics")
+    for key, target in FLOOR_TARGETS.items():
+        sec = res.get(key)
+        if not sec or not ph or not sec.get("real_time_factor"):
+            continue
+        Ts = float(sec.get("control_dt_s", 0.01))
+        steps = Ts / float(ph["physics_step_s"])
+        sec["period_us"] = Ts * 1e6 / float(sec["real_time_factor"])
+        sec["physics_period_us"] = steps * float(ph["plant_step_us"])
+        sec["physics_floor_ratio"] = sec["period_us"] / sec["physics_period_us"]
+        sec["target_physics_floor_ratio_max"] = target
+    c = res.get("campaign")
+    ce = (c or {}).get("machine_ceiling")
+    if ce and ce.get("ceiling_2_vs_1"):
+        for sec in (c, c.get("montecarlo_path")):
+            if sec and "speedup_2_vs_in_process" in sec:
+                sec["ceiling_fraction"] = float(sec["speedup_2_vs_in_process"]) / float(ce["ceiling_2_vs_1"])
+                sec["target_ceiling_fraction_min"] = CEILING_FRACTION_MIN
+    return res
 
 
 def check_targets(res: dict) -> list[dict]:
@@ -155,7 +200,8 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
 
     sc = load_scenario("point").with_overrides({"duration": float(seconds)})
     rtf, prof = _loop_figures(sc, repeats)
-    return {"scenario": "point", "simulated_s": seconds, "real_time_factor": rtf, "per_period_us": prof}
+    return {"scenario": "point", "simulated_s": seconds, "control_dt_s": sc.control_dt, "real_time_factor": rtf,
+            "per_period_us": prof}
 
 
 def _loop_figures(sc, repeats: int) -> tuple[float, dict]:
@@ -182,7 +228,8 @@ def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None 
         ov["control_delay_s"] = 0.002
     sc = load_scenario("path").with_overrides(ov)
     rtf, prof = _loop_figures(sc, repeats)
-    return {"scenario": "path", "links": links or "direct", "simulated_s": seconds, "real_time_factor": rtf,
+    return {"scenario": "path", "links": links or "direct", "simulated_s": seconds, "control_dt_s": sc.control_dt,
+            "real_time_factor": rtf,
             "target_real_time_factor": 100.0, "per_period_us": prof}
 
 
@@ -232,6 +279,7 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
               campaign: bool = False, startup: bool = True, loops: bool = True) -> dict:
     if not loops:  # --startup-only
         res = {"machine": machine_facts(), "startup": bench_startup(repeats)}
+        add_ratios(res)
         res["targets"] = check_targets(res)
         return res
     res = {
@@ -247,8 +295,25 @@ def run_bench(seconds: float = 2.0, repeats: int = 5, record: bool = False,
         res["record"] = bench_record(max(10.0, 15 * seconds), max(3, repeats))
     if campaign:
         res["campaign"] = bench_campaign(max(2.0, seconds))
+    add_ratios(res)
     res["targets"] = check_targets(res)
     return res
+
+
+def _format_floor(sec: dict) -> str:
+    """The line of a loop section's physics-floor ratio (empty without it)."""
+    if "physics_floor_ratio" not in sec:
+        return ""
+    return (f"  per period              {sec['period_us']:8.1f} µs = {sec['physics_floor_ratio']:.2f} × its plant steps "
+            f"({sec['physics_period_us']:.1f} µs)   (target ≤ {sec['target_physics_floor_ratio_max']:g}: "
+            f"{_mark(sec, 'physics_floor_ratio', 'target_physics_floor_ratio_max', 'max')})")
+
+
+def _format_ceiling(sec: dict) -> str:
+    if "ceiling_fraction" not in sec:
+        return ""
+    return (f" (target ≥ {sec['target_ceiling_fraction_min']:.0%}: "
+            f"{_mark(sec, 'ceiling_fraction', 'target_ceiling_fraction_min', 'min')})")
 
 
 def format_bench(res: dict) -> str:
@@ -270,6 +335,7 @@ def format_bench(res: dict) -> str:
         lines += [
             f"closed loop on true state ({cl['scenario']}, {cl['simulated_s']:g} s, MuJoCo 1 kHz, control 100 Hz)",
             f"  real-time factor        {cl['real_time_factor']:8.1f}×",
+            _format_floor(cl),
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
@@ -282,6 +348,7 @@ def format_bench(res: dict) -> str:
             f"full stack, {fs.get('links', 'direct')} links ({fs['scenario']}, {fs['simulated_s']:g} s: MuJoCo 1 kHz, "
             "IMU 100 Hz, vision 25 Hz, EKF1 + EKF2, control 100 Hz)",
             f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×: {_mark(fs, 'real_time_factor', 'target_real_time_factor', 'min')})",
+            _format_floor(fs),
             "  per control period (profiled run): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
@@ -507,14 +574,16 @@ def format_campaign(c: dict) -> str:
         lines.append(
             f"  machine ceiling         {ce['ceiling_2_vs_1']:8.2f}×       (two independent processes with "
             f"{ce['runs'] // 2} runs each against one with {ce['runs']}: {ce['pair_s']:.2f} s vs {ce['alone_s']:.2f} s; "
-            f"2 workers reach {c['speedup_2_vs_in_process'] / ce['ceiling_2_vs_1']:.0%} of it)")
+            f"2 workers reach {c['speedup_2_vs_in_process'] / ce['ceiling_2_vs_1']:.0%} of it{_format_ceiling(c)})")
     mc = c.get("montecarlo_path")
     if mc:
         lines.append(
             f"  montecarlo_path ({mc['runs']} runs, qsim sweep end to end): {mc['in_process_s']:.1f} s with --workers 1 "
             f"(in one process), {mc['two_workers_s']:.1f} s with --workers 2: speed-up "
             f"{mc['speedup_2_vs_in_process']:.2f}× (target ≥ {mc['target_speedup_min']:g}: "
-            f"{_mark(mc, 'speedup_2_vs_in_process', 'target_speedup_min', 'min')})")
+            f"{_mark(mc, 'speedup_2_vs_in_process', 'target_speedup_min', 'min')})"
+            + (f"; {mc['ceiling_fraction']:.0%} of the machine ceiling{_format_ceiling(mc)}"
+               if "ceiling_fraction" in mc else ""))
     return "\n".join(lines)
 
 

@@ -5,6 +5,7 @@ hand-made result dictionaries whose verdicts are known.
 """
 
 import json
+import math
 import os
 
 from qsim.bench import check_targets, format_bench, machine_facts
@@ -95,3 +96,40 @@ def test_the_machine_ceiling_line_says_how_much_of_it_the_pool_reaches():
     text = format_bench(res)
     assert "machine ceiling             1.80×" in text and "20 runs each against one with 40: 0.25 s vs 0.45 s" in text, text
     assert "2 workers reach 90% of it" in text, text
+
+
+def test_physics_floor_and_ceiling_ratios():
+    """Issue 31's ratios: the plant steps at 2.5 µs/step, so one 10 ms period's physics is 25 µs; a true-state loop at
+    350× real time spends 1e4 / 350 = 28.57 µs a period (1.143 × the floor, met at ≤ 1.15), a full stack at 250×
+    40 µs (1.6 ×, missed at ≤ 1.5), over CAN at 200× 50 µs (2.0 ×, met at the bound ≤ 2.0); 2 workers at 1.71× over
+    one process against a ceiling of 1.8× reach 95 % (met at the bound), montecarlo_path at 1.6× 88.9 % (missed)."""
+    from qsim.bench import add_ratios
+
+    res = _res(0.8, 250.0, speedup=1.71)
+    res["physics"]["plant_step_us"] = 2.5
+    res["closed_loop"] = {"scenario": "point", "simulated_s": 10.0, "control_dt_s": 0.01, "real_time_factor": 350.0,
+                          "per_period_us": {"plant": 25.0}}
+    res["full_stack"]["control_dt_s"] = 0.01
+    res["full_stack_can"] = dict(res["full_stack"], links="can", real_time_factor=200.0)
+    res["campaign"]["machine_ceiling"] = {"runs": 40, "alone_s": 0.45, "pair_s": 0.25, "ceiling_2_vs_1": 1.8}
+    res["campaign"]["montecarlo_path"] = {"runs": 100, "in_process_s": 48.0, "two_workers_s": 30.0,
+                                          "speedup_2_vs_in_process": 1.6, "target_speedup_min": 1.8}
+    add_ratios(res)
+    cl, fs, can = res["closed_loop"], res["full_stack"], res["full_stack_can"]
+    assert math.isclose(cl["physics_period_us"], 25.0) and math.isclose(cl["period_us"], 1e4 / 350.0), cl
+    assert math.isclose(cl["physics_floor_ratio"], 1e4 / 350.0 / 25.0), cl
+    assert math.isclose(fs["physics_floor_ratio"], 1.6) and math.isclose(can["physics_floor_ratio"], 2.0), (fs, can)
+    assert math.isclose(res["campaign"]["ceiling_fraction"], 1.71 / 1.8), res["campaign"]
+    assert math.isclose(res["campaign"]["montecarlo_path"]["ceiling_fraction"], 1.6 / 1.8), res["campaign"]
+    res["targets"] = check_targets(res)
+    verdicts = {t["name"]: t["met"] for t in res["targets"]}
+    assert {k: v for k, v in verdicts.items() if "floor" in k or "ceiling" in k} == {
+        "closed_loop.physics_floor_ratio": True, "full_stack.physics_floor_ratio": False,
+        "full_stack_can.physics_floor_ratio": True, "campaign.ceiling_fraction": True,
+        "campaign.montecarlo_path.ceiling_fraction": False}, verdicts
+    text = format_bench(res)
+    assert "28.6 µs = 1.14 × its plant steps (25.0 µs)   (target ≤ 1.15: met)" in text, text
+    assert "40.0 µs = 1.60 × its plant steps (25.0 µs)   (target ≤ 1.5: MISSED)" in text, text
+    assert "50.0 µs = 2.00 × its plant steps (25.0 µs)   (target ≤ 2: met)" in text, text
+    assert "2 workers reach 95% of it (target ≥ 95%: met))" in text, text
+    assert "89% of the machine ceiling (target ≥ 95%: MISSED)" in text, text
