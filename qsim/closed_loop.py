@@ -509,10 +509,22 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
     - ``guide(x, t) -> target``: the path tracker's target selection (62)-(63), its events noted;
     - ``control(x, target, k, run_position, run_attitude) -> u``: reference filter and controller;
     - ``advance(plant, dt, link, u_held, t0) -> u_held``: the plant (and the motor link) over dt."""
-    def observe(t):
-        s = plant.state
-        truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
-        return s, (t, *truth), terminated(s, truth, t)
+    # the true-state loop samples no sensor: a plant that can reads its state without evaluating them (MuJoCo's
+    # forward pass; see MujocoPlant.kinematic_state) unless it has aerodynamic diagnostics or contacts to evaluate
+    read = (plant.kinematic_state if est is None and getattr(type(plant), "kinematic_state", None) is not None
+            and getattr(plant, "aero", None) is None and getattr(plant, "constraint_free", False) else None)
+    if read is None:
+
+        def observe(t):
+            s = plant.state
+            truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
+            return s, (t, *truth), terminated(s, truth, t)
+    else:
+
+        def observe(t):
+            s = read()
+            truth = s.truth()
+            return s, (t, *truth), terminated(s, truth, t)
 
     update = tracker.update
 
@@ -536,7 +548,7 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
         from_state = ControlInput.from_plant_state
 
         def seam(k, tc, s):
-            return from_state(plant.state)
+            return from_state(plant.state if read is None else read())
     else:
         from_state = ControlInput.from_plant_state
 

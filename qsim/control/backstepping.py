@@ -187,6 +187,10 @@ class ControlInput(NamedTuple):
     @classmethod
     def from_plant_state(cls, s) -> "ControlInput":
         """From a :class:`qsim.plant.PlantState` (numpy arrays → lists of floats)."""
+        v = s.__dict__.get("_vector")
+        if v is not None:  # the plants' state vector (PlantState.from_vector): one conversion
+            x = v.tolist()
+            return cls(x[0:3], x[3:6], x[6:9], x[16:19], x[12:16])
         return cls(s.position_W.tolist(), s.velocity_W.tolist(), s.rpy.tolist(), s.rpy_rate.tolist(),
                    s.rotor_speeds.tolist())
 

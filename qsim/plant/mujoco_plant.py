@@ -250,6 +250,7 @@ class MujocoPlant:
             self._flags_step |= int(dsbl.mjDSBL_CONSTRAINT)
         self._flags_now = self._flags_fwd
         self._cb = None
+        self._steps = {}  # physics steps of the intervals step() was given
         self.reset()
         if self.kernel == "callback":
             self._cb = install_callback()
@@ -355,7 +356,11 @@ class MujocoPlant:
         return float(self.data.time)
 
     def step(self, u_volts, dt: float) -> None:
-        n = steps_per_interval(dt, self.dt)
+        n = self._steps.get(dt)
+        if n is None:  # checked once per interval length (a loop has a few)
+            n = steps_per_interval(dt, self.dt)
+            if len(self._steps) < 64:
+                self._steps[dt] = n
         self.hold(u_volts)
         m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
@@ -410,6 +415,19 @@ class MujocoPlant:
         v = np.empty(26)
         self._yaw = float(self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v))
         return PlantState.from_vector(float(self.data.time), v)
+
+    def kinematic_state(self) -> PlantState:
+        """The state :attr:`state` gives, without MuJoCo's forward pass: ``specific_force_S`` is NaN (the
+        accelerometer is not evaluated), every other field is :attr:`state`'s (they are read from qpos and qvel
+        alone, Ψ continued alike). What a loop that samples no sensor reads (the true-state loop): the next
+        :meth:`step` evaluates its own forward pass from the same qpos, qvel and voltages, so the trajectory is the
+        one with :attr:`state` reads (tested), one pass per read cheaper. The aerodynamic diagnostics and a
+        floor's contacts are evaluated by :meth:`forward` only: a loop that reads them reads :attr:`state`."""
+        v = np.empty(26)
+        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v))
+        return PlantState.from_vector(float(self.data.time), v)
+
+    _NAN3 = np.full(3, np.nan)  # the accelerometer kinematic_state gives (not evaluated)
 
     def ground_contact_speed(self) -> float | None:
         """Speed [m/s] of the frame while any of its geoms touches another body (a floor), else None.

@@ -254,6 +254,28 @@ def test_stages_switched_off_while_stepping_leave_the_trajectory_unchanged():
         assert bool(fast._flags_step & int(off.mjDSBL_CONSTRAINT)) is free
 
 
+def test_kinematic_state_reads_leave_the_trajectory_of_state_reads():
+    """``kinematic_state`` (no forward pass, what the true-state loop reads) between the steps: the trajectory of
+    reading ``state`` there, bit for bit, and every field of ``state`` but the accelerometer (NaN: not evaluated),
+    the continuous yaw included (300 periods turning past ±π), in every stepping mode."""
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    rng = np.random.default_rng(7)
+    us = [tuple((17.2 + np.tile(rng.uniform(-1.0, 1.0, 2), 2)).tolist()) for _ in range(300)]  # 1, 3 vs 2, 4: yaw
+    for kernel in ("callback", "numba", "python"):
+        a, b = MujocoPlant(kernel=kernel), MujocoPlant(kernel=kernel)
+        for p in (a, b):
+            p.reset(position=(0.0, 0.0, 1.0), rpy=(0.0, 0.0, 3.0), body_rates=(0.0, 0.0, 2.0))
+        for u in us:
+            a.step(u, 0.01)
+            b.step(u, 0.01)
+            sa, sb = a.state, b.kinematic_state()
+            assert np.isnan(sb.specific_force_S).all() and sa.t == sb.t
+            for f in ("position_W", "velocity_W", "rpy", "rpy_rate", "omega_B", "rotor_speeds", "quat_WB"):
+                assert np.array_equal(getattr(sa, f), getattr(sb, f)), (kernel, sa.t, f)
+        assert abs(sa.rpy[2]) > math.pi + 0.1, sa.rpy  # the yaw left (−π, π]: its continuation is checked
+
+
 def test_control_callback_acts_only_on_registered_plants():
     """MuJoCo's control callback is process-global: another MjData of the same model, stepped while qsim's
     callback is installed, gets no forces (it falls as a bare model does); a collected plant leaves the
