@@ -92,7 +92,8 @@ class PlantEnd(str):
 
 def termination(check: "BlockCheck", sc: Scenario, contact):
     """The run's termination predicates on the state at a control sample, built once per run:
-    ``terminated(s, truth, t)`` is the crash ``(t, reason)`` of the first that holds, None while none does. In
+    ``terminated(ts, truth, t)`` (``ts``: the state's own clock, ``truth``: position, velocity, rpy, ... as floats) is
+    the crash ``(t, reason)`` of the first that holds, None while none does. In
     order: a non-finite state, a tilt beyond 90°, MuJoCo having reset the simulation (its clock fell behind the
     loop's by more than half a physics step), ground contact faster than :data:`CRASH_CONTACT_SPEED` (``contact``: the
     plant's contact speed, or None; it may return a :class:`PlantEnd` instead: the plant ended the run, e.g. its
@@ -102,14 +103,14 @@ def termination(check: "BlockCheck", sc: Scenario, contact):
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if check.warn is not None else math.inf
 
-    def terminated(s, truth, t: float):
+    def terminated(ts: float, truth, t: float):
         cos_tilt = cos(truth[6]) * cos(truth[7])
         if not isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
             return (t, "state is not finite (NaN or inf)")
         if cos_tilt < 0.0:  # tilt beyond 90°
             return (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
-        if s.t < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
-            return check.reset(t, s.t)
+        if ts < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
+            return check.reset(t, ts)
         if contact is not None:
             speed = contact()
             if speed is not None:

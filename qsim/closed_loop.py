@@ -38,6 +38,7 @@ from qsim.schema import result_schema
 __all__ = ["ClosedLoop", "Period"]
 
 _TRUTH_END = COLUMNS["rotor_speeds"][1]  # t … rotor_speeds
+assert COLUMNS["t"][0] == 0 and _TRUTH_END == 17  # the state columns MujocoPlant.read_row writes
 _AERO0, _AERO1 = COLUMNS["wind"][0], COLUMNS["thrust_change"][1]  # the plant's aero_diag row
 
 # the block each callable of the loop is profiled as (profile=True wraps them; the loop is the same)
@@ -153,7 +154,7 @@ class ClosedLoop:
         control = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, sc.control_dt,
                                     sc.control_delay_s, ctrl_params, long_run.row0 if long_run is not None else None, caps)
         blocks = _blocks(plant, est, ctrl if caps.omega_d_prev else None, tracker, control, events,
-                         termination(check, sc, pcaps.ground_contact_speed), period.control)
+                         termination(check, sc, pcaps.ground_contact_speed), period.control, B)
         if self._profile:  # each block timed by a wrapper; the loop itself is the same
             kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
             blocks = {name: fn and _timed(fn, cost, kinds[name]) for name, fn in blocks.items()}
@@ -170,7 +171,7 @@ class ClosedLoop:
         self.k, self._base, self._crash = 0, 0, None
         self.failure: PluginFailure | None = None  # the plugin failure that ended the run, if one did
         self._u_held = (plant_params.hover_voltage,) * 4
-        self._x = self._truth = None
+        self._x = None
         self._off = 0.0
         self._wall = 0.0
         self.done = False
@@ -228,7 +229,7 @@ class ClosedLoop:
             self._aero_diag
         send = motor_link.send if motor_link is not None else None
         end_block = rows.end_block
-        k, base, u_held, off, truth, x = self.k, self._base, self._u_held, self._off, self._truth, self._x
+        k, base, u_held, off, x = self.k, self._base, self._u_held, self._off, self._x
         crash = None
         wall0 = time.perf_counter()
         try:
@@ -236,7 +237,6 @@ class ClosedLoop:
                 if not start:  # the rest of row k's period
                     t, r = k * Ts, k - base
                     u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
-                    B[r, 0:_TRUTH_END] = truth
                     if send is None:
                         u_held = u
                     else:
@@ -260,11 +260,10 @@ class ClosedLoop:
                 # row k to its control instant
                 t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
                 r = k - base
-                s, truth, crash = observe(t)
+                s, crash = observe(t, r)  # row r's state columns are written
                 if aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
                     B[r, _AERO0:_AERO1] = aero_diag
                 if crash is not None:
-                    B[r, 0:_TRUTH_END] = truth
                     break
                 if sample is not None:
                     sample(r, s, t, True)
@@ -282,14 +281,13 @@ class ClosedLoop:
         except KeyboardInterrupt:
             crash = (k * Ts, "interrupted")
         except PluginFailure as e:  # a plugin raised or returned what its protocol does not allow: the verdict
-            crash, self.failure = (k * Ts, e.reason), e
-            B[k - base, 0:_TRUTH_END] = truth  # the row's state (observed before the plugin ran) ends the series
+            crash, self.failure = (k * Ts, e.reason), e  # the row's state (observed before the plugin ran) ends the series
         except BaseException:
             self._wall += time.perf_counter() - wall0
             self._close(None)
             raise
         self._wall += time.perf_counter() - wall0
-        self.k, self._base, self._u_held, self._off, self._truth, self._x = k, base, u_held, off, truth, x
+        self.k, self._base, self._u_held, self._off, self._x = k, base, u_held, off, x
         if crash is not None or k >= n:
             self._crash, self.done = crash, True
             if crash is not None:
@@ -500,31 +498,46 @@ def _timed(fn, cost: dict, key: str):
     return timed
 
 
-def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: float) -> dict:
+def _seam_of(convert):
+    """``seam(k, tc, s) -> convert(s)``: the controller's input from the state the row observed."""
+    def seam(k, tc, s):
+        return convert(s)
+
+    return seam
+
+
+def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: float, B) -> dict:
     """The loop's blocks, built once per run, each a plain call:
 
-    - ``observe(t) -> (state, truth row, crash)``: read the plant and apply the termination predicates;
+    - ``observe(t, r) -> (state, crash)``: read the plant, write block row r's state columns (t, position, velocity,
+      rpy, omega_B, rotor speeds) and apply the termination predicates; the state is a PlantState (or, from the
+      MuJoCo plant in the true-state loop, its vector as a list: what the seam reads);
     - ``sample(k, state, t, first)``: the sensors due at t sample (None on the true state);
     - ``seam(k, tc, state) -> ControlInput``: the estimator's output at the control instant (or the true state);
     - ``guide(x, t) -> target``: the path tracker's target selection (62)-(63), its events noted;
     - ``control(x, target, k, run_position, run_attitude) -> u``: reference filter and controller;
     - ``advance(plant, dt, link, u_held, t0) -> u_held``: the plant (and the motor link) over dt."""
     # the true-state loop samples no sensor: a plant that can reads its state without evaluating them (MuJoCo's
-    # forward pass; see MujocoPlant.kinematic_state) unless it has aerodynamic diagnostics or contacts to evaluate
-    read = (plant.kinematic_state if est is None and getattr(type(plant), "kinematic_state", None) is not None
-            and getattr(plant, "aero", None) is None and getattr(plant, "constraint_free", False) else None)
-    if read is None:
+    # forward pass; see MujocoPlant.kinematic_state) unless it has aerodynamic diagnostics or contacts to evaluate.
+    # The MuJoCo plant's read_row gives that state as one list of floats (the PlantState's vector) and writes the
+    # row's state columns in the same compiled call: nothing in the true-state loop reads a PlantState.
+    kinematic = (est is None and getattr(type(plant), "kinematic_state", None) is not None
+                 and getattr(plant, "aero", None) is None and getattr(plant, "constraint_free", False))
+    read_row = getattr(type(plant), "read_row", None) if kinematic else None
+    if read_row is not None:
+        read_row = plant.read_row
 
-        def observe(t):
-            s = plant.state
-            truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
-            return s, (t, *truth), terminated(s, truth, t)
+        def observe(t, r):
+            ts, v = read_row(t, B, r)
+            return v, terminated(ts, v, t)
     else:
+        read = plant.kinematic_state if kinematic else None
 
-        def observe(t):
-            s = read()
-            truth = s.truth()
-            return s, (t, *truth), terminated(s, truth, t)
+        def observe(t, r):
+            s = plant.state if read is None else read()
+            truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
+            B[r, 0:_TRUTH_END] = (t, *truth)
+            return s, terminated(s.t, truth, t)
 
     update = tracker.update
 
@@ -544,16 +557,26 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
 
             def seam(k, tc, s):
                 return consume(k, tc, None)
-    elif cd:  # the true state at the control instant, after the acquisition window
-        from_state = ControlInput.from_plant_state
+    elif read_row is not None:  # the state as the list read_row gave (the vector of a PlantState)
+        def _input(v):
+            return ControlInput(v[0:3], v[3:6], v[6:9], v[16:19], v[12:16])
 
-        def seam(k, tc, s):
-            return from_state(plant.state if read is None else read())
+        if cd:  # at the control instant, after the acquisition window
+            vector = plant.kinematic_vector
+
+            def seam(k, tc, s):
+                return _input(vector())
+        else:
+            seam = _seam_of(_input)
     else:
         from_state = ControlInput.from_plant_state
+        if cd:  # the true state at the control instant, after the acquisition window
 
-        def seam(k, tc, s):
-            return from_state(s)
+            def seam(k, tc, s):
+                return from_state(plant.state if read is None else read())
+        else:
+
+            seam = _seam_of(from_state)
 
     return {"observe": observe, "sample": est.sample if est is not None else None, "seam": seam, "guide": guide,
             "control": control, "advance": _advance}

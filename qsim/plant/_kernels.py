@@ -17,7 +17,7 @@ from qsim import _jit
 from qsim._jit import kernel
 from qsim.kinematics import rpy_of_quat, rr_inv_apply, unit_quat_rt_entries
 
-__all__ = ["forces", "state_vector", "AVAILABLE", "register", "unregister"]
+__all__ = ["forces", "state_vector", "state_row", "AVAILABLE", "register", "unregister"]
 
 
 @kernel
@@ -93,6 +93,20 @@ def state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out):
     return yaw
 
 
+@kernel
+def state_row(qpos, qvel, sens, acc_adr, yaw_prev, out, t, block, r):
+    """:func:`state_vector` into ``out``, and row ``r`` of ``block`` gets the state columns of a result row:
+    ``block[r, 0:17]`` = t, ζ, ζ̇, (Φ, Θ, Ψ), ω_B, Ω (``out[0:16]``). Returns the continuous Ψ."""
+    if r < 0 or r >= block.shape[0] or block.shape[1] < 17:
+        raise IndexError("state_row: row or columns outside the block")
+    yaw = state_vector(qpos, qvel, sens, acc_adr, yaw_prev, out)
+    row = block[r]
+    row[0] = t
+    for i in range(16):
+        row[1 + i] = out[i]
+    return yaw
+
+
 AVAILABLE = _jit.AVAILABLE
 
 
@@ -109,6 +123,14 @@ def state_vector_signature() -> tuple:
 
     v = types.float64[::1]
     return (v, v, v, types.int64, types.float64, v)
+
+
+def state_row_signature() -> tuple:
+    """The argument types of :func:`state_row` (for ``qsim._jit.entry``)."""
+    from numba import types
+
+    v = types.float64[::1]
+    return (v, v, v, types.int64, types.float64, v, types.float64, types.float64[:, ::1], types.intp)
 
 
 # --------------------------------------------------------------------------------------------------

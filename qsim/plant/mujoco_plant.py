@@ -230,6 +230,9 @@ class MujocoPlant:
                         else _jit.entry(_kernels.forces, _kernels.forces_signature()))
         self._state_vector = (getattr(_kernels.state_vector, "py_func", _kernels.state_vector) if interpreted
                               else _jit.entry(_kernels.state_vector, _kernels.state_vector_signature()))
+        self._state_row = (getattr(_kernels.state_row, "py_func", _kernels.state_row) if interpreted
+                           else _jit.entry(_kernels.state_row, _kernels.state_row_signature()))
+        self._vec = np.empty(26)  # read_row's and kinematic_vector's scratch vector
         # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on (see set_aero)
         self.aero = None
         self.aero_diag = None
@@ -263,6 +266,8 @@ class MujocoPlant:
         if self.kernel != "python":  # compile or load the kernels now, not inside the first timed step
             self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
             self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26))
+            self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26), 0.0,
+                            np.zeros((1, 17)), 0)
 
     def _configure_aero(self, aero, seed: int) -> None:
         from qsim.plant import _aero_kernels
@@ -426,6 +431,20 @@ class MujocoPlant:
         v = np.empty(26)
         self._yaw = float(self._state_vector(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v))
         return PlantState.from_vector(float(self.data.time), v)
+
+    def kinematic_vector(self) -> list:
+        """:meth:`kinematic_state`'s vector (the 26 fields of ``PlantState.from_vector``) as a list of floats."""
+        v = self._vec
+        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v))
+        return v.tolist()
+
+    def read_row(self, t: float, block: np.ndarray, r: int) -> tuple[float, list]:
+        """:meth:`kinematic_vector`, and in the same compiled call row ``r`` of a result block (C-contiguous
+        float64) gets its state columns: ``block[r, 0:17]`` = t, ζ, ζ̇, (Φ, Θ, Ψ), ω_B, Ω. Returns (the plant's
+        clock, the vector as a list)."""
+        v = self._vec
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, t, block, r))
+        return float(self.data.time), v.tolist()
 
     _NAN3 = np.full(3, np.nan)  # the accelerometer kinematic_state gives (not evaluated)
 

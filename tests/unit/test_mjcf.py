@@ -274,6 +274,18 @@ def test_kinematic_state_reads_leave_the_trajectory_of_state_reads():
             for f in ("position_W", "velocity_W", "rpy", "rpy_rate", "omega_B", "rotor_speeds", "quat_WB"):
                 assert np.array_equal(getattr(sa, f), getattr(sb, f)), (kernel, sa.t, f)
         assert abs(sa.rpy[2]) > math.pi + 0.1, sa.rpy  # the yaw left (−π, π]: its continuation is checked
+        # read_row: the same vector as a list, and the row's state columns (t, ζ, ζ̇, η, ω_B, Ω) written
+        c = MujocoPlant(kernel=kernel)
+        c.reset(position=(0.0, 0.0, 1.0), rpy=(0.0, 0.0, 3.0), body_rates=(0.0, 0.0, 2.0))
+        block = np.full((4, 20), -1.0)
+        for j, u in enumerate(us):
+            c.step(u, 0.01)
+            ts, v = c.read_row(0.01 * (j + 1), block, j % 4)
+            assert ts == c.time and isinstance(v, list) and len(v) == 26
+        assert np.array_equal(np.array(v), sb._vector, equal_nan=True), kernel
+        assert block[j % 4, 0:17].tolist() == [0.01 * (j + 1), *sb.truth()] and (block[:, 17:] == -1.0).all()
+        with pytest.raises(IndexError):
+            c.read_row(0.0, block, 4)
 
 
 def test_control_callback_acts_only_on_registered_plants():
