@@ -612,3 +612,24 @@ fuse = kernel(_fuse)
 outputs = kernel(_outputs)
 record = kernel(_record)
 AVAILABLE = _jit_mod.AVAILABLE
+
+
+def _array_types(dt):
+    from numba import from_dtype, types
+
+    return types.Array(from_dtype(np.dtype(dt)), 1, "C"), types.Array(from_dtype(np.dtype(dt)), 2, "C"), types
+
+
+def imu_step_signature(dt=np.float64) -> tuple:
+    """The argument types of :func:`imu_step` as the cascade calls it, state in ``dt`` (for ``qsim._jit.entry``):
+    X, C, S, the sample's 6 floats, T, T_prev, the replay ring, its slot."""
+    a, m, types = _array_types(dt)
+    return (a, a, a, types.UniTuple(types.float64, 6), types.float64, types.float64, m, types.int64)
+
+
+def record_signature(dt=np.float64) -> tuple:
+    """The argument types of :func:`record` as the cascade calls it, state in ``dt`` (the result block and the
+    covariance ring in float64)."""
+    a, _, types = _array_types(dt)
+    v6, b2 = types.UniTuple(types.float64, 6), types.Array(types.float64, 2, "C")
+    return (a, a, a, v6, types.boolean, a, b2, types.int64, types.int64, v6, b2, types.boolean, types.int64)

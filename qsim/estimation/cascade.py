@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from qsim import _jit
 from qsim.estimation import _kernels
 from qsim.estimation.config import EstimatorConfig
 from qsim.params import QuadParams
@@ -193,6 +194,9 @@ class CascadeEstimator:
         C[K.C_R1], C[K.C_R2] = self._r1, self._r2
         self._C, self._S, self._OUT = C, np.zeros(K.NS, dtype=dt), np.zeros(K.NOUT, dtype=dt)
         _warm_kernels(dt)
+        # the per-sample kernels' compiled entry points for this precision (no per-call type resolution)
+        self._imu_step = _jit.entry(K.imu_step, K.imu_step_signature(dt)) if K.AVAILABLE else K.imu_step
+        self._record = _jit.entry(K.record, K.record_signature(dt)) if K.AVAILABLE else K.record
         self._replay = max_latency_s > 0.0
         # history entries: [t, imu sample, T_prev after it (the flat state after it is the entry's row of the
         # ring), vision samples fused at t (None: none)]
@@ -281,7 +285,7 @@ class CascadeEstimator:
             # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
             # as it may grow the ring
             slot = self._ring_slot() if self._replay else -1
-            _kernels.imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
+            self._imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
             self._T_prev = T
         elif self._replay:
             self._ring[self._ring_slot()] = self._X
@@ -404,8 +408,11 @@ class CascadeEstimator:
         with ``fused``, ``B[k, u0:u0+15]`` = the last vision update's ν1, ν2, √diag S1, √diag S2, NIS1,
         NIS2, 1.0 (see ``_kernels.record``)."""
         last = self._last
-        _kernels.record(self._X, self._C, self._S, last[1] if last is not None else _ZERO6, last is not None,
-                        self._OUT, B, k, e0, extra, H, fused, u0)
+        # the entry point reads B and H as C-contiguous float64 blocks (the seam's are); any other goes through
+        # the dispatcher
+        rec = self._record if B.flags.c_contiguous and H.flags.c_contiguous else _kernels.record
+        rec(self._X, self._C, self._S, last[1] if last is not None else _ZERO6, last is not None,
+            self._OUT, B, k, e0, extra, H, fused, u0)
         return self._OUT.tolist()
 
     # ----------------------------------------------------------------------------------------------
@@ -417,7 +424,7 @@ class CascadeEstimator:
         Tp = self._T_prev
         if Tp is not None and abs(T - Tp) < 1e-9:
             T = Tp  # the same period up to the round-off of k·T_s
-        _kernels.imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
+        self._imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
         self._T_prev = T
         self._last = sample
 

@@ -252,6 +252,7 @@ class MujocoPlant:
         if self.constraint_free:
             self._flags_step |= int(dsbl.mjDSBL_CONSTRAINT)
         self._flags_now = self._flags_fwd
+        self._opt = m.opt  # the model's options (a view): the stages are switched through it
         self._cb = None
         self._steps = {}  # physics steps of the intervals step() was given
         self.reset()
@@ -369,7 +370,7 @@ class MujocoPlant:
         self.hold(u_volts)
         m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
-            m.opt.disableflags = self._flags_now = self._flags_step
+            self._opt.disableflags = self._flags_now = self._flags_step
         if self.aero is not None:
             self._step_aero(n)
         elif self._cb is not None and _get_callback() is self._cb:
@@ -387,7 +388,7 @@ class MujocoPlant:
         if not self._fresh:
             m = self.model
             if self._flags_now != self._flags_fwd:
-                m.opt.disableflags = self._flags_now = self._flags_fwd
+                self._opt.disableflags = self._flags_now = self._flags_fwd
             if self._cb is None or _get_callback() is not self._cb:
                 self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
             if self.aero is not None:
