@@ -467,7 +467,7 @@ class Scenario:
         return {"": DEFAULT_MODEL, "scene": SCENE_MODEL}.get(self.model, self.model)
 
     def plant_params(self) -> QuadParams:
-        return load_params(self.params, dict(self.param_overrides))
+        return _params(self.params, self.param_overrides)
 
     def aero_settings(self):
         """The validated :class:`~qsim.plant.aero.AeroSettings` (all off unless the scenario sets them)."""
@@ -477,7 +477,7 @@ class Scenario:
 
     def controller_params(self) -> QuadParams:
         """The controller's nominal model: the plant's parameters with ``controller_param_overrides``."""
-        return load_params(self.params, {**dict(self.param_overrides), **dict(self.controller_param_overrides)})
+        return _params(self.params, {**dict(self.param_overrides), **dict(self.controller_param_overrides)})
 
     def sensor_configs(self) -> dict:
         """Validated sensor configs ``{name: SensorConfig}`` (imu, vision, tachometer, then any other
@@ -764,3 +764,25 @@ def _coerce_field(key: str, value: Any, like: Any) -> Any:
             raise ValueError(f"{key}: expected a list, got {value!r}")
         return tuple(value)
     return value
+
+
+_PARAMS: dict = {}  # (base, overrides) → QuadParams: a run builds its parameter sets several times, a campaign per run
+
+
+def _params(base: str, overrides) -> QuadParams:
+    """``load_params(base, overrides)``, built once per distinct set (a frozen QuadParams: sharing it is safe);
+    overrides that cannot be a key (a list value) are built afresh."""
+    overrides = dict(overrides)
+    try:
+        key = (base, tuple(sorted(overrides.items())))
+        hash(key)
+    except TypeError:
+        return load_params(base, overrides)
+    p = _PARAMS.get(key)
+    if p is None:
+        p = load_params(base, overrides)
+        if len(_PARAMS) >= 256:
+            _PARAMS.clear()
+        _PARAMS[key] = p
+    return p
+
