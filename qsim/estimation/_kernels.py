@@ -22,6 +22,7 @@ import numpy as np
 from qsim import _jit as _jit_mod
 from qsim._jit import cast, cos, exp, kernel, like, sin, single, sqrt, tan
 from qsim.kinematics import rr_inv_apply, rt_entries, wrap
+from qsim.sensors._kernels import B_OUT, imu_sample
 
 __all__ = ["AVAILABLE", "omega_hat", "accel_transform", "coupling_block", "ekf1_model", "ekf2_model", "ekf2_cross",
            "ekf1_covariance", "ekf2_covariance", "accumulate", "propagate", "update", "imu_step", "fuse", "outputs",
@@ -590,6 +591,27 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
         B[k, u0 + 14] = 1.0
 
 
+def _imu_record(gyro, adr, accel, nz, i, b, drop_z, blocked, X, C, S, last, have_last, T, T_prev, R, OUT, B, k, e0,
+                extra, H, fused, u0):
+    """One control sample of the cascade whose only sensor sample is the IMU's, in one call: the IMU's sample
+    (``qsim.sensors._kernels.imu_sample`` on its arguments, the first eight), then, when it gave finite
+    readings, the predict from the previous sample ``last`` over T (``_imu_step``, no replay history; not
+    before the first sample, ``have_last`` False), and the row (``_record``, with the newest sample: this one,
+    or ``last`` when there was none). What ``Imu.measure``, ``CascadeEstimator.imu_values`` and
+    ``CascadeEstimator.record`` do in turn. Returns the IMU's code (0 no sample, 1 finite readings, 2 a
+    non-finite one: the estimator does not take it)."""
+    code = imu_sample(gyro, adr, accel, nz, i, b, drop_z, blocked)
+    if code == 1:
+        if have_last:
+            imu_step(X, C, S, last, T, T_prev, R, -1)
+        o = B_OUT  # the sample's readings
+        record(X, C, S, (b[o], b[o + 1], b[o + 2], b[o + 3], b[o + 4], b[o + 5]), True, OUT, B, k, e0, extra, H,
+               fused, u0)
+    else:
+        record(X, C, S, last, have_last, OUT, B, k, e0, extra, H, fused, u0)
+    return code
+
+
 accumulate = kernel(_accumulate)
 _sandwich = kernel(_sandwich)
 _all_finite = kernel(_all_finite)
@@ -611,6 +633,7 @@ imu_step = kernel(_imu_step)
 fuse = kernel(_fuse)
 outputs = kernel(_outputs)
 record = kernel(_record)
+imu_record = kernel(_imu_record)
 AVAILABLE = _jit_mod.AVAILABLE
 
 
@@ -625,6 +648,15 @@ def imu_step_signature(dt=np.float64) -> tuple:
     X, C, S, the sample's 6 floats, T, T_prev, the replay ring, its slot."""
     a, m, types = _array_types(dt)
     return (a, a, a, types.UniTuple(types.float64, 6), types.float64, types.float64, m, types.int64)
+
+
+def imu_record_signature() -> tuple:
+    """The argument types of :func:`imu_record` (float64 state; for ``qsim._jit.entry``)."""
+    a, m, types = _array_types(np.float64)
+    v6 = types.UniTuple(types.float64, 6)
+    return ((a, types.int64, a, m, types.int64, a, types.float64, types.boolean)
+            + (a, a, a, v6, types.boolean, types.float64, types.float64, m)
+            + (a, m, types.int64, types.int64, v6, m, types.boolean, types.int64))
 
 
 def record_signature(dt=np.float64) -> tuple:

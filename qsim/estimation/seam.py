@@ -13,6 +13,8 @@ import operator
 import numpy as np
 
 from qsim.control import ControlInput
+from qsim.estimation import _kernels
+from qsim.sensors.base import check_measurement
 from qsim.kinematics import R_t_batch, wrap_angle
 from qsim.result import COLUMNS, COV_BLOCKS, COV_RING_ROWS
 from qsim.scenario import Scenario
@@ -83,6 +85,15 @@ class CascadeSeam:
         self._multi = False  # _direct holds samples of more than one poll
         self._nan3 = (math.nan,) * 3
         self._bias = self._nan3 * 2
+        names = list(suite.sensors)
+        self._imu_slot = names.index("imu") if "imu" in names else -1
+        self._tach_slot = names.index("tachometer") if "tachometer" in names else -1
+        self._fast = self._one_call(sc, faults)
+        if self._fast:
+            from qsim import _jit
+
+            self._imu_record = _jit.entry(_kernels.imu_record, _kernels.imu_record_signature())
+        self._pending = None  # (state, t) of a control instant the one-call path takes (see sample)
 
     def vision_stats(self):
         """(vision rate [Hz], vision updates) for the summary's vision metrics, None without vision."""
@@ -103,12 +114,56 @@ class CascadeSeam:
         })
         return out
 
+    def _one_call(self, sc: Scenario, faults) -> bool:
+        """Whether control instants whose only sensor samples are the IMU's and the tachometer's may take the
+        one-call path (:meth:`_consume_one_call`): the built-in IMU on the MuJoCo plant (its gyro, its state's
+        accelerometer), no links, no sensor faults, no sensor latency, sampling only at the control instants,
+        no replay history, float64."""
+        from qsim.sensors.imu import Imu
+
+        est, imu = self.est, self.imu
+        return (type(imu) is Imu and imu._plant_data is not None and not self.links
+                and (faults is None or not faults.sensor_faults)
+                and not any(slot[4] for slot in self.suite._slots)  # a delayed sensor
+                and sc.control_delay_s == 0.0 and (sc.acquisition_dt or sc.control_dt) == sc.control_dt
+                and not est._replay and est._dt == np.float64 and _kernels.AVAILABLE)
+
+    def _due_alone(self, s, t: float) -> bool:
+        """The one-call path at t (see :meth:`_one_call`) when the IMU is due and nothing else but the
+        tachometer: the sensors are scheduled as :meth:`SensorSuite.poll` does, the tachometer samples now, the
+        IMU's sample is left to :meth:`consume`. False (nothing done): the poll as usual."""
+        est = self.est
+        last = est._last
+        if last is not None and not t > last[0]:
+            return False
+        due = []
+        for j, slot in enumerate(self.suite._slots):
+            x = t * slot[2]
+            kk = round(x)
+            if kk != slot[6] and abs(x - kk) <= slot[3]:
+                if j != self._imu_slot and j != self._tach_slot:
+                    return False
+                due.append((slot, kk))
+        if not due or due[0][0] is not self.suite._slots[self._imu_slot]:
+            return False
+        for slot, kk in due:
+            slot[6] = kk
+        if len(due) > 1:  # the tachometer, as the poll takes its sample
+            measure, rng, _, _, _, _, _, size, trusted = due[1][0]
+            m = measure(s, t, rng)
+            if m is not None and ((trusted and m.valid) or check_measurement(m, size, self.suite.rejected)):
+                self.omega_meas = m.values
+        self._pending = (s, t)
+        return True
+
     def sample(self, k: int, s, t: float, first: bool = False) -> None:
         """The sensors due at t sample the state; their measurements go into their links (or straight on,
         collected until the next control instant). ``first``: t is the row's time (record the true biases)."""
         imu = self.imu
         if first:  # the biases the row's IMU sample carries
             self._bias = imu.biases if imu is not None else self._nan3 * 2
+            if self._fast and self._due_alone(s, t):
+                return
         ms = self.suite.poll(s, t)
         if self.links:
             direct = self._direct
@@ -128,6 +183,8 @@ class CascadeSeam:
 
     def consume(self, k: int, tc: float, omega_d_prev) -> ControlInput:
         """At the control instant ``tc``: what has arrived goes to the estimator; returns the controller input."""
+        if self._pending is not None:
+            return self._consume_one_call(k, omega_d_prev)
         est = self.est
         ms = self._direct
         self._direct = []
@@ -155,6 +212,42 @@ class CascadeSeam:
         self._seen = est.vision_updates
         o = est.record(self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
         return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
+
+    def _consume_one_call(self, k: int, omega_d_prev) -> ControlInput:
+        """:meth:`consume` of a control instant whose IMU sample :meth:`_due_alone` left (the tachometer's, if
+        any, is in): the IMU's sample, the cascade's predict with the previous one and the row in one compiled
+        call (``_kernels.imu_record``), the same steps as ``Imu.measure``, ``CascadeEstimator.imu_values`` and
+        ``record`` (the same series, tested); the estimator's bookkeeping here."""
+        s, t = self._pending
+        self._pending = None
+        est, imu = self.est, self.imu
+        args = imu.sample_inputs(s, t, self.suite._slots[self._imu_slot][1])
+        last = est._last
+        if last is not None:  # T as imu_values forms it
+            T, Tp = t - last[0], est._T_prev
+            if Tp is not None and abs(T - Tp) < 1e-9:
+                T = Tp
+            v, Tp1 = last[1], Tp if Tp else 1.0
+        else:
+            T, v, Tp1 = 0.0, _ZERO6, 1.0
+        om = self.omega_meas or omega_d_prev or self.hover
+        r = k - self.base
+        if r == self.ring:  # the covariance ring is full: reduce it to its series, start over
+            self._drain(k)
+            r = 0
+        fused = est.vision_updates != self._seen
+        self._seen = est.vision_updates
+        code = self._imu_record(*args, est._X, est._C, est._S, v, last is not None, T, Tp1, est._ring, est._OUT,
+                                self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
+        if code == 1:
+            if last is not None:
+                est._T_prev = T
+            est._last = (t, tuple(imu._b[imu._out].tolist()))
+            est.imu_samples += 1
+        elif code == 2:  # a non-finite reading: rejected and counted, as the poll does
+            check_measurement(imu.measurement(code, t), 6, self.suite.rejected)
+        o = est._OUT.tolist()
+        return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))
 
     def _route_links(self, ms: list, tc: float) -> None:
         """What has arrived by ``tc`` (links) and the samples of the paths without a link (``ms``) go to the
@@ -243,6 +336,7 @@ class CascadeSeam:
 _GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # route order; CascadeSeam._route_links's groups
 _T_MEASURED = operator.itemgetter(1)
 _new_tuple = tuple.__new__
+_ZERO6 = (0.0,) * 6  # the sample a predict before the first one would take (never used: have_last is False)
 
 
 def _ROUTE_ORDER(m) -> tuple:

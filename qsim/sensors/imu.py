@@ -148,7 +148,10 @@ class Imu:
         ax, ay, az = state.specific_force_S.tolist()
         return (gx, gy, gz, ax, ay, az)
 
-    def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
+    def sample_inputs(self, state: PlantState, t: float, rng: np.random.Generator) -> tuple:
+        """The arguments of the compiled sample (``qsim.sensors._kernels.imu_sample``) for the sample at t: (gyro
+        source, its offset, accelerometer, noise block, its row, the sensor's array, the dropout threshold, in an
+        outage). Draws the sample's noise row."""
         nz, i = self._noise.block(rng)
         outages = self.config.outages
         blocked = bool(outages) and in_outage(outages, t)
@@ -159,8 +162,14 @@ class Imu:
             gyro, adr = self._no_gyro, 0  # no sample: the biases still step
         else:
             gyro, adr = np.array(self.ideal(state)[0:3]), 0
-        code = self._sample(gyro, adr, state.specific_force_S, nz, i, self._b, self._drop_z, blocked)
+        return gyro, adr, state.specific_force_S, nz, i, self._b, self._drop_z, blocked
+
+    def measurement(self, code: int, t: float) -> Measurement | None:
+        """The Measurement of a sample whose compiled step returned ``code`` (0: none)."""
         if not code:
             return None
         vals = tuple(self._b[self._out].tolist())
         return _new(Measurement, (t, t + self.latency_s, "imu", vals, code == 1))
+
+    def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
+        return self.measurement(self._sample(*self.sample_inputs(state, t, rng)), t)

@@ -1,0 +1,51 @@
+"""The cascade's one-call control instant (``CascadeSeam._consume_one_call``: the IMU's sample, the EKFs' predict
+and the row in one compiled call) flies the series and the metrics of the poll → measurement → estimator path it
+stands for, bit for bit: with IMU dropouts, a noisy tachometer that drops samples, and (faults) an IMU outage."""
+
+import numpy as np
+import pytest
+
+from qsim import simulate
+from qsim.estimation.seam import CascadeSeam
+from qsim.scenario_lookup import load_scenario
+
+
+def _fly_both(sc, monkeypatch, seed=3):
+    calls = []
+    one_call = CascadeSeam._consume_one_call
+
+    def counted(self, *a):
+        calls.append(1)
+        return one_call(self, *a)
+
+    with monkeypatch.context() as m:
+        m.setattr(CascadeSeam, "_consume_one_call", counted)
+        fast = simulate(sc, seed=seed)
+    with monkeypatch.context() as m:
+        m.setattr(CascadeSeam, "_one_call", lambda self, sc, faults: False)
+        slow = simulate(sc, seed=seed)
+    return fast, slow, len(calls)
+
+
+@pytest.mark.parametrize("overrides", [
+    {},
+    {"sensors.imu.dropout_prob": 0.2, "sensors.tachometer.dropout_prob": 0.3, "sensors.tachometer.noise_std": 5.0},
+    {"sensors.imu.outages": [[0.5, 0.8]], "sensors.vision.outages": [[1.0, 1.5]]},
+])
+def test_one_call_instants_fly_the_series_of_the_poll(monkeypatch, overrides):
+    sc = load_scenario("path").with_overrides({"duration": 3.0, "estimator": True, **overrides})
+    fast, slow, calls = _fly_both(sc, monkeypatch)
+    n = len(fast.series["t"])
+    assert calls >= 0.7 * n, (calls, n)  # every instant without a camera frame (3 of 4)
+    assert fast.series.keys() == slow.series.keys()
+    for key in fast.series:
+        assert np.array_equal(fast.series[key], slow.series[key], equal_nan=True), key
+    for key, v in slow.metrics.items():
+        if key not in ("wall_time_s", "real_time_factor"):
+            assert repr(fast.metrics[key]) == repr(v), key
+
+
+def test_not_taken_with_links_or_an_acquisition_window(monkeypatch):
+    for ov in ({"links.imu": "can"}, {"acquisition_dt": 0.005, "control_delay_s": 0.005}):
+        sc = load_scenario("path").with_overrides({"duration": 0.5, "estimator": True, **ov})
+        assert _fly_both(sc, monkeypatch)[2] == 0, ov
