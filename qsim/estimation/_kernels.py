@@ -592,24 +592,26 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
 
 
 def _imu_record(gyro, adr, accel, nz, i, b, drop_z, blocked, X, C, S, last, have_last, T, T_prev, R, OUT, B, k, e0,
-                extra, H, fused, u0):
+                H, fused, u0):
     """One control sample of the cascade whose only sensor sample is the IMU's, in one call: the IMU's sample
     (``qsim.sensors._kernels.imu_sample`` on its arguments, the first eight), then, when it gave finite
     readings, the predict from the previous sample ``last`` over T (``_imu_step``, no replay history; not
     before the first sample, ``have_last`` False), and the row (``_record``, with the newest sample: this one,
-    or ``last`` when there was none). What ``Imu.measure``, ``CascadeEstimator.imu_values`` and
-    ``CascadeEstimator.record`` do in turn. Returns the IMU's code (0 no sample, 1 finite readings, 2 a
-    non-finite one: the estimator does not take it)."""
+    or ``last`` when there was none; its true biases, ``extra``, are the IMU's before the sample stepped them).
+    What ``Imu.measure``, ``CascadeEstimator.imu_values`` and ``CascadeEstimator.record`` do in turn. Returns
+    the IMU's code (0 no sample, 1 finite readings, 2 a non-finite one: the estimator does not take it) and the
+    sample's six readings."""
+    extra = (b[0], b[1], b[2], b[3], b[4], b[5])
     code = imu_sample(gyro, adr, accel, nz, i, b, drop_z, blocked)
+    o = B_OUT  # the sample's readings
+    v = (b[o], b[o + 1], b[o + 2], b[o + 3], b[o + 4], b[o + 5])
     if code == 1:
         if have_last:
             imu_step(X, C, S, last, T, T_prev, R, -1)
-        o = B_OUT  # the sample's readings
-        record(X, C, S, (b[o], b[o + 1], b[o + 2], b[o + 3], b[o + 4], b[o + 5]), True, OUT, B, k, e0, extra, H,
-               fused, u0)
+        record(X, C, S, v, True, OUT, B, k, e0, extra, H, fused, u0)
     else:
         record(X, C, S, last, have_last, OUT, B, k, e0, extra, H, fused, u0)
-    return code
+    return code, v
 
 
 accumulate = kernel(_accumulate)
@@ -656,7 +658,7 @@ def imu_record_signature() -> tuple:
     v6 = types.UniTuple(types.float64, 6)
     return ((a, types.int64, a, m, types.int64, a, types.float64, types.boolean)
             + (a, a, a, v6, types.boolean, types.float64, types.float64, m)
-            + (a, m, types.int64, types.int64, v6, m, types.boolean, types.int64))
+            + (a, m, types.int64, types.int64, m, types.boolean, types.int64))
 
 
 def record_signature(dt=np.float64) -> tuple:

@@ -160,10 +160,10 @@ class CascadeSeam:
         """The sensors due at t sample the state; their measurements go into their links (or straight on,
         collected until the next control instant). ``first``: t is the row's time (record the true biases)."""
         imu = self.imu
-        if first:  # the biases the row's IMU sample carries
-            self._bias = imu.biases if imu is not None else self._nan3 * 2
-            if self._fast and self._due_alone(s, t):
+        if first:
+            if self._fast and self._due_alone(s, t):  # (the one-call path reads the biases itself)
                 return
+            self._bias = imu.biases if imu is not None else self._nan3 * 2  # the biases the row's IMU sample carries
         ms = self.suite.poll(s, t)
         if self.links:
             direct = self._direct
@@ -237,12 +237,12 @@ class CascadeSeam:
             r = 0
         fused = est.vision_updates != self._seen
         self._seen = est.vision_updates
-        code = self._imu_record(*args, est._X, est._C, est._S, v, last is not None, T, Tp1, est._ring, est._OUT,
-                                self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
+        code, vals = self._imu_record(*args, est._X, est._C, est._S, v, last is not None, T, Tp1, est._ring,
+                                      est._OUT, self.Bv, r, _EST0, self.H, fused, _UPD0)
         if code == 1:
             if last is not None:
                 est._T_prev = T
-            est._last = (t, tuple(imu._b[imu._out].tolist()))
+            est._last = (t, vals)
             est.imu_samples += 1
         elif code == 2:  # a non-finite reading: rejected and counted, as the poll does
             check_measurement(imu.measurement(code, t), 6, self.suite.rejected)
