@@ -17,7 +17,7 @@ from qsim import _jit
 from qsim._jit import kernel
 from qsim.kinematics import rpy_of_quat, rr_inv_apply, unit_quat_rt_entries
 
-__all__ = ["forces", "state_vector", "state_row", "AVAILABLE", "register", "unregister"]
+__all__ = ["forces", "state_vector", "state_row", "hold4", "AVAILABLE", "register", "unregister"]
 
 
 @kernel
@@ -107,6 +107,15 @@ def state_row(qpos, qvel, sens, acc_adr, yaw_prev, out, t, block, r):
     return yaw
 
 
+@kernel
+def hold4(u, lo, hi, out):
+    """``out`` (4,) = the four voltages ``u`` clipped to [lo, hi] as ``min(hi, max(lo, u_i))`` does it in Python
+    (a NaN gives lo)."""
+    for i in range(4):
+        x = u[i] if u[i] > lo else lo
+        out[i] = x if x < hi else hi
+
+
 AVAILABLE = _jit.AVAILABLE
 
 
@@ -123,6 +132,13 @@ def state_vector_signature() -> tuple:
 
     v = types.float64[::1]
     return (v, v, v, types.int64, types.float64, v)
+
+
+def hold4_signature() -> tuple:
+    """The argument types of :func:`hold4` (for ``qsim._jit.entry``): four floats, the bounds, the output."""
+    from numba import types
+
+    return (types.UniTuple(types.float64, 4), types.float64, types.float64, types.float64[::1])
 
 
 def state_row_signature() -> tuple:

@@ -94,6 +94,10 @@ def install_callback():
         return _CALLBACK if current is _CALLBACK else None
 
 
+def _wrong_length(u):
+    raise ValueError(f"u_volts: expected 4 voltages, got {len(u)}")
+
+
 def load_model(path: str | Path | None = None) -> mujoco.MjModel:
     """Load and check an MJCF file; errors name the file and what is missing."""
     path = Path(path) if path is not None else DEFAULT_MODEL
@@ -233,6 +237,11 @@ class MujocoPlant:
         self._state_row = (getattr(_kernels.state_row, "py_func", _kernels.state_row) if interpreted
                            else _jit.entry(_kernels.state_row, _kernels.state_row_signature()))
         self._vec = np.empty(26)  # read_row's and kinematic_vector's scratch vector
+        if interpreted:  # the compiled entry takes exactly four numbers; so does its interpreted stand-in
+            hold4 = getattr(_kernels.hold4, "py_func", _kernels.hold4)
+            self._hold4 = lambda u, lo, hi, out: hold4(u, lo, hi, out) if len(u) == 4 else _wrong_length(u)
+        else:
+            self._hold4 = _jit.entry(_kernels.hold4, _kernels.hold4_signature())
         # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on (see set_aero)
         self.aero = None
         self.aero_diag = None
@@ -254,7 +263,6 @@ class MujocoPlant:
         self._flags_now = self._flags_fwd
         self._opt = m.opt  # the model's options (a view): the stages are switched through it
         self._cb = None
-        self._steps = {}  # physics steps of the intervals step() was given
         self.reset()
         if self.kernel == "callback":
             self._cb = install_callback()
@@ -314,8 +322,7 @@ class MujocoPlant:
         self._qvel[3:6] = w
         self._qvel[6:10] = om
         self._yaw = eta[2]
-        self._u = [self.params.hover_voltage] * 4
-        self._uarr[:] = self._u
+        self._uarr[:] = [self.params.hover_voltage] * 4
         self._u_src = None
         self._fresh = False
         if self.aero is not None:
@@ -362,11 +369,10 @@ class MujocoPlant:
         return float(self.data.time)
 
     def step(self, u_volts, dt: float) -> None:
-        n = self._steps.get(dt)
-        if n is None:  # checked once per interval length (a loop has a few)
-            n = steps_per_interval(dt, self.dt)
-            if len(self._steps) < 64:
-                self._steps[dt] = n
+        h = self.dt
+        n = round(dt / h)  # steps_per_interval, inlined: its check, its error message when it fails
+        if n < 1 or abs(n * h - dt) > 1e-9 * (dt if dt > 1.0 else 1.0):
+            n = steps_per_interval(dt, h)
         self.hold(u_volts)
         m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
@@ -403,8 +409,10 @@ class MujocoPlant:
             self._fresh = False
             return
         lo, hi = self._ulim
-        self._u = [min(hi, max(lo, float(v))) for v in u_volts]
-        self._uarr[:] = self._u
+        try:  # four numbers: one compiled call (the same clipping)
+            self._hold4(u_volts if type(u_volts) is tuple else tuple(u_volts), lo, hi, self._uarr)
+        except (TypeError, ValueError, IndexError):  # anything else: the clipping in Python (and its errors)
+            self._uarr[:] = [min(hi, max(lo, float(v))) for v in u_volts]
         self._u_src = u_volts if isinstance(u_volts, tuple) else None
         self._fresh = False
 

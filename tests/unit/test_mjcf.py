@@ -334,3 +334,23 @@ def test_control_callback_acts_only_on_registered_plants():
         mujoco.set_mjcb_control(saved)
     assert foreign, "the foreign callback was not called"
     assert all(np.array_equal(a.position_W, b.position_W) for a, b in zip(ref, got))
+
+
+def test_held_voltages_are_clipped_as_python_clips_them():
+    """``hold``'s compiled clipping gives ``min(u_max, max(u_min, float(v)))`` bit for bit, NaN and signed zeros
+    included, for tuples, lists and arrays; malformed commands fail as the Python clipping does."""
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    for kernel in ("callback", "python"):
+        p = MujocoPlant(kernel=kernel)
+        lo, hi = p._ulim
+        cases = [(1.0, -3.0, 30.0, float("nan")), (lo, hi, -0.0, 0.0), [5, 6, 7, 8], np.array([1.5, 2.5, 25.0, -1.0]),
+                 (np.float32(1.1), True, 3, "4.5")]
+        for u in cases:
+            p.hold(u)
+            want = [min(hi, max(lo, float(v))) for v in u]
+            assert p._uarr.tolist() == want and [math.copysign(1, v) for v in p._uarr] == \
+                [math.copysign(1, v) for v in want], (kernel, u, p._uarr)
+        for bad in ((1.0, 2.0, 3.0), (1.0,) * 5, ("x",) * 4):
+            with pytest.raises(ValueError):
+                p.hold(bad)
