@@ -278,10 +278,7 @@ class CascadeEstimator:
             if not t > last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
                 return
-            T = t - last[0]  # _propagate, inlined
-            Tp = self._T_prev
-            if Tp is not None and abs(T - Tp) < 1e-9:
-                T = Tp
+            T, Tp = self._interval(t - last[0])
             # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
             # as it may grow the ring
             slot = self._ring_slot() if self._replay else -1
@@ -298,6 +295,14 @@ class CascadeEstimator:
             lim = self._window_tol
             while h[-1][0] - h[0][0] > lim:
                 h.popleft()
+
+    def _interval(self, T: float) -> tuple:
+        """(T, the previous sample's T or None): the time since the newest sample, the previous T when within 1e-9
+        of it (the same period up to the round-off of k·T_s)."""
+        Tp = self._T_prev
+        if Tp is not None and abs(T - Tp) < 1e-9:
+            return Tp, Tp
+        return T, Tp
 
     def _ring_slot(self) -> int:
         """The replay ring's row for the history entry about to be appended. Entries are
@@ -420,10 +425,7 @@ class CascadeEstimator:
         """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs
         (samples are (t, 6 values))."""
         t0, v = self._last
-        T = sample[0] - t0
-        Tp = self._T_prev
-        if Tp is not None and abs(T - Tp) < 1e-9:
-            T = Tp  # the same period up to the round-off of k·T_s
+        T, Tp = self._interval(sample[0] - t0)
         self._imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
         self._T_prev = T
         self._last = sample

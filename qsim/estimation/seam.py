@@ -203,15 +203,22 @@ class CascadeSeam:
                 elif name == "tachometer":
                     self.omega_meas = v
         om = self.omega_meas or omega_d_prev or self.hover
-        r = k - self.base
-        if r == self.ring:  # the covariance ring is full: reduce it to its series, start over
-            self._drain(k)
-            r = 0
+        r, fused = self._row(k)
         # outputs, this row's estimates, covariances and update diagnostics: one kernel call
-        fused = est.vision_updates != self._seen
-        self._seen = est.vision_updates
         o = est.record(self.Bv, r, _EST0, self._bias, self.H, fused, _UPD0)
         return _new_tuple(ControlInput, (o[0:3], o[3:6], o[6:9], o[9:12], om))  # ControlInput(...), cheaper
+
+    def _row(self, k: int) -> tuple:
+        """(the covariance ring's row of sample k, whether a vision update was fused since the last row); a full
+        ring is reduced to its series first and starts over."""
+        r = k - self.base
+        if r == self.ring:
+            self._drain(k)
+            r = 0
+        n = self.est.vision_updates
+        fused = n != self._seen
+        self._seen = n
+        return r, fused
 
     def _consume_one_call(self, k: int, omega_d_prev) -> ControlInput:
         """:meth:`consume` of a control instant whose IMU sample :meth:`_due_alone` left (the tachometer's, if
@@ -224,19 +231,12 @@ class CascadeSeam:
         args = imu.sample_inputs(s, t, self.suite._slots[self._imu_slot][1])
         last = est._last
         if last is not None:  # T as imu_values forms it
-            T, Tp = t - last[0], est._T_prev
-            if Tp is not None and abs(T - Tp) < 1e-9:
-                T = Tp
+            T, Tp = est._interval(t - last[0])
             v, Tp1 = last[1], Tp if Tp else 1.0
         else:
             T, v, Tp1 = 0.0, _ZERO6, 1.0
         om = self.omega_meas or omega_d_prev or self.hover
-        r = k - self.base
-        if r == self.ring:  # the covariance ring is full: reduce it to its series, start over
-            self._drain(k)
-            r = 0
-        fused = est.vision_updates != self._seen
-        self._seen = est.vision_updates
+        r, fused = self._row(k)
         code, vals = self._imu_record(*args, est._X, est._C, est._S, v, last is not None, T, Tp1, est._ring,
                                       est._OUT, self.Bv, r, _EST0, self.H, fused, _UPD0)
         if code == 1:
