@@ -532,12 +532,20 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
             return v, terminated(ts, v, t)
     else:
         read = plant.kinematic_state if kinematic else None
+        state_row = getattr(type(plant), "state_row", None) if read is None else None
+        if state_row is not None:  # the MuJoCo plant: its state and the row's columns in one compiled call
+            state_row = plant.state_row
 
-        def observe(t, r):
-            s = plant.state if read is None else read()
-            truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
-            B[r, 0:_TRUTH_END] = (t, *truth)
-            return s, terminated(s.t, truth, t)
+            def observe(t, r):
+                s, v = state_row(t, B, r)
+                return s, terminated(s.t, v, t)
+        else:
+
+            def observe(t, r):
+                s = plant.state if read is None else read()
+                truth = s.truth()  # position, velocity, rpy, omega_B, rotor speeds
+                B[r, 0:_TRUTH_END] = (t, *truth)
+                return s, terminated(s.t, truth, t)
 
     update = tracker.update
 

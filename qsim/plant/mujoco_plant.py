@@ -455,6 +455,15 @@ class MujocoPlant:
         self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, t, block, r))
         return float(self.data.time), v.tolist()
 
+    def state_row(self, t: float, block: np.ndarray, r: int) -> tuple[PlantState, list]:
+        """:attr:`state` and, in the same compiled call, row ``r`` of a result block (C-contiguous float64) gets
+        its state columns (as :meth:`read_row`). Returns (the state, its vector as a list of floats)."""
+        self.forward()
+        v = np.empty(26)
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v, t,
+                                          block, r))
+        return PlantState.from_vector(float(self.data.time), v), v.tolist()
+
     _NAN3 = np.full(3, np.nan)  # the accelerometer kinematic_state gives (not evaluated)
 
     def ground_contact_speed(self) -> float | None:

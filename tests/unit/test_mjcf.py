@@ -286,6 +286,10 @@ def test_kinematic_state_reads_leave_the_trajectory_of_state_reads():
         assert block[j % 4, 0:17].tolist() == [0.01 * (j + 1), *sb.truth()] and (block[:, 17:] == -1.0).all()
         with pytest.raises(IndexError):
             c.read_row(0.0, block, 4)
+        # state_row: state (forward pass, accelerometer included) and the row in one call
+        s2, v2 = a.state_row(0.5, block, 1)
+        assert np.array_equal(s2._vector, sa._vector) and v2 == sa._vector.tolist(), kernel
+        assert block[1, 0:17].tolist() == [0.5, *sa.truth()]
 
 
 def test_control_callback_acts_only_on_registered_plants():
