@@ -591,26 +591,28 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
         B[k, u0 + 14] = 1.0
 
 
-def _imu_record(gyro, adr, accel, nz, i, b, drop_z, blocked, X, C, S, last, have_last, T, T_prev, R, OUT, B, k, e0,
-                H, fused, u0):
-    """One control sample of the cascade whose only sensor sample is the IMU's, in one call: the IMU's sample
-    (``qsim.sensors._kernels.imu_sample`` on its arguments, the first eight), then, when it gave finite
-    readings, the predict from the previous sample ``last`` over T (``_imu_step``, no replay history; not
-    before the first sample, ``have_last`` False), and the row (``_record``, with the newest sample: this one,
-    or ``last`` when there was none; its true biases, ``extra``, are the IMU's before the sample stepped them).
-    What ``Imu.measure``, ``CascadeEstimator.imu_values`` and ``CascadeEstimator.record`` do in turn. Returns
-    the IMU's code (0 no sample, 1 finite readings, 2 a non-finite one: the estimator does not take it) and the
-    sample's six readings."""
+def _imu_record(gyro, adr, accel, nz, i, b, drop_z, blocked, X, C, S, last, have_last, T, T_prev, R, vision,
+                position, rpy, OUT, B, k, e0, H, fused, u0):
+    """One control sample of the cascade whose sensor samples are the IMU's and, with ``vision``, a camera frame
+    measured now, in one call: the IMU's sample (``qsim.sensors._kernels.imu_sample`` on its arguments, the
+    first eight); when it gave finite readings, the predict from the previous sample ``last`` over T
+    (``_imu_step``, no replay history; not before the first sample, ``have_last`` False); the frame's fusion
+    (``_fuse``, ungated); the row (``_record``, with the newest sample: this one, or ``last`` when there was
+    none; its true biases, ``extra``, are the IMU's before the sample stepped them). What ``Imu.measure``,
+    ``CascadeEstimator.imu_values``, ``vision_values`` and ``record`` do in turn. Returns the IMU's code (0 no
+    sample, 1 finite readings, 2 a non-finite one: the estimator does not take it) and its six readings."""
     extra = (b[0], b[1], b[2], b[3], b[4], b[5])
     code = imu_sample(gyro, adr, accel, nz, i, b, drop_z, blocked)
     o = B_OUT  # the sample's readings
     v = (b[o], b[o + 1], b[o + 2], b[o + 3], b[o + 4], b[o + 5])
+    g, have = last, have_last
     if code == 1:
         if have_last:
             imu_step(X, C, S, last, T, T_prev, R, -1)
-        record(X, C, S, v, True, OUT, B, k, e0, extra, H, fused, u0)
-    else:
-        record(X, C, S, last, have_last, OUT, B, k, e0, extra, H, fused, u0)
+        g, have = v, True
+    if vision:
+        fuse(X, C, S, position, rpy)
+    record(X, C, S, g, have, OUT, B, k, e0, extra, H, fused, u0)
     return code, v
 
 
@@ -656,8 +658,9 @@ def imu_record_signature() -> tuple:
     """The argument types of :func:`imu_record` (float64 state; for ``qsim._jit.entry``)."""
     a, m, types = _array_types(np.float64)
     v6 = types.UniTuple(types.float64, 6)
+    v3 = types.UniTuple(types.float64, 3)
     return ((a, types.int64, a, m, types.int64, a, types.float64, types.boolean)
-            + (a, a, a, v6, types.boolean, types.float64, types.float64, m)
+            + (a, a, a, v6, types.boolean, types.float64, types.float64, m, types.boolean, v3, v3)
             + (a, m, types.int64, types.int64, m, types.boolean, types.int64))
 
 

@@ -87,7 +87,8 @@ class CascadeSeam:
         self._bias = self._nan3 * 2
         names = list(suite.sensors)
         self._imu_slot = names.index("imu") if "imu" in names else -1
-        self._tach_slot = names.index("tachometer") if "tachometer" in names else -1
+        # the slots an instant of the one-call path may have due: the IMU's, the camera's, the tachometer's
+        self._alone = {names.index(n) for n in ("imu", "vision", "tachometer") if n in names}
         self._fast = self._one_call(sc, faults)
         if self._fast:
             from qsim import _jit
@@ -120,40 +121,49 @@ class CascadeSeam:
         accelerometer), no links, no sensor faults, no sensor latency, sampling only at the control instants,
         no replay history, float64."""
         from qsim.sensors.imu import Imu
+        from qsim.sensors.vision import Vision
 
         est, imu = self.est, self.imu
         return (type(imu) is Imu and imu._plant_data is not None and not self.links
                 and (faults is None or not faults.sensor_faults)
                 and not any(slot[4] for slot in self.suite._slots)  # a delayed sensor
                 and sc.control_delay_s == 0.0 and (sc.acquisition_dt or sc.control_dt) == sc.control_dt
-                and not est._replay and est._dt == np.float64 and _kernels.AVAILABLE)
+                and not est._replay and est._dt == np.float64 and est.gate_threshold is None
+                and type(self.suite.sensors.get("vision", Vision())) is Vision and _kernels.AVAILABLE)
 
     def _due_alone(self, s, t: float) -> bool:
-        """The one-call path at t (see :meth:`_one_call`) when the IMU is due and nothing else but the
-        tachometer: the sensors are scheduled as :meth:`SensorSuite.poll` does, the tachometer samples now, the
-        IMU's sample is left to :meth:`consume`. False (nothing done): the poll as usual."""
-        est = self.est
-        last = est._last
+        """The one-call path at t (see :meth:`_one_call`) when the IMU is due and nothing else but the camera and
+        the tachometer: the sensors are scheduled as :meth:`SensorSuite.poll` does, the camera and the tachometer
+        sample now (a frame goes to the estimator in the call, the speeds to the controller), the IMU's sample is
+        left to :meth:`consume`. False (nothing done): the poll as usual."""
+        last = self.est._last
         if last is not None and not t > last[0]:
             return False
+        slots = self.suite._slots
         due = []
-        for j, slot in enumerate(self.suite._slots):
+        for j, slot in enumerate(slots):
             x = t * slot[2]
             kk = round(x)
             if kk != slot[6] and abs(x - kk) <= slot[3]:
-                if j != self._imu_slot and j != self._tach_slot:
+                if j not in self._alone:
                     return False
                 due.append((slot, kk))
-        if not due or due[0][0] is not self.suite._slots[self._imu_slot]:
+        if not due or due[0][0] is not slots[self._imu_slot]:
             return False
+        frame = None
+        rejected = self.suite.rejected
         for slot, kk in due:
             slot[6] = kk
-        if len(due) > 1:  # the tachometer, as the poll takes its sample
-            measure, rng, _, _, _, _, _, size, trusted = due[1][0]
+            if slot is due[0][0]:
+                continue
+            measure, rng, _, _, _, _, _, size, trusted = slot  # the sample as the poll takes it
             m = measure(s, t, rng)
-            if m is not None and ((trusted and m.valid) or check_measurement(m, size, self.suite.rejected)):
-                self.omega_meas = m.values
-        self._pending = (s, t)
+            if m is not None and ((trusted and m.valid) or check_measurement(m, size, rejected)):
+                if m.name == "vision":
+                    frame = m.values
+                else:
+                    self.omega_meas = m.values
+        self._pending = (s, t, frame)
         return True
 
     def sample(self, k: int, s, t: float, first: bool = False) -> None:
@@ -225,7 +235,7 @@ class CascadeSeam:
         any, is in): the IMU's sample, the cascade's predict with the previous one and the row in one compiled
         call (``_kernels.imu_record``), the same steps as ``Imu.measure``, ``CascadeEstimator.imu_values`` and
         ``record`` (the same series, tested); the estimator's bookkeeping here."""
-        s, t = self._pending
+        s, t, frame = self._pending
         self._pending = None
         est, imu = self.est, self.imu
         args = imu.sample_inputs(s, t, self.suite._slots[self._imu_slot][1])
@@ -236,9 +246,16 @@ class CascadeSeam:
         else:
             T, v, Tp1 = 0.0, _ZERO6, 1.0
         om = self.omega_meas or omega_d_prev or self.hover
+        if frame is not None:  # fused in the call below: CascadeEstimator._fuse's count and time
+            est.vision_updates += 1
+            est._lu_t = float(t)
+            pos, att = frame[0:3], frame[3:6]
+        else:
+            pos = att = _ZERO3
         r, fused = self._row(k)
         code, vals = self._imu_record(*args, est._X, est._C, est._S, v, last is not None, T, Tp1, est._ring,
-                                      est._OUT, self.Bv, r, _EST0, self.H, fused, _UPD0)
+                                      frame is not None, pos, att, est._OUT, self.Bv, r, _EST0, self.H, fused,
+                                      _UPD0)
         if code == 1:
             if last is not None:
                 est._T_prev = T
@@ -337,6 +354,7 @@ _GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # route order; CascadeSeam._r
 _T_MEASURED = operator.itemgetter(1)
 _new_tuple = tuple.__new__
 _ZERO6 = (0.0,) * 6  # the sample a predict before the first one would take (never used: have_last is False)
+_ZERO3 = (0.0,) * 3  # the frame of an instant without one (not fused)
 
 
 def _ROUTE_ORDER(m) -> tuple:

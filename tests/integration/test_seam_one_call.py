@@ -1,6 +1,7 @@
 """The cascade's one-call control instant (``CascadeSeam._consume_one_call``: the IMU's sample, the EKFs' predict
 and the row in one compiled call) flies the series and the metrics of the poll → measurement → estimator path it
-stands for, bit for bit: with IMU dropouts, a noisy tachometer that drops samples, and (faults) an IMU outage."""
+stands for, bit for bit: with IMU dropouts, a noisy tachometer that drops samples, IMU and camera outages; camera frames
+are fused in the same call. Not taken with links, an acquisition window, the χ² gate or a camera latency (replay)."""
 
 import numpy as np
 import pytest
@@ -36,7 +37,7 @@ def test_one_call_instants_fly_the_series_of_the_poll(monkeypatch, overrides):
     sc = load_scenario("path").with_overrides({"duration": 3.0, "estimator": True, **overrides})
     fast, slow, calls = _fly_both(sc, monkeypatch)
     n = len(fast.series["t"])
-    assert calls >= 0.7 * n, (calls, n)  # every instant without a camera frame (3 of 4)
+    assert calls >= n - 1, (calls, n)  # every instant but the last row (the run ends at its control instant)
     assert fast.series.keys() == slow.series.keys()
     for key in fast.series:
         assert np.array_equal(fast.series[key], slow.series[key], equal_nan=True), key
@@ -45,7 +46,8 @@ def test_one_call_instants_fly_the_series_of_the_poll(monkeypatch, overrides):
             assert repr(fast.metrics[key]) == repr(v), key
 
 
-def test_not_taken_with_links_or_an_acquisition_window(monkeypatch):
-    for ov in ({"links.imu": "can"}, {"acquisition_dt": 0.005, "control_delay_s": 0.005}):
+def test_not_taken_with_links_an_acquisition_window_the_gate_or_replay(monkeypatch):
+    for ov in ({"links.imu": "can"}, {"acquisition_dt": 0.005, "control_delay_s": 0.005},
+               {"estimator.vision_gate_prob": 0.999}, {"sensors.vision.latency_s": 0.03}):
         sc = load_scenario("path").with_overrides({"duration": 0.5, "estimator": True, **ov})
         assert _fly_both(sc, monkeypatch)[2] == 0, ov
