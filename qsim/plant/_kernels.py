@@ -126,14 +126,6 @@ def forces_signature() -> tuple:
     return (types.float64[::1],) * 6
 
 
-def state_vector_signature() -> tuple:
-    """The argument types of :func:`state_vector` (for ``qsim._jit.entry``)."""
-    from numba import types
-
-    v = types.float64[::1]
-    return (v, v, v, types.int64, types.float64, v)
-
-
 def hold4_signature() -> tuple:
     """The argument types of :func:`hold4` (for ``qsim._jit.entry``): four floats, the bounds, the output."""
     from numba import types

@@ -232,11 +232,10 @@ class MujocoPlant:
         # resolution, and no first call through numba's typeof, which imports numpy.ma, ~14 ms of start-up)
         self._forces = (getattr(_kernels.forces, "py_func", _kernels.forces) if interpreted
                         else _jit.entry(_kernels.forces, _kernels.forces_signature()))
-        self._state_vector = (getattr(_kernels.state_vector, "py_func", _kernels.state_vector) if interpreted
-                              else _jit.entry(_kernels.state_vector, _kernels.state_vector_signature()))
         self._state_row = (getattr(_kernels.state_row, "py_func", _kernels.state_row) if interpreted
                            else _jit.entry(_kernels.state_row, _kernels.state_row_signature()))
-        self._vec = np.empty(26)  # read_row's and kinematic_vector's scratch vector
+        # state_vector through state_row (one compiled entry): a read without a block row writes this scratch row
+        self._vec, self._row1 = np.empty(26), np.empty((1, 17))  # read_row's and kinematic_vector's scratch
         if interpreted:  # the compiled entry takes exactly four numbers; so does its interpreted stand-in
             hold4 = getattr(_kernels.hold4, "py_func", _kernels.hold4)
             self._hold4 = lambda u, lo, hi, out: hold4(u, lo, hi, out) if len(u) == 4 else _wrong_length(u)
@@ -274,7 +273,6 @@ class MujocoPlant:
                 self._cb_unregister = weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
         if self.kernel != "python":  # compile or load the kernels now, not inside the first timed step
             self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
-            self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26))
             self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26), 0.0,
                             np.zeros((1, 17)), 0)
 
@@ -427,7 +425,8 @@ class MujocoPlant:
     def state(self) -> PlantState:
         self.forward()
         v = np.empty(26)
-        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v))
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v, 0.0,
+                                          self._row1, 0))
         return PlantState.from_vector(float(self.data.time), v)
 
     def kinematic_state(self) -> PlantState:
@@ -438,13 +437,13 @@ class MujocoPlant:
         one with :attr:`state` reads (tested), one pass per read cheaper. The aerodynamic diagnostics and a
         floor's contacts are evaluated by :meth:`forward` only: a loop that reads them reads :attr:`state`."""
         v = np.empty(26)
-        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v))
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, 0.0, self._row1, 0))
         return PlantState.from_vector(float(self.data.time), v)
 
     def kinematic_vector(self) -> list:
         """:meth:`kinematic_state`'s vector (the 26 fields of ``PlantState.from_vector``) as a list of floats."""
         v = self._vec
-        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v))
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, 0.0, self._row1, 0))
         return v.tolist()
 
     def read_row(self, t: float, block: np.ndarray, r: int) -> tuple[float, list]:
