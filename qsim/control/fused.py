@@ -67,6 +67,16 @@ def _signature(dtype) -> tuple:
     return s[:2] + (mat, arr, mat, types.intp, types.intp) + s[2:4] + (types.float64,) * 20
 
 
+_ENTRIES: dict = {}  # controller dtype → the entry point (its signature's numba types are built once)
+
+
+def _entry(dtype):
+    e = _ENTRIES.get(dtype)
+    if e is None:
+        e = _ENTRIES[dtype] = _jit.entry(fused, _signature(dtype))
+    return e
+
+
 def make_fused_step(filt, ctrl, block, col: int):
     """``fused(x, target, k, run_position, run_attitude) -> u_volts`` (see the module docstring).
 
@@ -80,7 +90,7 @@ def make_fused_step(filt, ctrl, block, col: int):
                 and block.dtype == np.float64 and block.flags.c_contiguous)
     if one_call:
         w, n, fx, fc = ctrl._w, ctrl._n, filt._x, filt._c
-        kern = fused if _jit.jit_disabled() else _jit.entry(fused, _signature(w.dtype))
+        kern = fused if _jit.jit_disabled() else _entry(w.dtype)
 
         def fused_step(x, target, k, run_position, run_attitude):
             u, ctrl._odp = kern(w, n, fx, fc, block, k, col, run_position, run_attitude, *x.position_W,
