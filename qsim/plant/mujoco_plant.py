@@ -414,6 +414,11 @@ class MujocoPlant:
         self._u_src = u_volts if isinstance(u_volts, tuple) else None
         self._fresh = False
 
+    @property
+    def _u(self) -> list:
+        """The held voltages as a list of floats (``_uarr``'s clipped values)."""
+        return self._uarr.tolist()
+
     def accelerations(self, u_volts) -> np.ndarray:
         """Generalised accelerations qacc (10,) at the current state with ``u_volts`` held from now on:
         free joint (linear in K_E, angular in K_H), then the four rotor hinges [rad/s²]."""
