@@ -22,6 +22,7 @@ import numpy as np
 from qsim import _jit as _jit_mod
 from qsim._jit import cast, cos, exp, kernel, like, sin, single, sqrt, tan
 from qsim.kinematics import rr_inv_apply, rt_entries, wrap
+from qsim.sensors._kernels import B_OUT, imu_sample
 
 __all__ = ["AVAILABLE", "omega_hat", "accel_transform", "coupling_block", "ekf1_model", "ekf2_model", "ekf2_cross",
            "ekf1_covariance", "ekf2_covariance", "accumulate", "propagate", "update", "imu_step", "fuse", "outputs",
@@ -590,6 +591,31 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
         B[k, u0 + 14] = 1.0
 
 
+def _imu_record(gyro, adr, accel, nz, i, b, drop_z, blocked, X, C, S, last, have_last, T, T_prev, R, vision,
+                position, rpy, OUT, B, k, e0, H, fused, u0):
+    """One control sample of the cascade whose sensor samples are the IMU's and, with ``vision``, a camera frame
+    measured now, in one call: the IMU's sample (``qsim.sensors._kernels.imu_sample`` on its arguments, the
+    first eight); when it gave finite readings, the predict from the previous sample ``last`` over T
+    (``_imu_step``, no replay history; not before the first sample, ``have_last`` False); the frame's fusion
+    (``_fuse``, ungated); the row (``_record``, with the newest sample: this one, or ``last`` when there was
+    none; its true biases, ``extra``, are the IMU's before the sample stepped them). What ``Imu.measure``,
+    ``CascadeEstimator.imu_values``, ``vision_values`` and ``record`` do in turn. Returns the IMU's code (0 no
+    sample, 1 finite readings, 2 a non-finite one: the estimator does not take it) and its six readings."""
+    extra = (b[0], b[1], b[2], b[3], b[4], b[5])
+    code = imu_sample(gyro, adr, accel, nz, i, b, drop_z, blocked)
+    o = B_OUT  # the sample's readings
+    v = (b[o], b[o + 1], b[o + 2], b[o + 3], b[o + 4], b[o + 5])
+    g, have = last, have_last
+    if code == 1:
+        if have_last:
+            imu_step(X, C, S, last, T, T_prev, R, -1)
+        g, have = v, True
+    if vision:
+        fuse(X, C, S, position, rpy)
+    record(X, C, S, g, have, OUT, B, k, e0, extra, H, fused, u0)
+    return code, v
+
+
 accumulate = kernel(_accumulate)
 _sandwich = kernel(_sandwich)
 _all_finite = kernel(_all_finite)
@@ -611,4 +637,36 @@ imu_step = kernel(_imu_step)
 fuse = kernel(_fuse)
 outputs = kernel(_outputs)
 record = kernel(_record)
+imu_record = kernel(_imu_record)
 AVAILABLE = _jit_mod.AVAILABLE
+
+
+def _array_types(dt):
+    from numba import from_dtype, types
+
+    return types.Array(from_dtype(np.dtype(dt)), 1, "C"), types.Array(from_dtype(np.dtype(dt)), 2, "C"), types
+
+
+def imu_step_signature(dt=np.float64) -> tuple:
+    """The argument types of :func:`imu_step` as the cascade calls it, state in ``dt`` (for ``qsim._jit.entry``):
+    X, C, S, the sample's 6 floats, T, T_prev, the replay ring, its slot."""
+    a, m, types = _array_types(dt)
+    return (a, a, a, types.UniTuple(types.float64, 6), types.float64, types.float64, m, types.int64)
+
+
+def imu_record_signature() -> tuple:
+    """The argument types of :func:`imu_record` (float64 state; for ``qsim._jit.entry``)."""
+    a, m, types = _array_types(np.float64)
+    v6 = types.UniTuple(types.float64, 6)
+    v3 = types.UniTuple(types.float64, 3)
+    return ((a, types.int64, a, m, types.int64, a, types.float64, types.boolean)
+            + (a, a, a, v6, types.boolean, types.float64, types.float64, m, types.boolean, v3, v3)
+            + (a, m, types.int64, types.int64, m, types.boolean, types.int64))
+
+
+def record_signature(dt=np.float64) -> tuple:
+    """The argument types of :func:`record` as the cascade calls it, state in ``dt`` (the result block and the
+    covariance ring in float64)."""
+    a, _, types = _array_types(dt)
+    v6, b2 = types.UniTuple(types.float64, 6), types.Array(types.float64, 2, "C")
+    return (a, a, a, v6, types.boolean, a, b2, types.int64, types.int64, v6, b2, types.boolean, types.int64)

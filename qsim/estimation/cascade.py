@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from qsim import _jit
 from qsim.estimation import _kernels
 from qsim.estimation.config import EstimatorConfig
 from qsim.params import QuadParams
@@ -193,6 +194,9 @@ class CascadeEstimator:
         C[K.C_R1], C[K.C_R2] = self._r1, self._r2
         self._C, self._S, self._OUT = C, np.zeros(K.NS, dtype=dt), np.zeros(K.NOUT, dtype=dt)
         _warm_kernels(dt)
+        # the per-sample kernels' compiled entry points for this precision (no per-call type resolution)
+        self._imu_step = _jit.entry(K.imu_step, K.imu_step_signature(dt)) if K.AVAILABLE else K.imu_step
+        self._record = _jit.entry(K.record, K.record_signature(dt)) if K.AVAILABLE else K.record
         self._replay = max_latency_s > 0.0
         # history entries: [t, imu sample, T_prev after it (the flat state after it is the entry's row of the
         # ring), vision samples fused at t (None: none)]
@@ -320,14 +324,11 @@ class CascadeEstimator:
             if not t > last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
                 return
-            T = t - last[0]  # _propagate, inlined
-            Tp = self._T_prev
-            if Tp is not None and abs(T - Tp) < 1e-9:
-                T = Tp
+            T, Tp = self._interval(t - last[0])
             # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
             # as it may grow the ring
             slot = self._ring_slot() if self._replay else -1
-            _kernels.imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
+            self._imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
             self._T_prev = T
         elif self._replay:
             self._ring[self._ring_slot()] = self._X
@@ -340,6 +341,14 @@ class CascadeEstimator:
             lim = self._window_tol
             while h[-1][0] - h[0][0] > lim:
                 h.popleft()
+
+    def _interval(self, T: float) -> tuple:
+        """(T, the previous sample's T or None): the time since the newest sample, the previous T when within 1e-9
+        of it (the same period up to the round-off of k·T_s)."""
+        Tp = self._T_prev
+        if Tp is not None and abs(T - Tp) < 1e-9:
+            return Tp, Tp
+        return T, Tp
 
     def _ring_slot(self) -> int:
         """The replay ring's row for the history entry about to be appended. Entries are
@@ -450,8 +459,11 @@ class CascadeEstimator:
         with ``fused``, ``B[k, u0:u0+15]`` = the last vision update's ν1, ν2, √diag S1, √diag S2, NIS1,
         NIS2, 1.0 (see ``_kernels.record``)."""
         last = self._last
-        _kernels.record(self._X, self._C, self._S, last[1] if last is not None else _ZERO6, last is not None,
-                        self._OUT, B, k, e0, extra, H, fused, u0)
+        # the entry point reads B and H as C-contiguous float64 blocks (the seam's are); any other goes through
+        # the dispatcher
+        rec = self._record if B.flags.c_contiguous and H.flags.c_contiguous else _kernels.record
+        rec(self._X, self._C, self._S, last[1] if last is not None else _ZERO6, last is not None,
+            self._OUT, B, k, e0, extra, H, fused, u0)
         return self._OUT.tolist()
 
     # ----------------------------------------------------------------------------------------------
@@ -459,11 +471,8 @@ class CascadeEstimator:
         """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs
         (samples are (t, 6 values))."""
         t0, v = self._last
-        T = sample[0] - t0
-        Tp = self._T_prev
-        if Tp is not None and abs(T - Tp) < 1e-9:
-            T = Tp  # the same period up to the round-off of k·T_s
-        _kernels.imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
+        T, Tp = self._interval(sample[0] - t0)
+        self._imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
         self._T_prev = T
         self._last = sample
 

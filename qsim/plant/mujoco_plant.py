@@ -94,6 +94,10 @@ def install_callback():
         return _CALLBACK if current is _CALLBACK else None
 
 
+def _wrong_length(u):
+    raise ValueError(f"u_volts: expected 4 voltages, got {len(u)}")
+
+
 def load_model(path: str | Path | None = None) -> mujoco.MjModel:
     """Load and check an MJCF file; errors name the file and what is missing."""
     path = Path(path) if path is not None else DEFAULT_MODEL
@@ -228,8 +232,15 @@ class MujocoPlant:
         # resolution, and no first call through numba's typeof, which imports numpy.ma, ~14 ms of start-up)
         self._forces = (getattr(_kernels.forces, "py_func", _kernels.forces) if interpreted
                         else _jit.entry(_kernels.forces, _kernels.forces_signature()))
-        self._state_vector = (getattr(_kernels.state_vector, "py_func", _kernels.state_vector) if interpreted
-                              else _jit.entry(_kernels.state_vector, _kernels.state_vector_signature()))
+        self._state_row = (getattr(_kernels.state_row, "py_func", _kernels.state_row) if interpreted
+                           else _jit.entry(_kernels.state_row, _kernels.state_row_signature()))
+        # state_vector through state_row (one compiled entry): a read without a block row writes this scratch row
+        self._vec, self._row1 = np.empty(26), np.empty((1, 17))  # read_row's and kinematic_vector's scratch
+        if interpreted:  # the compiled entry takes exactly four numbers; so does its interpreted stand-in
+            hold4 = getattr(_kernels.hold4, "py_func", _kernels.hold4)
+            self._hold4 = lambda u, lo, hi, out: hold4(u, lo, hi, out) if len(u) == 4 else _wrong_length(u)
+        else:
+            self._hold4 = _jit.entry(_kernels.hold4, _kernels.hold4_signature())
         # aerodynamics beyond eq. (10) (qsim.plant.aero), off unless a setting is on (see set_aero)
         self.aero = None
         self.aero_diag = None
@@ -249,6 +260,7 @@ class MujocoPlant:
         if self.constraint_free:
             self._flags_step |= int(dsbl.mjDSBL_CONSTRAINT)
         self._flags_now = self._flags_fwd
+        self._opt = m.opt  # the model's options (a view): the stages are switched through it
         self._cb = None
         self.reset()
         if self.kernel == "callback":
@@ -261,7 +273,8 @@ class MujocoPlant:
                 self._cb_unregister = weakref.finalize(self, _kernels.unregister, row, int(self.data._address))
         if self.kernel != "python":  # compile or load the kernels now, not inside the first timed step
             self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
-            self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26))
+            self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, 0.0, np.empty(26), 0.0,
+                            np.zeros((1, 17)), 0)
 
     def _configure_aero(self, aero, seed: int) -> None:
         from qsim.plant import _aero_kernels
@@ -307,8 +320,7 @@ class MujocoPlant:
         self._qvel[3:6] = w
         self._qvel[6:10] = om
         self._yaw = eta[2]
-        self._u = [self.params.hover_voltage] * 4
-        self._uarr[:] = self._u
+        self._uarr[:] = [self.params.hover_voltage] * 4
         self._u_src = None
         self._fresh = False
         if self.aero is not None:
@@ -366,11 +378,14 @@ class MujocoPlant:
         return tuple(self._u)
 
     def step(self, u_volts, dt: float) -> None:
-        n = steps_per_interval(dt, self.dt)
+        h = self.dt
+        n = round(dt / h)  # steps_per_interval, inlined: its check, its error message when it fails
+        if n < 1 or abs(n * h - dt) > 1e-9 * (dt if dt > 1.0 else 1.0):
+            n = steps_per_interval(dt, h)
         self.hold(u_volts)
         m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
-            m.opt.disableflags = self._flags_now = self._flags_step
+            self._opt.disableflags = self._flags_now = self._flags_step
         if self.aero is not None:
             self._step_aero(n)
         elif self._cb is not None and _get_callback() is self._cb:
@@ -388,7 +403,7 @@ class MujocoPlant:
         if not self._fresh:
             m = self.model
             if self._flags_now != self._flags_fwd:
-                m.opt.disableflags = self._flags_now = self._flags_fwd
+                self._opt.disableflags = self._flags_now = self._flags_fwd
             if self._cb is None or _get_callback() is not self._cb:
                 self._forces(self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl)
             if self.aero is not None:
@@ -403,10 +418,17 @@ class MujocoPlant:
             self._fresh = False
             return
         lo, hi = self._ulim
-        self._u = [min(hi, max(lo, float(v))) for v in u_volts]
-        self._uarr[:] = self._u
+        try:  # four numbers: one compiled call (the same clipping)
+            self._hold4(u_volts if type(u_volts) is tuple else tuple(u_volts), lo, hi, self._uarr)
+        except (TypeError, ValueError, IndexError):  # anything else: the clipping in Python (and its errors)
+            self._uarr[:] = [min(hi, max(lo, float(v))) for v in u_volts]
         self._u_src = u_volts if isinstance(u_volts, tuple) else None
         self._fresh = False
+
+    @property
+    def _u(self) -> list:
+        """The held voltages as a list of floats (``_uarr``'s clipped values)."""
+        return self._uarr.tolist()
 
     def accelerations(self, u_volts) -> np.ndarray:
         """Generalised accelerations qacc (10,) at the current state with ``u_volts`` held from now on:
@@ -419,8 +441,45 @@ class MujocoPlant:
     def state(self) -> PlantState:
         self.forward()
         v = np.empty(26)
-        self._yaw = float(self._state_vector(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v))
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v, 0.0,
+                                          self._row1, 0))
         return PlantState.from_vector(float(self.data.time), v)
+
+    def kinematic_state(self) -> PlantState:
+        """The state :attr:`state` gives, without MuJoCo's forward pass: ``specific_force_S`` is NaN (the
+        accelerometer is not evaluated), every other field is :attr:`state`'s (they are read from qpos and qvel
+        alone, Ψ continued alike). What a loop that samples no sensor reads (the true-state loop): the next
+        :meth:`step` evaluates its own forward pass from the same qpos, qvel and voltages, so the trajectory is the
+        one with :attr:`state` reads (tested), one pass per read cheaper. The aerodynamic diagnostics and a
+        floor's contacts are evaluated by :meth:`forward` only: a loop that reads them reads :attr:`state`."""
+        v = np.empty(26)
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, 0.0, self._row1, 0))
+        return PlantState.from_vector(float(self.data.time), v)
+
+    def kinematic_vector(self) -> list:
+        """:meth:`kinematic_state`'s vector (the 26 fields of ``PlantState.from_vector``) as a list of floats."""
+        v = self._vec
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, 0.0, self._row1, 0))
+        return v.tolist()
+
+    def read_row(self, t: float, block: np.ndarray, r: int) -> tuple[float, list]:
+        """:meth:`kinematic_vector`, and in the same compiled call row ``r`` of a result block (C-contiguous
+        float64) gets its state columns: ``block[r, 0:17]`` = t, ζ, ζ̇, (Φ, Θ, Ψ), ω_B, Ω. Returns (the plant's
+        clock, the vector as a list)."""
+        v = self._vec
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._NAN3, 0, self._yaw, v, t, block, r))
+        return float(self.data.time), v.tolist()
+
+    def state_row(self, t: float, block: np.ndarray, r: int) -> tuple[PlantState, list]:
+        """:attr:`state` and, in the same compiled call, row ``r`` of a result block (C-contiguous float64) gets
+        its state columns (as :meth:`read_row`). Returns (the state, its vector as a list of floats)."""
+        self.forward()
+        v = np.empty(26)
+        self._yaw = float(self._state_row(self._qpos, self._qvel, self._sensordata, self._acc_adr, self._yaw, v, t,
+                                          block, r))
+        return PlantState.from_vector(float(self.data.time), v), v.tolist()
+
+    _NAN3 = np.full(3, np.nan)  # the accelerometer kinematic_state gives (not evaluated)
 
     def ground_contact_speed(self) -> float | None:
         """Speed [m/s] of the frame while any of its geoms touches another body (a floor), else None.

@@ -254,6 +254,44 @@ def test_stages_switched_off_while_stepping_leave_the_trajectory_unchanged():
         assert bool(fast._flags_step & int(off.mjDSBL_CONSTRAINT)) is free
 
 
+def test_kinematic_state_reads_leave_the_trajectory_of_state_reads():
+    """``kinematic_state`` (no forward pass, what the true-state loop reads) between the steps: the trajectory of
+    reading ``state`` there, bit for bit, and every field of ``state`` but the accelerometer (NaN: not evaluated),
+    the continuous yaw included (300 periods turning past ±π), in every stepping mode."""
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    rng = np.random.default_rng(7)
+    us = [tuple((17.2 + np.tile(rng.uniform(-1.0, 1.0, 2), 2)).tolist()) for _ in range(300)]  # 1, 3 vs 2, 4: yaw
+    for kernel in ("callback", "numba", "python"):
+        a, b = MujocoPlant(kernel=kernel), MujocoPlant(kernel=kernel)
+        for p in (a, b):
+            p.reset(position=(0.0, 0.0, 1.0), rpy=(0.0, 0.0, 3.0), body_rates=(0.0, 0.0, 2.0))
+        for u in us:
+            a.step(u, 0.01)
+            b.step(u, 0.01)
+            sa, sb = a.state, b.kinematic_state()
+            assert np.isnan(sb.specific_force_S).all() and sa.t == sb.t
+            for f in ("position_W", "velocity_W", "rpy", "rpy_rate", "omega_B", "rotor_speeds", "quat_WB"):
+                assert np.array_equal(getattr(sa, f), getattr(sb, f)), (kernel, sa.t, f)
+        assert abs(sa.rpy[2]) > math.pi + 0.1, sa.rpy  # the yaw left (−π, π]: its continuation is checked
+        # read_row: the same vector as a list, and the row's state columns (t, ζ, ζ̇, η, ω_B, Ω) written
+        c = MujocoPlant(kernel=kernel)
+        c.reset(position=(0.0, 0.0, 1.0), rpy=(0.0, 0.0, 3.0), body_rates=(0.0, 0.0, 2.0))
+        block = np.full((4, 20), -1.0)
+        for j, u in enumerate(us):
+            c.step(u, 0.01)
+            ts, v = c.read_row(0.01 * (j + 1), block, j % 4)
+            assert ts == c.time and isinstance(v, list) and len(v) == 26
+        assert np.array_equal(np.array(v), sb._vector, equal_nan=True), kernel
+        assert block[j % 4, 0:17].tolist() == [0.01 * (j + 1), *sb.truth()] and (block[:, 17:] == -1.0).all()
+        with pytest.raises(IndexError):
+            c.read_row(0.0, block, 4)
+        # state_row: state (forward pass, accelerometer included) and the row in one call
+        s2, v2 = a.state_row(0.5, block, 1)
+        assert np.array_equal(s2._vector, sa._vector) and v2 == sa._vector.tolist(), kernel
+        assert block[1, 0:17].tolist() == [0.5, *sa.truth()]
+
+
 def test_control_callback_acts_only_on_registered_plants():
     """MuJoCo's control callback is process-global: another MjData of the same model, stepped while qsim's
     callback is installed, gets no forces (it falls as a bare model does); a collected plant leaves the
@@ -300,3 +338,23 @@ def test_control_callback_acts_only_on_registered_plants():
         mujoco.set_mjcb_control(saved)
     assert foreign, "the foreign callback was not called"
     assert all(np.array_equal(a.position_W, b.position_W) for a, b in zip(ref, got))
+
+
+def test_held_voltages_are_clipped_as_python_clips_them():
+    """``hold``'s compiled clipping gives ``min(u_max, max(u_min, float(v)))`` bit for bit, NaN and signed zeros
+    included, for tuples, lists and arrays; malformed commands fail as the Python clipping does."""
+    from qsim.plant.mujoco_plant import MujocoPlant
+
+    for kernel in ("callback", "python"):
+        p = MujocoPlant(kernel=kernel)
+        lo, hi = p._ulim
+        cases = [(1.0, -3.0, 30.0, float("nan")), (lo, hi, -0.0, 0.0), [5, 6, 7, 8], np.array([1.5, 2.5, 25.0, -1.0]),
+                 (np.float32(1.1), True, 3, "4.5")]
+        for u in cases:
+            p.hold(u)
+            want = [min(hi, max(lo, float(v))) for v in u]
+            assert p._uarr.tolist() == want and [math.copysign(1, v) for v in p._uarr] == \
+                [math.copysign(1, v) for v in want], (kernel, u, p._uarr)
+        for bad in ((1.0, 2.0, 3.0), (1.0,) * 5, ("x",) * 4):
+            with pytest.raises(ValueError):
+                p.hold(bad)
