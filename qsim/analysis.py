@@ -275,6 +275,11 @@ def _refuse(sc, trim: bool) -> None:
         if c.framing == "can":
             raise ValueError(f"links.{path}.framing: expected an unframed link for a linearisation (CAN framing "
                              f"rounds the values to float32), got can")
+        for key in ("jitter_s", "loss_prob"):
+            if getattr(c, key, 0.0):
+                raise ValueError(f"links.{path}.{key}: expected 0 for a linearisation (a random delay or loss makes "
+                                 f"the loop time-varying; a fixed latency is a chain of shift states), got "
+                                 f"{getattr(c, key):g}")
     if sc.estimator:
         for name, c in sc.sensor_configs().items():
             if getattr(c, "enabled", True) and (getattr(c, "dropout_prob", 0.0) or getattr(c, "outages", ())):

@@ -142,6 +142,7 @@ def test_cli_margins_figures_and_json(tmp_path, capsys):
     (["--settle", "-1", "--estimator", "on"], "--settle"),
     (["--set", "params.vehicle.m=3.0"], "saturated"),
     (["--set", "links.motors=can"], "links.motors.framing"),
+    (["--set", "links.motors=serial"], "links.motors.jitter_s"),
     (["--estimator", "on", "--set", "sensors.vision.latency_s=0.02"], "sensors.vision.latency_s"),
 ])
 def test_what_it_cannot_linearise_is_one_line_exit_2(argv, field, capsys):
