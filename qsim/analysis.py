@@ -204,6 +204,8 @@ def _parts(loop) -> list:
         if e is not None:
             parts.append((*e[:2], tuple(n if n.startswith("est_") or n.startswith("imu_") else f"est_{n}"
                                         for n in e[2])))  # an estimator's states are named est_*
+    if est is not None and getattr(est, "suite", None) is not None and est.suite.pending():
+        parts.append((est.suite.get_state, est.suite.set_state, est.suite.state_names))
     links = dict(est.links) if est is not None else {}
     if loop.motor_link is not None:
         links["motors"] = loop.motor_link
@@ -285,9 +287,6 @@ def _refuse(sc, trim: bool) -> None:
             if getattr(c, "enabled", True) and (getattr(c, "dropout_prob", 0.0) or getattr(c, "outages", ())):
                 raise ValueError(f"sensors.{name}: expected no dropouts or outages for a linearisation, got "
                                  f"dropout_prob = {c.dropout_prob:g}, outages = {list(c.outages)}")
-            if getattr(c, "enabled", True) and getattr(c, "latency_s", 0.0):
-                raise ValueError(f"sensors.{name}.latency_s: expected 0 for a linearisation (the measurements in "
-                                 f"the sensor's buffer are not declared states yet), got {c.latency_s:g}")
 
 
 def trim_scenario(scenario, duration: float | None = None):

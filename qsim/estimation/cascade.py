@@ -204,6 +204,7 @@ class CascadeEstimator:
         self._ring = np.empty((64 if self._replay else 1, self._X.size), dtype=dt)
         self._ring_next = 0
         self._window = max(c.replay_window_s, max_latency_s)
+        self._max_latency = float(max_latency_s)
         self._window_tol = self._window + 1e-9
         self._last = None  # (t, gyro (3), accel (3)) of the newest IMU sample
         self._T_prev = None
@@ -254,15 +255,44 @@ class CascadeEstimator:
         out = [slice(K.X_X1, K.X_X1 + 6), slice(K.X_X2, K.X_X2 + 9), slice(K.X_WP, K.X_WP + 3)]
         return out + [slice(K.X_XC, K.X_XC + 6)] if self._joint else out
 
+    def _reachable(self) -> range:
+        """The history entries a late vision sample can still reach (replay): from the newest at or before
+        t_newest − the largest latency to the newest. Their states (means), samples and fused vision samples
+        are states of the cascade too: a late sample rewinds to one of them and replays the rest."""
+        h = self._hist
+        if not self._replay or not h:
+            return range(0)
+        lim = h[-1][0] - self._max_latency + 1e-9  # a frame measured then rewinds to the entry at or before it
+        j0 = 0
+        for i in range(len(h) - 1, -1, -1):
+            if h[i][0] <= lim:
+                j0 = i
+                break
+        return range(j0, len(h))
+
     @property
     def state_names(self) -> tuple:
-        return self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ()) + self._SAMPLE_NAMES
+        names = self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ()) + self._SAMPLE_NAMES
+        h = self._hist
+        for j, i in enumerate(self._reachable()):
+            names += tuple(f"est_h{j}_{n[4:]}" for n in self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ()))
+            names += tuple(f"est_h{j}_{n}" for n in self._SAMPLE_NAMES)
+            for m in range(len(h[i][3] or ())):
+                names += tuple(f"est_h{j}_vision{m}_{a}" for a in ("x", "y", "z", "roll", "pitch", "yaw"))
+        return names
 
     def get_state(self) -> np.ndarray:
-        """The state between IMU samples (:attr:`state_names`), covariances excluded."""
+        """The state between IMU samples (:attr:`state_names`), covariances excluded; with replay, also the
+        reachable history's."""
         self._check_linear()
         last = self._last[1] if self._last is not None else (np.nan,) * 6
-        return np.concatenate([self._X[s] for s in self._state_slices()] + [np.asarray(last, dtype=float)])
+        out = [self._X[s] for s in self._state_slices()] + [np.asarray(last, dtype=float)]
+        h, ring = self._hist, self._ring
+        for i in self._reachable():
+            row = ring[(self._ring_next - len(h) + i) % len(ring)]
+            out += [row[s] for s in self._state_slices()] + [np.asarray(h[i][1][1], dtype=float)]
+            out += [np.array([*pos, *att], dtype=float) for (_, pos, att) in h[i][3] or ()]
+        return np.concatenate(out)
 
     def set_state(self, v) -> None:
         """Set what :meth:`get_state` returns (after an IMU sample: the held sample is part of it)."""
@@ -275,14 +305,25 @@ class CascadeEstimator:
             i += n
         if self._last is not None:
             self._last = (self._last[0], tuple(float(a) for a in v[i:i + 6]))
+        i += 6
+        h, ring = self._hist, self._ring
+        for e in self._reachable():
+            row = ring[(self._ring_next - len(h) + e) % len(ring)]
+            for s in self._state_slices():
+                n = s.stop - s.start
+                row[s] = v[i:i + n]
+                i += n
+            h[e][1] = (h[e][1][0], tuple(float(a) for a in v[i:i + 6]))
+            i += 6
+            fused = h[e][3] or ()
+            for m, (tm, _, _) in enumerate(fused):
+                fused[m] = (tm, tuple(float(a) for a in v[i:i + 3]), tuple(float(a) for a in v[i + 3:i + 6]))
+                i += 6
 
     def _check_linear(self) -> None:
         if self._f32:
             raise ValueError("estimator: expected precision float64 for a linearisation (float32 rounds each step, "
                              "which finite differences cannot take), got float32")
-        if self._replay:
-            raise ValueError("estimator: expected no vision latency for a linearisation (the replay history would be "
-                             "a state it does not declare), got a vision latency or a vision link")
 
     # ----------------------------------------------------------------------------------------------
     @property

@@ -143,12 +143,12 @@ def test_cli_margins_figures_and_json(tmp_path, capsys):
     (["--set", "params.vehicle.m=3.0"], "saturated"),
     (["--set", "links.motors=can"], "links.motors.framing"),
     (["--set", "links.motors=serial"], "links.motors.jitter_s"),
-    (["--estimator", "on", "--set", "sensors.vision.latency_s=0.02"], "sensors.vision.latency_s"),
+    (["--estimator", "on", "--set", "sensors.vision.dropout_prob=0.1"], "sensors.vision: expected no dropouts"),
 ])
 def test_what_it_cannot_linearise_is_one_line_exit_2(argv, field, capsys):
     """Bad input: a trim the vehicle cannot hold (the hover voltage of a 3 kg vehicle is beyond u_max), a time
-    outside the run, what finite differences cannot take (float32, CAN's float32 frames), a state not declared
-    (the vision buffer): one line naming it, exit 2."""
+    outside the run, what finite differences cannot take (float32, CAN's float32 frames, a link's jitter, a
+    camera's dropouts): one line naming it, exit 2."""
     assert main(["analyze", "point", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and field in err[0], err
@@ -213,17 +213,25 @@ def test_the_broken_loop_closes_to_the_loop_and_its_margins_agree(controller, wh
     assert m["disk_gain"][1] <= m["gain_upper"] * (1 + 1e-6) and m["disk_phase_deg"] <= m["phase_margin_deg"] + 1e-6
 
 
-def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period():
+@pytest.mark.parametrize("latency", [None, {"sensors.vision.latency_s": 0.04}, {"links.vision.latency_s": 0.05}])
+def test_with_the_estimator_on_the_matrix_predicts_the_loop_period_by_period(latency):
     """Estimator on (IMU 100 Hz, vision 25 Hz: the common period is 4 control periods; 48 states: the plant's and
     the voltages it holds, which the accelerometer reads at the next instant, the rotor law's Ω_d, both EKFs'
     means, the ω̂ EKF2 holds and the held IMU sample): a perturbation of every state at the trim, flown 25 common
     periods (1 s) on MuJoCo through the real loop, is A^25 of it, within 1e-3 of its size (measured 8.2e-5; the
-    covariances evolve as they do in the loop: the matrix freezes them)."""
+    covariances evolve as they do in the loop: the matrix freezes them). With a camera latency (the sensor's own,
+    or a vision link's) the cascade fuses each frame late by rewinding and replaying: the history it can still
+    rewind to, the frames in the sensor's buffer or on the link are states too, and the same prediction holds."""
     from qsim.analysis import set_state_vector, state_vector
 
-    sc = _point(estimator=True)
+    sc = _point(estimator=True, **(latency or {}))
     lin = linearize(sc, settle_s=60.0)
-    assert lin.periods == 4 and len(lin.names) == 48 and lin.stable
+    assert lin.periods == 4 and lin.stable
+    if latency is None:
+        assert len(lin.names) == 48
+    else:
+        assert any(n.startswith("est_h") for n in lin.names)
+        assert any("buffer" in n or "vision_link" in n for n in lin.names), lin.names
     import dataclasses
 
     pt = dataclasses.replace(lin.point, _base=None)

@@ -4,6 +4,8 @@ sample), checked against a second block fed differently."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -61,9 +63,30 @@ def test_the_cascades_state_is_what_it_predicts_from():
     assert abs(b.get_state()[0] - a.get_state()[0]) == pytest.approx(0.1 * 0.01, rel=0.05)  # roll += ω T
 
 
-def test_a_cascade_that_replays_or_rounds_refuses_to_declare_a_state():
+def test_a_replaying_cascade_declares_the_history_a_late_frame_can_rewind_to():
+    """With a camera latency L the cascade keeps a history; the entries a frame measured up to L ago can still
+    rewind to (their means, IMU samples and fused frames) are part of its state; setting them changes what a late
+    frame's replay gives, exactly as in a second cascade with that history. float32 is refused."""
     p = load_params("paper")
-    with pytest.raises(ValueError, match="expected no vision latency"):
-        CascadeEstimator(p, max_latency_s=0.05).get_state()
+    a, b = CascadeEstimator(p, max_latency_s=0.04), CascadeEstimator(p, max_latency_s=0.04)
+    _fed(a)
+    _fed(b, bias=(0.0, 0.0, 0.0))
+    names = a.state_names
+    assert len(names) == len(a.get_state()) and any(n.startswith("est_h0_") for n in names)
+    assert sum(re.fullmatch(r"est_h\d+_roll", n) is not None for n in names) == 5  # t − 40 ms … t: 5 entries
+    b._X[:] = a._X  # the covariances, frozen in the linearisation (and the history's below)
+    for (ea, eb) in zip(a._reachable(), b._reachable()):
+        b._ring[(b._ring_next - len(b._hist) + eb) % len(b._ring)] = \
+            a._ring[(a._ring_next - len(a._hist) + ea) % len(a._ring)]
+    x = a.get_state()
+    moved = x.copy()
+    moved[30:] += 0.01  # the history's means, samples and frames only
+    b.set_state(moved)
+    assert not np.array_equal(b.get_state(), x) and np.array_equal(b.get_state(), moved)
+    b.set_state(x)
+    for est in (a, b):
+        est.imu(0.30, (0.02, 0.0, 0.0), (0.1, 0.0, 9.8))
+        est.vision(0.27, (1.0, 0.01, 1.0), (0.0, 0.01, 0.0))  # 30 ms late: rewinds and replays
+    assert a.replayed_steps > 0 and np.array_equal(a.get_state(), b.get_state())
     with pytest.raises(ValueError, match="expected precision float64"):
         CascadeEstimator(p, precision="float32").get_state()
