@@ -132,12 +132,10 @@ class Linearization:
 # ---------------------------------------------------------------------------------------------------- the state
 def _controller_state(ctrl):
     """(get, set, names) of the controller's declared state between samples, or None for a static law."""
-    kind = type(ctrl)
-    if callable(getattr(kind, "get_state", None)) and callable(getattr(kind, "set_state", None)):
-        n = len(np.asarray(ctrl.get_state(), dtype=float))
-        names = tuple(getattr(ctrl, "state_names", ()) or ())
-        return ctrl.get_state, ctrl.set_state, names if len(names) == n else tuple(f"ctrl{i}" for i in range(n))
-    prop = next((c.__dict__["omega_d_prev"] for c in kind.__mro__ if "omega_d_prev" in c.__dict__), None)
+    declared = _declared(ctrl, "ctrl")
+    if declared is not None:
+        return declared
+    prop = next((c.__dict__["omega_d_prev"] for c in type(ctrl).__mro__ if "omega_d_prev" in c.__dict__), None)
     if isinstance(prop, property) and prop.fset is not None:
         def get():
             v = ctrl.omega_d_prev
@@ -684,34 +682,36 @@ def _vision_tap(c: int, tap: _Tap):
     return prepare
 
 
-def _break_wrapper(scenario):
-    """``scenario`` with its controller wrapped so that one motor's voltage can be broken after the cut (the
-    wrapper passes every other call through; registered as a controller plugin, so the same loop flies)."""
+def _motor_wrapper(scenario, label: str, tap=None):
+    """``scenario`` with its controller wrapped so that one motor's voltage passes through a tap: ``(i, fn)``,
+    u_i → fn(u_i), set from the start (``tap``) or on an instance later (``wrapper.tap``, the break after the cut);
+    every other call passes through. Registered as a controller plugin (the controller seam, the inner controller's
+    declared state), so the same loop flies."""
     from qsim.control.api import Capabilities, ControlOutput, register_controller
 
     inner_cls, inner_settings = scenario.controller_spec()
 
-    class Break:
+    class MotorTap:
         multirate = True
 
         def __init__(self, params, Ts, settings=None):
             self.inner = inner_cls(params, Ts, inner_settings)
             self._multi = Capabilities.of(self.inner).multirate
-            self.tap = None
+            self.tap = tap
 
         def step(self, state, ref, run_position=True, run_attitude=True):
             out = self.inner.step(state, ref, run_position, run_attitude) if self._multi else self.inner.step(state, ref)
             u = list(out.u_volts if hasattr(out, "u_volts") else out)
             if self.tap is not None:
-                i, tap = self.tap
-                u[i] = tap(float(u[i]))
+                i, fn = self.tap
+                u[i] = fn(float(u[i]))
             return ControlOutput(tuple(u))
 
-    _delegate_state(Break, inner_cls)
+    _delegate_state(MotorTap, inner_cls)
     _WRAPPED[0] += 1
-    name = f"loop-break-{_WRAPPED[0]}"
-    Break.__name__ = f"Break({inner_cls.__name__})"
-    register_controller(name, Break)
+    name = f"loop-{label}-{_WRAPPED[0]}"
+    MotorTap.__name__ = f"{label}({inner_cls.__name__})"
+    register_controller(name, MotorTap)
     return dataclasses.replace(scenario, controller=name, controller_settings={})
 
 
@@ -735,7 +735,7 @@ def broken_loop(scenario, where: str, *, seed: int = 0, at: float | None = None,
     commands) or ``"vision:x"`` … ``"vision:yaw"`` (the camera's measurement the estimator receives); see
     :class:`BrokenLoop`. ``lin``: the closed loop's linearisation, if already taken (checked: A_o + B(I − D)⁻¹C = A)."""
     if where.startswith("motor") and where[5:] in ("1", "2", "3", "4"):
-        sc = _break_wrapper(scenario)
+        sc = _motor_wrapper(scenario, "break")
         i = int(where[5:]) - 1
         make = lambda tap: _motor_tap(i, tap)  # noqa: E731
     elif where.startswith("vision:") and where[7:] in VISION_CHANNELS:
@@ -825,12 +825,12 @@ def margins(bl: BrokenLoop, n_freq: int = 4000) -> dict:
     α = min_θ 2|1 + L| / |1 − L|)."""
     up, down = _gain_edges(bl)
     out = {"where": bl.where, "gain_upper": up, "gain_lower": down,
-           "gain_upper_dB": 20 * math.log10(up) if up and math.isfinite(up) else (math.inf if up == math.inf else None),
-           "gain_lower_dB": 20 * math.log10(down) if down and down > 0 else None,
+           "gain_upper_dB": 20 * math.log10(up) if up > 0 else None,
+           "gain_lower_dB": 20 * math.log10(down) if down > 0 else None,
            "phase_margin_deg": None, "crossover_rad_s": None, "delay_margin_s": None, "disk_margin": None,
            "disk_gain": None, "disk_phase_deg": None, "sample_period_s": bl.T,
            "note": None}
-    if not math.isfinite(up) and math.isnan(up):
+    if math.isnan(up):
         out["note"] = "the loop is unstable at gain 1: no margins"
         return out
     if bl.samples != 1:
@@ -840,8 +840,9 @@ def margins(bl: BrokenLoop, n_freq: int = 4000) -> dict:
     theta = np.concatenate([[0.0], np.logspace(-5, 0, n_freq) * math.pi])
     L = frequency_response(bl, theta)
     mag = np.abs(L)
-    # phase margin: every crossing of |L| = 1, refined by bisection in θ
-    pm, wc = math.inf, None
+    # every crossing of |L| = 1, refined by bisection in θ: the phase margin is the smallest distance of ∠L from
+    # −180° there, the delay margin the smallest phase lag to −180° over its frequency
+    pm, wc, dm = math.inf, None, math.inf
     for i in np.nonzero(np.diff(np.sign(mag - 1.0)))[0]:
         a, b = theta[i], theta[i + 1]
         for _ in range(60):
@@ -851,20 +852,13 @@ def margins(bl: BrokenLoop, n_freq: int = 4000) -> dict:
             else:
                 b = mid
         th = 0.5 * (a + b)
-        Lc = frequency_response(bl, [th])[0]
-        p = math.degrees(abs(math.pi - abs(cmath.phase(Lc))))  # distance of ∠L from −180°
+        phase = cmath.phase(frequency_response(bl, [th])[0])
+        p = math.degrees(abs(math.pi - abs(phase)))
         if p < pm:
             pm, wc = p, th / bl.T
+        dm = min(dm, (math.pi + phase) / (th / bl.T))  # the lag that brings ∠L ∈ (−π, π] down to −π: in (0, 2π]
     if wc is not None:
-        out["phase_margin_deg"], out["crossover_rad_s"] = pm, wc
-        # the smallest delay that brings a crossover to −180°: over every crossing
-        dm = math.inf
-        for i in np.nonzero(np.diff(np.sign(mag - 1.0)))[0]:
-            th = 0.5 * (theta[i] + theta[i + 1])
-            Lc = frequency_response(bl, [th])[0]
-            lag = math.pi + cmath.phase(Lc)  # the phase lag that brings ∠L ∈ (−π, π] down to −π: in (0, 2π]
-            dm = min(dm, lag / (th / bl.T))
-        out["delay_margin_s"] = dm
+        out["phase_margin_deg"], out["crossover_rad_s"], out["delay_margin_s"] = pm, wc, dm
     alpha = float(np.min(2.0 * np.abs(1.0 + L) / np.maximum(np.abs(1.0 - L), 1e-300)))
     out["disk_margin"] = alpha
     if alpha < 2.0:
@@ -913,32 +907,10 @@ def gain_on_motor(scenario, motor: int, gain: float, u_trim: float):
     """``scenario`` with a loop-at-a-time gain on motor ``motor`` (1..4): the voltage the controller commands
     there is applied as u_trim + gain (u − u_trim), the other motors as commanded. The controller is wrapped
     through the controller seam (its protocol, its declared state), so the same loop flies on MuJoCo."""
-    from qsim.control.api import Capabilities, ControlOutput, register_controller
-
-    inner_cls, inner_settings = scenario.controller_spec()
     i = int(motor) - 1
     if not 0 <= i < 4:
         raise ValueError(f"motor: expected 1..4, got {motor!r}")
-
-    class LoopGain:
-        multirate = True
-
-        def __init__(self, params, Ts, settings=None):
-            self.inner = inner_cls(params, Ts, inner_settings)
-            self._multi = Capabilities.of(self.inner).multirate
-
-        def step(self, state, ref, run_position=True, run_attitude=True):
-            out = self.inner.step(state, ref, run_position, run_attitude) if self._multi else self.inner.step(state, ref)
-            u = list(out.u_volts if hasattr(out, "u_volts") else out)
-            u[i] = u_trim + gain * (u[i] - u_trim)
-            return ControlOutput(tuple(u))
-
-    _delegate_state(LoopGain, inner_cls)
-    LoopGain.__name__ = f"LoopGain{motor}"
-    _WRAPPED[0] += 1
-    name = f"loop-gain-{_WRAPPED[0]}"
-    register_controller(name, LoopGain)
-    return dataclasses.replace(scenario, controller=name, controller_settings={})
+    return _motor_wrapper(scenario, f"gain{motor}", (i, lambda u: u_trim + gain * (u - u_trim)))
 
 
 def trim_command(scenario, seed: int = 0) -> np.ndarray:

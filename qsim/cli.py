@@ -155,7 +155,7 @@ def _cmd_analyze(args) -> int:
     import json
     import math
 
-    from qsim.analysis import VISION_CHANNELS, broken_loop, link_delay_margin, linearize, margins, modes
+    from qsim.analysis import VISION_CHANNELS, LeftTrim, broken_loop, link_delay_margin, linearize, margins, modes
     from qsim.outputs import check_file_target
     from qsim.scenario_lookup import load_scenario
 
@@ -166,8 +166,6 @@ def _cmd_analyze(args) -> int:
     sc = load_scenario(args.scenario)
     args.duration = args.precision = args.series_rate = None
     sc = scenario_from_args(sc, args)
-    from qsim.analysis import LeftTrim
-
     try:
         lin = linearize(sc, seed=args.seed, at=args.at, settle_s=args.settle)
     except LeftTrim as e:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from viz.marks import safe_name
-from viz.plots import DPI, _plt
+from viz.plots import _plt, _save
 
 __all__ = ["write_loop_figures"]
 
@@ -82,21 +82,12 @@ def _bode_nyquist(bl, m: dict, title: str):
 
 def write_loop_figures(out_dir, lin, broken: list, margins: list, title: str) -> list[str]:
     """The eigenvalue map and, per break with a loop transfer, its Bode and Nyquist figure, into ``out_dir``."""
-    plt = _plt()
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
-    files = []
-    fig = _eigen_figure(lin, title)
-    p = d / f"{safe_name(title)}_eigenvalues.png"
-    fig.savefig(p, dpi=DPI)
-    plt.close(fig)
-    files.append(str(p))
+    files: list[str] = []
+    _save(_eigen_figure(lin, title), d / f"{safe_name(title)}_eigenvalues.png", files)
     for bl, m in zip(broken, margins):
         if bl.samples != 1 or m.get("phase_margin_deg") is None and m.get("disk_margin") is None:
             continue
-        fig = _bode_nyquist(bl, m, title)
-        p = d / f"{safe_name(title)}_{safe_name(bl.where)}_bode_nyquist.png"
-        fig.savefig(p, dpi=DPI)
-        plt.close(fig)
-        files.append(str(p))
+        _save(_bode_nyquist(bl, m, title), d / f"{safe_name(title)}_{safe_name(bl.where)}_bode_nyquist.png", files)
     return files
