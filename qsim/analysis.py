@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Linearization", "BrokenLoop", "LeftTrim", "linearize", "modes", "broken_loop", "margins", "frequency_response",
+__all__ = ["Linearization", "BrokenLoop", "LeftTrim", "PluginCrashed", "linearize", "modes", "broken_loop", "margins", "frequency_response",
            "link_delay_margin", "trim_scenario", "operating_point", "common_periods", "state_vector",
            "set_state_vector", "gain_on_motor", "trim_command", "gain_margins", "STATE_NAMES"]
 
@@ -73,6 +73,16 @@ _GROUP = {"x": "lateral", "y": "lateral", "vx": "lateral", "vy": "lateral", "z":
           "Omega1": "motor", "Omega2": "motor", "Omega3": "motor", "Omega4": "motor"}
 VISION_CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
 DEFAULT_SETTLE_S = 600.0  # the cascade's covariances: 1.3e-5 relative change per second after 600 s at hover
+
+
+class PluginCrashed(ValueError):
+    """A block (a user's plugin) failed while the loop flew for the linearisation: the run's verdict (qsim analyze
+    reports it as CRASHED, exit 1), not a property of the loop."""
+
+
+def _crashed(loop) -> None:
+    if loop.failure is not None:
+        raise PluginCrashed(f"analyze: {loop.crash[1]}") from None
 
 
 class LeftTrim(ValueError):
@@ -340,6 +350,7 @@ class _Point:
             try:
                 loop.fly_to(self.k0)
             except ValueError:
+                _crashed(loop)
                 why = loop.crash[1] if loop.crash else "its duration"
                 if self.at is None:
                     raise LeftTrim(f"analyze: the loop left its hover trim before t = {self.k0 * self.sc.control_dt:g} s "
@@ -372,6 +383,7 @@ class _Point:
         try:
             loop.fly_to(self.k0 + periods * self.N)
         except ValueError:
+            _crashed(loop)
             raise ValueError(f"analyze: the loop ended within {periods * self.N} periods of the operating point "
                              f"({loop.crash[1] if loop.crash else 'its duration'}); expected a point the vehicle "
                              f"can hold") from None
@@ -396,8 +408,8 @@ def _in_child(fn):
         try:
             try:
                 out = pickle.dumps(("ok", fn()))
-            except ValueError as e:
-                out = pickle.dumps(("ValueError", str(e)))
+            except ValueError as e:  # the same class in the parent (LeftTrim, PluginCrashed, ...)
+                out = pickle.dumps(("ValueError", (type(e), str(e))))
             except BaseException as e:  # noqa: BLE001 - reported to the parent
                 out = pickle.dumps(("error", f"{type(e).__name__}: {e}"))
             view = memoryview(out)
@@ -422,7 +434,7 @@ def _in_child(fn):
     if kind == "ok":
         return val
     if kind == "ValueError":
-        raise ValueError(val)
+        raise val[0](val[1])
     raise RuntimeError(f"analyze: a flight failed: {val}")
 
 

@@ -152,10 +152,9 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_analyze(args) -> int:
-    import json
     import math
 
-    from qsim.analysis import VISION_CHANNELS, LeftTrim, broken_loop, link_delay_margin, linearize, margins, modes
+    from qsim.analysis import LeftTrim, PluginCrashed
     from qsim.outputs import check_file_target
     from qsim.scenario_lookup import load_scenario
 
@@ -167,11 +166,23 @@ def _cmd_analyze(args) -> int:
     args.duration = args.precision = args.series_rate = None
     sc = scenario_from_args(sc, args)
     try:
-        lin = linearize(sc, seed=args.seed, at=args.at, settle_s=args.settle)
+        return _analyze(args, sc)
+    except PluginCrashed as e:  # a plugin's failure is the run's verdict, as in qsim run
+        print(f"CRASHED: {str(e).removeprefix('analyze: ')} (while the loop flew for the linearisation)")
+        return 1
     except LeftTrim as e:
         print(f"UNSTABLE: {str(e).removeprefix('analyze: ')} (a shorter --settle gives its eigenvalues with the "
               f"estimator's covariances not yet settled)")
         return 1
+
+
+def _analyze(args, sc) -> int:
+    import json
+    import math
+
+    from qsim.analysis import VISION_CHANNELS, broken_loop, link_delay_margin, linearize, margins, modes
+
+    lin = linearize(sc, seed=args.seed, at=args.at, settle_s=args.settle)
     ms = modes(lin)
     where = (f"the state at t = {lin.point.k0 * lin.control_dt:g} s of the run (frozen time)" if lin.at is not None
              else "the hover trim at the first waypoint")

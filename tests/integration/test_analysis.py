@@ -154,6 +154,29 @@ def test_what_it_cannot_linearise_is_one_line_exit_2(argv, field, capsys):
     assert len(err) == 1 and field in err[0], err
 
 
+def test_a_plugin_that_fails_while_the_loop_flies_is_a_crashed_verdict(capsys):
+    """A controller plugin that raises on its fourth call: qsim analyze ends with its verdict (CRASHED, the
+    plugin's reason, exit 1), as qsim run does, not with an unstable trim or a traceback; the same with the
+    estimator on (the loop flown in a forked copy)."""
+    from examples.pd import PDController
+
+    class Raises(PDController):
+        calls = 0
+
+        def step(self, state, ref):
+            Raises.calls += 1
+            if Raises.calls > 3:
+                raise RuntimeError("boom")
+            return super().step(state, ref)
+
+    qsim.register_controller("raises-test", Raises)
+    for extra in ([], ["--estimator", "on", "--settle", "5"]):
+        Raises.calls = 0
+        assert main(["analyze", "point", "--controller", "raises-test", *extra]) == 1
+        out = capsys.readouterr().out.strip().splitlines()
+        assert out[-1].startswith("CRASHED: controller Raises raised RuntimeError: boom"), out
+
+
 def test_a_plugin_whose_step_is_not_deterministic_is_refused():
     """A controller that adds noise of its own (not from the run's seed) gives two results from the same state."""
     from examples.pd import PDController
