@@ -287,9 +287,9 @@ class CascadeEstimator:
         self._check_linear()
         last = self._last[1] if self._last is not None else (np.nan,) * 6
         out = [self._X[s] for s in self._state_slices()] + [np.asarray(last, dtype=float)]
-        h, ring = self._hist, self._ring
+        h = self._hist
         for i in self._reachable():
-            row = ring[(self._ring_next - len(h) + i) % len(ring)]
+            row = self._ring_row(i)
             out += [row[s] for s in self._state_slices()] + [np.asarray(h[i][1][1], dtype=float)]
             out += [np.array([*pos, *att], dtype=float) for (_, pos, att) in h[i][3] or ()]
         return np.concatenate(out)
@@ -306,9 +306,9 @@ class CascadeEstimator:
         if self._last is not None:
             self._last = (self._last[0], tuple(float(a) for a in v[i:i + 6]))
         i += 6
-        h, ring = self._hist, self._ring
+        h = self._hist
         for e in self._reachable():
-            row = ring[(self._ring_next - len(h) + e) % len(ring)]
+            row = self._ring_row(e)
             for s in self._state_slices():
                 n = s.stop - s.start
                 row[s] = v[i:i + n]
@@ -408,16 +408,19 @@ class CascadeEstimator:
         self._ring_next += 1
         return slot
 
+    def _ring_row(self, j: int) -> np.ndarray:
+        """The replay ring's row of history entry j (a view)."""
+        return self._ring[(self._ring_next - len(self._hist) + j) % len(self._ring)]
+
     def _save(self, j: int) -> None:
         """The current state as history entry j's (the state just after its IMU sample and the vision
         samples fused at it)."""
-        h = self._hist
-        self._ring[(self._ring_next - len(h) + j) % len(self._ring)] = self._X
-        h[j][2] = self._T_prev
+        self._ring_row(j)[:] = self._X
+        self._hist[j][2] = self._T_prev
 
     def _load(self, j: int) -> None:
         h = self._hist
-        self._X[:] = self._ring[(self._ring_next - len(h) + j) % len(self._ring)]
+        self._X[:] = self._ring_row(j)
         self._last = h[j][1]
         self._T_prev = h[j][2]
 

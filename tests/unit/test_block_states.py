@@ -76,8 +76,7 @@ def test_a_replaying_cascade_declares_the_history_a_late_frame_can_rewind_to():
     assert sum(re.fullmatch(r"est_h\d+_roll", n) is not None for n in names) == 5  # t − 40 ms … t: 5 entries
     b._X[:] = a._X  # the covariances, frozen in the linearisation (and the history's below)
     for (ea, eb) in zip(a._reachable(), b._reachable()):
-        b._ring[(b._ring_next - len(b._hist) + eb) % len(b._ring)] = \
-            a._ring[(a._ring_next - len(a._hist) + ea) % len(a._ring)]
+        b._ring_row(eb)[:] = a._ring_row(ea)
     x = a.get_state()
     moved = x.copy()
     moved[30:] += 0.01  # the history's means, samples and frames only
