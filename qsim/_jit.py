@@ -29,15 +29,19 @@ _ROOT = os.path.dirname(os.path.abspath(__file__))
 # every file of qsim holding compiled functions (relative to the package)
 KERNEL_FILES = (
     "_jit.py",
+    "checks.py",  # the termination predicates on the state (state_verdict)
+    "_fly.py",  # the true-state loop in one compiled call
     "kinematics.py",
     "control/layout.py",
     "control/law.py",
     "control/fused.py",
     "guidance/reference_filter.py",
+    "guidance/path_tracker.py",
     "estimation/_kernels.py",
     "plant/_kernels.py",
     "plant/_aero_kernels.py",
     "plant/_callback.py",  # the MuJoCo control callback (a cfunc calling plant/_kernels.forces)
+    "plant/_step.py",  # mj_step called from compiled code
     "sensors/_kernels.py",
 )
 

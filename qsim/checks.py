@@ -9,10 +9,11 @@ import math
 
 import numpy as np
 
+from qsim._jit import kernel
 from qsim.result import CHECK_ROWS, COLUMNS
 from qsim.scenario import Scenario
 
-__all__ = ["CRASH_CONTACT_SPEED", "BlockCheck", "PlantEnd", "Rows", "termination"]
+__all__ = ["CRASH_CONTACT_SPEED", "BlockCheck", "PlantEnd", "Rows", "termination", "state_verdict"]
 
 CRASH_CONTACT_SPEED = 0.5  # m/s: touching the floor faster than this is a crash, not a landing
 
@@ -99,18 +100,19 @@ def termination(check: "BlockCheck", sc: Scenario, contact):
     plant's contact speed, or None; it may return a :class:`PlantEnd` instead: the plant ended the run, e.g. its
     battery is empty, and that is the reason). (Rows with a non-finite reference, command or estimate, and MuJoCo warnings,
     are :class:`BlockCheck`'s.) A closure: a plain function call per sample."""
-    cos, isfinite = math.cos, math.isfinite
     # the MuJoCo plant's clock runs with the loop's (to round-off); it falls behind only when MuJoCo reset
     clock_tol = 0.5 * sc.physics_dt if check.warn is not None else math.inf
+    verdict = getattr(state_verdict, "py_func", state_verdict)  # the same source, interpreted (floats in, no boxing)
 
     def terminated(ts: float, truth, t: float):
-        cos_tilt = cos(truth[6]) * cos(truth[7])
-        if not isfinite(sum(truth[0:9])):  # NaN and inf propagate through the sum
-            return (t, "state is not finite (NaN or inf)")
-        if cos_tilt < 0.0:  # tilt beyond 90°
-            return (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
-        if ts < t - clock_tol:  # MuJoCo reset the simulation (its clock restarted) in the last period
-            return check.reset(t, ts)
+        code = verdict(ts, t, clock_tol, *truth[0:9])
+        if code:
+            if code == NOT_FINITE:
+                return (t, "state is not finite (NaN or inf)")
+            if code == TILT:
+                cos_tilt = math.cos(truth[6]) * math.cos(truth[7])
+                return (t, f"tilt {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° beyond 90°")
+            return check.reset(t, ts)  # CLOCK: MuJoCo reset the simulation (its clock restarted) in the last period
         if contact is not None:
             speed = contact()
             if speed is not None:
@@ -120,7 +122,27 @@ def termination(check: "BlockCheck", sc: Scenario, contact):
                     return (t, f"ground contact at {speed:.2f} m/s")
         return None
 
+    terminated.clock_tol = clock_tol  # what a compiled loop passes state_verdict (qsim._fly)
     return terminated
+
+
+NOT_FINITE, TILT, CLOCK = 1, 2, 3  # state_verdict's codes (0: none holds)
+
+
+@kernel
+def state_verdict(ts, t, clock_tol, px, py, pz, vx, vy, vz, phi, th, psi):
+    """The first termination predicate on the state at a control sample that holds, as a code: NOT_FINITE (a
+    position, velocity or attitude value is NaN or inf: they propagate through the sum), TILT (beyond 90°:
+    cos Φ cos Θ < 0), CLOCK (the plant's clock ``ts`` fell behind the loop's ``t`` by more than ``clock_tol``:
+    MuJoCo reset the simulation), else 0. The one source of :func:`termination`'s predicates on the state and of
+    the compiled loop's (``qsim._fly``)."""
+    if not math.isfinite(0.0 + px + py + pz + vx + vy + vz + phi + th + psi):
+        return NOT_FINITE
+    if math.cos(phi) * math.cos(th) < 0.0:
+        return TILT
+    if ts < t - clock_tol:
+        return CLOCK
+    return 0
 
 
 class BlockCheck:

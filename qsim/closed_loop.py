@@ -153,8 +153,14 @@ class ClosedLoop:
         self._cost = cost = dict.fromkeys(("plant", "sensors", "estimator", "guidance", "controller", "recorder"), 0.0)
         control = make_control_step(ctrl, filt, B, COLUMNS["ref_position"][0], cols, sc.control_dt,
                                     sc.control_delay_s, ctrl_params, long_run.row0 if long_run is not None else None, caps)
-        blocks = _blocks(plant, est, ctrl if caps.omega_d_prev else None, tracker, control, events,
-                         termination(check, sc, pcaps.ground_contact_speed), period.control, B)
+        terminated = termination(check, sc, pcaps.ground_contact_speed)
+        blocks = _blocks(plant, est, ctrl if caps.omega_d_prev else None, tracker, control, events, terminated,
+                         period.control, B)
+        # the true-state loop of the built-in blocks: whole periods in one compiled call (qsim._fly); profiling
+        # times the blocks one by one, so it flies them one by one
+        self._fast = None if self._profile else _fast_path(plant, est, motor_link, period, control, tracker,
+                                                           terminated, B, events)
+        self._terminated = terminated
         if self._profile:  # each block timed by a wrapper; the loop itself is the same
             kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
             blocks = {name: fn and _timed(fn, cost, kinds[name]) for name, fn in blocks.items()}
@@ -265,22 +271,43 @@ class ClosedLoop:
         send = motor_link.send if motor_link is not None else None
         end_block = rows.end_block
         k, base, u_held, off, x = self.k, self._base, self._u_held, self._off, self._x
+        fast = self._fast if not cut else None
         crash = None
         wall0 = time.perf_counter()
         try:
             while True:
                 if not start:  # the rest of row k's period
-                    t, r = k * Ts, k - base
-                    u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
-                    if send is None:
-                        u_held = u
+                    if fast is not None:  # periods to the next finished-rows check (or row read) in one compiled call
+                        k1, status, u_held = fast(k, min(rows.due, n, k + periods), base, x)
+                        if status:  # it stopped at row k1, read and written: its state meets a predicate, or the
+                            periods -= k1 - k  # sensors sample it
+                            k, t = k1, k1 * Ts
+                            r = k - base
+                            s, v = fast.state(status)
+                            if v is not None:
+                                crash = self._terminated(plant.time, v, t)
+                                if crash is not None:
+                                    break
+                            if sample is not None:
+                                sample(r, s, t, True)
+                            x = seam(r, t, s)
+                            if periods <= 0:
+                                break
+                            continue
+                        periods -= k1 - 1 - k
+                        k = k1 - 1  # period k1 - 1 ends below as every period does
                     else:
-                        send(t + cd, u)
-                    for o in post:
-                        u_held = advance(plant, o - off, motor_link, u_held, t + off)
-                        off = o
-                        sample(r, plant.state, t + o, False)
-                    u_held = advance(plant, Ts - off, motor_link, u_held, t + off)
+                        t, r = k * Ts, k - base
+                        u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
+                        if send is None:
+                            u_held = u
+                        else:
+                            send(t + cd, u)
+                        for o in post:
+                            u_held = advance(plant, o - off, motor_link, u_held, t + off)
+                            off = o
+                            sample(r, plant.state, t + o, False)
+                        u_held = advance(plant, Ts - off, motor_link, u_held, t + off)
                     if k + 1 >= rows.due:
                         bad = end_block(k + 1)
                         if bad is not None:
@@ -626,6 +653,67 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
 
     return {"observe": observe, "sample": est.sample if est is not None else None, "seam": seam, "guide": guide,
             "control": control, "advance": _advance}
+
+
+def _fast_path(plant, est, motor_link, period: Period, control, tracker, terminated, B, events: list):
+    """``fly(k, k_end, base, x) -> (k, status, u_held)``: the loop's periods from the control instant of sample k
+    (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`), when every block it
+    chains is the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link,
+    no acquisition window, the waypoint tracker's compiled switch, the fused reference filter and controller in
+    float64 on this run's block. Else None (the loop flies block by block). On the true state the call flies
+    to ``k_end`` (status 0) unless a row's state meets a termination predicate (status VERDICT); with the
+    estimator (whatever it is) it stops at each row it reads (OBSERVED), where the sensors and the estimator
+    form the next input. ``fly.state(status)`` is then (the state the sensors read, its list of truth values
+    for the termination check or None when the call found no predicate met). Waypoint events go to ``events``
+    as the guidance block notes them; the controller's Ω_d of the last sample is set."""
+    parts = getattr(control, "parts", None)
+    fly_args = getattr(type(plant), "fly_args", None)  # the plant's own (a wrapper, e.g. the plant faults, has none)
+    if (motor_link is not None or period.control or period.pre or period.post or parts is None
+            or fly_args is None or getattr(plant, "aero_diag", None) is not None):
+        return None
+    switch_args = getattr(type(tracker), "switch_args", None)  # a tracker whose update is the compiled switch
+    switch_args = switch_args(tracker) if switch_args is not None else None
+    if switch_args is None:
+        return None
+    w, n, fx, fc, block, col, keep = parts
+    if w.dtype != np.float64 or block is not B:
+        return None
+    args = fly_args(plant, period.Ts)
+    if args is None:
+        return None
+    from qsim import _fly, _jit
+    from qsim.plant.base import PlantState
+
+    kern = _fly.fly_true if _jit.jit_disabled() else _jit.entry(_fly.fly_true, _fly.fly_true_signature())
+    vec = args[-1]
+    sensors = est is not None
+    wp, lam, dzeta0, dpsi0, st = switch_args
+    evs, out, xin = np.zeros((len(wp), 2)), np.zeros(11), np.zeros(16)
+    n_pos, n_att, Ts, tol = period.n_pos, period.n_att, period.Ts, terminated.clock_tol
+    before, after = plant.before_compiled, plant.after_compiled
+
+    def fly(k: int, k_end: int, base: int, x):
+        xin[0:3], xin[3:6], xin[6:9], xin[9:12], xin[12:16] = x
+        k1, status = kern(*args, before(), sensors, xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
+                          tol, wp, lam, dzeta0, dpsi0, st, evs, out)
+        o = out.tolist()
+        after(o[8], o[10] != 0.0)
+        keep(tuple(o[4:8]))
+        if o[9]:
+            for ks, i in evs[:int(o[9])].tolist():
+                events.append((int(ks) * Ts, f"waypoint {int(i)} reached"))
+        return int(k1), status, tuple(o[0:4])
+
+    def state(status):
+        verdict = status == _fly.VERDICT
+        if not sensors:
+            v = vec.tolist()
+            return v, v if verdict else None
+        v = vec.copy()  # the state's fields are views of its vector
+        return PlantState.from_vector(plant.time, v), v[0:16].tolist() if verdict else None
+
+    fly.state = state
+    return fly
 
 
 def _advance(plant, dt: float, link: Link | None, u_held, t0: float):

@@ -97,6 +97,12 @@ def make_fused_step(filt, ctrl, block, col: int):
                                 *x.velocity_W, *x.rpy, *x.rpy_rate, *x.rotor_speeds, *target)
             return u
 
+        # what a compiled loop calls fused() with itself (qsim._fly): the controller's state, the filter's, the block,
+        # the first column, and the setter of Ω_d of the previous sample (what this closure sets after each call)
+        def keep(od):
+            ctrl._odp = od
+
+        fused_step.parts = (w, n, fx, fc, block, col, keep)
         return fused_step
 
     if hasattr(filt, "load"):

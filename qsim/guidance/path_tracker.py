@@ -33,9 +33,11 @@ import reprlib
 
 import numpy as np
 
+from qsim import _jit
+from qsim._jit import kernel
 from qsim.kinematics import wrap_angle
 
-__all__ = ["PathTracker", "prepend_start", "unwrap_yaw"]
+__all__ = ["PathTracker", "prepend_start", "unwrap_yaw", "switch"]
 
 
 def unwrap_yaw(yaws) -> list[float]:
@@ -135,6 +137,12 @@ class PathTracker:
             self.lam * sum((a - b) ** 2 for a, b in zip(self._w[k][:3], self._w[k - 1][:3]))
             for k in range(1, len(self._w))
         )
+        # what switch() reads: the waypoints, the λ terms, the thresholds; its state (index, reached, done, event,
+        # dist_sq, yaw_error) lives in one array, so a compiled loop (qsim._fly) runs the same switch
+        self._wa = np.ascontiguousarray(arr, dtype=np.float64)
+        self._lam_arr = np.array(self._lam_seg, dtype=np.float64)
+        self._st = np.zeros(6)
+        self._switch = switch if _jit.jit_disabled() else _jit.entry(switch, switch_signature())
         self.reset()
 
     @classmethod
@@ -144,12 +152,27 @@ class PathTracker:
 
     def reset(self) -> None:
         """Back to the first target w⁽¹⁾."""
-        self.index = 1
-        self.reached = 0
-        self.done = False
-        self.event: int | None = None
-        self.dist_sq = math.inf
-        self.yaw_error = math.inf
+        self._st[:] = (1.0, 0.0, 0.0, -1.0, math.inf, math.inf)
+
+    index = property(lambda self: int(self._st[0]), doc="Row of the current target (starts at 1).")
+    reached = property(lambda self: int(self._st[1]), doc="Targets that have passed the switching condition.")
+    done = property(lambda self: bool(self._st[2]), doc="True once the last target has passed the condition.")
+    dist_sq = property(lambda self: float(self._st[4]), doc="‖ζ_d − ζ‖² [m²] of the latest update's target.")
+    yaw_error = property(lambda self: float(self._st[5]), doc="Ψ_d − Ψ [rad] of the latest update's target.")
+
+    @property
+    def event(self) -> int | None:
+        """The waypoint reached during the latest :meth:`update`, else None."""
+        e = self._st[3]
+        return None if e < 0 else int(e)
+
+    def switch_args(self) -> tuple | None:
+        """What :func:`switch` takes besides the position and yaw (a compiled loop calls it itself, ``qsim._fly``):
+        the waypoints, the λ terms, Δζ₀, ΔΨ₀ and the state array (updated in place); None when a subclass
+        overrides :meth:`update` (the switch is then not what it flies)."""
+        if type(self).update is not PathTracker.update:
+            return None
+        return self._wa, self._lam_arr, self.dzeta0, self.dpsi0, self._st
 
     @property
     def target(self) -> tuple[float, float, float, float]:
@@ -158,24 +181,40 @@ class PathTracker:
 
     def update(self, position, yaw: float) -> tuple[float, float, float, float]:
         """Test the switching condition for the current target, advance by at most one waypoint,
-        and return the (possibly new) current target (x, y, z, Ψ).
+        and return the (possibly new) current target (x, y, z, Ψ) (:func:`switch`).
 
         ``position``: ζ in K_E [m] (3 floats); ``yaw``: continuous Ψ [rad].
         """
-        self.event = None
-        i = self.index
-        xd, yd, zd, psid = self._w[i]
-        ex, ey, ez = xd - position[0], yd - position[1], zd - position[2]
-        d2 = ex * ex + ey * ey + ez * ez
-        epsi = psid - yaw
-        self.dist_sq, self.yaw_error = d2, epsi
-        if self.done:
-            return self._w[i]
-        if (d2 < self.dzeta0 or d2 < self._lam_seg[i]) and abs(epsi) < self.dpsi0:  # eq. (62) AND (63)
-            self.reached += 1
-            self.event = i
-            if i + 1 < len(self._w):
-                self.index = i + 1
-            else:
-                self.done = True
-        return self._w[self.index]
+        return self._w[self._switch(self._wa, self._lam_arr, self.dzeta0, self.dpsi0, self._st, position[0],
+                                    position[1], position[2], yaw)]
+
+
+@kernel
+def switch(w, lam_seg, dzeta0, dpsi0, st, px, py, pz, yaw):
+    """Eq. (62)-(63) for the current target: ``st`` = (index, reached, done, event, dist_sq, yaw_error) is updated
+    (event −1: none) and the row of the (possibly new) current target is returned. ``w``: the waypoints (N, 4),
+    ``lam_seg[i]`` = λ ‖ζ_d⁽ⁱ⁾ − ζ_d⁽ⁱ⁻¹⁾‖²."""
+    st[3] = -1.0
+    i = int(st[0])
+    ex, ey, ez = w[i, 0] - px, w[i, 1] - py, w[i, 2] - pz
+    d2 = ex * ex + ey * ey + ez * ez
+    epsi = w[i, 3] - yaw
+    st[4], st[5] = d2, epsi
+    if st[2] != 0.0:
+        return i
+    if (d2 < dzeta0 or d2 < lam_seg[i]) and abs(epsi) < dpsi0:  # eq. (62) AND (63)
+        st[1] += 1.0
+        st[3] = float(i)
+        if i + 1 < w.shape[0]:
+            st[0] = float(i + 1)
+            return i + 1
+        st[2] = 1.0
+    return i
+
+
+def switch_signature() -> tuple:
+    """The argument types of :func:`switch` (for ``qsim._jit.entry``)."""
+    from numba import types
+
+    f = types.float64
+    return (types.float64[:, ::1], types.float64[::1], f, f, types.float64[::1], f, f, f, f)

@@ -262,6 +262,7 @@ class MujocoPlant:
         self._flags_now = self._flags_fwd
         self._opt = m.opt  # the model's options (a view): the stages are switched through it
         self._cb = None
+        self._views = None  # views of data.time and opt.disableflags for compiled loops (fly_args)
         self.reset()
         if self.kernel == "callback":
             self._cb = install_callback()
@@ -397,6 +398,63 @@ class MujocoPlant:
                 f(qpos, qvel, u, c, qfrc, ctrl)
                 mj_step(m, d)
         self._fresh = False
+
+    def fly_args(self, dt: float):
+        """What a compiled loop needs to step this plant itself (``qsim._fly``), or None where its steps cannot be
+        called from compiled code: the forces are not written by the installed control callback (another
+        callback, aerodynamics), a constraint can arise (a MuJoCo error could then be raised inside the step), or
+        the clock or the stage flags are not found. Interpreted (``NUMBA_DISABLE_JIT=1``) the step is this plant's
+        Python loop (``plant._step``). The tuple: model and data addresses, physics steps per ``dt``, qpos, qvel,
+        sensordata, the accelerometer's address in it, the NaN stand-in of a kinematic read, the held voltages,
+        their bounds, views of the clock and of the stage flags, the flags of a step and of a forward pass (as
+        :meth:`step` and :meth:`forward` switch them), the state vector :meth:`read_row` fills. Call
+        :meth:`before_compiled` first and :meth:`after_compiled` after."""
+        from qsim.plant import _step
+
+        if (self.aero is not None or not self.constraint_free or not _step.AVAILABLE
+                or type(self).step is not MujocoPlant.step or type(self).hold is not MujocoPlant.hold):
+            return None  # (a subclass that steps otherwise steps through its own step)
+        interpreted = _jit.jit_disabled()
+        if not interpreted and (self._cb is None or _get_callback() is not self._cb):
+            return None
+        if self._views is None:
+            self._views = (_step.time_view(self.data), _step.flags_view(self.model))
+        clock, flags = self._views
+        if clock is None or flags is None:
+            return None
+        d = int(self.data._address)
+        if interpreted and d not in _step._PY_STEPS:
+            m_, d_, f = self.model, self.data, self._forces
+            qpos, qvel, u, c, qfrc, ctrl = self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl
+            mj_step, mj_forward = mujoco.mj_step, mujoco.mj_forward
+
+            def steps(n):  # step()'s Python loop; n = -1: forward()'s pass
+                if n < 0:
+                    f(qpos, qvel, u, c, qfrc, ctrl)
+                    mj_forward(m_, d_)
+                for _ in range(n):
+                    f(qpos, qvel, u, c, qfrc, ctrl)
+                    mj_step(m_, d_)
+
+            _step.register(d, steps)
+            weakref.finalize(self, _step.unregister, d)
+        lo, hi = self._ulim
+        return (int(self.model._address), d, steps_per_interval(dt, self.dt), self._qpos, self._qvel,
+                self._sensordata, self._acc_adr, self._NAN3, self._uarr, float(lo), float(hi), clock, flags,
+                self._flags_step, self._flags_fwd, self._vec)
+
+    def before_compiled(self) -> float:
+        """Before a compiled loop steps the plant: the continuous Ψ the state read continues (what
+        ``state_row`` takes)."""
+        return self._yaw
+
+    def after_compiled(self, yaw: float, fresh: bool) -> None:
+        """After a compiled loop stepped the plant and read its state (``yaw``: its continuous Ψ; ``fresh``: it
+        ended with a forward pass at the current state, the stages of a forward pass on)."""
+        self._yaw = float(yaw)
+        self._u_src = None
+        self._fresh = fresh
+        self._flags_now = self._flags_fwd if fresh else self._flags_step
 
     def forward(self) -> None:
         """Evaluate forces, accelerations and sensors at the current state and held voltages."""

@@ -1,0 +1,194 @@
+"""The true-state loop's compiled periods (``qsim._fly.fly_true``, ``ClosedLoop``'s fast path) fly the run of the
+block-by-block loop bit for bit: the series, the events, the summary, a crash's verdict and row, with waypoint
+switches, multi-rate position and attitude loops, a recorder's chunks, long-run mode and stepping one period at a
+time. The path is taken only for the blocks it chains (the MuJoCo plant stepping from compiled code, the path
+tracker, the fused filter and controller; with an estimator, a call per period that stops at the row read for the
+sensors and the estimator) and never for plant faults, profiling, a motor link, an acquisition window, another
+controller, a tracker whose update is overridden or aerodynamics.
+
+This file also runs interpreted (``NUMBA_DISABLE_JIT=1`` in .ci/run): there ``fly_true`` is Python and steps the
+plant through its Python loop, and it must still fly the block-by-block series."""
+
+import mujoco
+import numpy as np
+import pytest
+
+import qsim
+from qsim import _jit
+from qsim.closed_loop import ClosedLoop
+from qsim.guidance.path_tracker import PathTracker
+from qsim.plant import _step
+from qsim.plant.mujoco_plant import MujocoPlant
+from qsim.scenario_lookup import load_scenario
+
+
+def _fly(sc, fast: bool, seed: int = 0, recorder=None, stepwise: bool = False):
+    loop = ClosedLoop(sc, seed, recorder=recorder)
+    taken = loop._fast is not None
+    if not fast:
+        loop._fast = None
+    if stepwise:
+        while loop.step():
+            pass
+        return loop.result(), taken
+    return loop.run(), taken
+
+
+def _assert_same(a, b):
+    assert a.series.keys() == b.series.keys()
+    for key in a.series:
+        assert np.array_equal(a.series[key], b.series[key], equal_nan=True), key
+    assert a.events == b.events
+    for key, v in b.metrics.items():
+        if key not in ("wall_time_s", "real_time_factor"):
+            assert repr(a.metrics[key]) == repr(v), key
+
+
+CASES = {
+    "hover": ("point", {"duration": 3.0}),
+    # waypoint switches (events from inside the compiled call), a row count that is not a multiple of the checks
+    "path": ("path", {"estimator": False, "duration": 13.37}),
+    "multirate": ("path", {"estimator": False, "duration": 4.0, "position_dt": 0.03, "attitude_dt": 0.02}),
+    # a tilt beyond 90°: the verdict at the row the compiled call stopped at
+    "crash": ("point", {"initial_body_rates": [40.0, 0.0, 0.0], "duration": 2.0}),
+    # the EKFs: a compiled call per period, stopping at each row read for the sensors and the estimator
+    "ekf": ("path", {"estimator": True, "duration": 6.0}),
+    "ekf, dropouts and outages": ("path", {"estimator": True, "duration": 3.0, "sensors.imu.dropout_prob": 0.2,
+                                           "sensors.tachometer.dropout_prob": 0.3,
+                                           "sensors.vision.outages": [[1.0, 1.5]]}),
+    "ekf, camera latency": ("path", {"estimator": True, "duration": 3.0, "sensors.vision.latency_s": 0.03}),
+    "complementary": ("point", {"estimator": "complementary", "duration": 3.0}),
+    "ekf crash": ("point", {"estimator": True, "initial_body_rates": [40.0, 0.0, 0.0], "duration": 2.0}),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_compiled_periods_fly_the_block_by_block_run(case):
+    name, ov = CASES[case]
+    sc = load_scenario(name).with_overrides(ov, variants=())
+    fast, taken = _fly(sc, True)
+    slow, _ = _fly(sc, False)
+    assert taken, "the fast path was not taken"
+    _assert_same(fast, slow)
+    if case == "path":
+        assert sum("waypoint" in e[1] for e in fast.events) >= 2, fast.events
+    if case in ("crash", "ekf crash"):
+        assert fast.metrics["crashed"] and "tilt" in fast.metrics["crash_reason"], fast.metrics["crash_reason"]
+        assert len(fast.series["t"]) < 200
+
+
+def test_stepping_one_period_at_a_time_and_long_run_mode(monkeypatch):
+    import qsim.series
+
+    monkeypatch.setattr(qsim.series, "WORKING_ROWS", 100)  # several working blocks in a short run
+    sc = load_scenario("path").with_overrides({"estimator": False, "duration": 6.0}, variants=())
+    ref, _ = _fly(sc, False)
+    _assert_same(_fly(sc, True, stepwise=True)[0], ref)
+    lr = sc.with_overrides({"series_rate": 20.0})
+    _assert_same(_fly(lr, True)[0], _fly(lr, False)[0])
+
+
+class _Chunks:
+    chunk_rows = 37
+
+    def __init__(self):
+        self.flushes, self.ended = [], 0
+
+    def begin(self, scenario, series, params):
+        self.series = series
+
+    def flush(self, k0, k1, events):
+        self.flushes.append((k0, k1, self.series["position"][k0:k1].copy(), len(events)))
+
+    def end(self, result):
+        self.ended += 1
+
+
+def test_a_recorder_gets_the_same_chunks():
+    sc = load_scenario("path").with_overrides({"estimator": False, "duration": 5.0}, variants=())
+    a, b = _Chunks(), _Chunks()
+    _fly(sc, True, recorder=a)
+    _fly(sc, False, recorder=b)
+    assert a.ended == b.ended == 1 and len(a.flushes) == len(b.flushes) > 3
+    for x, y in zip(a.flushes, b.flushes):
+        assert x[0:2] == y[0:2] and x[3] == y[3] and np.array_equal(x[2], y[2])
+
+
+class _OwnUpdate(PathTracker):
+    def update(self, position, yaw):
+        return super().update(position, yaw)
+
+
+@pytest.mark.parametrize("why", ["faults", "profile", "motor link", "acquisition window", "se3",
+                                 "tracker", "aerodynamics"])
+def test_not_taken_where_it_would_fly_another_loop(why, monkeypatch):
+    ov = {"duration": 0.2}
+    kwargs = {}
+    if why == "faults":
+        ov.update({"faults.motor.kind": "loss", "faults.motor.motor": 2, "faults.motor.factor": 0.8,
+                   "faults.motor.time_s": 0.1})
+    elif why == "motor link":
+        ov["links.motors"] = "can"
+    elif why == "acquisition window":
+        ov.update({"acquisition_dt": 0.005, "control_delay_s": 0.005})
+    elif why == "se3":
+        ov["controller"] = "se3"
+    elif why == "aerodynamics":
+        ov["aero.rotor_drag"] = True
+    elif why == "profile":
+        kwargs["profile"] = True
+    sc = load_scenario("point").with_overrides(ov, variants=())
+    if why == "tracker":
+        import qsim.guidance.build as build
+
+        real = build.make_guidance
+
+        def own(s):
+            tr, filt = real(s)
+            return _OwnUpdate(tr.waypoints, dzeta0=tr.dzeta0, dpsi0=tr.dpsi0), filt
+
+        monkeypatch.setattr("qsim.closed_loop.make_guidance", own)
+    loop = ClosedLoop(sc, 0, **kwargs)
+    assert loop._fast is None, why
+    loop.run()
+
+
+def test_mj_step_n_is_the_bindings_step_and_the_clock_view_is_live():
+    """n calls of ``mj_step`` from compiled code (or, interpreted, the plant's Python step) give the state
+    ``mujoco.mj_step(m, d, n)`` gives, bit for bit; the clock view reads and writes ``data.time``."""
+    a, b = MujocoPlant(), MujocoPlant()
+    for p in (a, b):
+        p.hold((7.0, 7.3, 6.9, 7.1))
+    args = b.fly_args(0.01)
+    assert args is not None and args[2] == 10
+    flags, clock = args[12], args[11]
+    flags[0] = args[13]  # a step's stages, as MujocoPlant.step switches them
+    assert b.model.opt.disableflags == b._flags_step
+    a.step((7.0, 7.3, 6.9, 7.1), 0.5)
+    if _jit.jit_disabled():
+        _step.mj_step_n(args[0], args[1], 500)
+    else:
+        from qsim._jit import kernel
+
+        @kernel
+        def steps(m, d, n):
+            _step.mj_step_n(m, d, n)
+
+        steps(args[0], args[1], 500)
+    assert np.array_equal(a.data.qpos, b.data.qpos) and np.array_equal(a.data.qvel, b.data.qvel)
+    assert clock[0] == b.data.time == a.data.time
+    clock[0] = 2.5
+    assert b.data.time == 2.5
+    assert _step.time_view(mujoco.MjData(b.model)) is not None
+
+
+def test_an_interrupt_between_compiled_calls_ends_the_run_at_a_finished_row():
+    sc = load_scenario("path").with_overrides({"estimator": False, "duration": 5.0}, variants=())
+    loop = ClosedLoop(sc, 0)
+    for _ in range(120):
+        loop.step()
+    loop.interrupt()
+    res = loop.result()
+    assert res.metrics["crash_reason"] == "interrupted" and len(res.series["t"]) == 121
+    ref = qsim.simulate(sc)
+    assert np.array_equal(res.series["position"][:120], ref.series["position"][:120])
