@@ -20,14 +20,18 @@ flies only a model on which no contact can arise (``MujocoPlant.constraint_free`
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from qsim._jit import kernel
 from qsim.checks import state_verdict
 from qsim.control.fused import fused
+from qsim.estimation._kernels import imu_record, interval
 from qsim.guidance.path_tracker import switch
 from qsim.plant._kernels import hold4, state_row
 from qsim.plant._step import mj_forward, mj_step_n
+from qsim.sensors._kernels import tachometer_sample, vision_sample
 
 __all__ = ["fly_true", "fly_true_signature", "STOPPED", "VERDICT", "OBSERVED"]
 
@@ -38,7 +42,9 @@ STOPPED, VERDICT, OBSERVED = 0, 1, 2  # fly_true's status: at the start of perio
 @kernel
 def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, flags, flags_step, flags_fwd, vec,
              yaw, sensors, x, w, n, fx, fc, block, col, base, k, k_end, n_pos, n_att, Ts, clock_tol,
-             wp, lam_seg, dzeta0, dpsi0, st, events, out):
+             wp, lam_seg, dzeta0, dpsi0, st, events, out,
+             cascade, srate, stol, slast, srole, gyro_adr, nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx,
+             X, C, S, R, OUT, Bv, H, seam_base, e0, u0, bk, tout, vout):
     """Control periods k, k + 1, … from the control instant of sample k (``x``: the controller's input, 16
     floats: ζ, ζ̇, η, η̇, Ω) to the start of period ``k_end`` (> k), or to the first row meeting a termination
     predicate, or (``sensors``) to the next row read.
@@ -55,6 +61,10 @@ def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, 
     ``events`` (≥ one row per waypoint, 2 columns) receives (sample, waypoint) of each switch. ``out`` (11,)
     receives the last command u (4), its Ω_d (4), the continuous Ψ, the number of events and 1.0 when the
     plant ended with a forward pass (else 0.0).
+
+    ``cascade``: the sensors and the paper's EKFs sample and estimate inside the call where the instant allows it
+    (:func:`cascade_instant`, the rest of the arguments); the call then stops only at an instant it leaves to
+    the blocks (OBSERVED).
 
     Returns (sample, status): (k_end, STOPPED), or (the row's sample, VERDICT or OBSERVED) with ``vec`` that
     row's state vector."""
@@ -91,6 +101,10 @@ def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, 
             status = VERDICT
             break
         if sensors:
+            if cascade and cascade_instant(t, k - base - seam_base, vec, sens, gyro_adr, srate, stol, slast, srole,
+                                           nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx, X, C, S, R, OUT,
+                                           Bv, H, e0, u0, bk, od, x, tout, vout):
+                continue
             status = OBSERVED
             break
         for j in range(9):  # the true state is the next input (ControlInput's fields of the state vector)
@@ -108,6 +122,109 @@ def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, 
     return k, status
 
 
+# bk, the cascade's bookkeeping between instants (CascadeSeam.compiled_instant reads and writes it)
+BK_HAS_LAST, BK_LAST_T, BK_LAST_V = 0, 1, 2  # the newest IMU sample: (t, six readings)
+BK_HAS_TP, BK_TP, BK_SAMPLES, BK_UPDATES = 8, 9, 10, 11  # T of the previous sample, samples, vision updates
+BK_HAS_LU, BK_LU_T, BK_SEEN = 12, 13, 14  # the time of the newest fusion, the updates the ring row has seen
+BK_HAS_OM, BK_OM, BK_HOVER, BK_USE_ODP, BK_REJECTED = 15, 16, 20, 24, 25  # Ω_m, the hover speed, counts
+BK_SIZE = 26
+
+
+@kernel
+def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, bi, dz_i, nz_t, dz_t, c_t,
+                    nz_v, dz_v, c_v, idx, X, C, S, R, OUT, Bv, H, e0, u0, bk, od, x, tout, vout):
+    """The control instant at t of the cascade seam's one-call path (``CascadeSeam._due_alone`` and
+    ``_consume_one_call``: the IMU due, the tachometer and the camera at most besides it), done here when every
+    sample it takes is at hand: the sensors' schedule (slot j is due when round(t rate_j) is new and within
+    ``stol[j]`` of t rate_j; ``srole``: 0 IMU, 1 camera, 2 tachometer, −1 another sensor), their noise rows
+    (``idx``: the next row of the IMU's, the tachometer's and the camera's blocks), finite inputs, a free row
+    ``r`` in the covariance ring (``H``). Then the tachometer's and the camera's samples
+    (``sensors._kernels``), the IMU's with the predict, the frame's fusion and the row (``imu_record``) and the
+    bookkeeping of ``bk`` (``BK_*``); ``x`` becomes the controller's input (the estimator's outputs, Ω_m or the
+    previous Ω_d ``od`` or the hover speed). Returns False, having changed nothing, when the instant is left to
+    the blocks."""
+    if bk[BK_HAS_LAST] != 0.0 and not t > bk[BK_LAST_T]:
+        return False
+    imu_due, tach_due, vis_due = False, False, False
+    for j in range(srate.shape[0]):
+        xx = t * srate[j]
+        kk = round(xx)
+        if kk != slast[j] and abs(xx - kk) <= stol[j]:
+            role = srole[j]
+            if role < 0 or (role > 0 and not imu_due):  # another sensor, or the IMU not the first due
+                return False
+            if role == 0:
+                imu_due = True
+            elif role == 1:
+                vis_due = True
+            else:
+                tach_due = True
+    if not imu_due or r >= H.shape[0] or idx[0] >= nz_i.shape[0]:
+        return False
+    if (tach_due and idx[1] >= nz_t.shape[0]) or (vis_due and idx[2] >= nz_v.shape[0]):
+        return False
+    chk = sens[gyro_adr] + sens[gyro_adr + 1] + sens[gyro_adr + 2] + vec[19] + vec[20] + vec[21]
+    if tach_due:
+        chk += vec[12] + vec[13] + vec[14] + vec[15]
+    if vis_due:
+        chk += vec[0] + vec[1] + vec[2] + vec[6] + vec[7] + vec[8]
+    if not math.isfinite(chk):  # a reading that would not be finite: the blocks count it
+        return False
+    for j in range(srate.shape[0]):  # the instant is taken: the due slots' samples are taken
+        xx = t * srate[j]
+        kk = round(xx)
+        if kk != slast[j] and abs(xx - kk) <= stol[j]:
+            slast[j] = kk
+    if tach_due:
+        if tachometer_sample(nz_t, idx[1], dz_t, False, vec[12], vec[13], vec[14], vec[15], c_t, tout):
+            bk[BK_HAS_OM] = 1.0
+            for j in range(4):
+                bk[BK_OM + j] = tout[j]
+        idx[1] += 1
+    frame = False
+    if vis_due:
+        frame = vision_sample(nz_v, idx[2], dz_v, False, vec[0], vec[1], vec[2], vec[6], vec[7], vec[8], c_v, vout)
+        idx[2] += 1
+    has_last = bk[BK_HAS_LAST] != 0.0
+    T, Tp1 = 0.0, 1.0
+    if has_last:
+        T, Tp1 = interval(t - bk[BK_LAST_T], bk[BK_HAS_TP] != 0.0, bk[BK_TP])
+    last = (bk[BK_LAST_V], bk[BK_LAST_V + 1], bk[BK_LAST_V + 2], bk[BK_LAST_V + 3], bk[BK_LAST_V + 4],
+            bk[BK_LAST_V + 5]) if has_last else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    pos, att = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    if frame:
+        bk[BK_UPDATES] += 1.0
+        bk[BK_HAS_LU] = 1.0
+        bk[BK_LU_T] = t
+        pos, att = (vout[0], vout[1], vout[2]), (vout[3], vout[4], vout[5])
+    fused = bk[BK_UPDATES] != bk[BK_SEEN]
+    bk[BK_SEEN] = bk[BK_UPDATES]
+    code, vals = imu_record(sens, gyro_adr, vec[19:22], nz_i, idx[0], bi, dz_i, False, X, C, S, last, has_last, T,
+                            Tp1, R, frame, pos, att, OUT, Bv, r, e0, H, fused, u0)
+    idx[0] += 1
+    if code == 1:
+        if has_last:
+            bk[BK_HAS_TP] = 1.0
+            bk[BK_TP] = T
+        bk[BK_HAS_LAST] = 1.0
+        bk[BK_LAST_T] = t
+        for j in range(6):
+            bk[BK_LAST_V + j] = vals[j]
+        bk[BK_SAMPLES] += 1.0
+    elif code == 2:
+        bk[BK_REJECTED] += 1.0
+    for j in range(12):
+        x[j] = OUT[j]
+    for j in range(4):
+        if bk[BK_HAS_OM] != 0.0:
+            x[12 + j] = bk[BK_OM + j]
+        elif bk[BK_USE_ODP] != 0.0:
+            x[12 + j] = od[j]
+        else:
+            x[12 + j] = bk[BK_HOVER + j]
+    return True
+
+
 def fly_true_signature() -> tuple:
     """The argument types of :func:`fly_true` (for ``qsim._jit.entry``): a float64 controller."""
     from numba import types
@@ -116,7 +233,18 @@ def fly_true_signature() -> tuple:
 
     f, i, v, mat = types.float64, types.intp, types.float64[::1], types.float64[:, ::1]
     w, n = step_signature(np.float64)[:2]
-    return ((types.int64, types.int64, i, v, v, v, types.int64, v, v, f, f, v, types.int32[::1], types.int32,
-             types.int32, v, f, types.boolean, v)
+    i64 = types.int64
+    return ((i64, i64, i, v, v, v, i64, v, v, f, f, v, types.int32[::1], types.int32, types.int32, v, f,
+             types.boolean, v)
             + (w, n, mat, v, mat, i, i, i, i, i, i, f, f)
-            + (mat, v, f, f, v, mat, v))
+            + (mat, v, f, f, v, mat, v)
+            + (types.boolean, v, v, v, types.int64[::1], i64, mat, v, f, mat, f, v, mat, f, v, types.int64[::1])
+            + (v, v, v, mat, v, mat, mat, i, i64, i64, v, v, v))
+
+
+def no_instant() -> tuple:
+    """:func:`fly_true`'s cascade arguments for a loop whose estimation block takes no compiled instant (``cascade``
+    False; never read)."""
+    z1, z2, zi = np.zeros(1), np.zeros((1, 1)), np.zeros(1, dtype=np.int64)
+    return (False, z1, z1, z1, zi, 0, z2, z1, 0.0, z2, 0.0, z1, z2, 0.0, z1, zi,
+            z1, z1, z1, z2, z1, z2, z2, 0, 0, 0, z1, z1, z1)

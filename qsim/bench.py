@@ -336,7 +336,7 @@ def format_bench(res: dict) -> str:
             f"closed loop on true state ({cl['scenario']}, {cl['simulated_s']:g} s, MuJoCo 1 kHz, control 100 Hz)",
             f"  real-time factor        {cl['real_time_factor']:8.1f}×",
             _format_floor(cl),
-            "  per control period (profiled run): "
+            "  per control period (profiled run, block by block; an unprofiled run flies them in one compiled call): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
     for key in ("full_stack", "full_stack_can"):
@@ -349,7 +349,7 @@ def format_bench(res: dict) -> str:
             "IMU 100 Hz, vision 25 Hz, EKF1 + EKF2, control 100 Hz)",
             f"  real-time factor        {fs['real_time_factor']:8.1f}×   (target ≥ {fs['target_real_time_factor']:g}×: {_mark(fs, 'real_time_factor', 'target_real_time_factor', 'min')})",
             _format_floor(fs),
-            "  per control period (profiled run): "
+            "  per control period (profiled run, block by block; an unprofiled run flies them in one compiled call): "
             + ", ".join(f"{k} {v:.1f} µs" for k, v in pp.items()),
         ]
     if res.get("startup"):

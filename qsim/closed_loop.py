@@ -159,7 +159,7 @@ class ClosedLoop:
         # the true-state loop of the built-in blocks: whole periods in one compiled call (qsim._fly); profiling
         # times the blocks one by one, so it flies them one by one
         self._fast = None if self._profile else _fast_path(plant, est, motor_link, period, control, tracker,
-                                                           terminated, B, events)
+                                                           terminated, B, events, bool(caps.omega_d_prev))
         self._terminated = terminated
         if self._profile:  # each block timed by a wrapper; the loop itself is the same
             kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
@@ -655,7 +655,8 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
             "control": control, "advance": _advance}
 
 
-def _fast_path(plant, est, motor_link, period: Period, control, tracker, terminated, B, events: list):
+def _fast_path(plant, est, motor_link, period: Period, control, tracker, terminated, B, events: list,
+               omega_d_prev: bool):
     """``fly(k, k_end, base, x) -> (k, status, u_held)``: the loop's periods from the control instant of sample k
     (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`), when every block it
     chains is the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link,
@@ -663,9 +664,11 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
     float64 on this run's block. Else None (the loop flies block by block). On the true state the call flies
     to ``k_end`` (status 0) unless a row's state meets a termination predicate (status VERDICT); with the
     estimator (whatever it is) it stops at each row it reads (OBSERVED), where the sensors and the estimator
-    form the next input. ``fly.state(status)`` is then (the state the sensors read, its list of truth values
-    for the termination check or None when the call found no predicate met). Waypoint events go to ``events``
-    as the guidance block notes them; the controller's Ω_d of the last sample is set."""
+    form the next input, unless the estimation block takes its instants in the call (``compiled_instant``:
+    the paper's cascade on its one-call path; ``omega_d_prev``: the loop hands it the controller's Ω_d of the
+    previous sample). ``fly.state(status)`` is then (the state the sensors read, its list of truth values for
+    the termination check or None when the call found no predicate met). Waypoint events go to ``events`` as the
+    guidance block notes them; the controller's Ω_d of the last sample is set."""
     parts = getattr(control, "parts", None)
     fly_args = getattr(type(plant), "fly_args", None)  # the plant's own (a wrapper, e.g. the plant faults, has none)
     if (motor_link is not None or period.control or period.pre or period.post or parts is None
@@ -691,11 +694,17 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
     evs, out, xin = np.zeros((len(wp), 2)), np.zeros(11), np.zeros(16)
     n_pos, n_att, Ts, tol = period.n_pos, period.n_att, period.Ts, terminated.clock_tol
     before, after = plant.before_compiled, plant.after_compiled
+    instant = getattr(type(est), "compiled_instant", None) if sensors else None
+    instant = instant(est, omega_d_prev) if instant is not None else None
+    cas_before, cas_after = instant if instant is not None else ((lambda: none), None)
+    none = _fly.no_instant()
 
     def fly(k: int, k_end: int, base: int, x):
         xin[0:3], xin[3:6], xin[6:9], xin[9:12], xin[12:16] = x
         k1, status = kern(*args, before(), sensors, xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
-                          tol, wp, lam, dzeta0, dpsi0, st, evs, out)
+                          tol, wp, lam, dzeta0, dpsi0, st, evs, out, *cas_before())
+        if cas_after is not None:
+            cas_after()
         o = out.tolist()
         after(o[8], o[10] != 0.0)
         keep(tuple(o[4:8]))

@@ -591,6 +591,15 @@ def _record(X, C, S, g, has_g, OUT, B, k, e0, extra, H, fused, u0):
         B[k, u0 + 14] = 1.0
 
 
+def _interval(T, has_prev, T_prev):
+    """(T, the predict's T_prev) for an IMU sample T after the newest: T becomes the previous sample's T_prev
+    (``has_prev``) when within 1e-9 of it (the same period up to the round-off of k·T_s); the predict's
+    T_prev is the previous T, or 1.0 without one (or a zero one)."""
+    if has_prev and abs(T - T_prev) < 1e-9:
+        T = T_prev
+    return T, (T_prev if has_prev and T_prev != 0.0 else 1.0)
+
+
 def _imu_record(gyro, adr, accel, nz, i, b, drop_z, blocked, X, C, S, last, have_last, T, T_prev, R, vision,
                 position, rpy, OUT, B, k, e0, H, fused, u0):
     """One control sample of the cascade whose sensor samples are the IMU's and, with ``vision``, a camera frame
@@ -638,6 +647,7 @@ fuse = kernel(_fuse)
 outputs = kernel(_outputs)
 record = kernel(_record)
 imu_record = kernel(_imu_record)
+interval = kernel(_interval)
 AVAILABLE = _jit_mod.AVAILABLE
 
 

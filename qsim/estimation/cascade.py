@@ -365,11 +365,11 @@ class CascadeEstimator:
             if not t > last[0]:
                 self.rejected["imu (not after the previous sample)"] += 1
                 return
-            T, Tp = self._interval(t - last[0])
+            T, Tp1 = self._interval(t - last[0])
             # the kernel also writes the new state into the replay ring (slot −1: no replay); the slot first,
             # as it may grow the ring
             slot = self._ring_slot() if self._replay else -1
-            self._imu_step(self._X, self._C, self._S, last[1], T, Tp if Tp else 1.0, self._ring, slot)
+            self._imu_step(self._X, self._C, self._S, last[1], T, Tp1, self._ring, slot)
             self._T_prev = T
         elif self._replay:
             self._ring[self._ring_slot()] = self._X
@@ -384,12 +384,9 @@ class CascadeEstimator:
                 h.popleft()
 
     def _interval(self, T: float) -> tuple:
-        """(T, the previous sample's T or None): the time since the newest sample, the previous T when within 1e-9
-        of it (the same period up to the round-off of k·T_s)."""
+        """(T, the predict's T_prev) for a sample T after the newest (``_kernels.interval``, interpreted)."""
         Tp = self._T_prev
-        if Tp is not None and abs(T - Tp) < 1e-9:
-            return Tp, Tp
-        return T, Tp
+        return _kernels._interval(T, Tp is not None, 0.0 if Tp is None else Tp)
 
     def _ring_slot(self) -> int:
         """The replay ring's row for the history entry about to be appended. Entries are
@@ -515,8 +512,8 @@ class CascadeEstimator:
         """Predict both filters from the newest sample's time to ``sample``'s, with the newest sample's inputs
         (samples are (t, 6 values))."""
         t0, v = self._last
-        T, Tp = self._interval(sample[0] - t0)
-        self._imu_step(self._X, self._C, self._S, v, T, Tp if Tp else 1.0, self._ring, -1)
+        T, Tp1 = self._interval(sample[0] - t0)
+        self._imu_step(self._X, self._C, self._S, v, T, Tp1, self._ring, -1)
         self._T_prev = T
         self._last = sample
 

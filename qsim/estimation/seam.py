@@ -131,6 +131,96 @@ class CascadeSeam:
                 and not est._replay and est._dt == np.float64 and est.gate_threshold is None
                 and type(self.suite.sensors.get("vision", Vision())) is Vision and _kernels.AVAILABLE)
 
+    def compiled_instant(self, omega_d_prev: bool):
+        """``(before, after)`` for a compiled loop that takes this seam's one-call instants itself
+        (``qsim._fly.cascade_instant``): ``before()`` gives the kernel's cascade arguments from the seam's state
+        now (the sensors' schedule, their noise blocks and next rows, the estimator's arrays and bookkeeping),
+        ``after()`` writes back what the kernel changed. None when the one-call path is off (see
+        :meth:`_one_call`), a sensor has outages or is not the built-in one. ``omega_d_prev``: the loop passes
+        the controller's Ω_d of the previous sample to :meth:`consume`."""
+        from qsim import _fly
+        from qsim.sensors.tachometer import Tachometer
+        from qsim.sensors.vision import Vision
+
+        if not self._fast:
+            return None
+        sensors = self.suite.sensors
+        kinds = {"imu": None, "tachometer": Tachometer, "vision": Vision}
+        for name, cls in kinds.items():
+            sen = sensors.get(name)
+            if sen is not None and ((cls is not None and type(sen) is not cls) or sen.config.outages):
+                return None
+        names, slots = list(sensors), self.suite._slots
+        roles = {"imu": 0, "vision": 1, "tachometer": 2}
+        srole = np.array([roles.get(n, -1) for n in names], dtype=np.int64)
+        srate = np.array([slot[2] for slot in slots], dtype=float)
+        stol = np.array([slot[3] for slot in slots], dtype=float)
+        slast, idx, bk = np.empty(len(slots)), np.zeros(3, dtype=np.int64), np.zeros(_fly.BK_SIZE)
+        tout, vout = np.zeros(4), np.zeros(6)
+        own = [(sensors.get(n), slots[names.index(n)][1] if n in names else None) for n in ("imu", "tachometer",
+                                                                                         "vision")]
+        empty = {13: np.zeros((0, 13)), 5: np.zeros((0, 5)), 7: np.zeros((0, 7))}
+        imu, tach, vis = (sen for sen, _ in own)
+        est = self.est
+        c_t = tach._c if tach is not None else np.zeros(5)
+        c_v = vis._c if vis is not None else np.zeros(8)
+        bk[_fly.BK_HOVER:_fly.BK_HOVER + 4] = self.hover
+        bk[_fly.BK_USE_ODP] = 1.0 if omega_d_prev else 0.0
+        blocks = [None, None, None]
+
+        def before() -> tuple:
+            for j, slot in enumerate(slots):
+                slast[j] = math.nan if slot[6] is None else slot[6]
+            for j, (sen, rng) in enumerate(own):
+                nb = sen._noise if sen is not None else None
+                if nb is None or nb._block is None or nb._rng is not rng:  # no block drawn from its stream yet
+                    blocks[j] = None
+                    idx[j] = 0
+                else:
+                    blocks[j] = nb._block
+                    idx[j] = nb._i
+            last = est._last
+            bk[_fly.BK_HAS_LAST] = last is not None
+            if last is not None:
+                bk[_fly.BK_LAST_T] = last[0]
+                bk[_fly.BK_LAST_V:_fly.BK_LAST_V + 6] = last[1]
+            bk[_fly.BK_HAS_TP] = est._T_prev is not None
+            bk[_fly.BK_TP] = 0.0 if est._T_prev is None else est._T_prev
+            bk[_fly.BK_SAMPLES], bk[_fly.BK_UPDATES] = est.imu_samples, est.vision_updates
+            bk[_fly.BK_HAS_LU] = est._lu_t is not None
+            bk[_fly.BK_LU_T] = 0.0 if est._lu_t is None else est._lu_t
+            bk[_fly.BK_SEEN] = self._seen
+            om = self.omega_meas
+            bk[_fly.BK_HAS_OM] = om is not None
+            if om is not None:
+                bk[_fly.BK_OM:_fly.BK_OM + 4] = om
+            bk[_fly.BK_REJECTED] = 0.0
+            nz = [blocks[j] if blocks[j] is not None else empty[w] for j, w in enumerate((13, 5, 7))]
+            return (True, srate, stol, slast, srole, imu._gyro_adr, nz[0], imu._b, imu._drop_z,
+                    nz[1], tach._drop_z if tach is not None else 0.0, c_t,
+                    nz[2], vis._drop_z if vis is not None else 0.0, c_v, idx,
+                    est._X, est._C, est._S, est._ring, est._OUT, self.Bv, self.H, self.base, _EST0, _UPD0, bk, tout,
+                    vout)
+
+        def after() -> None:
+            for j, slot in enumerate(slots):
+                v = slast[j]
+                slot[6] = None if v != v else int(v)
+            for j, (sen, _) in enumerate(own):
+                if blocks[j] is not None:
+                    sen._noise._i = int(idx[j])
+            est._last = ((float(bk[_fly.BK_LAST_T]), tuple(bk[_fly.BK_LAST_V:_fly.BK_LAST_V + 6].tolist()))
+                         if bk[_fly.BK_HAS_LAST] else None)
+            est._T_prev = float(bk[_fly.BK_TP]) if bk[_fly.BK_HAS_TP] else None
+            est.imu_samples, est.vision_updates = int(bk[_fly.BK_SAMPLES]), int(bk[_fly.BK_UPDATES])
+            est._lu_t = float(bk[_fly.BK_LU_T]) if bk[_fly.BK_HAS_LU] else None
+            self._seen = int(bk[_fly.BK_SEEN])
+            self.omega_meas = tuple(bk[_fly.BK_OM:_fly.BK_OM + 4].tolist()) if bk[_fly.BK_HAS_OM] else None
+            if bk[_fly.BK_REJECTED]:
+                self.suite.rejected["imu"] += int(bk[_fly.BK_REJECTED])
+
+        return before, after
+
     def _due_alone(self, s, t: float) -> bool:
         """The one-call path at t (see :meth:`_one_call`) when the IMU is due and nothing else but the camera and
         the tachometer: the sensors are scheduled as :meth:`SensorSuite.poll` does, the camera and the tachometer
@@ -241,8 +331,8 @@ class CascadeSeam:
         args = imu.sample_inputs(s, t, self.suite._slots[self._imu_slot][1])
         last = est._last
         if last is not None:  # T as imu_values forms it
-            T, Tp = est._interval(t - last[0])
-            v, Tp1 = last[1], Tp if Tp else 1.0
+            T, Tp1 = est._interval(t - last[0])
+            v = last[1]
         else:
             T, v, Tp1 = 0.0, _ZERO6, 1.0
         om = self.omega_meas or omega_d_prev or self.hover

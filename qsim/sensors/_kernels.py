@@ -1,4 +1,5 @@
-"""Compiled (numba) IMU sample: the arithmetic of :meth:`qsim.sensors.imu.Imu.measure` in one call.
+"""Compiled (numba) sensor samples: the arithmetic of the IMU's, the tachometer's and the camera's ``measure`` in one
+call each (``tachometer_sample``, ``vision_sample``: value + bias + σ · normal on a row of the sensor's noise block).
 
 ``imu_sample`` forms the six readings (noise-free value + bias + σ · normal, in that order of operations, as
 the Python code it replaces did) and steps the bias random walks, on the sensor's arrays: the noise block
@@ -15,7 +16,7 @@ try:
 except ImportError:  # pragma: no cover
     njit = None
 
-__all__ = ["imu_sample", "warm", "AVAILABLE", "B_SG", "B_SA", "B_WG", "B_WA", "B_OUT", "NB"]
+__all__ = ["imu_sample", "tachometer_sample", "vision_sample", "sample_signature", "warm", "AVAILABLE", "B_SG", "B_SA", "B_WG", "B_WA", "B_OUT", "NB"]
 
 # the IMU's state vector: biases (gyro 3, accelerometer 3), σ_gyro, σ_accel, T σ_gyro-walk, T σ_accel-walk,
 # the sample's six readings
@@ -51,10 +52,50 @@ def _imu_sample(gyro, adr, accel, nz, i, b, drop_z, blocked):
     return code
 
 
+def _tachometer_sample(nz, i, drop_z, blocked, o1, o2, o3, o4, c, out):
+    """Row i of the noise block nz (rows of 5 normals): unless normal 4 is below ``drop_z`` (a dropout) or
+    ``blocked`` (an outage), out[0:4] = Ω_i + b_i + σ_Ω n_i (``c`` = σ_Ω, b_1..b_4; that order of operations).
+    Returns whether there is a sample."""
+    if nz[i, 4] < drop_z or blocked:
+        return False
+    s = c[0]
+    out[0] = o1 + c[1] + s * nz[i, 0]
+    out[1] = o2 + c[2] + s * nz[i, 1]
+    out[2] = o3 + c[3] + s * nz[i, 2]
+    out[3] = o4 + c[4] + s * nz[i, 3]
+    return True
+
+
+def _vision_sample(nz, i, drop_z, blocked, x, y, z, r, p, yw, c, out):
+    """Row i of the noise block nz (rows of 7 normals): unless normal 6 is below ``drop_z`` (a dropout) or
+    ``blocked`` (an outage), out[0:6] = (ζ, η) + b + σ n (``c`` = σ_position, σ_attitude, the six biases; that
+    order of operations). Returns whether there is a frame."""
+    if nz[i, 6] < drop_z or blocked:
+        return False
+    sp, sa = c[0], c[1]
+    out[0] = x + c[2] + sp * nz[i, 0]
+    out[1] = y + c[3] + sp * nz[i, 1]
+    out[2] = z + c[4] + sp * nz[i, 2]
+    out[3] = r + c[5] + sa * nz[i, 3]
+    out[4] = p + c[6] + sa * nz[i, 4]
+    out[5] = yw + c[7] + sa * nz[i, 5]
+    return True
+
+
 if njit is not None:
     imu_sample = njit(cache=True, error_model="numpy")(_imu_sample)
+    tachometer_sample = njit(cache=True, error_model="numpy")(_tachometer_sample)
+    vision_sample = njit(cache=True, error_model="numpy")(_vision_sample)
 else:  # pragma: no cover
-    imu_sample = _imu_sample
+    imu_sample, tachometer_sample, vision_sample = _imu_sample, _tachometer_sample, _vision_sample
+
+
+def sample_signature(values: int) -> tuple:
+    """The argument types of :func:`tachometer_sample` (``values`` 4) or :func:`vision_sample` (6)."""
+    from numba import types
+
+    f, v = types.float64, types.float64[::1]
+    return (types.float64[:, ::1], types.intp, f, types.boolean) + (f,) * values + (v, v)
 AVAILABLE = njit is not None
 
 _WARM = []

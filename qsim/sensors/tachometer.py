@@ -49,16 +49,29 @@ class Tachometer:
         self.latency_s = c.latency_s
         self._drop_z = dropout_threshold(c.dropout_prob)
         self._noise = NormalBlock(5)  # 4 speeds, 1 dropout draw
+        self._c = np.array((c.noise_std, *c.bias), dtype=float)  # what tachometer_sample reads
+        self._out = np.zeros(4)
+        self._sample = _sample_entry(4)
 
     def reset(self) -> None:
         self._noise.clear()
 
     def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
-        n0, n1, n2, n3, n4 = self._noise.row(rng)
-        c = self.config
-        if n4 < self._drop_z or (c.outages and in_outage(c.outages, t)):
-            return None
+        nz, i = self._noise.block(rng)
+        outages = self.config.outages
         o1, o2, o3, o4 = state.rotor_speeds.tolist()
-        s, b = c.noise_std, c.bias
-        vals = (o1 + b[0] + s * n0, o2 + b[1] + s * n1, o3 + b[2] + s * n2, o4 + b[3] + s * n3)
+        if not self._sample(nz, i, self._drop_z, bool(outages) and in_outage(outages, t), o1, o2, o3, o4, self._c,
+                            self._out):
+            return None
+        vals = tuple(self._out.tolist())
         return _new(Measurement, (t, t + self.latency_s, "tachometer", vals, finite_values(vals)))
+
+
+def _sample_entry(values: int):
+    """The compiled sample of a sensor with ``values`` readings (4: the tachometer's, 6: the camera's), its entry
+    point loaded once; interpreted, the function itself."""
+    from qsim import _jit
+    from qsim.sensors import _kernels
+
+    fn = _kernels.tachometer_sample if values == 4 else _kernels.vision_sample
+    return fn if _jit.jit_disabled() else _jit.entry(fn, _kernels.sample_signature(values))

@@ -19,6 +19,7 @@ from typing import ClassVar
 import numpy as np
 
 from qsim.plant.base import PlantState
+from qsim.sensors.tachometer import _sample_entry
 from qsim.sensors.base import (
     Measurement, NormalBlock, SensorConfig, cfg, dropout_threshold, finite_values, in_outage, register,
 )
@@ -56,21 +57,20 @@ class Vision:
         self._b = c.position_bias + c.attitude_bias
         self._drop_z = dropout_threshold(c.dropout_prob)
         self._noise = NormalBlock(7)  # 3 position, 3 attitude, 1 dropout draw
+        self._c = np.array((*self._s, *self._b), dtype=float)  # what vision_sample reads
+        self._out = np.zeros(6)
+        self._sample = _sample_entry(6)
 
     def reset(self) -> None:
         self._noise.clear()
 
     def measure(self, state: PlantState, t: float, rng: np.random.Generator) -> Measurement | None:
-        n0, n1, n2, n3, n4, n5, n6 = self._noise.row(rng)
-        c = self.config
-        if n6 < self._drop_z or (c.outages and in_outage(c.outages, t)):
-            return None
+        nz, i = self._noise.block(rng)
+        outages = self.config.outages
         x, y, z = state.position_W.tolist()
         r, p, yw = state.rpy.tolist()
-        sp, sa = self._s
-        b = self._b
-        vals = (
-            x + b[0] + sp * n0, y + b[1] + sp * n1, z + b[2] + sp * n2,
-            r + b[3] + sa * n3, p + b[4] + sa * n4, yw + b[5] + sa * n5,
-        )
+        if not self._sample(nz, i, self._drop_z, bool(outages) and in_outage(outages, t), x, y, z, r, p, yw, self._c,
+                            self._out):
+            return None
+        vals = tuple(self._out.tolist())
         return _new(Measurement, (t, t + self.latency_s, "vision", vals, finite_values(vals)))

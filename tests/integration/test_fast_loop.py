@@ -53,9 +53,14 @@ CASES = {
     "crash": ("point", {"initial_body_rates": [40.0, 0.0, 0.0], "duration": 2.0}),
     # the EKFs: a compiled call per period, stopping at each row read for the sensors and the estimator
     "ekf": ("path", {"estimator": True, "duration": 6.0}),
-    "ekf, dropouts and outages": ("path", {"estimator": True, "duration": 3.0, "sensors.imu.dropout_prob": 0.2,
-                                           "sensors.tachometer.dropout_prob": 0.3,
-                                           "sensors.vision.outages": [[1.0, 1.5]]}),
+    # dropouts of every sensor inside the compiled instants; 25 s: the noise blocks (1024 rows) are drawn again
+    # and the covariance ring is reduced on the way (the call stops there and the blocks take that instant)
+    "ekf, dropouts": ("path", {"estimator": True, "duration": 25.0, "sensors.imu.dropout_prob": 0.2,
+                               "sensors.tachometer.dropout_prob": 0.3, "sensors.tachometer.noise_std": 5.0,
+                               "sensors.vision.dropout_prob": 0.3}),
+    # outages: the cascade's instants are the blocks' (a compiled call per period)
+    "ekf, outages": ("path", {"estimator": True, "duration": 3.0, "sensors.imu.outages": [[0.5, 0.8]],
+                              "sensors.vision.outages": [[1.0, 1.5]]}),
     "ekf, camera latency": ("path", {"estimator": True, "duration": 3.0, "sensors.vision.latency_s": 0.03}),
     "complementary": ("point", {"estimator": "complementary", "duration": 3.0}),
     "ekf crash": ("point", {"estimator": True, "initial_body_rates": [40.0, 0.0, 0.0], "duration": 2.0}),
@@ -77,15 +82,31 @@ def test_compiled_periods_fly_the_block_by_block_run(case):
         assert len(fast.series["t"]) < 200
 
 
-def test_stepping_one_period_at_a_time_and_long_run_mode(monkeypatch):
+@pytest.mark.parametrize("estimator", [False, True])
+def test_stepping_one_period_at_a_time_and_long_run_mode(monkeypatch, estimator):
     import qsim.series
 
     monkeypatch.setattr(qsim.series, "WORKING_ROWS", 100)  # several working blocks in a short run
-    sc = load_scenario("path").with_overrides({"estimator": False, "duration": 6.0}, variants=())
+    sc = load_scenario("path").with_overrides({"estimator": estimator, "duration": 6.0}, variants=())
     ref, _ = _fly(sc, False)
     _assert_same(_fly(sc, True, stepwise=True)[0], ref)
     lr = sc.with_overrides({"series_rate": 20.0})
     _assert_same(_fly(lr, True)[0], _fly(lr, False)[0])
+
+
+def test_the_cascade_instants_are_taken_inside_the_compiled_call(monkeypatch):
+    """With the paper's EKFs the compiled call takes the one-call instants itself: the seam's Python instant
+    runs only where the call stops (the finished-rows checks every 50 rows, a noise block drawn again, the
+    covariance ring reduced), and the run is the block-by-block one (the test above)."""
+    from qsim.estimation.seam import CascadeSeam
+
+    calls = []
+    real = CascadeSeam._consume_one_call
+    monkeypatch.setattr(CascadeSeam, "_consume_one_call", lambda self, *a: calls.append(1) or real(self, *a))
+    sc = load_scenario("path").with_overrides({"estimator": True, "duration": 10.0}, variants=())
+    res, taken = _fly(sc, True)
+    n = len(res.series["t"])
+    assert taken and n == 1000 and 0 < len(calls) <= n // 50 + 5, (len(calls), n)
 
 
 class _Chunks:

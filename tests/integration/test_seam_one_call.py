@@ -12,6 +12,8 @@ from qsim.scenario_lookup import load_scenario
 
 
 def _fly_both(sc, monkeypatch, seed=3):
+    """The run with the one-call path and with the poll path, both block by block (the compiled loop, which takes
+    the one-call instants itself, is tests/integration/test_fast_loop.py's), and the one-call instants taken."""
     calls = []
     one_call = CascadeSeam._consume_one_call
 
@@ -20,9 +22,11 @@ def _fly_both(sc, monkeypatch, seed=3):
         return one_call(self, *a)
 
     with monkeypatch.context() as m:
+        m.setattr("qsim.closed_loop._fast_path", lambda *a: None)
         m.setattr(CascadeSeam, "_consume_one_call", counted)
         fast = simulate(sc, seed=seed)
     with monkeypatch.context() as m:
+        m.setattr("qsim.closed_loop._fast_path", lambda *a: None)
         m.setattr(CascadeSeam, "_one_call", lambda self, sc, faults: False)
         slow = simulate(sc, seed=seed)
     return fast, slow, len(calls)
