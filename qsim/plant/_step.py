@@ -85,29 +85,22 @@ if _ADDRESS is not None:
     from numba.core import cgutils
     from numba.extending import intrinsic, overload
 
-    @intrinsic
-    def _mj_step(typingctx, m, d):
-        """``mj_step((mjModel*) m, (mjData*) d)`` through the external symbol ``qsim_mj_step``."""
+    def _void_call(symbol: str):
+        """An intrinsic ``call(m, d)``: ``symbol((mjModel*) m, (mjData*) d)`` through the external symbol."""
 
-        def codegen(context, builder, signature, args):
-            vp = ir.IntType(8).as_pointer()
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [vp, vp]), _SYMBOL)
-            builder.call(fn, [builder.inttoptr(args[0], vp), builder.inttoptr(args[1], vp)])
-            return context.get_dummy_value()
+        @intrinsic
+        def call(typingctx, m, d):
+            def codegen(context, builder, signature, args):
+                vp = ir.IntType(8).as_pointer()
+                fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [vp, vp]), symbol)
+                builder.call(fn, [builder.inttoptr(args[0], vp), builder.inttoptr(args[1], vp)])
+                return context.get_dummy_value()
 
-        return types.void(types.int64, types.int64), codegen
+            return types.void(types.int64, types.int64), codegen
 
-    @intrinsic
-    def _mj_forward(typingctx, m, d):
-        """``mj_forward((mjModel*) m, (mjData*) d)`` through the external symbol ``qsim_mj_forward``."""
+        return call
 
-        def codegen(context, builder, signature, args):
-            vp = ir.IntType(8).as_pointer()
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [vp, vp]), _FORWARD)
-            builder.call(fn, [builder.inttoptr(args[0], vp), builder.inttoptr(args[1], vp)])
-            return context.get_dummy_value()
-
-        return types.void(types.int64, types.int64), codegen
+    _mj_step, _mj_forward = _void_call(_SYMBOL), _void_call(_FORWARD)
 
     @overload(mj_step_n, inline="always")
     def _mj_step_n(m, d, n):
