@@ -33,79 +33,78 @@ from qsim.plant._kernels import hold4, state_row
 from qsim.plant._step import mj_forward, mj_step_n
 from qsim.sensors._kernels import tachometer_sample, vision_sample
 
-__all__ = ["fly_true", "fly_true_signature", "STOPPED", "VERDICT", "OBSERVED"]
+__all__ = ["fly_true", "fly_sensors", "fly_true_signature", "cascade_instant", "STOPPED", "VERDICT", "OBSERVED"]
 
 STOPPED, VERDICT, OBSERVED = 0, 1, 2  # fly_true's status: at the start of period k_end / at a row meeting a
 # predicate / at a row read for the sensors
 
 
 @kernel
+def period(m, d, nstep, uarr, lo, hi, flags, flags_step, x, w, n, fx, fc, block, col, base, k, n_pos, n_att,
+           wp, lam_seg, dzeta0, dpsi0, st, events, ne):
+    """The rest of period k from its control instant (``x``: the controller's input): the tracker's switch (an
+    event goes to ``events`` row ``ne``), the filter and the controller (row k − ``base`` of ``block``), the
+    drivers' clipping, the physics over the period. Returns (u, Ω_d, the number of events)."""
+    i = switch(wp, lam_seg, dzeta0, dpsi0, st, x[0], x[1], x[2], x[8])
+    if st[3] >= 0.0:
+        events[ne, 0] = k
+        events[ne, 1] = st[3]
+        ne += 1
+    u, od = fused(w, n, fx, fc, block, k - base, col, k % n_pos == 0, k % n_att == 0,
+                  x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11],
+                  x[12], x[13], x[14], x[15], wp[i, 0], wp[i, 1], wp[i, 2], wp[i, 3])
+    hold4(u, lo, hi, uarr)
+    flags[0] = flags_step
+    mj_step_n(m, d, nstep)
+    return u, od, ne
+
+
+@kernel
+def finish(out, u, od, yaw, ne, fresh):
+    """``out`` = the last command u (4), its Ω_d (4), the continuous Ψ, the number of events, whether the plant
+    ended with a forward pass."""
+    for j in range(4):
+        out[j] = u[j]
+        out[4 + j] = od[j]
+    out[8] = yaw
+    out[9] = ne
+    out[10] = fresh
+
+
+@kernel
 def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, flags, flags_step, flags_fwd, vec,
-             yaw, sensors, x, w, n, fx, fc, block, col, base, k, k_end, n_pos, n_att, Ts, clock_tol,
-             wp, lam_seg, dzeta0, dpsi0, st, events, out,
-             cascade, srate, stol, slast, srole, gyro_adr, nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx,
-             X, C, S, R, OUT, Bv, H, seam_base, e0, u0, bk, tout, vout):
-    """Control periods k, k + 1, … from the control instant of sample k (``x``: the controller's input, 16
-    floats: ζ, ζ̇, η, η̇, Ω) to the start of period ``k_end`` (> k), or to the first row meeting a termination
-    predicate, or (``sensors``) to the next row read.
+             yaw, x, w, n, fx, fc, block, col, base, k, k_end, n_pos, n_att, Ts, clock_tol,
+             wp, lam_seg, dzeta0, dpsi0, st, events, out):
+    """Control periods k, k + 1, … of the true-state loop from the control instant of sample k (``x``: the
+    controller's input, 16 floats: ζ, ζ̇, η, η̇, Ω) to the start of period ``k_end`` (> k), or to the first row
+    meeting a termination predicate.
 
     Physics: the MjModel/MjData at addresses ``m``, ``d``, ``nstep`` steps per period, ``qpos``/``qvel`` their
     views, ``uarr`` the voltages the plant holds (clipped to [lo, hi]), ``clock`` a view of the plant's time,
-    ``flags`` of its stage flags (``flags_step`` while stepping, ``flags_fwd`` for a forward pass). Each row's
-    state goes to ``vec`` (``state_row``'s 26 fields; ``yaw``: the continuous Ψ it continues): with ``sensors``
-    after a forward pass (the accelerometer at ``acc_adr`` of ``sens``), and the call then stops (OBSERVED: the
-    sensors and the estimator form the next input); else kinematically (``nan3``) and the state is the next
-    input. Controller and filter: ``w``, ``n``, ``fx``, ``fc`` (``fused``'s), the rows go to ``block`` (row =
-    sample − ``base``), command columns from ``col``; the position and attitude loops run when k % ``n_pos``
-    (``n_att``) is 0. Tracker: waypoints ``wp``, ``lam_seg``, thresholds, state ``st`` (``switch``'s).
-    ``events`` (≥ one row per waypoint, 2 columns) receives (sample, waypoint) of each switch. ``out`` (11,)
-    receives the last command u (4), its Ω_d (4), the continuous Ψ, the number of events and 1.0 when the
-    plant ended with a forward pass (else 0.0).
+    ``flags`` of its stage flags (``flags_step`` while stepping). Each row's state goes to ``vec``
+    (``state_row``'s 26 fields, read kinematically: the accelerometer ``nan3``; ``yaw``: the continuous Ψ it
+    continues) and is the next input. Controller and filter: ``w``, ``n``, ``fx``, ``fc`` (``fused``'s), the
+    rows go to ``block`` (row = sample − ``base``), command columns from ``col``; the position and attitude
+    loops run when k % ``n_pos`` (``n_att``) is 0. Tracker: waypoints ``wp``, ``lam_seg``, thresholds, state
+    ``st`` (``switch``'s). ``events`` (≥ one row per waypoint, 2 columns) receives (sample, waypoint) of each
+    switch. ``out`` (11,): see :func:`finish`. (``sens``, ``acc_adr``, ``flags_fwd``: as :func:`fly_sensors`
+    takes them, not read.)
 
-    ``cascade``: the sensors and the paper's EKFs sample and estimate inside the call where the instant allows it
-    (:func:`cascade_instant`, the rest of the arguments); the call then stops only at an instant it leaves to
-    the blocks (OBSERVED).
-
-    Returns (sample, status): (k_end, STOPPED), or (the row's sample, VERDICT or OBSERVED) with ``vec`` that
-    row's state vector."""
+    Returns (sample, status): (k_end, STOPPED), or (the row's sample, VERDICT) with ``vec`` that row's state."""
     ne = 0
     status = STOPPED
-    u = (0.0, 0.0, 0.0, 0.0)
-    od = (0.0, 0.0, 0.0, 0.0)
-    fresh = 0.0
+    u = od = (0.0, 0.0, 0.0, 0.0)
     while True:
-        i = switch(wp, lam_seg, dzeta0, dpsi0, st, x[0], x[1], x[2], x[8])
-        if st[3] >= 0.0:
-            events[ne, 0] = k
-            events[ne, 1] = st[3]
-            ne += 1
-        u, od = fused(w, n, fx, fc, block, k - base, col, k % n_pos == 0, k % n_att == 0,
-                      x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11],
-                      x[12], x[13], x[14], x[15], wp[i, 0], wp[i, 1], wp[i, 2], wp[i, 3])
-        hold4(u, lo, hi, uarr)
-        flags[0] = flags_step
-        mj_step_n(m, d, nstep)
+        u, od, ne = period(m, d, nstep, uarr, lo, hi, flags, flags_step, x, w, n, fx, fc, block, col, base, k,
+                           n_pos, n_att, wp, lam_seg, dzeta0, dpsi0, st, events, ne)
         k += 1
         if k >= k_end:
             break
         t = k * Ts
-        if sensors:
-            flags[0] = flags_fwd
-            mj_forward(m, d)
-            fresh = 1.0
-            yaw = state_row(qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base)
-        else:
-            yaw = state_row(qpos, qvel, nan3, 0, yaw, vec, t, block, k - base)
+        yaw = state_row(qpos, qvel, nan3, 0, yaw, vec, t, block, k - base)
         if state_verdict(clock[0], t, clock_tol, vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7],
                          vec[8]) != 0:
             status = VERDICT
-            break
-        if sensors:
-            if cascade and cascade_instant(t, k - base - seam_base, vec, sens, gyro_adr, srate, stol, slast, srole,
-                                           nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx, X, C, S, R, OUT,
-                                           Bv, H, e0, u0, bk, od, x, tout, vout):
-                continue
-            status = OBSERVED
             break
         for j in range(9):  # the true state is the next input (ControlInput's fields of the state vector)
             x[j] = vec[j]
@@ -113,12 +112,45 @@ def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, 
             x[9 + j] = vec[16 + j]
         for j in range(4):
             x[12 + j] = vec[12 + j]
-    for j in range(4):
-        out[j] = u[j]
-        out[4 + j] = od[j]
-    out[8] = yaw
-    out[9] = ne
-    out[10] = fresh if status != STOPPED else 0.0
+    finish(out, u, od, yaw, ne, 0.0)
+    return k, status
+
+
+@kernel
+def fly_sensors(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, flags, flags_step, flags_fwd,
+                vec, yaw, x, w, n, fx, fc, block, col, base, k, k_end, n_pos, n_att, Ts, clock_tol,
+                wp, lam_seg, dzeta0, dpsi0, st, events, out,
+                cascade, srate, stol, slast, srole, gyro_adr, nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v,
+                idx, X, C, S, R, OUT, Bv, H, seam_base, e0, u0, bk, tout, vout):
+    """:func:`fly_true` with the sensors and an estimator: each row is read after a forward pass (the
+    accelerometer at ``acc_adr`` of ``sens``, the stages ``flags_fwd``), and the call stops there (OBSERVED:
+    the sensors and the estimator form the next input), unless ``cascade`` and the instant is one the cascade
+    seam's one-call path takes, which :func:`cascade_instant` does here (the rest of the arguments); ``x`` is
+    then its input and the periods go on. ``out[10]`` is 1.0 when the call stopped at a row read (the plant at
+    its forward pass). Returns (k_end, STOPPED), or (the row's sample, VERDICT or OBSERVED)."""
+    ne = 0
+    status = STOPPED
+    u = od = (0.0, 0.0, 0.0, 0.0)
+    while True:
+        u, od, ne = period(m, d, nstep, uarr, lo, hi, flags, flags_step, x, w, n, fx, fc, block, col, base, k,
+                           n_pos, n_att, wp, lam_seg, dzeta0, dpsi0, st, events, ne)
+        k += 1
+        if k >= k_end:
+            break
+        t = k * Ts
+        flags[0] = flags_fwd
+        mj_forward(m, d)
+        yaw = state_row(qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base)
+        if state_verdict(clock[0], t, clock_tol, vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7],
+                         vec[8]) != 0:
+            status = VERDICT
+            break
+        if not (cascade and cascade_instant(t, k - base - seam_base, vec, sens, gyro_adr, srate, stol, slast, srole,
+                                            nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx, X, C, S, R, OUT,
+                                            Bv, H, e0, u0, bk, od, x, tout, vout)):
+            status = OBSERVED
+            break
+    finish(out, u, od, yaw, ne, 0.0 if status == STOPPED else 1.0)
     return k, status
 
 
@@ -225,8 +257,9 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
     return True
 
 
-def fly_true_signature() -> tuple:
-    """The argument types of :func:`fly_true` (for ``qsim._jit.entry``): a float64 controller."""
+def fly_true_signature(sensors: bool = False) -> tuple:
+    """The argument types of :func:`fly_true` (``sensors``: of :func:`fly_sensors`), for ``qsim._jit.entry``: a
+    float64 controller."""
     from numba import types
 
     from qsim.control.layout import step_signature
@@ -234,17 +267,19 @@ def fly_true_signature() -> tuple:
     f, i, v, mat = types.float64, types.intp, types.float64[::1], types.float64[:, ::1]
     w, n = step_signature(np.float64)[:2]
     i64 = types.int64
-    return ((i64, i64, i, v, v, v, i64, v, v, f, f, v, types.int32[::1], types.int32, types.int32, v, f,
-             types.boolean, v)
-            + (w, n, mat, v, mat, i, i, i, i, i, i, f, f)
-            + (mat, v, f, f, v, mat, v)
+    common = ((i64, i64, i, v, v, v, i64, v, v, f, f, v, types.int32[::1], types.int32, types.int32, v, f, v)
+              + (w, n, mat, v, mat, i, i, i, i, i, i, f, f)
+              + (mat, v, f, f, v, mat, v))
+    if not sensors:
+        return common
+    return (common
             + (types.boolean, v, v, v, types.int64[::1], i64, mat, v, f, mat, f, v, mat, f, v, types.int64[::1])
             + (v, v, v, mat, v, mat, mat, i, i64, i64, v, v, v))
 
 
 def no_instant() -> tuple:
-    """:func:`fly_true`'s cascade arguments for a loop whose estimation block takes no compiled instant (``cascade``
-    False; never read)."""
+    """:func:`fly_sensors`'s cascade arguments for a loop whose estimation block takes no compiled instant
+    (``cascade`` False; never read)."""
     z1, z2, zi = np.zeros(1), np.zeros((1, 1)), np.zeros(1, dtype=np.int64)
     return (False, z1, z1, z1, zi, 0, z2, z1, 0.0, z2, 0.0, z1, z2, 0.0, z1, zi,
             z1, z1, z1, z2, z1, z2, z2, 0, 0, 0, z1, z1, z1)

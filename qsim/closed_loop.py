@@ -658,7 +658,7 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
 def _fast_path(plant, est, motor_link, period: Period, control, tracker, terminated, B, events: list,
                omega_d_prev: bool):
     """``fly(k, k_end, base, x) -> (k, status, u_held)``: the loop's periods from the control instant of sample k
-    (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`), when every block it
+    (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`, :func:`~qsim._fly.fly_sensors` with an estimator), when every block it
     chains is the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link,
     no acquisition window, the waypoint tracker's compiled switch, the fused reference filter and controller in
     float64 on this run's block. Else None (the loop flies block by block). On the true state the call flies
@@ -687,21 +687,22 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
     from qsim import _fly, _jit
     from qsim.plant.base import PlantState
 
-    kern = _fly.fly_true if _jit.jit_disabled() else _jit.entry(_fly.fly_true, _fly.fly_true_signature())
-    vec = args[-1]
     sensors = est is not None
+    fn = _fly.fly_sensors if sensors else _fly.fly_true
+    kern = fn if _jit.jit_disabled() else _jit.entry(fn, _fly.fly_true_signature(sensors))
+    vec = args[-1]
     wp, lam, dzeta0, dpsi0, st = switch_args
     evs, out, xin = np.zeros((len(wp), 2)), np.zeros(11), np.zeros(16)
     n_pos, n_att, Ts, tol = period.n_pos, period.n_att, period.Ts, terminated.clock_tol
     before, after = plant.before_compiled, plant.after_compiled
     instant = getattr(type(est), "compiled_instant", None) if sensors else None
     instant = instant(est, omega_d_prev) if instant is not None else None
+    none = _fly.no_instant() if sensors else ()
     cas_before, cas_after = instant if instant is not None else ((lambda: none), None)
-    none = _fly.no_instant()
 
     def fly(k: int, k_end: int, base: int, x):
         xin[0:3], xin[3:6], xin[6:9], xin[9:12], xin[12:16] = x
-        k1, status = kern(*args, before(), sensors, xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
+        k1, status = kern(*args, before(), xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
                           tol, wp, lam, dzeta0, dpsi0, st, evs, out, *cas_before())
         if cas_after is not None:
             cas_after()
