@@ -60,6 +60,15 @@ def period(m, d, nstep, uarr, lo, hi, flags, flags_step, x, w, n, fx, fc, block,
 
 
 @kernel
+def read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol):
+    """Row r's state read into ``vec`` and ``block`` (``state_row``) and whether it meets a termination predicate
+    (``state_verdict``). Returns (the continuous Ψ, that verdict)."""
+    yaw = state_row(qpos, qvel, sens, acc_adr, yaw, vec, t, block, r)
+    return yaw, state_verdict(clock[0], t, clock_tol, vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6],
+                              vec[7], vec[8]) != 0
+
+
+@kernel
 def finish(out, u, od, yaw, ne, fresh):
     """``out`` = the last command u (4), its Ω_d (4), the continuous Ψ, the number of events, whether the plant
     ended with a forward pass."""
@@ -100,10 +109,8 @@ def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, 
         k += 1
         if k >= k_end:
             break
-        t = k * Ts
-        yaw = state_row(qpos, qvel, nan3, 0, yaw, vec, t, block, k - base)
-        if state_verdict(clock[0], t, clock_tol, vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7],
-                         vec[8]) != 0:
+        yaw, bad = read(qpos, qvel, nan3, 0, yaw, vec, k * Ts, block, k - base, clock, clock_tol)
+        if bad:
             status = VERDICT
             break
         for j in range(9):  # the true state is the next input (ControlInput's fields of the state vector)
@@ -127,7 +134,10 @@ def fly_sensors(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, cloc
     the sensors and the estimator form the next input), unless ``cascade`` and the instant is one the cascade
     seam's one-call path takes, which :func:`cascade_instant` does here (the rest of the arguments); ``x`` is
     then its input and the periods go on. ``out[10]`` is 1.0 when the call stopped at a row read (the plant at
-    its forward pass). Returns (k_end, STOPPED), or (the row's sample, VERDICT or OBSERVED)."""
+    its forward pass). Returns (k_end, STOPPED), or (the row's sample, VERDICT or OBSERVED).
+
+    (Its loop starts as :func:`fly_true`'s; they are two kernels so that a true-state run loads 0.18 MB of
+    machine code, not the 0.64 MB this one takes with the cascade's instant inlined: 20 ms of start-up.)"""
     ne = 0
     status = STOPPED
     u = od = (0.0, 0.0, 0.0, 0.0)
@@ -137,12 +147,11 @@ def fly_sensors(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, cloc
         k += 1
         if k >= k_end:
             break
-        t = k * Ts
         flags[0] = flags_fwd
         mj_forward(m, d)
-        yaw = state_row(qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base)
-        if state_verdict(clock[0], t, clock_tol, vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7],
-                         vec[8]) != 0:
+        t = k * Ts
+        yaw, bad = read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base, clock, clock_tol)
+        if bad:
             status = VERDICT
             break
         if not (cascade and cascade_instant(t, k - base - seam_base, vec, sens, gyro_adr, srate, stol, slast, srole,
