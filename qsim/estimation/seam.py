@@ -136,8 +136,10 @@ class CascadeSeam:
         (``qsim._fly.cascade_instant``): ``before()`` gives the kernel's cascade arguments from the seam's state
         now (the sensors' schedule, their noise blocks and next rows, the estimator's arrays and bookkeeping),
         ``after()`` writes back what the kernel changed. None when the one-call path is off (see
-        :meth:`_one_call`), a sensor has outages or is not the built-in one. ``omega_d_prev``: the loop passes
-        the controller's Ω_d of the previous sample to :meth:`consume`."""
+        :meth:`_one_call`), a sensor has outages or is not the built-in one; ``before()`` gives arguments that
+        take no instant once a sensor is tapped (:meth:`SensorSuite.tap`: its measurements pass through the tap,
+        which the blocks call). ``omega_d_prev``: the loop passes the controller's Ω_d of the previous sample to
+        :meth:`consume`."""
         from qsim import _fly
         from qsim.sensors.tachometer import Tachometer
         from qsim.sensors.vision import Vision
@@ -167,8 +169,15 @@ class CascadeSeam:
         bk[_fly.BK_HOVER:_fly.BK_HOVER + 4] = self.hover
         bk[_fly.BK_USE_ODP] = 1.0 if omega_d_prev else 0.0
         blocks = [None, None, None]
+        measures = [slot[0] for slot in slots]  # a sensor tapped later (SensorSuite.tap) is the blocks' to sample
+        untapped = _fly.no_instant()
+
+        active = [False]  # the last before() gave the kernel this seam's state (after() writes it back)
 
         def before() -> tuple:
+            active[0] = all(slot[0] is m for slot, m in zip(slots, measures))
+            if not active[0]:
+                return untapped
             for j, slot in enumerate(slots):
                 slast[j] = math.nan if slot[6] is None else slot[6]
             for j, (sen, rng) in enumerate(own):
@@ -203,6 +212,8 @@ class CascadeSeam:
                     vout)
 
         def after() -> None:
+            if not active[0]:
+                return
             for j, slot in enumerate(slots):
                 v = slast[j]
                 slot[6] = None if v != v else int(v)

@@ -109,6 +109,25 @@ def test_the_cascade_instants_are_taken_inside_the_compiled_call(monkeypatch):
     assert taken and n == 1000 and 0 < len(calls) <= n // 50 + 5, (len(calls), n)
 
 
+def test_a_tapped_sensor_is_sampled_by_the_blocks():
+    """A sensor tapped after the loop is built (``SensorSuite.tap``: the linearisation breaks the loop at the
+    camera so) has each of its measurements through the tap: the compiled call leaves those instants to the
+    blocks, and the run is the block-by-block one with the same tap."""
+    sc = load_scenario("point").with_overrides({"estimator": True, "duration": 2.0}, variants=())
+    runs = []
+    for fast in (True, False):
+        loop = ClosedLoop(sc, 0)
+        if not fast:
+            loop._fast = None
+        calls = []
+        loop.estimation.suite.tap("vision", lambda m, c=calls: c.append(m.t_measured) or m._replace(
+            values=(m.values[0] + 0.01,) + m.values[1:]))
+        runs.append((loop.run(), calls))
+    (a, ca), (b, cb) = runs
+    assert len(ca) == len(cb) == 49 and ca == cb  # frames at 0.04 … 1.96 s (t = 0 is sampled at the build)
+    _assert_same(a, b)
+
+
 class _Chunks:
     chunk_rows = 37
 
