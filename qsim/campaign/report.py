@@ -52,7 +52,9 @@ def resolve_metrics(patterns: Sequence[str], rows: Sequence[dict], exclude: Sequ
 
 def point_stats(values: Sequence[Any], band=None) -> dict[str, Any]:
     """Statistics of one metric over the runs of one point."""
-    from scipy.stats import t as student_t
+    # Student t's quantile from scipy.special (what scipy.stats.t.ppf computes, bit for bit): scipy.stats costs a
+    # campaign's process about 0.6 s to import, once, after its last run
+    from scipy.special import stdtrit
 
     x = np.array([v for v in (_scalar(v) for v in values) if v is not None], dtype=float)
     n = len(x)
@@ -64,7 +66,7 @@ def point_stats(values: Sequence[Any], band=None) -> dict[str, Any]:
                min=float(np.min(x)), max=float(np.max(x)))
     if n > 1:  # one run has no spread
         std = float(np.std(x, ddof=1))
-        half = float(student_t.ppf(0.975, n - 1)) * std / math.sqrt(n)
+        half = float(stdtrit(n - 1, 0.975)) * std / math.sqrt(n)
         out.update(std=std, ci95_lo=out["mean"] - half, ci95_hi=out["mean"] + half)
     if band is not None:
         out["in_band"] = float(np.mean((x >= band.lo) & (x <= band.hi)))

@@ -20,6 +20,28 @@ def test_stats_of_1_2_3_4():
     assert (s["min"], s["max"]) == (1.0, 4.0)
 
 
+@pytest.mark.parametrize("n", [2, 3, 7, 30, 100, 1000])
+def test_confidence_interval_is_scipy_stats_student_t_bit_for_bit(n):
+    from scipy.stats import t
+
+    x = [math.sin(i) for i in range(n)]
+    s = point_stats(x)
+    half = float(t.ppf(0.975, n - 1)) * s["std"] / math.sqrt(n)
+    assert (s["ci95_lo"], s["ci95_hi"]) == (s["mean"] - half, s["mean"] + half), (n, s)
+
+
+def test_statistics_do_not_import_scipy_stats():
+    # scipy.stats costs a campaign's process about 0.6 s after its last run (and more at exit)
+    import subprocess
+    import sys
+
+    code = ("import sys; from qsim.campaign.report import point_stats; s = point_stats([1.0, 2.0, 4.0]); "
+            "assert s['ci95_lo'] < s['mean'] < s['ci95_hi']; print('scipy.stats' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False", out.stdout
+
+
 def test_booleans_count_as_rates_and_missing_values_are_left_out():
     s = point_stats([True, False, False, True, None, float("nan")])
     assert s["n"] == 4 and s["mean"] == 0.5, s
