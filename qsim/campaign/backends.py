@@ -13,7 +13,8 @@ from typing import Iterator, Sequence
 
 from qsim.campaign.worker import Task, init_worker, run_chunk, run_task
 
-__all__ = ["run_in_process", "run_local_pool", "run_dask", "connect_dask", "default_workers", "make_pool"]
+__all__ = ["run_in_process", "run_local_pool", "run_dask", "connect_dask", "default_workers", "make_pool",
+           "start_forkserver"]
 
 
 def default_workers() -> int:
@@ -42,21 +43,57 @@ def run_in_process(tasks: Sequence[Task]) -> Iterator[dict]:
 # One BLAS thread per worker: OpenBLAS's idle threads spin after each threaded call (the reference
 # filter's expm at every run start is one), which took half of each core from the other worker.
 _WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# what the fork server imports before it forks the workers (see qsim.campaign.preload); "__main__" as
+# multiprocessing's default list has it
+_PRELOAD = ["__main__", "qsim.campaign.preload"]
 
 
 def _ready() -> int:
     return os.getpid()
 
 
+def _start_method() -> str:
+    # forkserver/spawn, not fork: the parent may hold threads (tqdm, Dask) and a MuJoCo model
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+def start_forkserver() -> bool:
+    """Start the fork server of qsim's pools now, without waiting for it (a no-op when it runs already or the
+    platform has none): it imports and warms up what a run needs (:mod:`qsim.campaign.preload`) while this
+    process goes on, e.g. reading the spec, and every worker is then a fork of it. Returns whether the
+    pools fork from a server."""
+    if _start_method() != "forkserver":
+        return False
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(_PRELOAD)
+    # the environment reaches the server (and so every worker) when it starts: set it now, then restore ours
+    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+    for k, v in _WORKER_ENV.items():
+        os.environ.setdefault(k, v)
+    try:
+        forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return True
+
+
 def make_pool(workers: int):
-    """A process pool with its ``workers`` processes started (spawn/forkserver, one BLAS thread each)."""
+    """A process pool with its ``workers`` processes started (forks of the warmed-up fork server, or spawned,
+    one BLAS thread each)."""
     from concurrent.futures import ProcessPoolExecutor
 
-    # forkserver/spawn, not fork: the parent may hold threads (tqdm, Dask) and a MuJoCo model
-    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    method = _start_method()
+    if method == "forkserver":
+        start_forkserver()
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
                              initializer=init_worker, initargs=(os.getpid(),))
-    # the environment reaches a child only when it starts: start them all now, then restore ours
+    # spawned workers take the environment when they start: start them all now, then restore ours
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
     for k, v in _WORKER_ENV.items():
         os.environ.setdefault(k, v)

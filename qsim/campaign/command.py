@@ -35,6 +35,11 @@ def cmd_sweep(args) -> int:
     overrides = parse_assignments(args.set)
     if args.seeds is not None and args.seeds < 1:
         raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
+    if not args.dask and (args.workers is None or args.workers > 1):
+        from qsim.campaign.backends import default_workers, start_forkserver
+
+        if default_workers() > 1:  # the pool's fork server warms up while this process reads the spec
+            start_forkserver()
     spec = load_spec(args.spec, seeds=args.seeds, overrides=overrides)
     out = Path(args.out) if args.out else Path("results") / spec.name
     res = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, force=args.force,

@@ -63,6 +63,38 @@ def tasks_for(spec: CampaignSpec, runs: list[Run] | None = None):
     return out
 
 
+# What the end of a campaign imports in this process: scipy.special (the statistics' t quantile), pyarrow and the
+# pandas its first array loads (results.parquet), matplotlib for the figures; about 0.5 s on the 2-core VM, and 0.4 s
+# more with the figures. With a pool this process only waits while the workers start and run, so a thread imports
+# them then instead of after the last run (the workers' start-up is on the other core; during the runs an import
+# takes CPU from a worker, about as long as it would have taken at the end, from one core instead of both).
+_END_IMPORTS = ("scipy.special", "pyarrow", "pyarrow.parquet", "pandas")
+_FIGURE_IMPORTS = ("matplotlib.figure", "matplotlib.backends.backend_agg")
+
+
+def _prefetch(names):
+    """Import ``names`` (those not yet imported; pandas only where pyarrow is installed) in a daemon thread;
+    returns the thread. A name that fails to import is left to the code that needs it to report."""
+    import importlib
+    import importlib.util
+    import threading
+
+    def work():
+        for name in names:
+            if name in sys.modules:
+                continue
+            try:
+                if name == "pandas" and importlib.util.find_spec("pyarrow") is None:
+                    continue
+                importlib.import_module(name)
+            except Exception:
+                pass
+
+    th = threading.Thread(target=work, name="qsim-end-imports", daemon=True)
+    th.start()
+    return th
+
+
 def _row(spec: CampaignSpec, run: Run, result: dict) -> dict[str, Any]:
     row = {"index": run.index, "point": run.point, "replicate": run.replicate, "seed": run.seed,
            "run_id": run.run_id, "status": result["status"], "error": result.get("error"),
@@ -171,6 +203,8 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
     else:
         n = min(workers or default_workers(), max(1, len(tasks)))
         stream = run_in_process(tasks) if n == 1 and pool is None else run_local_pool(tasks, n, pool=pool)
+    prefetch = (_prefetch(_END_IMPORTS + (_FIGURE_IMPORTS if figures else ()))
+                if tasks and (client is not None or n > 1 or pool is not None) else None)
 
     from tqdm import tqdm
 
@@ -201,6 +235,8 @@ def _run(spec, out, workers, client, resume, force, quiet, figures, pool) -> Cam
         bar.close()
         table.finish()
     wall = time.perf_counter() - t0
+    if prefetch is not None:
+        prefetch.join()
     rows = table.rows
     write_parquet(rows, table.columns, out / "results.parquet")
     metrics, missing = resolve_metrics(spec.metrics, rows, exclude=spec.swept_keys)

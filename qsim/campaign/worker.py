@@ -201,12 +201,19 @@ def _watch_parent(pid: int) -> None:
 
 
 def worker_info(_: object = None) -> dict:
-    """Where a worker's qsim comes from (to check workers import the same tree) and how long setup takes."""
+    """Where a worker's qsim comes from (to check workers import the same tree), how long setup takes, whether
+    the worker was forked from the warmed-up fork server (``preloaded``: :mod:`qsim.campaign.preload` built its
+    loop there) and how many plants its cache holds (none before its first run)."""
+    import sys
+
     import qsim
 
+    pre = sys.modules.get("qsim.campaign.preload")
+    cached = len(getattr(_local, "plants", None) or ())
     t0 = time.perf_counter()
     from qsim.plant import MujocoPlant
 
     MujocoPlant()
     return {"qsim_file": qsim.__file__, "qsim_version": qsim.__version__, "pid": os.getpid(),
-            "model_load_s": time.perf_counter() - t0}
+            "model_load_s": time.perf_counter() - t0, "preloaded": bool(getattr(pre, "WARMED", False)),
+            "cached_plants": cached}
