@@ -388,8 +388,9 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, monte
     ``--workers 1`` and ``--workers 2``, once each.
 
     Overheads: ``per_run_overhead_ms`` is what a run costs a 1-worker pool beyond its simulation
-    (pickling, IPC, plant lookup, the results row); ``pool_start_s`` is spawning 2 workers until each has
-    imported qsim and MuJoCo and loaded the model once (``model_load_ms``, paid once per worker).
+    (pickling, IPC, plant lookup, the results row); ``pool_start_s`` is starting 2 workers until each answers
+    (forks of the fork server once it has imported qsim, MuJoCo and numba and loaded the kernels, see
+    :mod:`qsim.campaign.preload`) and has loaded the model once (``model_load_ms``, paid once per worker).
     """
     import tempfile
 
@@ -560,7 +561,7 @@ def format_campaign(c: dict) -> str:
         f"{c['simulation_ms_per_run']:.1f} with 1)",
         f"  per-run overhead        {c['per_run_overhead_ms']:8.2f} ms       (1 worker, beyond "
         f"{c['simulation_ms_per_run']:.1f} ms of simulation)",
-        f"  pool start, 2 workers   {c['pool_start_s']:8.2f} s        (spawn, import, model load "
+        f"  pool start, 2 workers   {c['pool_start_s']:8.2f} s        (the fork server's imports and kernels, forks, model load "
         f"{c['model_load_ms']:.1f} ms; once per campaign)",
     ]
     if c.get("cpu_bound_speedup_2_vs_in_process"):
