@@ -377,7 +377,8 @@ def _format_targets(res: dict) -> str:
             + (f"; missed: {', '.join(missed)}" if missed else ""))
 
 
-def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, montecarlo: bool = True) -> dict:
+def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, montecarlo: bool = True,
+                   mc_repeats: int = 2) -> dict:
     """Campaign throughput: runs per second of the ``point`` scenario (``seconds`` simulated per run) in one
     process (the baseline a user has without workers, ``qsim sweep --workers 1``: the runs one after another,
     measured in a fresh warm process, as :func:`bench_ceiling`'s ``alone``, so that what this benchmark's own
@@ -385,7 +386,7 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, monte
     a warm pool of 1 worker and of 2 workers; the speed-up of 2 workers over the in-process loop (target ≥ 1.8
     on 2 cores) and over 1 worker; the machine's ceiling (two independent processes). ``montecarlo``: also the
     built-in ``montecarlo_path`` campaign (100 runs of the 45 s ``path`` flight with the EKFs) end to end with
-    ``--workers 1`` and ``--workers 2``, once each.
+    ``--workers 1`` and ``--workers 2``, ``mc_repeats`` times each, interleaved; the best of each (and every wall).
 
     Overheads: ``per_run_overhead_ms`` is what a run costs a 1-worker pool beyond its simulation
     (pickling, IPC, plant lookup, the results row); ``pool_start_s`` is starting 2 workers until each answers
@@ -460,14 +461,18 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, monte
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        walls = {}
+        walls: dict[int, list[float]] = {1: [], 2: []}
         with tempfile.TemporaryDirectory() as tmp:
-            for w in (1, 2):
-                walls[w], _, _ = _wall([sys.executable, "-c", _QSIM, "sweep", "montecarlo_path", "--workers", str(w),
-                                        "--out", f"{tmp}/w{w}", "--quiet", "--no-figures"], env)
+            for rep in range(max(1, mc_repeats)):  # interleaved, so that a busy spell hits both alike
+                for w in (1, 2):
+                    wall, _, _ = _wall([sys.executable, "-c", _QSIM, "sweep", "montecarlo_path", "--workers", str(w),
+                                        "--out", f"{tmp}/w{w}-{rep}", "--quiet", "--no-figures"], env)
+                    walls[w].append(wall)
         runs_mc = len(load_spec("montecarlo_path").runs)
-        out["montecarlo_path"] = {"runs": runs_mc, "in_process_s": walls[1], "two_workers_s": walls[2],
-                                  "speedup_2_vs_in_process": walls[1] / walls[2], "target_speedup_min": 1.8}
+        one_s, two_s = min(walls[1]), min(walls[2])
+        out["montecarlo_path"] = {"runs": runs_mc, "in_process_s": one_s, "two_workers_s": two_s,
+                                  "in_process_walls_s": walls[1], "two_workers_walls_s": walls[2],
+                                  "speedup_2_vs_in_process": one_s / two_s, "target_speedup_min": 1.8}
     out["machine_ceiling"] = {k: ceiling[k] for k in ("runs", "alone_s", "pair_s", "ceiling_2_vs_1")}
     return out
 
@@ -579,7 +584,9 @@ def format_campaign(c: dict) -> str:
     mc = c.get("montecarlo_path")
     if mc:
         lines.append(
-            f"  montecarlo_path ({mc['runs']} runs, qsim sweep end to end): {mc['in_process_s']:.1f} s with --workers 1 "
+            f"  montecarlo_path ({mc['runs']} runs, qsim sweep end to end"
+            + (f", best of {len(mc['in_process_walls_s'])} each" if len(mc.get("in_process_walls_s", ())) > 1 else "")
+            + f"): {mc['in_process_s']:.1f} s with --workers 1 "
             f"(in one process), {mc['two_workers_s']:.1f} s with --workers 2: speed-up "
             f"{mc['speedup_2_vs_in_process']:.2f}× (target ≥ {mc['target_speedup_min']:g}: "
             f"{_mark(mc, 'speedup_2_vs_in_process', 'target_speedup_min', 'min')})"

@@ -133,3 +133,18 @@ def test_physics_floor_and_ceiling_ratios():
     assert "50.0 µs = 2.00 × its plant steps (25.0 µs)   (target ≤ 2: met)" in text, text
     assert "2 workers reach 95% of it (target ≥ 95%: met))" in text, text
     assert "89% of the machine ceiling (target ≥ 95%: MISSED)" in text, text
+
+
+def test_montecarlo_line_says_it_is_the_best_of_interleaved_repeats():
+    """montecarlo_path end to end is measured twice per worker count (interleaved): the line reports the best of
+    each and says so; a section of one measurement each (an older JSON) says nothing of repeats."""
+    res = _res(0.8, 150.0, speedup=1.9)
+    res["campaign"]["montecarlo_path"] = {"runs": 100, "in_process_s": 24.0, "two_workers_s": 13.0,
+                                          "in_process_walls_s": [25.5, 24.0], "two_workers_walls_s": [13.0, 15.2],
+                                          "speedup_2_vs_in_process": 24.0 / 13.0, "target_speedup_min": 1.8}
+    text = format_bench(res)
+    assert "qsim sweep end to end, best of 2 each): 24.0 s with --workers 1" in text, text
+    assert "13.0 s with --workers 2: speed-up 1.85×" in text, text
+    for k in ("in_process_walls_s", "two_workers_walls_s"):
+        del res["campaign"]["montecarlo_path"][k]
+    assert "qsim sweep end to end): 24.0 s" in format_bench(res)
