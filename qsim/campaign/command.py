@@ -22,8 +22,23 @@ def add_sweep_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no table")
 
 
+def _freeze_at_exit() -> None:
+    """At this process's exit, before Python's finalisation: move every object out of the garbage collector's
+    reach (``gc.freeze``). The finalisation's collections walk every object a campaign's process holds (numba's,
+    MuJoCo's, pandas'), 0.15–0.4 s on the 2-core VM, for memory the process is about to hand back anyway. Exit
+    handlers still run (this one runs first), and nothing is frozen while the process lives."""
+    import atexit
+    import gc
+
+    if not getattr(_freeze_at_exit, "registered", False):
+        atexit.register(gc.freeze)
+        _freeze_at_exit.registered = True
+
+
 def cmd_sweep(args) -> int:
     from pathlib import Path
+
+    _freeze_at_exit()
 
     from qsim.campaign import load_spec, run_campaign
     from qsim.values import parse_assignments

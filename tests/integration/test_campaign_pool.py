@@ -55,3 +55,16 @@ def test_end_imports_skip_what_fails_and_import_the_rest():
     sys.modules.pop("colorsys", None)
     _prefetch(("qsim_no_such_module", "colorsys")).join(timeout=60)
     assert "colorsys" in sys.modules
+
+
+def test_sweep_freezes_the_heap_only_at_exit_and_once():
+    # an exit handler registered before qsim sweep's runs after it: it sees the frozen heap; the live process does not
+    code = ("import atexit, gc, sys\n"
+            "atexit.register(lambda: print('at exit', gc.get_freeze_count() > 0, flush=True))\n"
+            "from qsim.campaign.command import _freeze_at_exit\n"
+            "n = atexit._ncallbacks(); _freeze_at_exit(); _freeze_at_exit()\n"
+            "print('alive', gc.get_freeze_count(), atexit._ncallbacks() - n, flush=True)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split("\n")[:2] == ["alive 0 1", "at exit True"], r.stdout
