@@ -25,7 +25,7 @@ def add_sweep_args(ap: argparse.ArgumentParser) -> None:
 def _freeze_at_exit() -> None:
     """At this process's exit, before Python's finalisation: move every object out of the garbage collector's
     reach (``gc.freeze``). The finalisation's collections walk every object a campaign's process holds (numba's,
-    MuJoCo's, pandas'), 0.15–0.4 s on the 2-core VM, for memory the process is about to hand back anyway. Exit
+    MuJoCo's, pandas'), 0.13–0.27 s on the 2-core VM, for memory the process is about to hand back anyway. Exit
     handlers still run (this one runs first), and nothing is frozen while the process lives."""
     import atexit
     import gc

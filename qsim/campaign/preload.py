@@ -2,7 +2,7 @@
 before it forks the workers: the imports a run needs (qsim's loop, MuJoCo, numba) and qsim's compiled kernels,
 loaded from numba's cache by building one full-stack loop (``path`` with the EKFs, the sensors and the MuJoCo
 callback). Each worker is a fork of that server, so it starts with all of it in memory instead of importing
-and loading it again (about 0.4 s of imports and 0.13 s of kernels per worker on the 2-core VM), and the server
+and loading it again (about 0.3–0.4 s of imports and 0.16 s of kernels per worker on the 2-core VM), and the server
 does it while the campaign's process reads its spec.
 
 Nothing here touches a run's state: the loop built here is dropped before the fork (no plant stays in a worker's

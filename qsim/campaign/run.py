@@ -64,7 +64,7 @@ def tasks_for(spec: CampaignSpec, runs: list[Run] | None = None):
 
 
 # What the end of a campaign imports in this process: scipy.special (the statistics' t quantile), pyarrow and the
-# pandas its first array loads (results.parquet), matplotlib for the figures; about 0.5 s on the 2-core VM, and 0.4 s
+# pandas its first array loads (results.parquet), matplotlib for the figures; about 0.5 s on the 2-core VM, and 0.25 s
 # more with the figures. With a pool this process only waits while the workers start and run, so a thread imports
 # them then instead of after the last run (the workers' start-up is on the other core; during the runs an import
 # takes CPU from a worker, about as long as it would have taken at the end, from one core instead of both).
