@@ -22,8 +22,23 @@ def add_sweep_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quiet", action="store_true", help="no progress bar, no table")
 
 
+def _freeze_at_exit() -> None:
+    """At this process's exit, before Python's finalisation: move every object out of the garbage collector's
+    reach (``gc.freeze``). The finalisation's collections walk every object a campaign's process holds (numba's,
+    MuJoCo's, pandas'), 0.13–0.27 s on the 2-core VM, for memory the process is about to hand back anyway. Exit
+    handlers still run (this one runs first), and nothing is frozen while the process lives."""
+    import atexit
+    import gc
+
+    if not getattr(_freeze_at_exit, "registered", False):
+        atexit.register(gc.freeze)
+        _freeze_at_exit.registered = True
+
+
 def cmd_sweep(args) -> int:
     from pathlib import Path
+
+    _freeze_at_exit()
 
     from qsim.campaign import load_spec, run_campaign
     from qsim.values import parse_assignments
@@ -35,6 +50,11 @@ def cmd_sweep(args) -> int:
     overrides = parse_assignments(args.set)
     if args.seeds is not None and args.seeds < 1:
         raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
+    if not args.dask and (args.workers is None or args.workers > 1):
+        from qsim.campaign.backends import default_workers, start_forkserver
+
+        if default_workers() > 1:  # the pool's fork server warms up while this process reads the spec
+            start_forkserver()
     spec = load_spec(args.spec, seeds=args.seeds, overrides=overrides)
     out = Path(args.out) if args.out else Path("results") / spec.name
     res = run_campaign(spec, out, workers=args.workers, dask=args.dask, resume=args.resume, force=args.force,
