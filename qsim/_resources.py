@@ -12,9 +12,10 @@ from __future__ import annotations
 import importlib.resources
 from pathlib import Path
 
-__all__ = ["data_dir", "KINDS"]
+__all__ = ["data_dir", "model_file", "KINDS", "MODELS"]
 
 KINDS = ("models", "scenarios", "campaigns")
+MODELS = {"": "quadrotor.xml", "scene": "scene.xml"}  # the shipped MJCF files by a scenario's ``model`` key
 
 _CHECKOUT = Path(__file__).resolve().parents[1]
 
@@ -29,3 +30,9 @@ def data_dir(kind: str) -> Path:
         # installed from a wheel: always a plain directory (wheels are unpacked, never imported from a zip)
         return Path(str(packaged))
     return _CHECKOUT / kind
+
+
+def model_file(key: str) -> Path:
+    """The shipped MJCF file of a scenario's ``model`` key (:data:`MODELS`: ``""`` the free-space vehicle,
+    ``"scene"`` with a floor), without importing MuJoCo."""
+    return data_dir("models") / MODELS[key]

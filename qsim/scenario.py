@@ -462,9 +462,9 @@ class Scenario:
 
     # ----------------------------------------------------------------------------------------------
     def model_path(self):
-        from qsim.plant.mujoco_plant import DEFAULT_MODEL, SCENE_MODEL
+        from qsim._resources import MODELS, model_file  # (not the plant's module: that imports MuJoCo and numba)
 
-        return {"": DEFAULT_MODEL, "scene": SCENE_MODEL}.get(self.model, self.model)
+        return model_file(self.model) if self.model in MODELS else self.model
 
     def plant_params(self) -> QuadParams:
         return _params(self.params, self.param_overrides)

@@ -35,7 +35,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from qsim._resources import data_dir
+from qsim._resources import data_dir, model_file
 from qsim.params import ROTOR_POSITIONS_UNIT, SPIN, QuadParams
 from qsim import _jit
 from qsim.plant import _kernels
@@ -45,8 +45,7 @@ from qsim.kinematics import quat_from_rpy
 __all__ = ["MujocoPlant", "DEFAULT_MODEL", "SCENE_MODEL", "apply_params_to_model", "load_model"]
 
 MODEL_DIR = data_dir("models")  # the checkout's models/, or the wheel's package data
-DEFAULT_MODEL = MODEL_DIR / "quadrotor.xml"
-SCENE_MODEL = MODEL_DIR / "scene.xml"
+DEFAULT_MODEL, SCENE_MODEL = model_file(""), model_file("scene")
 
 KERNELS = ("callback", "numba", "python")
 _get_callback = mujoco.get_mjcb_control
