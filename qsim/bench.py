@@ -377,7 +377,13 @@ def _format_targets(res: dict) -> str:
             + (f"; missed: {', '.join(missed)}" if missed else ""))
 
 
-def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, montecarlo: bool = True,
+# runs of the campaign bench and of its machine ceiling: with the compiled loop a 2 s point run costs about 4 ms, so
+# 40 runs (the count before) took 0.1-0.2 s, and four quiet runs of the bench read ceilings of 1.56-1.93 from
+# windows that short; 160 runs take 0.4-0.8 s
+CAMPAIGN_RUNS = 160
+
+
+def bench_campaign(seconds: float = 2.0, runs: int = CAMPAIGN_RUNS, repeats: int = 2, montecarlo: bool = True,
                    mc_repeats: int = 2) -> dict:
     """Campaign throughput: runs per second of the ``point`` scenario (``seconds`` simulated per run) in one
     process (the baseline a user has without workers, ``qsim sweep --workers 1``: the runs one after another,
@@ -414,7 +420,8 @@ def bench_campaign(seconds: float = 2.0, runs: int = 40, repeats: int = 2, monte
 
     warm = parse_spec({"name": "warm", "scenario": "point", "seeds": 4, "overrides": {"duration": 0.1},
                        "metrics": ["position_rms_m"]})
-    ceiling = bench_ceiling(seconds, runs, repeats)
+    # the ceiling (and the in-process rate) on the same runs, best of repeats + 1 (see CAMPAIGN_RUNS)
+    ceiling = bench_ceiling(seconds, runs, repeats + 1)
     in_process = ceiling["runs"] / ceiling["alone_s"]
     sim_s, cpu_in_process = ceiling["alone_sim_s_per_run"], ceiling["alone_cpu_s_per_run"]
     t0 = time.perf_counter()
