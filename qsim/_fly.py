@@ -31,7 +31,7 @@ from qsim.estimation._kernels import imu_record, interval
 from qsim.guidance.path_tracker import switch
 from qsim.plant._kernels import hold4, state_row
 from qsim.plant._step import mj_forward, mj_step_n
-from qsim.sensors._kernels import tachometer_sample, vision_sample
+from qsim.sensors._kernels import due, tachometer_sample, vision_sample
 
 __all__ = ["fly_true", "fly_sensors", "fly_true_signature", "cascade_instant", "STOPPED", "VERDICT", "OBSERVED"]
 
@@ -176,8 +176,8 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
                     nz_v, dz_v, c_v, idx, X, C, S, R, OUT, Bv, H, e0, u0, bk, od, x, tout, vout):
     """The control instant at t of the cascade seam's one-call path (``CascadeSeam._due_alone`` and
     ``_consume_one_call``: the IMU due, the tachometer and the camera at most besides it), done here when every
-    sample it takes is at hand: the sensors' schedule (slot j is due when round(t rate_j) is new and within
-    ``stol[j]`` of t rate_j; ``srole``: 0 IMU, 1 camera, 2 tachometer, −1 another sensor), their noise rows
+    sample it takes is at hand: the sensors' schedule (``sensors._kernels.due`` of slot j's rate, tolerance and
+    last sample ``slast[j]``; ``srole``: 0 IMU, 1 camera, 2 tachometer, −1 another sensor), their noise rows
     (``idx``: the next row of the IMU's, the tachometer's and the camera's blocks), finite inputs, a free row
     ``r`` in the covariance ring (``H``). Then the tachometer's and the camera's samples
     (``sensors._kernels``), the IMU's with the predict, the frame's fusion and the row (``imu_record``) and the
@@ -188,9 +188,7 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
         return False
     imu_due, tach_due, vis_due = False, False, False
     for j in range(srate.shape[0]):
-        xx = t * srate[j]
-        kk = round(xx)
-        if kk != slast[j] and abs(xx - kk) <= stol[j]:
+        if due(t, srate[j], stol[j], slast[j]) >= 0:
             role = srole[j]
             if role < 0 or (role > 0 and not imu_due):  # another sensor, or the IMU not the first due
                 return False
@@ -212,9 +210,8 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
     if not math.isfinite(chk):  # a reading that would not be finite: the blocks count it
         return False
     for j in range(srate.shape[0]):  # the instant is taken: the due slots' samples are taken
-        xx = t * srate[j]
-        kk = round(xx)
-        if kk != slast[j] and abs(xx - kk) <= stol[j]:
+        kk = due(t, srate[j], stol[j], slast[j])
+        if kk >= 0:
             slast[j] = kk
     if tach_due:
         if tachometer_sample(nz_t, idx[1], dz_t, False, vec[12], vec[13], vec[14], vec[15], c_t, tout):

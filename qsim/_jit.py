@@ -43,6 +43,7 @@ KERNEL_FILES = (
     "plant/_callback.py",  # the MuJoCo control callback (a cfunc calling plant/_kernels.forces)
     "plant/_step.py",  # mj_step called from compiled code
     "sensors/_kernels.py",
+    "sensors/base.py",  # the sampling schedule (due), compiled in sensors/_kernels
 )
 
 try:

@@ -15,6 +15,7 @@ import numpy as np
 from qsim.control import ControlInput
 from qsim.estimation import _kernels
 from qsim.sensors.base import check_measurement
+from qsim.sensors.base import due as _due
 from qsim.kinematics import R_t_batch, wrap_angle
 from qsim.result import COLUMNS, COV_BLOCKS, COV_RING_ROWS
 from qsim.scenario import Scenario
@@ -243,9 +244,8 @@ class CascadeSeam:
         slots = self.suite._slots
         due = []
         for j, slot in enumerate(slots):
-            x = t * slot[2]
-            kk = round(x)
-            if kk != slot[6] and abs(x - kk) <= slot[3]:
+            kk = _due(t, slot[2], slot[3], slot[6])
+            if kk >= 0:
                 if j not in self._alone:
                     return False
                 due.append((slot, kk))

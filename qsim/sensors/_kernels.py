@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import math
 
+from qsim.sensors.base import due as _due  # the schedule rule, in the sensors' light module
+
 try:
     from numba import njit
 except ImportError:  # pragma: no cover
     njit = None
 
-__all__ = ["imu_sample", "tachometer_sample", "vision_sample", "sample_signature", "warm", "AVAILABLE", "B_SG", "B_SA", "B_WG", "B_WA", "B_OUT", "NB"]
+__all__ = ["imu_sample", "due", "tachometer_sample", "vision_sample", "sample_signature", "warm", "AVAILABLE", "B_SG", "B_SA", "B_WG", "B_WA", "B_OUT", "NB"]
 
 # the IMU's state vector: biases (gyro 3, accelerometer 3), σ_gyro, σ_accel, T σ_gyro-walk, T σ_accel-walk,
 # the sample's six readings
@@ -84,10 +86,11 @@ def _vision_sample(nz, i, drop_z, blocked, x, y, z, r, p, yw, c, out):
 
 if njit is not None:
     imu_sample = njit(cache=True, error_model="numpy")(_imu_sample)
+    due = njit(cache=True, error_model="numpy")(_due)
     tachometer_sample = njit(cache=True, error_model="numpy")(_tachometer_sample)
     vision_sample = njit(cache=True, error_model="numpy")(_vision_sample)
 else:  # pragma: no cover
-    imu_sample, tachometer_sample, vision_sample = _imu_sample, _tachometer_sample, _vision_sample
+    imu_sample, due, tachometer_sample, vision_sample = _imu_sample, _due, _tachometer_sample, _vision_sample
 
 
 def sample_signature(values: int) -> tuple:

@@ -23,6 +23,7 @@ import numpy as np
 from qsim.plant.base import PlantState
 
 __all__ = [
+    "due",
     "Measurement",
     "Sensor",
     "SensorConfig",
@@ -256,6 +257,17 @@ def make_sensor(name: str, config: Mapping[str, Any] | SensorConfig | None = Non
 
 # --------------------------------------------------------------------------------------------------
 # noise, delay, guard
+
+
+def due(t, rate, tol_rate, last):
+    """The sampling schedule of a sensor at ``rate``: at t its sample k = round(t·rate) is due when k is not the
+    last one taken (``last``; None or NaN before the first) and t lies within ``tol_rate``/rate of k/rate.
+    Returns k, or −1 when nothing is due (t ≥ 0, so k ≥ 0)."""
+    x = t * rate
+    k = round(x)
+    if k != last and abs(x - k) <= tol_rate:
+        return k
+    return -1
 
 
 class NormalBlock:

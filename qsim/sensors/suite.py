@@ -19,6 +19,7 @@ import numpy as np
 
 from qsim.plant.base import PlantState
 from qsim.sensors.base import SENSORS, DelayLine, Measurement, Sensor, check_measurement, make_sensor
+from qsim.sensors.base import due as _due  # the schedule (``sensors._kernels.due`` compiled)
 
 __all__ = ["SensorSuite", "DEFAULT_BASE_PERIOD_S", "sensor_rng"]
 
@@ -146,11 +147,11 @@ class SensorSuite:
             t = state.t
         out: list[Measurement] = []
         rejected = self.rejected
+        due = _due
         for slot in self._slots:
             measure, rng, rate, tol_rate, delayed, line, last_k, size, trusted = slot
-            x = t * rate
-            k = round(x)
-            if k != last_k and abs(x - k) <= tol_rate:
+            k = due(t, rate, tol_rate, last_k)
+            if k >= 0:
                 slot[6] = k
                 m = measure(state, t, rng)
                 # built-in sensors (``trusted``) return Measurements whose ``valid`` flag is the finiteness
