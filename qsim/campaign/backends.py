@@ -7,6 +7,7 @@ Closing the generator (Ctrl-C, an error in the caller) cancels what has not star
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 from typing import Iterator, Sequence
@@ -68,19 +69,26 @@ def start_forkserver() -> bool:
 
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(_PRELOAD)
-    # the environment reaches the server (and so every worker) when it starts: set it now, then restore ours
+    with _worker_env():  # the environment reaches the server (and so every worker) when it starts
+        forkserver.ensure_running()
+    return True
+
+
+@contextlib.contextmanager
+def _worker_env():
+    """The workers' environment (:data:`_WORKER_ENV`, where ours does not set it) while processes start; ours
+    again afterwards."""
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
     for k, v in _WORKER_ENV.items():
         os.environ.setdefault(k, v)
     try:
-        forkserver.ensure_running()
+        yield
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-    return True
 
 
 def make_pool(workers: int):
@@ -93,22 +101,13 @@ def make_pool(workers: int):
         start_forkserver()
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
                              initializer=init_worker, initargs=(os.getpid(),))
-    # spawned workers take the environment when they start: start them all now, then restore ours
-    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
-    for k, v in _WORKER_ENV.items():
-        os.environ.setdefault(k, v)
     try:
-        for f in [ex.submit(_ready) for _ in range(workers)]:
-            f.result()
+        with _worker_env():  # spawned workers take the environment when they start: start them all now
+            for f in [ex.submit(_ready) for _ in range(workers)]:
+                f.result()
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)
         raise
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     return ex
 
 
