@@ -146,13 +146,15 @@ def _proc_stat(pid: str) -> tuple[int, int, str] | None:
 class ProcessWatch:
     """Every process seen, while it runs, under ``root`` (by parent chain) or with TOKEN_VAR=``token``
     in its environment (the chromium zygote's children rewrite theirs, daemons leave the tree, so both),
-    sampled every 0.1 s in a thread. :meth:`left` lists those still alive afterwards."""
+    sampled every 0.1 s in a thread, their command lines read at each sample. :meth:`left` lists those still
+    alive afterwards."""
 
     def __init__(self, root: int, token: str) -> None:
         import threading
 
         self.root, self.entry = root, f"{TOKEN_VAR}={token}".encode()
-        self.seen: dict[tuple[int, int], str] = {}
+        self.seen: dict[tuple[int, int], str] = {}  # the latest command line of each process
+        self.texts: set[str] = set()  # every command line seen
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -171,12 +173,17 @@ class ProcessWatch:
                     ours = self.entry in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
                 except OSError:
                     pass
-            if ours and pid != self.root and (pid, start) not in self.seen:
+            if ours and pid != self.root:
+                # read at every sample: a process seen between its fork and its exec still shows its parent's
+                # command line (or none), so a first read alone can miss what it runs (the --serve-web process
+                # was missed so, twice under load); every command line it showed is kept for has()
                 try:
                     cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
                 except OSError:
-                    cmd = "?"
-                self.seen[(pid, start)] = cmd[:160]
+                    cmd = "?" if (pid, start) not in self.seen else ""
+                if cmd or (pid, start) not in self.seen:
+                    self.seen[(pid, start)] = cmd[:160]
+                    self.texts.add(cmd)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -188,7 +195,7 @@ class ProcessWatch:
         self._thread.join()
 
     def has(self, text: str) -> bool:
-        return any(text in c for c in list(self.seen.values()))
+        return any(text in c for c in list(self.texts))
 
     def left(self) -> list[str]:
         """Seen processes still alive (same pid and start time, not a zombie)."""
