@@ -118,13 +118,18 @@ if _ADDRESS is not None:
         return impl
 
 
+_WINDOW = 1024  # bytes searched after the anchor: the clock lies 388 bytes after mjData's warning counters, the
+# flags 224 after mjOption's gravity (mujoco 4.2), and both structs go on for kilobytes after them. A wider window
+# read past the end of mjData (allocated on its own pages, about 160 kB): a segmentation fault in a CI run.
+
+
 def _field_view(owner, name: str, anchor: np.ndarray, ctype, probes) -> np.ndarray | None:
-    """A one-element array over the scalar field ``owner.<name>`` (live), found in the 4 KiB after ``anchor`` (an
-    array view of a field before it in the same struct) as the one element equal to each probe value in turn;
-    None when it is not found. The field's value is restored."""
+    """A one-element array over the scalar field ``owner.<name>`` (live), found in the :data:`_WINDOW` bytes after
+    ``anchor`` (an array view of a field before it in the same struct) as the one element equal to each probe
+    value in turn; None when it is not found. The field's value is restored."""
     start = int(anchor.ctypes.data)
     size = ctypes.sizeof(ctype)
-    window = np.frombuffer((ctype * (4096 // size)).from_address(start - start % size), dtype=np.dtype(ctype))
+    window = np.frombuffer((ctype * (_WINDOW // size)).from_address(start - start % size), dtype=np.dtype(ctype))
     v0 = getattr(owner, name)
     try:
         hits = None
@@ -143,7 +148,7 @@ def _field_view(owner, name: str, anchor: np.ndarray, ctype, probes) -> np.ndarr
 
 def time_view(data) -> np.ndarray | None:
     """A float64 array of one element over ``data.time`` (it reads and writes the clock), or None: the clock
-    lies after the warning counters in mjData."""
+    lies after the warning counters (and the timers) in mjData."""
     w = getattr(getattr(data, "warning", None), "number", None)
     return None if w is None else _field_view(data, "time", w, ctypes.c_double, (1234.56789012345, -9876.54321))
 
