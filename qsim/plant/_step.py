@@ -118,9 +118,10 @@ if _ADDRESS is not None:
         return impl
 
 
-_WINDOW = 1024  # bytes searched after the anchor: the clock lies 388 bytes after mjData's warning counters, the
-# flags 224 after mjOption's gravity (mujoco 4.2), and both structs go on for kilobytes after them. A wider window
-# read past the end of mjData (allocated on its own pages, about 160 kB): a segmentation fault in a CI run.
+_WINDOW = 1024  # bytes searched after the anchor: the clock lies 388 bytes after mjData's warning counters and
+# mjData ends about 2.3 kB after them (the energy, then its ~240 array pointers); the flags lie 224 bytes after
+# mjOption's gravity, with mjVisual, mjStatistic and mjModel's pointers after it (mujoco 4.2). A 4 KiB window read
+# past the end of mjData: a segmentation fault when the struct ends a mapping (seen once, in a clean-clone CI).
 
 
 def _field_view(owner, name: str, anchor: np.ndarray, ctype, probes) -> np.ndarray | None:
