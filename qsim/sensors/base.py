@@ -337,6 +337,14 @@ class DelayLine:
     def __len__(self) -> int:
         return len(self._items)
 
+    def __iter__(self):
+        """The measurements in line, oldest first."""
+        return iter(self._items)
+
+    def replace(self, j: int, m: Measurement) -> None:
+        """Put ``m`` in place of the j-th measurement in line (the linearisation sets the values in flight)."""
+        self._items[j] = m
+
     def clear(self) -> None:
         self._items.clear()
 

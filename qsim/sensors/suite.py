@@ -110,22 +110,22 @@ class SensorSuite:
     # The measurements taken but not yet available (a sensor's latency) are the suite's state: their values, per
     # sensor in suite order, oldest first (qsim.analysis). Their times are not states.
     def get_state(self) -> np.ndarray:
-        vals = [v for slot in self._slots for m in slot[5]._items for v in m.values]
+        vals = [v for slot in self._slots for m in slot[5] for v in m.values]
         return np.asarray(vals, dtype=float)
 
     def set_state(self, x) -> None:
         x = np.asarray(x, dtype=float)
         i = 0
         for slot in self._slots:
-            items = slot[5]._items
-            for j, m in enumerate(items):
+            line = slot[5]
+            for j, m in enumerate(list(line)):
                 n = len(m.values)
-                items[j] = m._replace(values=tuple(float(a) for a in x[i:i + n]))
+                line.replace(j, m._replace(values=tuple(float(a) for a in x[i:i + n])))
                 i += n
 
     @property
     def state_names(self) -> tuple:
-        return tuple(f"{m.name}_buffer{j}_{f}" for slot in self._slots for j, m in enumerate(slot[5]._items)
+        return tuple(f"{m.name}_buffer{j}_{f}" for slot in self._slots for j, m in enumerate(slot[5])
                      for f in range(len(m.values)))
 
     def tap(self, name: str, fn) -> None:
