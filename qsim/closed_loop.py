@@ -160,7 +160,6 @@ class ClosedLoop:
         # times the blocks one by one, so it flies them one by one
         self._fast = None if self._profile else _fast_path(plant, est, motor_link, period, control, tracker,
                                                            terminated, B, events, bool(caps.omega_d_prev))
-        self._terminated = terminated
         if self._profile:  # each block timed by a wrapper; the loop itself is the same
             kinds = _PROFILED_AS if est is not None else {**_PROFILED_AS, "seam": "plant"}  # the true state: a read
             blocks = {name: fn and _timed(fn, cost, kinds[name]) for name, fn in blocks.items()}
@@ -276,26 +275,17 @@ class ClosedLoop:
         wall0 = time.perf_counter()
         try:
             while True:
+                read = None  # row k's (state, crash) when the compiled call has read it
                 if not start:  # the rest of row k's period
                     if fast is not None:  # periods to the next finished-rows check (or row read) in one compiled call
                         k1, status, u_held = fast(k, min(rows.due, n, k + periods), base, x)
-                        if status:  # it stopped at row k1, read and written: its state meets a predicate, or the
-                            periods -= k1 - k  # sensors sample it
-                            k, t = k1, k1 * Ts
-                            r = k - base
-                            s, v = fast.state(status)
-                            if v is not None:
-                                crash = self._terminated(plant.time, v, t)
-                                if crash is not None:
-                                    break
-                            if sample is not None:
-                                sample(r, s, t, True)
-                            x = seam(r, t, s)
-                            if periods <= 0:
-                                break
-                            continue
-                        periods -= k1 - 1 - k
-                        k = k1 - 1  # period k1 - 1 ends below as every period does
+                        if status:  # it stopped at row k1, read and written (a predicate holds, or the sensors
+                            periods -= k1 - k  # sample it): on to its control instant below
+                            k = k1
+                            read = fast.state(status, k * Ts)
+                        else:
+                            periods -= k1 - 1 - k
+                            k = k1 - 1  # period k1 - 1 ends below as every period does
                     else:
                         t, r = k * Ts, k - base
                         u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
@@ -308,24 +298,25 @@ class ClosedLoop:
                             off = o
                             sample(r, plant.state, t + o, False)
                         u_held = advance(plant, Ts - off, motor_link, u_held, t + off)
-                    if k + 1 >= rows.due:
-                        bad = end_block(k + 1)
-                        if bad is not None:
-                            crash, k = bad
+                    if read is None:
+                        if k + 1 >= rows.due:
+                            bad = end_block(k + 1)
+                            if bad is not None:
+                                crash, k = bad
+                                break
+                            base = rows.base
+                        k += 1
+                        periods -= 1
+                        if k >= n:
                             break
-                        base = rows.base
-                    k += 1
-                    periods -= 1
-                    if k >= n:
-                        break
-                    if cut and periods <= 0:  # fly_to: stop at the period's start, before its control instant
-                        self._defer = True
-                        break
+                        if cut and periods <= 0:  # fly_to: stop at the period's start, before its control instant
+                            self._defer = True
+                            break
                 start = False
                 # row k to its control instant
                 t = k * Ts  # the plant's clock accumulates 1 ms steps; this is the same time without round-off
                 r = k - base
-                s, crash = observe(t, r)  # row r's state columns are written
+                s, crash = observe(t, r) if read is None else read  # row r's state columns are written
                 if aero_diag is not None:  # wind, airspeed, aerodynamic forces at this state (from plant.state)
                     B[r, _AERO0:_AERO1] = aero_diag
                 if crash is not None:
@@ -658,17 +649,17 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
 def _fast_path(plant, est, motor_link, period: Period, control, tracker, terminated, B, events: list,
                omega_d_prev: bool):
     """``fly(k, k_end, base, x) -> (k, status, u_held)``: the loop's periods from the control instant of sample k
-    (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`, :func:`~qsim._fly.fly_sensors` with an estimator), when every block it
-    chains is the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link,
+    (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`; with an estimator
+    :func:`~qsim._fly.fly_sensors`), when every block it chains is the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link,
     no acquisition window, the waypoint tracker's compiled switch, the fused reference filter and controller in
     float64 on this run's block. Else None (the loop flies block by block). On the true state the call flies
     to ``k_end`` (status 0) unless a row's state meets a termination predicate (status VERDICT); with the
     estimator (whatever it is) it stops at each row it reads (OBSERVED), where the sensors and the estimator
     form the next input, unless the estimation block takes its instants in the call (``compiled_instant``:
     the paper's cascade on its one-call path; ``omega_d_prev``: the loop hands it the controller's Ω_d of the
-    previous sample). ``fly.state(status)`` is then (the state the sensors read, its list of truth values for
-    the termination check or None when the call found no predicate met). Waypoint events go to ``events`` as the
-    guidance block notes them; the controller's Ω_d of the last sample is set."""
+    previous sample). ``fly.state(status, t)`` is then that row's (state, crash) as the loop's ``observe`` gives
+    them. Waypoint events go to ``events`` as the guidance block notes them; the controller's Ω_d of the last
+    sample is set."""
     parts = getattr(control, "parts", None)
     fly_args = getattr(type(plant), "fly_args", None)  # the plant's own (a wrapper, e.g. the plant faults, has none)
     if (motor_link is not None or period.control or period.pre or period.post or parts is None
@@ -714,13 +705,12 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
                 events.append((int(ks) * Ts, f"waypoint {int(i)} reached"))
         return int(k1), status, tuple(o[0:4])
 
-    def state(status):
-        verdict = status == _fly.VERDICT
-        if not sensors:
-            v = vec.tolist()
-            return v, v if verdict else None
-        v = vec.copy()  # the state's fields are views of its vector
-        return PlantState.from_vector(plant.time, v), v[0:16].tolist() if verdict else None
+    def state(status, t: float):
+        """Row k's (state, crash) as ``observe`` gives them, from the row the call read (the predicates named only
+        where the call found one to hold)."""
+        # the sensors read a PlantState (its fields are views of a vector of its own); the true-state seam the list
+        s = PlantState.from_vector(plant.time, vec.copy()) if sensors else vec.tolist()
+        return s, terminated(plant.time, vec.tolist(), t) if status == _fly.VERDICT else None
 
     fly.state = state
     return fly
