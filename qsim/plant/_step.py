@@ -31,7 +31,7 @@ from qsim import _jit
 __all__ = ["AVAILABLE", "mj_step_n", "mj_forward", "register", "unregister", "time_view", "flags_view"]
 
 _SYMBOL, _FORWARD = "qsim_mj_step", "qsim_mj_forward"
-_PY_STEPS: dict = {}  # data address → the plant's Python step of n physics steps (interpreted mj_step_n)
+_PY_STEPS: dict = {}  # data address → (a weak reference to) the plant's Python steps (interpreted mj_step_n)
 
 
 def _library() -> tuple[int, int] | None:
@@ -59,8 +59,9 @@ if _ADDRESS is not None:
 
 
 def register(data_address: int, step) -> None:
-    """``step(n)``: the Python stand-in of ``n`` physics steps of the plant whose MjData is at ``data_address``,
-    and of its forward pass for n = −1 (what interpreted :func:`mj_step_n` and :func:`mj_forward` call)."""
+    """``step()(n)``: the Python stand-in (``step`` a weak reference to it, so the plant can go) of ``n`` physics
+    steps of the plant whose MjData is at ``data_address``, and of its forward pass for n = −1 (what interpreted
+    :func:`mj_step_n` and :func:`mj_forward` call)."""
     _PY_STEPS[int(data_address)] = step
 
 
@@ -71,12 +72,12 @@ def unregister(data_address: int) -> None:
 def mj_step_n(m: int, d: int, n: int) -> None:
     """``n`` physics steps of the MjData at address ``d`` (its MjModel at ``m``): ``mj_step(m, d)`` n times.
     Interpreted: the registered plant's step."""
-    _PY_STEPS[d](n)
+    _PY_STEPS[d]()(n)
 
 
 def mj_forward(m: int, d: int) -> None:
     """``mj_forward(m, d)`` of the MjData at address ``d``. Interpreted: the registered plant's forward pass."""
-    _PY_STEPS[d](-1)
+    _PY_STEPS[d]()(-1)
 
 
 if _ADDRESS is not None:

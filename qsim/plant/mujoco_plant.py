@@ -383,20 +383,30 @@ class MujocoPlant:
         if n < 1 or abs(n * h - dt) > 1e-9 * (dt if dt > 1.0 else 1.0):
             n = steps_per_interval(dt, h)
         self.hold(u_volts)
-        m, d, mj_step = self.model, self.data, mujoco.mj_step
         if self._flags_now != self._flags_step:
             self._opt.disableflags = self._flags_now = self._flags_step
         if self.aero is not None:
             self._step_aero(n)
         elif self._cb is not None and _get_callback() is self._cb:
-            mj_step(m, d, n)  # the forces are written in MuJoCo's step loop (see _kernels)
+            mujoco.mj_step(self.model, self.data, n)  # the forces are written in MuJoCo's step loop (see _kernels)
         else:
-            f, qpos, qvel, u, c, qfrc, ctrl = (self._forces, self._qpos, self._qvel, self._uarr, self._carr,
-                                               self._qfrc, self._ctrl)
-            for _ in range(n):
-                f(qpos, qvel, u, c, qfrc, ctrl)
-                mj_step(m, d)
+            self._python_steps(n)
         self._fresh = False
+
+    def _python_steps(self, n: int) -> None:
+        """``n`` physics steps with the force function called from Python before each (no callback); n = −1: the
+        forces and MuJoCo's forward pass at the current state. What :meth:`step` runs without the callback, and
+        what a compiled loop's steps are interpreted (``plant._step``)."""
+        f, qpos, qvel, u, c, qfrc, ctrl = (self._forces, self._qpos, self._qvel, self._uarr, self._carr, self._qfrc,
+                                           self._ctrl)
+        m, d = self.model, self.data
+        if n < 0:
+            f(qpos, qvel, u, c, qfrc, ctrl)
+            mujoco.mj_forward(m, d)
+        mj_step = mujoco.mj_step
+        for _ in range(n):
+            f(qpos, qvel, u, c, qfrc, ctrl)
+            mj_step(m, d)
 
     def fly_args(self, dt: float):
         """What a compiled loop needs to step this plant itself (``qsim._fly``), or None where its steps cannot be
@@ -423,19 +433,7 @@ class MujocoPlant:
             return None
         d = int(self.data._address)
         if interpreted and d not in _step._PY_STEPS:
-            m_, d_, f = self.model, self.data, self._forces
-            qpos, qvel, u, c, qfrc, ctrl = self._qpos, self._qvel, self._uarr, self._carr, self._qfrc, self._ctrl
-            mj_step, mj_forward = mujoco.mj_step, mujoco.mj_forward
-
-            def steps(n):  # step()'s Python loop; n = -1: forward()'s pass
-                if n < 0:
-                    f(qpos, qvel, u, c, qfrc, ctrl)
-                    mj_forward(m_, d_)
-                for _ in range(n):
-                    f(qpos, qvel, u, c, qfrc, ctrl)
-                    mj_step(m_, d_)
-
-            _step.register(d, steps)
+            _step.register(d, weakref.WeakMethod(self._python_steps))
             weakref.finalize(self, _step.unregister, d)
         lo, hi = self._ulim
         return (int(self.model._address), d, steps_per_interval(dt, self.dt), self._qpos, self._qvel,
