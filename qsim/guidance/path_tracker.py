@@ -132,15 +132,13 @@ class PathTracker:
             raise ValueError(f"PathTracker: lam expected a number in [0, 1), got {lam!r}")
         self.lam = float(lam)
         self._w = tuple(tuple(float(v) for v in row) for row in arr)
-        # λ ‖ζ_d⁽ⁱ⁺¹⁾ − ζ_d⁽ⁱ⁾‖² for target i+1 (entry 0 unused)
-        self._lam_seg = (0.0,) + tuple(
-            self.lam * sum((a - b) ** 2 for a, b in zip(self._w[k][:3], self._w[k - 1][:3]))
-            for k in range(1, len(self._w))
-        )
-        # what switch() reads: the waypoints, the λ terms, the thresholds; its state (index, reached, done, event,
-        # dist_sq, yaw_error) lives in one array, so a compiled loop (qsim._fly) runs the same switch
+        # what switch() reads: the waypoints, λ ‖ζ_d⁽ⁱ⁺¹⁾ − ζ_d⁽ⁱ⁾‖² for target i+1 (entry 0 unused), the thresholds;
+        # its state (index, reached, done, event, dist_sq, yaw_error) lives in one array, so a compiled loop
+        # (qsim._fly) runs the same switch
         self._wa = np.ascontiguousarray(arr, dtype=np.float64)
-        self._lam_arr = np.array(self._lam_seg, dtype=np.float64)
+        w = self._w
+        self._lam_arr = np.array([0.0] + [self.lam * sum((a - b) ** 2 for a, b in zip(w[k][:3], w[k - 1][:3]))
+                                          for k in range(1, len(w))], dtype=np.float64)
         self._st = np.zeros(6)
         self._switch = switch if _jit.jit_disabled() else _jit.entry(switch, switch_signature())
         self.reset()
