@@ -272,10 +272,11 @@ class CascadeEstimator:
 
     @property
     def state_names(self) -> tuple:
-        names = self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ()) + self._SAMPLE_NAMES
+        means = self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ())
+        names = means + self._SAMPLE_NAMES
         h = self._hist
         for j, i in enumerate(self._reachable()):
-            names += tuple(f"est_h{j}_{n[4:]}" for n in self._STATE_NAMES + (self._JOINT_NAMES if self._joint else ()))
+            names += tuple(f"est_h{j}_{n[4:]}" for n in means)
             names += tuple(f"est_h{j}_{n}" for n in self._SAMPLE_NAMES)
             for m in range(len(h[i][3] or ())):
                 names += tuple(f"est_h{j}_vision{m}_{a}" for a in ("x", "y", "z", "roll", "pitch", "yaw"))
