@@ -96,10 +96,8 @@ def make_pool(workers: int):
     one BLAS thread each)."""
     from concurrent.futures import ProcessPoolExecutor
 
-    method = _start_method()
-    if method == "forkserver":
-        start_forkserver()
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
+    start_forkserver()  # (where the platform has one)
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(_start_method()),
                              initializer=init_worker, initargs=(os.getpid(),))
     try:
         with _worker_env():  # spawned workers take the environment when they start: start them all now
