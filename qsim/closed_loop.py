@@ -271,22 +271,28 @@ class ClosedLoop:
         end_block = rows.end_block
         k, base, u_held, off, x = self.k, self._base, self._u_held, self._off, self._x
         fast = self._fast if not cut else None
+        PERIOD = fast.PERIOD if fast is not None else None
         crash = None
         wall0 = time.perf_counter()
         try:
             while True:
                 read = None  # row k's (state, crash) when the compiled call has read it
                 if not start:  # the rest of row k's period
+                    status = None
                     if fast is not None:  # periods to the next finished-rows check (or row read) in one compiled call
-                        k1, status, u_held = fast(k, min(rows.due, n, k + periods), base, x)
-                        if status:  # it stopped at row k1, read and written (a predicate holds, or the sensors
+                        k1, status, u_held = fast(k, min(rows.due, n, k + periods), base, x, u_held)
+                        if status == PERIOD:  # it stopped at row k1's control instant: its period is the blocks'
+                            if k1 != k:
+                                periods -= k1 - k
+                                k, x, off = k1, fast.input(), cd
+                        elif status:  # it stopped at row k1, read and written (a predicate holds, or the sensors
                             periods -= k1 - k  # sample it): on to its control instant below
                             k = k1
                             read = fast.state(status, k * Ts)
                         else:
                             periods -= k1 - 1 - k
                             k = k1 - 1  # period k1 - 1 ends below as every period does
-                    else:
+                    if fast is None or status == PERIOD:
                         t, r = k * Ts, k - base
                         u = control(x, guide(x, t), r, k % n_pos == 0, k % n_att == 0)
                         if send is None:
@@ -662,7 +668,11 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
     sample is set."""
     parts = getattr(control, "parts", None)
     fly_args = getattr(type(plant), "fly_args", None)  # the plant's own (a wrapper, e.g. the plant faults, has none)
-    if (motor_link is not None or period.control or period.pre or period.post or parts is None
+    sensors = est is not None
+    # over links: the CAN links' whole-message path with an acquisition window (qsim._fly.fly_links)
+    links = (sensors and bool(period.control) and (motor_link is None or motor_link.compiled_ok)
+             and getattr(type(est), "compiled_link_instant", None) is not None)
+    if (((motor_link is not None or period.control) and not links) or period.pre or period.post or parts is None
             or fly_args is None or getattr(plant, "aero_diag", None) is not None):
         return None
     switch_args = getattr(type(tracker), "switch_args", None)  # a tracker whose update is the compiled switch
@@ -672,31 +682,54 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
     w, n, fx, fc, block, col, keep = parts
     if w.dtype != np.float64 or block is not B:
         return None
+    from qsim import _fly, _jit
+    from qsim.links import L_ON, L_SIZE
+
+    LS = np.zeros((4, L_SIZE))
+    instant = None
+    if links:
+        instant = est.compiled_link_instant(omega_d_prev, LS)
+        if instant is None:
+            return None
     args = fly_args(plant, period.Ts)
     if args is None:
         return None
-    from qsim import _fly, _jit
     from qsim.plant.base import PlantState
 
-    sensors = est is not None
-    fn = _fly.fly_sensors if sensors else _fly.fly_true
-    kern = fn if _jit.jit_disabled() else _jit.entry(fn, _fly.fly_true_signature(sensors))
+    fn = _fly.fly_links if links else _fly.fly_sensors if sensors else _fly.fly_true
+    kern = fn if _jit.jit_disabled() else _jit.entry(fn, _fly.fly_true_signature(sensors, links))
     vec = args[-1]
     wp, lam, dzeta0, dpsi0, st = switch_args
     evs, out, xin = np.zeros((len(wp), 2)), np.zeros(11), np.zeros(16)
     n_pos, n_att, Ts, tol = period.n_pos, period.n_att, period.Ts, terminated.clock_tol
     before, after = plant.before_compiled, plant.after_compiled
-    instant = getattr(type(est), "compiled_instant", None) if sensors else None
-    instant = instant(est, omega_d_prev) if instant is not None else None
+    if not links:
+        instant = getattr(type(est), "compiled_instant", None) if sensors else None
+        instant = instant(est, omega_d_prev) if instant is not None else None
     none = _fly.no_instant() if sensors else ()
     cas_before, cas_after = instant if instant is not None else ((lambda: none), None)
+    uh, ub, cd, h = np.zeros(4), np.zeros(4), float(period.control), float(plant.dt) if links else 0.0
+    if links and motor_link is None:
+        LS[3, L_ON] = 0.0
 
-    def fly(k: int, k_end: int, base: int, x):
+    def fly(k: int, k_end: int, base: int, x, u_held):
+        cas = cas_before()
+        if cas is None or (motor_link is not None and not motor_link.to_row(LS[3])):
+            return k, _fly.PERIOD, u_held  # nothing flown: the blocks fly this period
         xin[0:3], xin[3:6], xin[6:9], xin[9:12], xin[12:16] = x
-        k1, status = kern(*args, before(), xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
-                          tol, wp, lam, dzeta0, dpsi0, st, evs, out, *cas_before())
+        if links:
+            uh[:] = u_held
+            k1, status = kern(*args, before(), xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
+                              tol, wp, lam, dzeta0, dpsi0, st, evs, out, *cas[:-3], LS, uh, ub, cd, h, *cas[-3:])
+        else:
+            k1, status = kern(*args, before(), xin, w, n, fx, fc, B, col, base, k, k_end, n_pos, n_att, Ts,
+                              tol, wp, lam, dzeta0, dpsi0, st, evs, out, *cas)
         if cas_after is not None:
             cas_after()
+        if motor_link is not None:
+            motor_link.from_row(LS[3])
+        if k1 == k and status == _fly.PERIOD:
+            return k, status, u_held  # (the motor link could not take the first command: nothing flown)
         o = out.tolist()
         after(o[8], o[10] != 0.0)
         keep(tuple(o[4:8]))
@@ -712,7 +745,14 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
         s = PlantState.from_vector(plant.time, vec.copy()) if sensors else vec.tolist()
         return s, terminated(plant.time, vec.tolist(), t) if status == _fly.VERDICT else None
 
+    def input_now():
+        """The controller's input the call formed last (a PERIOD stop: the control instant it took)."""
+        v = xin.tolist()
+        return ControlInput(v[0:3], v[3:6], v[6:9], v[9:12], tuple(v[12:16]))
+
     fly.state = state
+    fly.input = input_now
+    fly.PERIOD = _fly.PERIOD
     return fly
 
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from qsim.sensors.base import ValidatedConfig, cfg
 
-__all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "pack_frames", "unpack_frames", "make_links",
+__all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "poll", "pack_frames", "unpack_frames", "make_links",
            "link_config", "check_acquisition"]
 
 PATHS = ("imu", "vision", "tachometer", "motors")
@@ -50,7 +50,30 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 _STRUCTS: dict[int, struct.Struct] = {}
-_ceil = math.ceil
+_F32_MAX = 3.4028234663852886e38
+
+
+def poll(t: float, acq: float) -> float:
+    """The receiver's first acquisition poll at or after ``t`` [s] (polls every ``acq`` s; 1e-9 of round-off
+    tolerance). Compiled as well (``qsim._fly``: the CAN links in the compiled loop)."""
+    return math.ceil(t / acq - 1e-9) * acq
+
+
+def _to_float32(v: float) -> float:
+    """One value as a CAN frame carries it when ``struct`` cannot pack it: beyond float32's range it is ±inf
+    (what a C float conversion, and so an embedded transmitter, gives; ``struct`` raises instead)."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", v))[0]
+    except OverflowError:
+        return math.copysign(math.inf, v)
+
+
+def _pack(st: struct.Struct, values) -> bytes:
+    """``st.pack(*values)``, a value beyond float32's range sent as ±inf (see :func:`_to_float32`)."""
+    try:
+        return st.pack(*values)
+    except OverflowError:
+        return st.pack(*[_to_float32(v) for v in values])
 
 
 def _struct(n_floats: int) -> struct.Struct:
@@ -65,7 +88,7 @@ def pack_frames(values) -> list[bytes]:
     vals = list(values)
     if len(vals) % 2:
         vals.append(0.0)
-    raw = _struct(len(vals)).pack(*vals)
+    raw = _pack(_struct(len(vals)), vals)
     return [raw[i:i + 8] for i in range(0, len(raw), 8)]
 
 
@@ -217,18 +240,17 @@ class Link:
             base = t + self._lat
             acq = self._acq
             jit = self._jit
-            p0 = _ceil(base / acq - 1e-9) * acq
+            p0 = poll(base, acq)
             # a frame's poll is monotonic in its jitter draw u ∈ [0, 1): when the largest possible draw
             # leaves it at p0, every frame reaches p0 whatever the draws, so they are only consumed (the
             # common case: latency + jitter within one poll period). No jitter: no draws.
             if not jit:
                 same = True
-            elif self._ui + nf <= len(self._u) and _ceil((base + jit) / acq - 1e-9) * acq == p0:
+            elif self._ui + nf <= len(self._u) and poll(base + jit, acq) == p0:
                 self._ui += nf
                 same = True
             else:
-                polls = [_ceil((base + (jit * self._uniform() if jit else 0.0)) / acq - 1e-9) * acq
-                         for _ in range(nf)]
+                polls = [poll(base + (jit * self._uniform() if jit else 0.0), acq) for _ in range(nf)]
                 p0 = polls[0]
                 same = all(p == p0 for p in polls)
             if same:
@@ -241,7 +263,10 @@ class Link:
                 used = load.get(p0, 0) + nf
                 if used <= self._cap:
                     load[p0] = used
-                    vals = fmt[2](fmt[1](*values)) if fmt[3] else fmt[2](fmt[1](*values, 0.0))[:n]
+                    try:
+                        vals = fmt[2](fmt[1](*values)) if fmt[3] else fmt[2](fmt[1](*values, 0.0))[:n]
+                    except OverflowError:  # a value beyond float32's range: ±inf (never fused at the receiver)
+                        vals = tuple(_to_float32(v) for v in values)
                     self._push(p0, mid, -2, nf, (p0, tm, vals, sensor))
                     return
                 polls = [p0] * nf
@@ -274,7 +299,7 @@ class Link:
             if c.reorder_prob and self._uniform() < c.reorder_prob:
                 arr += c.reorder_delay_s
             # the acquisition task sees a frame at the first poll at or after its arrival
-            arr = math.ceil(arr / self._acq - 1e-9) * self._acq
+            arr = poll(arr, self._acq)
             self._push(arr, mid, i, fr, None)
 
     def _push(self, arr, mid, idx, payload, message) -> None:
@@ -443,9 +468,53 @@ class Link:
             del self._meta[old]
         return (poll, tm, unpack_frames([slots[k][1] for k in range(nfr)], n), sensor)
 
+    # ------------------------------------------------------------------------------- the compiled loop
+    # A CAN link on its whole-message path is flown by the compiled loop (qsim._fly) as one row of floats (L_*);
+    # the row holds at most one message in flight, and the loop hands it over only with nothing in flight.
+    @property
+    def compiled_ok(self) -> bool:
+        """Whether the compiled loop can fly this link: CAN framing on its whole-message path (no frame loss, no
+        reordering, the integrity gate on) and at least one mailbox per frame of a 6-value message."""
+        return self._whole and self._cap >= 3
+
+    def to_row(self, row: np.ndarray) -> bool:
+        """This link's state as the compiled loop reads it (``row``: L_SIZE floats; the uniform draws are only
+        counted there, never read); False (and nothing to fly) when a frame or a message is in flight or
+        half-received."""
+        if self._inflight or self._parts:
+            return False
+        row[L_LAT], row[L_JIT], row[L_ACQ], row[L_CAP] = self._lat, self._jit, self._acq, self._cap
+        row[L_UI], row[L_ULEN], row[L_SENT], row[L_DELIV] = self._ui, len(self._u), self.sent, self.delivered
+        row[L_PEND] = row[L_HELD] = row[L_REJ] = 0.0
+        row[L_P0] = -math.inf
+        row[L_ON] = 1.0
+        return True
+
+    def from_row(self, row: np.ndarray) -> tuple[int, int]:
+        """Take back the state the compiled loop left in ``row`` (nothing in flight). Returns the messages it held
+        (none fresh at a control instant) and rejected (a value not finite) for the receiver's counters."""
+        n = int(row[L_SENT]) - self.sent
+        if n:
+            self._msg += n
+            self._seq += n
+            self._last_complete = self._msg - 1
+            self._load = {float(row[L_P0]): (int(row[L_NF]))}  # the only poll a later message can still share
+            self._ui = int(row[L_UI])
+            self.sent = int(row[L_SENT])
+        self.delivered = int(row[L_DELIV])
+        return int(row[L_HELD]), int(row[L_REJ])
+
     def counters(self) -> dict[str, int]:
         return {"sent": self.sent, "delivered": self.delivered, "lost": self.lost, "overflow": self.overflow,
                 "stale": self.stale, "mixed": self.mixed}
+
+
+# a link's row in the compiled loop (Link.to_row): on, latency, jitter, acquisition period, mailboxes, the uniform
+# buffer's next index and length, messages sent and delivered, a message in flight (its arrival poll, the time it
+# was measured at, its frames, its float32 values), the poll of the last message sent, held and rejected counts
+L_ON, L_LAT, L_JIT, L_ACQ, L_CAP, L_UI, L_ULEN, L_SENT, L_DELIV = 0, 1, 2, 3, 4, 5, 6, 7, 8
+L_PEND, L_P0, L_TM, L_NF, L_HELD, L_REJ, L_V = 9, 10, 11, 12, 13, 14, 15
+L_SIZE = L_V + 6
 
 
 def make_links(spec: Mapping[str, Any] | None, seed: int, physics_dt: float) -> dict[str, Link]:

@@ -91,6 +91,7 @@ class CascadeSeam:
         # the slots an instant of the one-call path may have due: the IMU's, the camera's, the tachometer's
         self._alone = {names.index(n) for n in ("imu", "vision", "tachometer") if n in names}
         self._fast = self._one_call(sc, faults)
+        self._fast_links = self._one_call(sc, faults, links=True)
         if self._fast:
             from qsim import _jit
 
@@ -116,20 +117,29 @@ class CascadeSeam:
         })
         return out
 
-    def _one_call(self, sc: Scenario, faults) -> bool:
+    def _one_call(self, sc: Scenario, faults, links: bool = False) -> bool:
         """Whether control instants whose only sensor samples are the IMU's and the tachometer's may take the
         one-call path (:meth:`_consume_one_call`): the built-in IMU on the MuJoCo plant (its gyro, its state's
         accelerometer), no links, no sensor faults, no sensor latency, sampling only at the control instants,
-        no replay history, float64."""
+        no replay history, float64. ``links``: whether a compiled loop may take such instants over CAN links
+        (:meth:`compiled_link_instant`): the same, but every sensor's path a CAN link on its whole-message path
+        (``Link.compiled_ok``), the control instant after the row's time (an acquisition window), the replay
+        history allowed."""
         from qsim.sensors.imu import Imu
         from qsim.sensors.vision import Vision
 
         est, imu = self.est, self.imu
-        return (type(imu) is Imu and imu._plant_data is not None and not self.links
+        if links:
+            ok = (bool(self.links) and all(name in self.links and self.links[name].compiled_ok
+                                           for name in self.suite.sensors)
+                  and all(link.compiled_ok for link in self.links.values()) and sc.control_delay_s > 0.0)
+        else:
+            ok = not self.links and sc.control_delay_s == 0.0 and not est._replay
+        return (ok and type(imu) is Imu and imu._plant_data is not None
                 and (faults is None or not faults.sensor_faults)
                 and not any(slot[4] for slot in self.suite._slots)  # a delayed sensor
-                and sc.control_delay_s == 0.0 and (sc.acquisition_dt or sc.control_dt) == sc.control_dt
-                and not est._replay and est._dt == np.float64 and est.gate_threshold is None
+                and (sc.acquisition_dt or sc.control_dt) == sc.control_dt
+                and est._dt == np.float64 and est.gate_threshold is None
                 and type(self.suite.sensors.get("vision", Vision())) is Vision and _kernels.AVAILABLE)
 
     def compiled_instant(self, omega_d_prev: bool):
@@ -141,12 +151,17 @@ class CascadeSeam:
         take no instant once a sensor is tapped (:meth:`SensorSuite.tap`: its measurements pass through the tap,
         which the blocks call). ``omega_d_prev``: the loop passes the controller's Ω_d of the previous sample to
         :meth:`consume`."""
+        if not self._fast:
+            return None
+        return self._instant_state(omega_d_prev)
+
+    def _instant_state(self, omega_d_prev: bool):
+        """:meth:`compiled_instant`'s ``(before, after)`` (also the core of :meth:`compiled_link_instant`'s), or
+        None where a sensor has outages or is not the built-in one."""
         from qsim import _fly
         from qsim.sensors.tachometer import Tachometer
         from qsim.sensors.vision import Vision
 
-        if not self._fast:
-            return None
         sensors = self.suite.sensors
         kinds = {"imu": None, "tachometer": Tachometer, "vision": Vision}
         for name, cls in kinds.items():
@@ -230,6 +245,89 @@ class CascadeSeam:
             self.omega_meas = tuple(bk[_fly.BK_OM:_fly.BK_OM + 4].tolist()) if bk[_fly.BK_HAS_OM] else None
             if bk[_fly.BK_REJECTED]:
                 self.suite.rejected["imu"] += int(bk[_fly.BK_REJECTED])
+
+        return before, after
+
+    def compiled_link_instant(self, omega_d_prev: bool, LS: np.ndarray):
+        """``(before, after)`` for a compiled loop that takes this seam's instants over CAN links itself
+        (``qsim._fly.link_instant``): ``before()`` gives :meth:`compiled_instant`'s arguments and then the replay
+        history's (whether it is kept, its window, its entries as the kernel keeps them), the sensor links' state
+        in rows 0-2 of ``LS`` (IMU, camera, tachometer; ``Link.to_row``); None when it cannot fly now (a sensor
+        tapped, a message in flight). ``after()`` writes back what the kernel changed: the cascade's bookkeeping,
+        the links' (``Link.from_row``) and their held and rejected counts, the history's new entries. None when
+        the path is off (:meth:`_one_call` with links)."""
+        from qsim import _fly
+        from qsim.links import L_ON
+
+        if not self._fast_links:
+            return None
+        core = self._instant_state(omega_d_prev)
+        if core is None:
+            return None
+        before_core, after_core = core
+        est = self.est
+        replay, lim = bool(est._replay), float(est._window_tol)
+        paths = [(j, name, self.links.get(name)) for j, name in enumerate(("imu", "vision", "tachometer"))]
+        hist = [np.zeros((len(est._ring), _fly.HI_SIZE))]
+        mark = [None]  # (ring counter, entries, visions of the newest entry) as before() handed them over
+        box = [None]  # the bookkeeping array before_core gave
+
+        def before():
+            for j, _, link in paths:
+                if link is None:
+                    LS[j, L_ON] = 0.0
+                elif not link.to_row(LS[j]):
+                    return None
+            args = before_core()
+            if not args[0]:  # a sensor tapped: the blocks sample
+                return None
+            bk = box[0] = args[-3]
+            H = hist[0]
+            if replay:
+                h, cap, rn = est._hist, len(est._ring), est._ring_next
+                if H.shape[0] != cap:  # the ring grew
+                    H = hist[0] = np.zeros((cap, _fly.HI_SIZE))
+                n = len(h)
+                for j, e in enumerate(h):
+                    H[(rn - n + j) % cap, _fly.HI_T] = e[0]
+                nv = len(h[-1][3] or ()) if n else 0
+                if n:
+                    H[(rn - 1) % cap, _fly.HI_NV] = nv
+                bk[_fly.BK_RN], bk[_fly.BK_HLEN] = rn, n
+                mark[0] = (rn, n, nv)
+            return args + (replay, lim, H)
+
+        def after() -> None:
+            after_core()
+            for j, name, link in paths:
+                if link is not None:
+                    held, rej = link.from_row(LS[j])
+                    self.held[name] += held
+                    if rej:
+                        self.suite.rejected[name] += rej
+            if not replay or mark[0] is None:
+                return
+            rn0, n0, nv0 = mark[0]
+            mark[0] = None
+            bk, H = box[0], hist[0]
+            h, cap = est._hist, len(est._ring)
+            rn1, hlen = int(bk[_fly.BK_RN]), int(bk[_fly.BK_HLEN])
+            if n0:  # frames fused at the newest entry before the call's first IMU sample
+                e = h[-1]
+                for i in range(nv0, int(H[(rn0 - 1) % cap, _fly.HI_NV])):
+                    if e[3] is None:
+                        e[3] = []
+                    e[3].append(_vision_entry(H[(rn0 - 1) % cap], i))
+            new = rn1 - rn0
+            for _ in range(max(0, len(h) + new - hlen)):
+                if h:
+                    h.popleft()
+            for c in range(max(rn0, rn1 - hlen), rn1):
+                row = H[c % cap]
+                tm = float(row[_fly.HI_T])
+                vis = [_vision_entry(row, i) for i in range(int(row[_fly.HI_NV]))] or None
+                h.append([tm, (tm, tuple(row[_fly.HI_V:_fly.HI_V + 6].tolist())), float(row[_fly.HI_TP]), vis])
+            est._ring_next = rn1
 
         return before, after
 
@@ -449,6 +547,15 @@ class CascadeSeam:
             Pb = P[:, i0:i1, i0:i1]
             S[f"cov_{name}"][k0:k1] = Pb.reshape(len(Pb), 9)
             S[f"nees_{name}"][k0:k1] = nees(np.ascontiguousarray(Pb), np.ascontiguousarray(e[:, i0:i1]))
+
+
+def _vision_entry(row, i: int) -> tuple:
+    """Vision sample i of a replay-history row as ``qsim._fly.link_instant`` keeps it: (t_measured, ζ, η) as
+    ``CascadeEstimator._vision`` appends it."""
+    from qsim import _fly
+
+    v = row[_fly.HI_VIS + 7 * i:_fly.HI_VIS + 7 * i + 7].tolist()
+    return (v[0], tuple(v[1:4]), tuple(v[4:7]))
 
 
 _GROUP = {"imu": 0, "vision": 1, "tachometer": 2}  # route order; CascadeSeam._route_links's groups

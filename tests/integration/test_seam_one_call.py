@@ -27,7 +27,7 @@ def _fly_both(sc, monkeypatch, seed=3):
         fast = simulate(sc, seed=seed)
     with monkeypatch.context() as m:
         m.setattr("qsim.closed_loop._fast_path", lambda *a: None)
-        m.setattr(CascadeSeam, "_one_call", lambda self, sc, faults: False)
+        m.setattr(CascadeSeam, "_one_call", lambda self, sc, faults, links=False: False)
         slow = simulate(sc, seed=seed)
     return fast, slow, len(calls)
 
