@@ -30,8 +30,27 @@ def _fly(sc, fast: bool, seed: int = 0, recorder=None, stepwise: bool = False):
     if stepwise:
         while loop.step():
             pass
-        return loop.result(), taken
-    return loop.run(), taken
+        res = loop.result()
+    else:
+        res = loop.run()
+    res._loop = loop
+    return res, taken
+
+
+def _assert_same_links(a, b):
+    """The links' and the replay history's state at the end of two runs (``_fly`` keeps the loops on the results)."""
+    la, lb = a._loop, b._loop
+    links = lambda loop: {**loop.estimation.links, **({"motors": loop.motor_link} if loop.motor_link else {})}  # noqa: E731
+    for name, x in links(la).items():
+        y = links(lb)[name]
+        for key in ("_ui", "_msg", "_seq", "_last_complete", "sent", "delivered", "_inflight", "_parts"):
+            assert getattr(x, key) == getattr(y, key), (name, key)
+        assert len(x._u) == len(y._u) and x._u == y._u, name
+    ea, eb = la.estimation.est, lb.estimation.est
+    assert ea._replay == eb._replay and ea._ring_next == eb._ring_next
+    assert [e[:1] + [e[1][0], e[1][1], e[2], e[3]] for e in ea._hist] == [e[:1] + [e[1][0], e[1][1], e[2], e[3]]
+                                                                         for e in eb._hist]
+    assert np.array_equal(ea._X, eb._X) and la.held_voltages == lb.held_voltages
 
 
 def _assert_same(a, b):
@@ -43,6 +62,9 @@ def _assert_same(a, b):
         if key not in ("wall_time_s", "real_time_factor"):
             assert repr(a.metrics[key]) == repr(v), key
 
+
+_CAN = {"estimator": True, "control_delay_s": 0.002,
+        **{f"links.{p}": "can" for p in ("imu", "vision", "tachometer", "motors")}}
 
 CASES = {
     "hover": ("point", {"duration": 3.0}),
@@ -64,6 +86,23 @@ CASES = {
     "ekf, camera latency": ("path", {"estimator": True, "duration": 3.0, "sensors.vision.latency_s": 0.03}),
     "complementary": ("point", {"estimator": "complementary", "duration": 3.0}),
     "ekf crash": ("point", {"estimator": True, "initial_body_rates": [40.0, 0.0, 0.0], "duration": 2.0}),
+    # over CAN links (qsim._fly.fly_links): the four paths CAN, the control instant 2 ms after the row's time, the
+    # replay history on (the camera's link may be late)
+    "can": ("path", {**_CAN, "duration": 6.0}),
+    # 25 s: dropouts, the noise blocks and the links' jitter draws drawn again (the call stops before an instant
+    # whose draws are not at hand), the covariance ring reduced
+    "can, dropouts": ("path", {**_CAN, "duration": 25.0, "sensors.imu.dropout_prob": 0.2,
+                               "sensors.tachometer.dropout_prob": 0.3, "sensors.vision.dropout_prob": 0.3}),
+    "can, no motor link": ("path", {**_CAN, "links.motors": "ideal", "duration": 4.0}),
+    # no jitter: no draws; the command arriving at the control instant itself (no latency, on the poll grid)
+    "can, no jitter": ("path", {**_CAN, "duration": 4.0, "links.imu": {"preset": "can", "jitter_s": 0.0},
+                                "links.motors": {"preset": "can", "jitter_s": 0.0, "latency_s": 0.0}}),
+    # a camera link later than the window: those frames arrive after the control instant, the blocks fly the
+    # instants until they have (replayed into the history the call keeps)
+    "can, late camera": ("path", {**_CAN, "duration": 4.0, "links.vision": {"preset": "can", "latency_s": 0.0045}}),
+    # the motor link's command arriving after the period's end: every period the blocks'
+    "can, late motors": ("path", {**_CAN, "duration": 2.0, "links.motors": {"preset": "can", "latency_s": 0.0085}}),
+    "can crash": ("point", {**_CAN, "initial_body_rates": [40.0, 0.0, 0.0], "duration": 2.0}),
 }
 
 
@@ -77,7 +116,9 @@ def test_compiled_periods_fly_the_block_by_block_run(case):
     _assert_same(fast, slow)
     if case == "path":
         assert sum("waypoint" in e[1] for e in fast.events) >= 2, fast.events
-    if case in ("crash", "ekf crash"):
+    if case.startswith("can"):
+        _assert_same_links(fast, slow)
+    if case in ("crash", "ekf crash", "can crash"):
         assert fast.metrics["crashed"] and "tilt" in fast.metrics["crash_reason"], fast.metrics["crash_reason"]
         assert len(fast.series["t"]) < 200
 
@@ -107,6 +148,24 @@ def test_the_cascade_instants_are_taken_inside_the_compiled_call(monkeypatch):
     res, taken = _fly(sc, True)
     n = len(res.series["t"])
     assert taken and n == 1000 and 0 < len(calls) <= n // 50 + 5, (len(calls), n)
+
+
+def test_the_can_instants_are_taken_inside_the_compiled_call(monkeypatch):
+    """Over CAN links (the bench's case) the compiled call takes the instants itself (``qsim._fly.link_instant``):
+    the seam's Python instant runs only where the call stops. Those stops are the finished-rows checks (every 50
+    rows), a link whose buffer of jitter draws is used up (512 draws: ≈ 7.75 frames a period over the four links,
+    so one refill every 66 periods), a noise block drawn again (1024 rows, three sensors) and the covariance ring
+    reduced: at most n/50 + n/60 + 10 in n rows, where block by block all n are Python's."""
+    from qsim.estimation.seam import CascadeSeam
+
+    calls = []
+    real = CascadeSeam.consume
+    monkeypatch.setattr(CascadeSeam, "consume", lambda self, *a: calls.append(1) or real(self, *a))
+    sc = load_scenario("path").with_overrides({**_CAN, "duration": 10.0}, variants=())
+    res, taken = _fly(sc, True)
+    n = len(res.series["t"])
+    assert taken and n == 1000 and 0 < len(calls) <= n // 50 + n // 60 + 10, (len(calls), n)
+    assert res.metrics["links"]["imu"]["delivered"] == 1000 and res.metrics["links"]["motors"]["delivered"] == 1000
 
 
 def test_a_tapped_sensor_is_sampled_by_the_blocks():

@@ -216,3 +216,42 @@ def test_link_routing_equals_a_stable_sort_by_route_order(data):
     assert seam.omega_meas == want_tach
     for name, got in received.items():
         assert seam.held[name] == (0 if any(v is not None for _, _, v, _ in got) else 1)
+
+
+_F32_EDGES = [0.0, -0.0, 1e-46, -1e-45, 1.401298464324817e-45, 1.1754942106924411e-38, 1.0 + 2.0 ** -24,
+              1.0 + 3 * 2.0 ** -24, 3.4028234663852886e38, 3.4028235677973362e38, 3.4028235677973366e38, 1e39,
+              -1e300, math.inf, -math.inf]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(allow_nan=False, width=64), min_size=6, max_size=6))
+def test_the_compiled_loops_float32_frames_are_structs(values):
+    """The compiled loop over CAN links rounds a message's values as ``qsim._fly.link_send`` does (numba's float32
+    conversion, LLVM's fptrunc: IEEE round to nearest, ties to even) and must give the frames ``Link`` packs with
+    ``struct`` (C's float conversion), bit for bit: over arbitrary doubles and the edges (subnormals, the halfway
+    cases above 1, the largest float32 and the rounding boundary above it, beyond the range: ±inf by Link's
+    overflow rule, which ``struct`` itself does not have: it raises)."""
+    from qsim import _fly
+    from qsim.links import L_SIZE, L_V
+
+    for vals in (values, _F32_EDGES[:6], _F32_EDGES[6:12], _F32_EDGES[9:15]):
+        LS = np.zeros((1, L_SIZE))
+        _fly.link_send(LS, 0, 0.0, 0.0, np.array(vals, dtype=float), len(vals))
+        link = _link(framing="can")
+        link.send(0.0, tuple(vals), 0.0, "imu")
+        (_, _, got, _), = link.receive(1.0)
+        assert np.array_equal(LS[0, L_V:L_V + len(vals)], np.array(got)), vals
+        assert got == tuple(float(np.float32(v)) if abs(v) <= 3.4028235677973362e38 else math.copysign(math.inf, v)
+                            for v in vals)
+
+
+def test_a_value_beyond_float32s_range_arrives_as_inf_and_is_not_fused():
+    """A finite value beyond float32's largest (and its rounding boundary) goes on the wire as ±inf, as an embedded
+    transmitter's float conversion gives it (``struct`` raised OverflowError and ended the run); the seam rejects the
+    message (not finite), so the estimator never fuses it."""
+    for framing, kw in (("whole", {}), ("frames", {"frame_loss_prob": 1e-12})):
+        link = _link(framing="can", **kw)
+        link.send(0.0, (1e39, -1e39, 1.0, 2.0), 0.0, "tachometer")
+        (_, _, got, _), = link.receive(1.0)
+        assert got == (math.inf, -math.inf, 1.0, 2.0), framing
+    assert pack_frames([1e39, 0.5]) == [struct.pack("<2f", math.inf, 0.5)]
