@@ -183,8 +183,9 @@ BK_HAS_LAST, BK_LAST_T, BK_LAST_V = 0, 1, 2  # the newest IMU sample: (t, six re
 BK_HAS_TP, BK_TP, BK_SAMPLES, BK_UPDATES = 8, 9, 10, 11  # T of the previous sample, samples, vision updates
 BK_HAS_LU, BK_LU_T, BK_SEEN = 12, 13, 14  # the time of the newest fusion, the updates the ring row has seen
 BK_HAS_OM, BK_OM, BK_HOVER, BK_USE_ODP, BK_REJECTED = 15, 16, 20, 24, 25  # Ω_m, the hover speed, counts
-BK_RN, BK_HLEN = 26, 27  # with the replay history (link_instant): the ring's next counter, the history's entries
-BK_SIZE = 28
+BK_RN, BK_HLEN, BK_RN0 = 26, 27, 28  # with the replay history (link_instant): the ring's next counter, the
+# history's entries, the ring's counter when the call began (a call adds fewer entries than the ring has rows)
+BK_SIZE = 29
 # HIST, the replay history's entries as link_instant keeps them (row: ring counter % ring rows): t, the IMU
 # sample's six readings, T_prev after it, the number of vision samples fused at it, then each (t_measured, ζ, η)
 HI_T, HI_V, HI_TP, HI_NV, HI_VIS, HI_MAXVIS = 0, 1, 7, 8, 9, 3
@@ -463,7 +464,7 @@ def link_instant(t, r, tc, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i,
         return False
     n_pre = steps(tc - t, h)  # the acquisition window (_advance from t + 0.0)
     cap = R.shape[0]
-    if n_pre < 0 or (replay and bk[BK_HLEN] >= cap):
+    if n_pre < 0 or (replay and (bk[BK_HLEN] >= cap or bk[BK_RN] - bk[BK_RN0] >= cap - 1)):
         return False
     if replay and vis_due and bk[BK_HLEN] > 0.0 and HIST[int(bk[BK_RN] - 1.0) % cap, HI_NV] >= HI_MAXVIS:
         return False

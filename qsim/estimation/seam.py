@@ -293,7 +293,7 @@ class CascadeSeam:
                 nv = len(h[-1][3] or ()) if n else 0
                 if n:
                     H[(rn - 1) % cap, _fly.HI_NV] = nv
-                bk[_fly.BK_RN], bk[_fly.BK_HLEN] = rn, n
+                bk[_fly.BK_RN], bk[_fly.BK_HLEN], bk[_fly.BK_RN0] = rn, n, rn
                 mark[0] = (rn, n, nv)
             return args + (replay, lim, H)
 
