@@ -271,6 +271,8 @@ class CascadeSeam:
         hist = [np.zeros((len(est._ring), _fly.HI_SIZE))]
         mark = [None]  # (ring counter, entries, visions of the newest entry) as before() handed them over
         box = [None]  # the bookkeeping array before_core gave
+        kept = [0]  # HIST holds the times of the entries from this ring counter on (the kernel wrote them)
+        HI_T, HI_V, HI_TP, HI_NV, HI_VIS = _fly.HI_T, _fly.HI_V, _fly.HI_TP, _fly.HI_NV, _fly.HI_VIS
 
         def before():
             for j, _, link in paths:
@@ -287,12 +289,15 @@ class CascadeSeam:
                 h, cap, rn = est._hist, len(est._ring), est._ring_next
                 if H.shape[0] != cap:  # the ring grew
                     H = hist[0] = np.zeros((cap, _fly.HI_SIZE))
+                    kept[0] = 0
                 n = len(h)
-                for j, e in enumerate(h):
-                    H[(rn - n + j) % cap, _fly.HI_T] = e[0]
+                first = rn - n
+                # the times of the entries the blocks appended since the last call (a time never changes)
+                for c in range(max(first, kept[0]), rn):
+                    H[c % cap, HI_T] = h[c - first][0]
                 nv = len(h[-1][3] or ()) if n else 0
                 if n:
-                    H[(rn - 1) % cap, _fly.HI_NV] = nv
+                    H[(rn - 1) % cap, HI_NV] = nv
                 bk[_fly.BK_RN], bk[_fly.BK_HLEN], bk[_fly.BK_RN0] = rn, n, rn
                 mark[0] = (rn, n, nv)
             return args + (replay, lim, H)
@@ -313,21 +318,29 @@ class CascadeSeam:
             h, cap = est._hist, len(est._ring)
             rn1, hlen = int(bk[_fly.BK_RN]), int(bk[_fly.BK_HLEN])
             if n0:  # frames fused at the newest entry before the call's first IMU sample
+                row = H[(rn0 - 1) % cap].tolist()
                 e = h[-1]
-                for i in range(nv0, int(H[(rn0 - 1) % cap, _fly.HI_NV])):
+                for i in range(nv0, int(row[HI_NV])):
                     if e[3] is None:
                         e[3] = []
-                    e[3].append(_vision_entry(H[(rn0 - 1) % cap], i))
-            new = rn1 - rn0
-            for _ in range(max(0, len(h) + new - hlen)):
-                if h:
+                    e[3].append(_vision_entry(row, i))
+            drop = len(h) + rn1 - rn0 - hlen  # the older entries now out of the window
+            if drop >= len(h):
+                h.clear()
+            else:
+                for _ in range(drop):
                     h.popleft()
-            for c in range(max(rn0, rn1 - hlen), rn1):
-                row = H[c % cap]
-                tm = float(row[_fly.HI_T])
-                vis = [_vision_entry(row, i) for i in range(int(row[_fly.HI_NV]))] or None
-                h.append([tm, (tm, tuple(row[_fly.HI_V:_fly.HI_V + 6].tolist())), float(row[_fly.HI_TP]), vis])
+            c0 = max(rn0, rn1 - hlen)
+            if rn1 > c0:  # the call's entries still in the window, in order
+                E = H[np.arange(c0, rn1) % cap]
+                T, V, TP = E[:, HI_T].tolist(), E[:, HI_V:HI_V + 6].tolist(), E[:, HI_TP].tolist()
+                first = len(h)
+                h.extend([tm, (tm, tuple(v)), tp, None] for tm, v, tp in zip(T, V, TP))
+                for i in np.flatnonzero(E[:, HI_NV]).tolist():  # the entries with frames fused at them
+                    row = E[i].tolist()
+                    h[first + i][3] = [_vision_entry(row, j) for j in range(int(row[HI_NV]))]
             est._ring_next = rn1
+            kept[0] = rn1  # the times of the entries now in the window are HIST's
 
         return before, after
 
@@ -549,12 +562,12 @@ class CascadeSeam:
             S[f"nees_{name}"][k0:k1] = nees(np.ascontiguousarray(Pb), np.ascontiguousarray(e[:, i0:i1]))
 
 
-def _vision_entry(row, i: int) -> tuple:
-    """Vision sample i of a replay-history row as ``qsim._fly.link_instant`` keeps it: (t_measured, ζ, η) as
-    ``CascadeEstimator._vision`` appends it."""
-    from qsim import _fly
+def _vision_entry(row: list, i: int) -> tuple:
+    """Vision sample i of a replay-history row (a list) as ``qsim._fly.link_instant`` keeps it: (t_measured, ζ, η)
+    as ``CascadeEstimator._vision`` appends it."""
+    from qsim._fly import HI_VIS
 
-    v = row[_fly.HI_VIS + 7 * i:_fly.HI_VIS + 7 * i + 7].tolist()
+    v = row[HI_VIS + 7 * i:HI_VIS + 7 * i + 7]
     return (v[0], tuple(v[1:4]), tuple(v[4:7]))
 
 
