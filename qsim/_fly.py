@@ -84,6 +84,15 @@ def read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol):
 
 
 @kernel
+def forward_read(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol):
+    """:func:`read` after a forward pass (the sensors read the accelerometer at ``acc_adr`` of ``sens``; the stages
+    ``flags_fwd``)."""
+    flags[0] = flags_fwd
+    mj_forward(m, d)
+    return read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol)
+
+
+@kernel
 def finish(out, u, od, yaw, ne, fresh):
     """``out`` = the last command u (4), its Ω_d (4), the continuous Ψ, the number of events, whether the plant
     ended with a forward pass."""
@@ -162,10 +171,9 @@ def fly_sensors(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, cloc
         k += 1
         if k >= k_end:
             break
-        flags[0] = flags_fwd
-        mj_forward(m, d)
         t = k * Ts
-        yaw, bad = read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base, clock, clock_tol)
+        yaw, bad = forward_read(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base,
+                                clock, clock_tol)
         if bad:
             status = VERDICT
             break
@@ -193,6 +201,65 @@ HI_SIZE = HI_VIS + 7 * HI_MAXVIS
 
 
 @kernel
+def due_alone(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, nz_t, nz_v, idx, H):
+    """Which sensors are due at t when the cascade's instant can be taken in the call (:func:`cascade_instant`,
+    :func:`link_instant`): the IMU first (``sensors._kernels.due`` of slot j's rate, tolerance and last sample
+    ``slast[j]``; ``srole``: 0 IMU, 1 camera, 2 tachometer, −1 another sensor), the camera and the tachometer at
+    most besides it, their noise rows at hand (``idx``: the next row of the IMU's, the tachometer's and the
+    camera's blocks), finite inputs (a reading that would not be finite: the blocks count it), a free row ``r``
+    of the covariance ring ``H``. Returns −1 when the instant is the blocks', else 2 × (the camera due) + (the
+    tachometer due)."""
+    imu_due, tach_due, vis_due = False, False, False
+    for j in range(srate.shape[0]):
+        if due(t, srate[j], stol[j], slast[j]) >= 0:
+            role = srole[j]
+            if role < 0 or (role > 0 and not imu_due):  # another sensor, or the IMU not the first due
+                return -1
+            if role == 0:
+                imu_due = True
+            elif role == 1:
+                vis_due = True
+            else:
+                tach_due = True
+    if not imu_due or r >= H.shape[0] or idx[0] >= nz_i.shape[0]:
+        return -1
+    if (tach_due and idx[1] >= nz_t.shape[0]) or (vis_due and idx[2] >= nz_v.shape[0]):
+        return -1
+    chk = sens[gyro_adr] + sens[gyro_adr + 1] + sens[gyro_adr + 2] + vec[19] + vec[20] + vec[21]
+    if tach_due:
+        chk += vec[12] + vec[13] + vec[14] + vec[15]
+    if vis_due:
+        chk += vec[0] + vec[1] + vec[2] + vec[6] + vec[7] + vec[8]
+    if not math.isfinite(chk):
+        return -1
+    return (2 if vis_due else 0) + (1 if tach_due else 0)
+
+
+@kernel
+def take_due(t, srate, stol, slast):
+    """The due slots' samples taken at t (``slast[j]``: the sample's index, as the poll records it)."""
+    for j in range(srate.shape[0]):
+        kk = due(t, srate[j], stol[j], slast[j])
+        if kk >= 0:
+            slast[j] = kk
+
+
+@kernel
+def control_input(x, OUT, bk, od):
+    """``x`` = the controller's input after an instant: the estimator's outputs, then Ω_m (the tachometer's last
+    sample), or the previous Ω_d ``od`` where the loop hands it, or the hover speed."""
+    for j in range(12):
+        x[j] = OUT[j]
+    for j in range(4):
+        if bk[BK_HAS_OM] != 0.0:
+            x[12 + j] = bk[BK_OM + j]
+        elif bk[BK_USE_ODP] != 0.0:
+            x[12 + j] = od[j]
+        else:
+            x[12 + j] = bk[BK_HOVER + j]
+
+
+@kernel
 def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, bi, dz_i, nz_t, dz_t, c_t,
                     nz_v, dz_v, c_v, idx, X, C, S, R, OUT, Bv, H, e0, u0, bk, od, x, tout, vout):
     """The control instant at t of the cascade seam's one-call path (``CascadeSeam._due_alone`` and
@@ -207,33 +274,11 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
     the blocks."""
     if bk[BK_HAS_LAST] != 0.0 and not t > bk[BK_LAST_T]:
         return False
-    imu_due, tach_due, vis_due = False, False, False
-    for j in range(srate.shape[0]):
-        if due(t, srate[j], stol[j], slast[j]) >= 0:
-            role = srole[j]
-            if role < 0 or (role > 0 and not imu_due):  # another sensor, or the IMU not the first due
-                return False
-            if role == 0:
-                imu_due = True
-            elif role == 1:
-                vis_due = True
-            else:
-                tach_due = True
-    if not imu_due or r >= H.shape[0] or idx[0] >= nz_i.shape[0]:
+    due_now = due_alone(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, nz_t, nz_v, idx, H)
+    if due_now < 0:
         return False
-    if (tach_due and idx[1] >= nz_t.shape[0]) or (vis_due and idx[2] >= nz_v.shape[0]):
-        return False
-    chk = sens[gyro_adr] + sens[gyro_adr + 1] + sens[gyro_adr + 2] + vec[19] + vec[20] + vec[21]
-    if tach_due:
-        chk += vec[12] + vec[13] + vec[14] + vec[15]
-    if vis_due:
-        chk += vec[0] + vec[1] + vec[2] + vec[6] + vec[7] + vec[8]
-    if not math.isfinite(chk):  # a reading that would not be finite: the blocks count it
-        return False
-    for j in range(srate.shape[0]):  # the instant is taken: the due slots' samples are taken
-        kk = due(t, srate[j], stol[j], slast[j])
-        if kk >= 0:
-            slast[j] = kk
+    tach_due, vis_due = due_now % 2 == 1, due_now >= 2
+    take_due(t, srate, stol, slast)  # the instant is taken: the due slots' samples are taken
     if tach_due:
         if tachometer_sample(nz_t, idx[1], dz_t, False, vec[12], vec[13], vec[14], vec[15], c_t, tout):
             bk[BK_HAS_OM] = 1.0
@@ -272,15 +317,7 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
         bk[BK_SAMPLES] += 1.0
     elif code == 2:
         bk[BK_REJECTED] += 1.0
-    for j in range(12):
-        x[j] = OUT[j]
-    for j in range(4):
-        if bk[BK_HAS_OM] != 0.0:
-            x[12 + j] = bk[BK_OM + j]
-        elif bk[BK_USE_ODP] != 0.0:
-            x[12 + j] = od[j]
-        else:
-            x[12 + j] = bk[BK_HOVER + j]
+    control_input(x, OUT, bk, od)
     return True
 
 
@@ -406,10 +443,9 @@ def fly_links(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock,
         k += 1
         if k >= k_end:
             break
-        flags[0] = flags_fwd
-        mj_forward(m, d)
         t = k * Ts
-        yaw, bad = read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base, clock, clock_tol)
+        yaw, bad = forward_read(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base,
+                                clock, clock_tol)
         if bad:
             status = VERDICT
             break
@@ -439,29 +475,10 @@ def link_instant(t, r, tc, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i,
     instant is left to the blocks."""
     if bk[BK_HAS_LAST] == 0.0 or not t > bk[BK_LAST_T]:
         return False
-    imu_due, tach_due, vis_due = False, False, False
-    for j in range(srate.shape[0]):
-        if due(t, srate[j], stol[j], slast[j]) >= 0:
-            role = srole[j]
-            if role < 0 or (role > 0 and not imu_due):  # another sensor, or the IMU not the first due
-                return False
-            if role == 0:
-                imu_due = True
-            elif role == 1:
-                vis_due = True
-            else:
-                tach_due = True
-    if not imu_due or r >= H.shape[0] or idx[0] >= nz_i.shape[0]:
+    due_now = due_alone(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, nz_t, nz_v, idx, H)
+    if due_now < 0:
         return False
-    if (tach_due and idx[1] >= nz_t.shape[0]) or (vis_due and idx[2] >= nz_v.shape[0]):
-        return False
-    chk = sens[gyro_adr] + sens[gyro_adr + 1] + sens[gyro_adr + 2] + vec[19] + vec[20] + vec[21]
-    if tach_due:
-        chk += vec[12] + vec[13] + vec[14] + vec[15]
-    if vis_due:
-        chk += vec[0] + vec[1] + vec[2] + vec[6] + vec[7] + vec[8]
-    if not math.isfinite(chk):
-        return False
+    tach_due, vis_due = due_now % 2 == 1, due_now >= 2
     n_pre = steps(tc - t, h)  # the acquisition window (_advance from t + 0.0)
     cap = R.shape[0]
     if n_pre < 0 or (replay and (bk[BK_HLEN] >= cap or bk[BK_RN] - bk[BK_RN0] >= cap - 1)):
@@ -474,10 +491,7 @@ def link_instant(t, r, tc, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i,
     if p_i < 0.0 or p_v < 0.0 or p_t < 0.0:
         return False
     # taken: the samples at t (the poll), sent on their links
-    for j in range(srate.shape[0]):
-        kk = due(t, srate[j], stol[j], slast[j])
-        if kk >= 0:
-            slast[j] = kk
+    take_due(t, srate, stol, slast)
     if tach_due:
         if tachometer_sample(nz_t, idx[1], dz_t, False, vec[12], vec[13], vec[14], vec[15], c_t, tout):
             link_send(LS, 2, p_t, t, tout, 4)
@@ -546,15 +560,7 @@ def link_instant(t, r, tc, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i,
     bk[BK_SEEN] = bk[BK_UPDATES]
     g = (bk[BK_LAST_V], bk[BK_LAST_V + 1], bk[BK_LAST_V + 2], bk[BK_LAST_V + 3], bk[BK_LAST_V + 4], bk[BK_LAST_V + 5])
     record(X, C, S, g, True, OUT, Bv, r, e0, extra, H, fused, u0)
-    for j in range(12):
-        x[j] = OUT[j]
-    for j in range(4):
-        if bk[BK_HAS_OM] != 0.0:
-            x[12 + j] = bk[BK_OM + j]
-        elif bk[BK_USE_ODP] != 0.0:
-            x[12 + j] = od[j]
-        else:
-            x[12 + j] = bk[BK_HOVER + j]
+    control_input(x, OUT, bk, od)
     return True
 
 
