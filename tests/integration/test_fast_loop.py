@@ -123,12 +123,13 @@ def test_compiled_periods_fly_the_block_by_block_run(case):
         assert len(fast.series["t"]) < 200
 
 
-@pytest.mark.parametrize("estimator", [False, True])
-def test_stepping_one_period_at_a_time_and_long_run_mode(monkeypatch, estimator):
+@pytest.mark.parametrize("loop", ["true state", "ekf", "can"])
+def test_stepping_one_period_at_a_time_and_long_run_mode(monkeypatch, loop):
     import qsim.series
 
     monkeypatch.setattr(qsim.series, "WORKING_ROWS", 100)  # several working blocks in a short run
-    sc = load_scenario("path").with_overrides({"estimator": estimator, "duration": 6.0}, variants=())
+    ov = {"true state": {"estimator": False}, "ekf": {"estimator": True}, "can": _CAN}[loop]
+    sc = load_scenario("path").with_overrides({**ov, "duration": 6.0}, variants=())
     ref, _ = _fly(sc, False)
     _assert_same(_fly(sc, True, stepwise=True)[0], ref)
     lr = sc.with_overrides({"series_rate": 20.0})
