@@ -5,6 +5,7 @@ is bad input (one line naming file:line, exit 2). Never a clipped command, never
 from __future__ import annotations
 
 import json
+import os
 import re
 import textwrap
 
@@ -19,7 +20,8 @@ from tests.plugins import misbehave
 
 CTRL = "tests.plugins.misbehave:Controller"
 EST = "tests.plugins.misbehave:Estimator"
-QSIM_FRAME = re.compile(r'File "[^"]*[/\\]qsim[/\\][^"]*\.py"')
+# a frame of qsim's own package (not any path with a "qsim" directory in it: a checkout is often named so)
+QSIM_FRAME = re.compile(r'File "' + re.escape(os.path.dirname(os.path.abspath(qsim.__file__))) + r'[/\\][^"]*\.py"')
 
 
 def _run(capsys, *args):
