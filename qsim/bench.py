@@ -95,8 +95,9 @@ def add_ratios(res: dict) -> dict:
 
     - each loop section (true-state loop, full stack, full stack over CAN): ``period_us`` = µs of wall time per
       control period (Ts · 10⁶ / real-time factor), ``physics_period_us`` = the plant's steps of one period
-      (Ts / physics step × ``MujocoPlant.step`` µs/step of the physics section), ``physics_floor_ratio`` their
-      ratio, against ``target_physics_floor_ratio_max``;
+      (Ts / physics step × ``MujocoPlant.step`` µs/step: the section's own ``plant_step_us``, measured beside its
+      runs, or the physics section's), ``physics_floor_ratio`` their ratio, against
+      ``target_physics_floor_ratio_max``;
     - the campaign section and its ``montecarlo_path``: ``ceiling_fraction`` = the 2-worker speed-up over one
       process / the machine ceiling (``ceiling_2_vs_1``), against ``target_ceiling_fraction_min``."""
     ph = res.get("physics")
@@ -107,7 +108,7 @@ def add_ratios(res: dict) -> dict:
         Ts = float(sec.get("control_dt_s", 0.01))
         steps = Ts / float(ph["physics_step_s"])
         sec["period_us"] = Ts * 1e6 / float(sec["real_time_factor"])
-        sec["physics_period_us"] = steps * float(ph["plant_step_us"])
+        sec["physics_period_us"] = steps * float(sec.get("plant_step_us") or ph["plant_step_us"])
         sec["physics_floor_ratio"] = sec["period_us"] / sec["physics_period_us"]
         sec["target_physics_floor_ratio_max"] = target
     c = res.get("campaign")
@@ -150,9 +151,9 @@ def _best(fn, repeats: int) -> float:
     return best
 
 
-def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | None = None) -> dict:
-    """Physics only: ``MujocoPlant.step`` (forces every 1 ms step) vs a bare ``mj_step`` loop on the
-    same model as loaded (all stages on, no forces). Returns µs per physics step for both and their ratio."""
+def _plant_run(seconds: float, params: QuadParams | None = None):
+    """``(plant, run, steps)``: ``run()`` flies ``MujocoPlant.step`` at the hover voltage for ``seconds`` from a reset
+    (10 ms per call, the forces every 1 ms step), ``steps`` physics steps."""
     plant = MujocoPlant(params)
     p = plant.params
     n_periods = int(round(seconds / 0.01))
@@ -163,10 +164,18 @@ def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | N
         for _ in range(n_periods):
             plant.step(u, 0.01)
 
+    return plant, run_plant, n_periods * int(round(0.01 / plant.dt))
+
+
+def bench_physics(seconds: float = 2.0, repeats: int = 5, params: QuadParams | None = None) -> dict:
+    """Physics only: ``MujocoPlant.step`` (forces every 1 ms step) vs a bare ``mj_step`` loop on the
+    same model as loaded (all stages on, no forces). Returns µs per physics step for both and their ratio."""
+    plant, run_plant, n_steps = _plant_run(seconds, params)
+    p = plant.params
+
     m = copy.copy(plant.model)  # the model as loaded: the plant switches stages off while it steps
     m.opt.disableflags = plant._flags_fwd
     d = mujoco.MjData(m)
-    n_steps = n_periods * int(round(0.01 / plant.dt))
 
     def run_bare():
         mujoco.mj_resetData(m, d)
@@ -199,20 +208,27 @@ def bench_closed_loop(seconds: float = 10.0, repeats: int = 3) -> dict:
     from qsim.scenario_lookup import load_scenario
 
     sc = load_scenario("point").with_overrides({"duration": float(seconds)})
-    rtf, prof = _loop_figures(sc, repeats)
+    rtf, prof, step_us = _loop_figures(sc, repeats)
     return {"scenario": "point", "simulated_s": seconds, "control_dt_s": sc.control_dt, "real_time_factor": rtf,
-            "per_period_us": prof}
+            "per_period_us": prof, "plant_step_us": step_us}
 
 
-def _loop_figures(sc, repeats: int) -> tuple[float, dict]:
-    """After a warm-up run: the best real-time factor of plain runs, and the per-block costs of the
-    profiled run with the smallest total."""
+def _loop_figures(sc, repeats: int) -> tuple[float, dict, float]:
+    """After a warm-up run: the best real-time factor of plain runs, the per-block costs of the profiled run with the
+    smallest total, and ``MujocoPlant.step``'s µs per step measured beside them (best of 2 s runs interleaved with
+    the plain runs: the loop and its floor timed in the same moments, so that the VM's speed drifting between the
+    bench's sections does not enter their ratio)."""
     from qsim.sim import simulate
 
+    _, run_plant, n_steps = _plant_run(2.0)
     simulate(sc)
-    rtf = max(simulate(sc).metrics["real_time_factor"] for _ in range(repeats))
+    run_plant()
+    rtf, t_plant = 0.0, float("inf")
+    for _ in range(repeats):
+        t_plant = min(t_plant, _best(run_plant, 2))  # (its second run warm, as the physics section times it)
+        rtf = max(rtf, simulate(sc).metrics["real_time_factor"])
     prof = min((simulate(sc, profile=True).metrics["profile_us"] for _ in range(repeats)), key=lambda d: d["total"])
-    return rtf, prof
+    return rtf, prof, t_plant / n_steps * 1e6
 
 
 def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None = None) -> dict:
@@ -227,9 +243,9 @@ def bench_full_stack(seconds: float = 10.0, repeats: int = 3, links: str | None 
         ov.update({f"links.{p}": links for p in ("imu", "vision", "tachometer", "motors")})
         ov["control_delay_s"] = 0.002
     sc = load_scenario("path").with_overrides(ov)
-    rtf, prof = _loop_figures(sc, repeats)
+    rtf, prof, step_us = _loop_figures(sc, repeats)
     return {"scenario": "path", "links": links or "direct", "simulated_s": seconds, "control_dt_s": sc.control_dt,
-            "real_time_factor": rtf,
+            "real_time_factor": rtf, "plant_step_us": step_us,
             "target_real_time_factor": 100.0, "per_period_us": prof}
 
 
@@ -304,8 +320,9 @@ def _format_floor(sec: dict) -> str:
     """The line of a loop section's physics-floor ratio (empty without it)."""
     if "physics_floor_ratio" not in sec:
         return ""
+    beside = f", {sec['plant_step_us']:.2f} µs/step timed beside its runs" if sec.get("plant_step_us") else ""
     return (f"  per period              {sec['period_us']:8.1f} µs = {sec['physics_floor_ratio']:.2f} × its plant steps "
-            f"({sec['physics_period_us']:.1f} µs)   (target ≤ {sec['target_physics_floor_ratio_max']:g}: "
+            f"({sec['physics_period_us']:.1f} µs{beside})   (target ≤ {sec['target_physics_floor_ratio_max']:g}: "
             f"{_mark(sec, 'physics_floor_ratio', 'target_physics_floor_ratio_max', 'max')})")
 
 

@@ -135,6 +135,25 @@ def test_physics_floor_and_ceiling_ratios():
     assert "89% of the machine ceiling (target ≥ 95%: MISSED)" in text, text
 
 
+def test_a_loop_sections_own_plant_timing_is_its_floor():
+    """A loop section timed with ``MujocoPlant.step`` beside its runs (``plant_step_us``, qsim.bench._loop_figures)
+    takes that as its floor, not the physics section's: at 2.0 µs/step a 10 ms period's physics is 20 µs, so 200×
+    real time (50 µs a period) is 2.5 ×, where the physics section's 2.5 µs/step would make it 2.0 ×; the line
+    names the timing it used."""
+    from qsim.bench import add_ratios
+
+    res = _res(0.8, 250.0)
+    res["physics"]["plant_step_us"] = 2.5
+    res["full_stack_can"] = dict(res["full_stack"], links="can", real_time_factor=200.0, control_dt_s=0.01,
+                                 plant_step_us=2.0)
+    add_ratios(res)
+    can = res["full_stack_can"]
+    assert math.isclose(can["physics_period_us"], 20.0) and math.isclose(can["physics_floor_ratio"], 2.5), can
+    text = format_bench(res)
+    assert "50.0 µs = 2.50 × its plant steps (20.0 µs, 2.00 µs/step timed beside its runs)   (target ≤ 2: MISSED)" \
+        in text, text
+
+
 def test_montecarlo_line_says_it_is_the_best_of_interleaved_repeats():
     """montecarlo_path end to end is measured twice per worker count (interleaved): the line reports the best of
     each and says so; a section of one measurement each (an older JSON) says nothing of repeats."""
