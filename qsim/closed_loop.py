@@ -654,18 +654,22 @@ def _blocks(plant, est, ctrl, tracker, control, events: list, terminated, cd: fl
 
 def _fast_path(plant, est, motor_link, period: Period, control, tracker, terminated, B, events: list,
                omega_d_prev: bool):
-    """``fly(k, k_end, base, x) -> (k, status, u_held)``: the loop's periods from the control instant of sample k
-    (``x``: the controller's input) in one compiled call (:func:`qsim._fly.fly_true`; with an estimator
-    :func:`~qsim._fly.fly_sensors`), when every block it chains is the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link,
-    no acquisition window, the waypoint tracker's compiled switch, the fused reference filter and controller in
-    float64 on this run's block. Else None (the loop flies block by block). On the true state the call flies
-    to ``k_end`` (status 0) unless a row's state meets a termination predicate (status VERDICT); with the
-    estimator (whatever it is) it stops at each row it reads (OBSERVED), where the sensors and the estimator
-    form the next input, unless the estimation block takes its instants in the call (``compiled_instant``:
-    the paper's cascade on its one-call path; ``omega_d_prev``: the loop hands it the controller's Ω_d of the
-    previous sample). ``fly.state(status, t)`` is then that row's (state, crash) as the loop's ``observe`` gives
-    them. Waypoint events go to ``events`` as the guidance block notes them; the controller's Ω_d of the last
-    sample is set."""
+    """``fly(k, k_end, base, x, u_held) -> (k, status, u_held)``: the loop's periods from the control instant of
+    sample k (``x``: the controller's input, ``u_held``: the voltages the motors hold) in one compiled call
+    (:func:`qsim._fly.fly_true`; with an estimator :func:`~qsim._fly.fly_sensors`), when every block it chains is
+    the run's: the MuJoCo plant stepping from compiled code (``MujocoPlant.fly_args``), no motor link, no
+    acquisition window, the waypoint tracker's compiled switch, the fused reference filter and controller in
+    float64 on this run's block. Else None (the loop flies block by block). On the true state the call flies to
+    ``k_end`` (status 0) unless a row's state meets a termination predicate (status VERDICT); with the estimator
+    (whatever it is) it stops at each row it reads (OBSERVED), where the sensors and the estimator form the next
+    input, unless the estimation block takes its instants in the call (``compiled_instant``: the paper's cascade
+    on its one-call path; ``omega_d_prev``: the loop hands it the controller's Ω_d of the previous sample).
+    Over CAN links (:func:`~qsim._fly.fly_links`): with an acquisition window, the motor link (or none) and the
+    estimation block's links on their whole-message path (``Link.compiled_ok``, ``compiled_link_instant``); the
+    call may also stop at a control instant whose period the blocks fly (``fly.PERIOD``: ``fly.input()`` is that
+    instant's controller input; at the call's own first instant, nothing flown). ``fly.state(status, t)`` is a
+    read row's (state, crash) as the loop's ``observe`` gives them. Waypoint events go to ``events`` as the
+    guidance block notes them; the controller's Ω_d of the last sample is set."""
     parts = getattr(control, "parts", None)
     fly_args = getattr(type(plant), "fly_args", None)  # the plant's own (a wrapper, e.g. the plant faults, has none)
     sensors = est is not None
