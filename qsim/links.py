@@ -50,7 +50,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 _STRUCTS: dict[int, struct.Struct] = {}
-_F32_MAX = 3.4028234663852886e38
 
 
 def poll(t: float, acq: float) -> float:
@@ -498,7 +497,7 @@ class Link:
             self._msg += n
             self._seq += n
             self._last_complete = self._msg - 1
-            self._load = {float(row[L_P0]): (int(row[L_NF]))}  # the only poll a later message can still share
+            self._load = {float(row[L_P0]): int(row[L_NF])}  # the only poll a later message can still share
             self._ui = int(row[L_UI])
             self.sent = int(row[L_SENT])
         self.delivered = int(row[L_DELIV])

@@ -272,7 +272,7 @@ class CascadeSeam:
         mark = [None]  # (ring counter, entries, visions of the newest entry) as before() handed them over
         box = [None]  # the bookkeeping array before_core gave
         kept = [0]  # HIST holds the times of the entries from this ring counter on (the kernel wrote them)
-        HI_T, HI_V, HI_TP, HI_NV, HI_VIS = _fly.HI_T, _fly.HI_V, _fly.HI_TP, _fly.HI_NV, _fly.HI_VIS
+        HI_T, HI_V, HI_TP, HI_NV = _fly.HI_T, _fly.HI_V, _fly.HI_TP, _fly.HI_NV
 
         def before():
             for j, _, link in paths:
