@@ -29,9 +29,9 @@ from qsim.checks import state_verdict
 from qsim.control.fused import fused
 from qsim.estimation._kernels import fuse, imu_record, imu_step, interval, record
 from qsim.guidance.path_tracker import switch
-from qsim.links import L_CAP, L_DELIV, L_JIT, L_LAT, L_ACQ, L_NF, L_ON, L_P0, L_PEND, L_SENT, L_TM, L_UI, L_ULEN, L_V
-from qsim.links import L_HELD, L_REJ
-from qsim.links import poll as _poll
+from qsim.link_rows import (L_ACQ, L_CAP, L_DELIV, L_HELD, L_JIT, L_LAT, L_NF, L_ON, L_P0, L_PEND, L_REJ, L_SENT,
+                            L_TM, L_UI, L_ULEN, L_V)
+from qsim.link_rows import poll as _poll
 from qsim.plant._kernels import hold4, state_row
 from qsim.plant._step import mj_forward, mj_step_n
 from qsim.sensors._kernels import B_OUT, due, imu_sample, tachometer_sample, vision_sample
@@ -333,7 +333,7 @@ def steps(dt, h):
 
 @kernel
 def link_open(LS, j, t, nf, by):
-    """The poll at which a message of ``nf`` frames sent at t on link row j (``qsim.links.L_*``) arrives whole, when
+    """The poll at which a message of ``nf`` frames sent at t on link row j (``qsim.link_rows.L_*``) arrives whole, when
     ``Link.send`` would take its whole-message path for it with no draw of its own: nothing in flight, every
     frame's poll the same whatever its jitter draw, the draws at hand in the link's buffer, the mailboxes enough;
     and it arrives by ``by``. Else −1 (the blocks send it)."""
@@ -396,7 +396,7 @@ def fly_links(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock,
               LS, uh, ub, cd, h, replay, lim, HIST):
     """:func:`fly_sensors` over CAN links with an acquisition window (the control instant ``cd`` after the row's
     time): the paper's cascade, each sensor path a CAN link on its whole-message path (``LS`` rows 0-2: IMU,
-    camera, tachometer; ``qsim.links.L_*``), the motor link row 3 (or none: L_ON 0). Per period from the control
+    camera, tachometer; ``qsim.link_rows.L_*``), the motor link row 3 (or none: L_ON 0). Per period from the control
     instant t + cd of sample k: the command (:func:`command`), sent on the motor link (:func:`link_send`), the
     plant with the voltages it holds (``uh``: the last command delivered) to its arrival, then with it to the
     period's end (``ClosedLoop``'s ``_advance``); row k + 1 read; its instant (:func:`link_instant`: the samples

@@ -31,7 +31,7 @@ KERNEL_FILES = (
     "_jit.py",
     "checks.py",  # the termination predicates on the state (state_verdict)
     "_fly.py",  # the true-state loop in one compiled call
-    "links.py",  # the receiver's poll (poll), compiled in the loop over CAN links
+    "link_rows.py",  # the CAN receiver's poll and a link's row, compiled in the loop over CAN links
     "kinematics.py",
     "control/layout.py",
     "control/law.py",

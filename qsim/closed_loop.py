@@ -687,7 +687,7 @@ def _fast_path(plant, est, motor_link, period: Period, control, tracker, termina
     if w.dtype != np.float64 or block is not B:
         return None
     from qsim import _fly, _jit
-    from qsim.links import L_ON, L_SIZE
+    from qsim.link_rows import L_ON, L_SIZE
 
     LS = np.zeros((4, L_SIZE))
     instant = None

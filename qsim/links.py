@@ -36,6 +36,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from qsim.link_rows import (L_ACQ, L_CAP, L_DELIV, L_HELD, L_JIT, L_LAT, L_NF, L_ON, L_P0, L_PEND, L_REJ, L_SENT,
+                            L_UI, L_ULEN, poll)
 from qsim.sensors.base import ValidatedConfig, cfg
 
 __all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "poll", "pack_frames", "unpack_frames", "make_links",
@@ -50,12 +52,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 _STRUCTS: dict[int, struct.Struct] = {}
-
-
-def poll(t: float, acq: float) -> float:
-    """The receiver's first acquisition poll at or after ``t`` [s] (polls every ``acq`` s; 1e-9 of round-off
-    tolerance). Compiled as well (``qsim._fly``: the CAN links in the compiled loop)."""
-    return math.ceil(t / acq - 1e-9) * acq
 
 
 def _to_float32(v: float) -> float:
@@ -506,14 +502,6 @@ class Link:
     def counters(self) -> dict[str, int]:
         return {"sent": self.sent, "delivered": self.delivered, "lost": self.lost, "overflow": self.overflow,
                 "stale": self.stale, "mixed": self.mixed}
-
-
-# a link's row in the compiled loop (Link.to_row): on, latency, jitter, acquisition period, mailboxes, the uniform
-# buffer's next index and length, messages sent and delivered, a message in flight (its arrival poll, the time it
-# was measured at, its frames, its float32 values), the poll of the last message sent, held and rejected counts
-L_ON, L_LAT, L_JIT, L_ACQ, L_CAP, L_UI, L_ULEN, L_SENT, L_DELIV = 0, 1, 2, 3, 4, 5, 6, 7, 8
-L_PEND, L_P0, L_TM, L_NF, L_HELD, L_REJ, L_V = 9, 10, 11, 12, 13, 14, 15
-L_SIZE = L_V + 6
 
 
 def make_links(spec: Mapping[str, Any] | None, seed: int, physics_dt: float) -> dict[str, Link]:

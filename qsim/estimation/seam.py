@@ -257,7 +257,7 @@ class CascadeSeam:
         the links' (``Link.from_row``) and their held and rejected counts, the history's new entries. None when
         the path is off (:meth:`_one_call` with links)."""
         from qsim import _fly
-        from qsim.links import L_ON
+        from qsim.link_rows import L_ON
 
         if not self._fast_links:
             return None

@@ -232,7 +232,7 @@ def test_the_compiled_loops_float32_frames_are_structs(values):
     cases above 1, the largest float32 and the rounding boundary above it, beyond the range: ±inf by Link's
     overflow rule, which ``struct`` itself does not have: it raises)."""
     from qsim import _fly
-    from qsim.links import L_SIZE, L_V
+    from qsim.link_rows import L_SIZE, L_V
 
     for vals in (values, _F32_EDGES[:6], _F32_EDGES[6:12], _F32_EDGES[9:15]):
         LS = np.zeros((1, L_SIZE))
