@@ -43,6 +43,7 @@ poll = kernel(_poll)
 
 STOPPED, VERDICT, OBSERVED, PERIOD = 0, 1, 2, 3  # fly_true's status: at the start of period k_end / at a row
 # meeting a predicate / at a row read for the sensors / (fly_links) at a control instant whose period the blocks fly
+GO = -1  # next_row: the row is read and meets no predicate (the loop goes on)
 
 
 @kernel
@@ -84,12 +85,22 @@ def read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol):
 
 
 @kernel
-def forward_read(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol):
-    """:func:`read` after a forward pass (the sensors read the accelerometer at ``acc_adr`` of ``sens``; the stages
-    ``flags_fwd``)."""
-    flags[0] = flags_fwd
-    mj_forward(m, d)
-    return read(qpos, qvel, sens, acc_adr, yaw, vec, t, block, r, clock, clock_tol)
+def next_row(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, nan3, yaw, vec, block, base, k, k_end, Ts, clock,
+             clock_tol, forward):
+    """After period k: k + 1, and unless that is ``k_end`` (the plant at t_k_end, not read) row k + 1 read
+    (:func:`read`; ``forward``: after a forward pass, the sensors' accelerometer at ``acc_adr`` of ``sens``, the
+    stages ``flags_fwd``; else kinematically, the accelerometer ``nan3``). Returns (k + 1, the continuous Ψ,
+    STOPPED at k_end, VERDICT at a row meeting a termination predicate, else GO)."""
+    k += 1
+    if k >= k_end:
+        return k, yaw, STOPPED
+    if forward:
+        flags[0] = flags_fwd
+        mj_forward(m, d)
+        yaw, bad = read(qpos, qvel, sens, acc_adr, yaw, vec, k * Ts, block, k - base, clock, clock_tol)
+    else:
+        yaw, bad = read(qpos, qvel, nan3, 0, yaw, vec, k * Ts, block, k - base, clock, clock_tol)
+    return k, yaw, VERDICT if bad else GO
 
 
 @kernel
@@ -130,12 +141,9 @@ def fly_true(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock, 
     while True:
         u, od, ne = period(m, d, nstep, uarr, lo, hi, flags, flags_step, x, w, n, fx, fc, block, col, base, k,
                            n_pos, n_att, wp, lam_seg, dzeta0, dpsi0, st, events, ne)
-        k += 1
-        if k >= k_end:
-            break
-        yaw, bad = read(qpos, qvel, nan3, 0, yaw, vec, k * Ts, block, k - base, clock, clock_tol)
-        if bad:
-            status = VERDICT
+        k, yaw, status = next_row(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, nan3, yaw, vec, block, base, k,
+                                  k_end, Ts, clock, clock_tol, False)
+        if status != GO:
             break
         for j in range(9):  # the true state is the next input (ControlInput's fields of the state vector)
             x[j] = vec[j]
@@ -168,15 +176,11 @@ def fly_sensors(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, cloc
     while True:
         u, od, ne = period(m, d, nstep, uarr, lo, hi, flags, flags_step, x, w, n, fx, fc, block, col, base, k,
                            n_pos, n_att, wp, lam_seg, dzeta0, dpsi0, st, events, ne)
-        k += 1
-        if k >= k_end:
+        k, yaw, status = next_row(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, nan3, yaw, vec, block, base, k,
+                                  k_end, Ts, clock, clock_tol, True)
+        if status != GO:
             break
         t = k * Ts
-        yaw, bad = forward_read(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base,
-                                clock, clock_tol)
-        if bad:
-            status = VERDICT
-            break
         if not (cascade and cascade_instant(t, k - base - seam_base, vec, sens, gyro_adr, srate, stol, slast, srole,
                                             nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx, X, C, S, R, OUT,
                                             Bv, H, e0, u0, bk, od, x, tout, vout)):
@@ -440,15 +444,11 @@ def fly_links(m, d, nstep, qpos, qvel, sens, acc_adr, nan3, uarr, lo, hi, clock,
                 uh[j] = ub[j]
         hold4((uh[0], uh[1], uh[2], uh[3]), lo, hi, uarr)
         mj_step_n(m, d, n2)
-        k += 1
-        if k >= k_end:
+        k, yaw, status = next_row(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, nan3, yaw, vec, block, base, k,
+                                  k_end, Ts, clock, clock_tol, True)
+        if status != GO:
             break
         t = k * Ts
-        yaw, bad = forward_read(m, d, flags, flags_fwd, qpos, qvel, sens, acc_adr, yaw, vec, t, block, k - base,
-                                clock, clock_tol)
-        if bad:
-            status = VERDICT
-            break
         if not link_instant(t, k - base - seam_base, t + cd, vec, sens, gyro_adr, srate, stol, slast, srole,
                             nz_i, bi, dz_i, nz_t, dz_t, c_t, nz_v, dz_v, c_v, idx, X, C, S, R, OUT, Bv, H, e0, u0,
                             bk, od, x, tout, vout, m, d, flags, flags_step, h, LS, replay, lim, HIST):
