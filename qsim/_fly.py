@@ -31,7 +31,7 @@ from qsim.estimation._kernels import fuse, imu_record, imu_step, interval, recor
 from qsim.guidance.path_tracker import switch
 from qsim.link_rows import (L_ACQ, L_CAP, L_DELIV, L_HELD, L_JIT, L_LAT, L_NF, L_ON, L_P0, L_PEND, L_REJ, L_SENT,
                             L_TM, L_UI, L_ULEN, L_V)
-from qsim.link_rows import poll as _poll
+from qsim import _jit, link_rows
 from qsim.plant._kernels import hold4, state_row
 from qsim.plant._step import mj_forward, mj_step_n
 from qsim.sensors._kernels import B_OUT, due, imu_sample, tachometer_sample, vision_sample
@@ -39,7 +39,14 @@ from qsim.sensors._kernels import B_OUT, due, imu_sample, tachometer_sample, vis
 __all__ = ["fly_true", "fly_sensors", "fly_links", "fly_true_signature", "cascade_instant", "link_instant", "STOPPED",
            "VERDICT", "OBSERVED", "PERIOD"]
 
-poll = kernel(_poll)
+if _jit.AVAILABLE:  # link_rows' functions compiled where a kernel calls them (the module itself imports no numba)
+    from numba.extending import overload
+
+    @overload(link_rows.poll)
+    def _poll(t: float, acq: float):  # (the parameters as poll declares them: numba compares them)
+        return link_rows.poll
+
+draw_free_poll = kernel(link_rows.draw_free_poll)
 
 STOPPED, VERDICT, OBSERVED, PERIOD = 0, 1, 2, 3  # fly_true's status: at the start of period k_end / at a row
 # meeting a predicate / at a row read for the sensors / (fly_links) at a control instant whose period the blocks fly
@@ -343,12 +350,8 @@ def link_open(LS, j, t, nf, by):
     and it arrives by ``by``. Else −1 (the blocks send it)."""
     if LS[j, L_PEND] != 0.0:
         return -1.0
-    acq, jit = LS[j, L_ACQ], LS[j, L_JIT]
-    base = t + LS[j, L_LAT]
-    p0 = poll(base, acq)
-    if jit != 0.0 and (LS[j, L_UI] + nf > LS[j, L_ULEN] or poll(base + jit, acq) != p0):
-        return -1.0
-    if nf > LS[j, L_CAP] or p0 > by + 1e-9:
+    p0 = draw_free_poll(t, LS[j, L_LAT], LS[j, L_JIT], LS[j, L_ACQ], LS[j, L_ULEN] - LS[j, L_UI], nf)
+    if p0 < 0.0 or nf > LS[j, L_CAP] or p0 > by + 1e-9:
         return -1.0
     return p0
 

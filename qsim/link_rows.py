@@ -9,13 +9,26 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["poll", "L_SIZE"]
+__all__ = ["poll", "draw_free_poll", "L_SIZE"]
 
 
 def poll(t: float, acq: float) -> float:
     """The receiver's first acquisition poll at or after ``t`` [s] (polls every ``acq`` s; 1e-9 of round-off
     tolerance)."""
     return math.ceil(t / acq - 1e-9) * acq
+
+
+def draw_free_poll(t: float, latency: float, jitter: float, acq: float, draws_left: int, frames: int) -> float:
+    """The poll every frame of a message sent at ``t`` reaches whatever its jitter draw, or −1. A frame's poll is
+    monotonic in its draw u ∈ [0, 1): when the largest possible draw leaves it at the poll of ``t + latency``,
+    every frame reaches that poll, and the ``frames`` draws (at hand: ``draws_left``) are only consumed; no jitter,
+    no draws. −1: the frames' polls need their draws (or fresh ones). ``Link.send``'s whole-message test, and the
+    compiled loop's (``qsim._fly.link_open``)."""
+    base = t + latency
+    p0 = poll(base, acq)
+    if jitter != 0.0 and (draws_left < frames or poll(base + jitter, acq) != p0):
+        return -1.0
+    return p0
 
 
 # a link's row in the compiled loop (Link.to_row): on, latency, jitter, acquisition period, mailboxes, the uniform

@@ -37,7 +37,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from qsim.link_rows import (L_ACQ, L_CAP, L_DELIV, L_HELD, L_JIT, L_LAT, L_NF, L_ON, L_P0, L_PEND, L_REJ, L_SENT,
-                            L_UI, L_ULEN, poll)
+                            L_UI, L_ULEN, draw_free_poll, poll)
 from qsim.sensors.base import ValidatedConfig, cfg
 
 __all__ = ["LinkConfig", "Link", "PATHS", "PRESETS", "poll", "pack_frames", "unpack_frames", "make_links",
@@ -232,20 +232,17 @@ class Link:
                 st = _struct(n + n % 2)
                 fmt = self._formats[n] = ((n + 1) // 2, st.pack, st.unpack, n % 2 == 0)
             nf = fmt[0]
-            base = t + self._lat
-            acq = self._acq
-            jit = self._jit
-            p0 = poll(base, acq)
-            # a frame's poll is monotonic in its jitter draw u ∈ [0, 1): when the largest possible draw
-            # leaves it at p0, every frame reaches p0 whatever the draws, so they are only consumed (the
-            # common case: latency + jitter within one poll period). No jitter: no draws.
-            if not jit:
-                same = True
-            elif self._ui + nf <= len(self._u) and poll(base + jit, acq) == p0:
-                self._ui += nf
+            acq, jit = self._acq, self._jit
+            # every frame at one poll whatever its draw (the common case: latency + jitter within one poll
+            # period): the draws are only consumed
+            p0 = draw_free_poll(t, self._lat, jit, acq, len(self._u) - self._ui, nf)
+            if p0 >= 0.0:
+                if jit:
+                    self._ui += nf
                 same = True
             else:
-                polls = [poll(base + (jit * self._uniform() if jit else 0.0), acq) for _ in range(nf)]
+                base = t + self._lat
+                polls = [poll(base + jit * self._uniform(), acq) for _ in range(nf)]
                 p0 = polls[0]
                 same = all(p == p0 for p in polls)
             if same:
