@@ -34,6 +34,7 @@ from qsim.link_rows import (L_ACQ, L_CAP, L_DELIV, L_HELD, L_JIT, L_LAT, L_NF, L
 from qsim import _jit, link_rows
 from qsim.plant._kernels import hold4, state_row
 from qsim.plant._step import mj_forward, mj_step_n
+from qsim.plant.base import whole_steps
 from qsim.sensors._kernels import B_OUT, due, imu_sample, tachometer_sample, vision_sample
 
 __all__ = ["fly_true", "fly_sensors", "fly_links", "fly_true_signature", "cascade_instant", "link_instant", "STOPPED",
@@ -332,14 +333,9 @@ def cascade_instant(t, r, vec, sens, gyro_adr, srate, stol, slast, srole, nz_i, 
     return True
 
 
-@kernel
-def steps(dt, h):
-    """The physics steps of ``h`` in ``dt`` as ``MujocoPlant.step`` counts them, or −1 where it would raise (not a
-    positive whole multiple: the blocks then fly the instant and raise its error)."""
-    n = round(dt / h)
-    if n < 1 or abs(n * h - dt) > 1e-9 * (dt if dt > 1.0 else 1.0):
-        return -1
-    return n
+# the physics steps of h in dt as MujocoPlant.step counts them, or −1 where it would raise (the blocks then fly the
+# instant and raise its error)
+steps = kernel(whole_steps)
 
 
 @kernel

@@ -43,6 +43,7 @@ KERNEL_FILES = (
     "plant/_aero_kernels.py",
     "plant/_callback.py",  # the MuJoCo control callback (a cfunc calling plant/_kernels.forces)
     "plant/_step.py",  # mj_step called from compiled code
+    "plant/base.py",  # a plant step's count (whole_steps), compiled in the loop over CAN links
     "sensors/_kernels.py",
     "sensors/base.py",  # the sampling schedule (due), compiled in sensors/_kernels
 )

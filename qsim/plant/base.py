@@ -10,7 +10,7 @@ import numpy as np
 
 from qsim.params import QuadParams
 
-__all__ = ["PlantState", "Plant", "Capabilities", "check_reset_args", "steps_per_interval"]
+__all__ = ["PlantState", "Plant", "Capabilities", "check_reset_args", "steps_per_interval", "whole_steps"]
 
 
 @dataclass(frozen=True)
@@ -138,9 +138,18 @@ def check_reset_args(position, rpy, velocity, body_rates, rotor_speeds, hover_sp
     return out
 
 
+def whole_steps(dt: float, h: float) -> int:
+    """Number of physics steps of size ``h`` in ``dt``, or −1 when ``dt`` is not a positive whole multiple of ``h``
+    (within 1e-9, relative above 1 s). Compiled as well (``qsim._fly``: the compiled loop's plant segments)."""
+    n = round(dt / h)
+    if n < 1 or abs(n * h - dt) > 1e-9 * (dt if dt > 1.0 else 1.0):
+        return -1
+    return n
+
+
 def steps_per_interval(dt: float, h: float) -> int:
     """Number of physics steps of size ``h`` in ``dt``; ``dt`` must be a whole multiple of ``h``."""
-    n = round(dt / h)
-    if n < 1 or abs(n * h - dt) > 1e-9 * max(1.0, dt):
+    n = whole_steps(dt, h)
+    if n < 0:
         raise ValueError(f"step: dt must be a positive whole multiple of the physics step {h} s, got {dt}")
     return n

@@ -378,10 +378,7 @@ class MujocoPlant:
         return tuple(self._u)
 
     def step(self, u_volts, dt: float) -> None:
-        h = self.dt
-        n = round(dt / h)  # steps_per_interval, inlined: its check, its error message when it fails
-        if n < 1 or abs(n * h - dt) > 1e-9 * (dt if dt > 1.0 else 1.0):
-            n = steps_per_interval(dt, h)
+        n = steps_per_interval(dt, self.dt)
         self.hold(u_volts)
         if self._flags_now != self._flags_step:
             self._opt.disableflags = self._flags_now = self._flags_step
